@@ -1,0 +1,187 @@
+"""Wire messages (JSON on Zenoh, encoding application/json) and the solver's Solution.
+
+State values are keyed by the problem's component names: SO3 as a unit quaternion [w, x, y, z],
+SE3 as [qw, qx, qy, qz, x, y, z], R<n> as n numbers. Controls are keyed by control names.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Components = dict[str, list[float]]
+
+SolveStatus = Literal[
+    "converged",  # tolerances met (converge mode)
+    "ok",  # realtime mode: the fixed iteration count ran
+    "max_iterations",  # converge mode hit its cap
+    "deadline",  # deadline_ms passed: the best iterate so far
+    "diverged",  # cost became non-finite or the linear solve failed
+    "invalid_state",  # x0 had NaN/inf
+]
+OK_STATUSES = ("converged", "ok", "max_iterations", "deadline")
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _finite_components(value: Components) -> Components:
+    for name, xs in value.items():
+        if not all(isinstance(x, int | float) and math.isfinite(x) for x in xs):
+            raise ValueError(f"{name}: values must be finite numbers")
+    return value
+
+
+class ObstacleUpdate(Message):
+    """The obstacle's measured position and velocity at time t (constant-velocity prediction)."""
+
+    name: str
+    position: Vec3
+    velocity: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    radius: float | None = Field(None, gt=0.0)
+
+    @field_validator("position", "velocity")
+    @classmethod
+    def _finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("values must be finite numbers")
+        return v
+
+
+class ObstacleUpdates(Message):
+    """Put on graphmpc/@v1/<instance>/obstacles; applied at the next solve."""
+
+    obstacles: list[ObstacleUpdate] = Field(min_length=1)
+
+
+class SolveRequest(Message):
+    """Query payload of graphmpc/@v1/<instance>/solve."""
+
+    state: Components = Field(description="x0 per component")
+    t: float = Field(0.0, description="s; the reference window starts here")
+    obstacles: list[ObstacleUpdate] | None = Field(None, description="override for this solve")
+    reference: list[Components] | None = Field(
+        None, description="override: N+1 reference states, each keyed by component"
+    )
+
+    @field_validator("state")
+    @classmethod
+    def _finite(cls, v: Components) -> Components:
+        return _finite_components(v)
+
+    @field_validator("t")
+    @classmethod
+    def _finite_t(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("t must be finite")
+        return v
+
+
+class StateUpdate(SolveRequest):
+    """Put on graphmpc/@v1/<instance>/state: the service solves and publishes a Plan."""
+
+    seq: int = Field(0, ge=0, description="sender's counter, echoed in the Plan")
+
+
+class ObstaclePrediction(Message):
+    name: str
+    shape: Literal["sphere", "cylinder"]
+    radius: float
+    margin: float = Field(description="largest CBF margin applied to it, m")
+    positions: list[Vec3] = Field(description="predicted centre at x_0..x_N")
+
+
+class Solution(Message):
+    """What one receding-horizon solve produced."""
+
+    status: SolveStatus
+    t: float
+    controls: list[Components] = Field(description="u_0..u_{N-1}")
+    states: list[Components] = Field(description="x_0..x_N")
+    reference: list[Components] = Field(description="the reference window x^ref_0..x^ref_N")
+    obstacles: list[ObstaclePrediction] = Field(default_factory=list)
+    cost: float | None = Field(description="0.5 * sum of squared whitened residuals; null if NaN")
+    iterations: int
+    solve_ms: float
+    residuals: dict[str, float] = Field(
+        description="whitened residual norm per named factor, e.g. dynamics[3], vcbf[ball][7]"
+    )
+    message: str = ""
+
+
+class SolveReply(Solution):
+    instance: str
+
+
+class Plan(SolveReply):
+    """Published on graphmpc/@v1/<instance>/plan after each StateUpdate."""
+
+    seq: int = 0
+
+
+ErrorCode = Literal[
+    "invalid_json",
+    "invalid_request",
+    "unknown_component",
+    "non_finite",
+    "not_unit_quaternion",
+    "unknown_instance",
+    "unknown_obstacle",
+    "invalid_problem",
+    "busy",
+    "internal",
+]
+
+
+class ErrorReply(Message):
+    code: ErrorCode
+    message: str
+    path: str | None = Field(None, description="dotted path to the offending field, e.g. state.p")
+
+
+class ProblemInfo(Message):
+    """Reply to an empty query on graphmpc/@v1/<instance>/problem."""
+
+    instance: str
+    name: str
+    yaml: str
+    state: dict[str, str] = Field(description="component -> manifold")
+    controls: dict[str, int] = Field(description="control -> dimension")
+    steps: int
+    dt: float
+    factors: list[str] = Field(description="every named factor of the compiled graph")
+
+
+class ProblemSwap(Message):
+    """Query payload on graphmpc/@v1/<instance>/problem to replace the problem in force."""
+
+    yaml: str
+
+
+class Setpoint(Message):
+    """What the MAVSDK bridge sent, published on graphmpc/@v1/<instance>/setpoint."""
+
+    t: float
+    roll_rate_deg_s: float = Field(description="FRD body rates, deg/s, as MAVSDK AttitudeRate")
+    pitch_rate_deg_s: float
+    yaw_rate_deg_s: float
+    thrust: float = Field(ge=0.0, le=1.0, description="normalised 0..1")
+    source: Literal["plan", "failsafe"] = "plan"
+
+
+class Status(Message):
+    """Published on graphmpc/@v1/<instance>/status by the bridge."""
+
+    instance: str
+    t: float
+    state: Literal["starting", "streaming", "offboard", "failsafe", "stopped"]
+    failsafe: Literal["hover", "hold", "land"] | None = None
+    reason: str = ""
+    tick_hz: float = 0.0
+    solve_ms: float = 0.0
+    tracking_error_m: float | None = None
+    clearance_m: float | None = None
