@@ -1,0 +1,153 @@
+"""Control barrier function factors: distance CBF (eq. 19), velocity-extended CBF (eqs. 20-22)
+and the geofence CBF (Fig. 3b). Each is a hinge max(-(dh/dt + alpha h), 0) on one step.
+
+The obstacle's predicted centre and velocity at the factor's step live in an `ObstacleSlot`
+that the solver overwrites before every solve, so the compiled graph never changes shape.
+
+Unlike the paper's eq. (22), dh/dt here is the full derivative along the relative motion
+w = v - v_o: the gradient with respect to the relative position includes the gamma n^T w term
+and the relative velocity, so the Jacobians stay right when the obstacle moves.
+For a vertical cylinder every vector is projected onto the horizontal plane first.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+_PLANE = np.diag([1.0, 1.0, 0.0])
+
+
+class ObstacleSlot:
+    """Predicted centre and velocity of one obstacle at one step (rewritten each solve)."""
+
+    __slots__ = ("center", "velocity", "d_safe", "margin")
+
+    def __init__(self, radius: float, margin: float):
+        self.center = np.zeros(3)
+        self.velocity = np.zeros(3)
+        self.margin = margin
+        self.d_safe = radius + margin
+
+
+def _relative(p: np.ndarray, v: np.ndarray, slot: ObstacleSlot, cylinder: bool):
+    q = p - slot.center
+    w = v - slot.velocity
+    if cylinder:
+        q = np.array([q[0], q[1], 0.0])
+        w = np.array([w[0], w[1], 0.0])
+    return q, w
+
+
+def distance_cbf(kp: int, kv: int, slot: ObstacleSlot, alpha: float, cylinder: bool, noise):
+    """Eq. (19) with h = 1/d_safe - 1/d, dh/dt = q^T w / d^3."""
+
+    def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        q, w = _relative(values.atPoint3(kp), values.atVector(kv), slot, cylinder)
+        d = max(math.sqrt(float(q @ q)), 1e-6)
+        d3 = d * d * d
+        qw = float(q @ w)
+        f = alpha * (1.0 / slot.d_safe - 1.0 / d) + qw / d3
+        active = f < 0.0
+        if H is not None:
+            if active:
+                gq = alpha * q / d3 + w / d3 - 3.0 * qw * q / (d3 * d * d)
+                gw = q / d3
+                if cylinder:
+                    gq, gw = gq @ _PLANE, gw @ _PLANE
+                H[0] = -gq.reshape(1, 3)
+                H[1] = -gw.reshape(1, 3)
+            else:
+                H[0] = np.zeros((1, 3))
+                H[1] = np.zeros((1, 3))
+        return np.array([-f if active else 0.0])
+
+    return gtsam.CustomFactor(noise, [kp, kv], error)
+
+
+def vcbf(
+    model: object,
+    keys: dict[str, int],
+    ku: int,
+    slot: ObstacleSlot,
+    alpha: float,
+    gamma: float,
+    cylinder: bool,
+    noise,
+):
+    """Eqs. (20)-(22): h = 1/d_safe - 1/d + gamma n^T w, on R, p, v of step k and u_k."""
+    kR, kp, kv = keys["R"], keys["p"], keys["v"]
+    accel_world = model.accel_world  # type: ignore[attr-defined]
+    m = model.control_dim  # type: ignore[attr-defined]
+
+    def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        R = values.atRot3(kR).matrix()
+        v = values.atVector(kv)
+        u = values.atVector(ku)
+        q, w = _relative(values.atPoint3(kp), v, slot, cylinder)
+        Ha = [] if H is not None else None
+        aw = accel_world(R, v, u, Ha)
+        if cylinder:
+            aw = np.array([aw[0], aw[1], 0.0])
+        d = max(math.sqrt(float(q @ q)), 1e-6)
+        n = q / d
+        s = float(n @ w)
+        ww = float(w @ w)
+        na = float(n @ aw)
+        h = 1.0 / slot.d_safe - 1.0 / d + gamma * s
+        hdot = s / (d * d) + gamma * (ww - s * s) / d + gamma * na
+        f = hdot + alpha * h
+        active = f < 0.0
+        if H is not None:
+            if active:
+                d3 = d * d * d
+                wt = w - s * n  # w's part across n: ds/dq = wt / d
+                gq = (
+                    alpha * q / d3
+                    + alpha * gamma * wt / d
+                    + w / d3
+                    - 3.0 * s * q / (d3 * d)
+                    - gamma * (2.0 * s * wt / (d * d) + (ww - s * s) * q / d3)
+                    + gamma * (aw - na * n) / d
+                )
+                gw = alpha * gamma * n + q / d3 + gamma * 2.0 * wt / d
+                ga = gamma * n
+                if cylinder:
+                    gq, gw, ga = gq @ _PLANE, gw @ _PLANE, ga @ _PLANE
+                JaR, Jav, Jau = Ha  # type: ignore[misc]
+                H[0] = -(ga @ JaR).reshape(1, 3)
+                H[1] = -gq.reshape(1, 3)
+                H[2] = -(gw + ga @ Jav).reshape(1, 3)
+                H[3] = -(ga @ Jau).reshape(1, m)
+            else:
+                H[0] = np.zeros((1, 3))
+                H[1] = np.zeros((1, 3))
+                H[2] = np.zeros((1, 3))
+                H[3] = np.zeros((1, m))
+        return np.array([-f if active else 0.0])
+
+    return gtsam.CustomFactor(noise, [kR, kp, kv, ku], error)
+
+
+def geofence_cbf(kp: int, kv: int, normal: np.ndarray, offset: float, alpha: float, noise):
+    """Half-space n^T p <= offset - margin: h = offset - n^T p, dh/dt = -n^T v (n unit)."""
+    nrm = float(np.linalg.norm(normal))
+    n = np.asarray(normal, float) / nrm
+    off = offset / nrm
+    Jp = alpha * n.reshape(1, 3)
+    Jv = n.reshape(1, 3)
+    zero = np.zeros((1, 3))
+
+    def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        p = values.atPoint3(kp)
+        v = values.atVector(kv)
+        f = alpha * (off - float(n @ p)) - float(n @ v)
+        active = f < 0.0
+        if H is not None:
+            H[0] = Jp if active else zero
+            H[1] = Jv if active else zero
+        return np.array([-f if active else 0.0])
+
+    return gtsam.CustomFactor(noise, [kp, kv], error)

@@ -1,0 +1,119 @@
+"""Exp/Log/⊞/⊟ and their Jacobians on SO(3), SE(3) and R^n, in plain numpy.
+
+These run inside factor callbacks at ~100 calls per solver iteration, so they avoid gtsam object
+round trips and allocate little. Perturbations are on the right: R ⊞ δ = R Exp(δ) (gtsam's Rot3
+retraction), p ⊞ δ = p + δ. For SE(3) the tangent is ordered [ω, t] as gtsam's Pose3.
+Reference: Solà, Deray, Atchuthan, "A micro Lie theory for state estimation in robotics".
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+_EPS = 1e-8
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    x, y, z = w
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    th2 = float(w @ w)
+    W = hat(w)
+    if th2 < _EPS:
+        return np.eye(3) + W + 0.5 * (W @ W)
+    th = math.sqrt(th2)
+    return np.eye(3) + (math.sin(th) / th) * W + ((1.0 - math.cos(th)) / th2) * (W @ W)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    # gtsam's Rot3.Logmap handles the angle-near-pi branch robustly; reuse it there.
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    if c > 1.0 - 1e-10:
+        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        return 0.5 * v
+    if c < -0.99:
+        return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R)))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return (0.5 * th / math.sin(th)) * v
+
+
+def right_jacobian(w: np.ndarray) -> np.ndarray:
+    th2 = float(w @ w)
+    W = hat(w)
+    if th2 < _EPS:
+        return np.eye(3) - 0.5 * W + (W @ W) / 6.0
+    th = math.sqrt(th2)
+    return np.eye(3) - ((1.0 - math.cos(th)) / th2) * W + ((th - math.sin(th)) / (th2 * th)) * (W @ W)
+
+
+def right_jacobian_inv(w: np.ndarray) -> np.ndarray:
+    th2 = float(w @ w)
+    W = hat(w)
+    if th2 < _EPS:
+        return np.eye(3) + 0.5 * W + (W @ W) / 12.0
+    th = math.sqrt(th2)
+    coef = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+    return np.eye(3) + 0.5 * W + coef * (W @ W)
+
+
+def left_jacobian_inv(w: np.ndarray) -> np.ndarray:
+    return right_jacobian_inv(-w)
+
+
+def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] -> rotation matrix."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> list[float]:
+    """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0."""
+    q = gtsam.Rot3(R).toQuaternion()
+    out = [q.w(), q.x(), q.y(), q.z()]
+    if out[0] < 0:
+        out = [-c for c in out]
+    return out
+
+
+def rot3(q: list[float] | np.ndarray) -> gtsam.Rot3:
+    return gtsam.Rot3(quat_to_matrix(q))
+
+
+def pose3(v: list[float] | np.ndarray) -> gtsam.Pose3:
+    """[qw, qx, qy, qz, x, y, z] -> Pose3."""
+    return gtsam.Pose3(rot3(v[:4]), np.asarray(v[4:7], dtype=float))
+
+
+def pose3_to_list(P: gtsam.Pose3) -> list[float]:
+    return matrix_to_quat(P.rotation().matrix()) + list(np.asarray(P.translation()))
+
+
+def boxminus(manifold: str, a: object, b: object) -> np.ndarray:
+    """a ⊟ b: the tangent vector δ with a = b ⊞ δ."""
+    if manifold == "SO3":
+        return log_so3(b.matrix().T @ a.matrix())  # type: ignore[attr-defined]
+    if manifold == "SE3":
+        return np.asarray(b.localCoordinates(a))  # type: ignore[attr-defined]
+    return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+
+
+def boxplus(manifold: str, a: object, d: np.ndarray) -> object:
+    if manifold == "SO3":
+        return gtsam.Rot3(a.matrix() @ exp_so3(d))  # type: ignore[attr-defined]
+    if manifold == "SE3":
+        return a.retract(d)  # type: ignore[attr-defined]
+    return np.asarray(a, dtype=float) + d

@@ -1,0 +1,366 @@
+"""Receding horizon: set x_0, shift the warm start, update reference and obstacles, optimise, report.
+
+`Solver(problem).solve(state, t)` never raises for numerical trouble: a NaN/inf state gives
+status `invalid_state`, a failed linear solve or non-finite cost gives `diverged`. Malformed
+input (unknown component, wrong length, non-unit quaternion, unknown obstacle) raises
+`service.errors.InputError`, which a server turns into an ErrorReply.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gtsam
+import numpy as np
+
+from schemas.messages import ObstaclePrediction, ObstacleUpdate, Solution
+from schemas.problem import CbfFactor, Problem, VcbfFactor, manifold_ambient
+from service.errors import InputError
+from service.factors.reference import prior
+from service.graph import CompiledProblem, compile_problem
+from service.manifolds import matrix_to_quat, pose3, pose3_to_list, quat_to_matrix, rot3
+from service.obstacles import ObstacleField
+from service.reference import ReferenceTrajectory
+
+QUAT_TOLERANCE = 1e-3
+
+
+def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "state") -> dict:
+    """Wire state -> per-component numpy/gtsam-ready values; InputError names the field."""
+    if not isinstance(state, dict):
+        raise InputError("invalid_request", "state must be a mapping of components", path)
+    for name in state:
+        if name not in problem.state:
+            known = ", ".join(problem.state)
+            raise InputError(
+                "unknown_component", f"unknown component {name!r} (known: {known})", f"{path}.{name}"
+            )
+    out = {}
+    for name, manifold in problem.state.items():
+        if name not in state:
+            raise InputError("invalid_request", f"missing component {name!r}", f"{path}.{name}")
+        value = state[name]
+        n = manifold_ambient(manifold)
+        if not isinstance(value, list | tuple) or len(value) != n:
+            raise InputError(
+                "invalid_request", f"{manifold} component needs {n} numbers", f"{path}.{name}"
+            )
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise InputError("non_finite", "values must be finite numbers", f"{path}.{name}")
+        if manifold in ("SO3", "SE3"):
+            norm = float(np.linalg.norm(arr[:4]))
+            if abs(norm - 1.0) > QUAT_TOLERANCE:
+                raise InputError(
+                    "not_unit_quaternion",
+                    f"quaternion [w, x, y, z] must have unit norm (got {norm:.6g})",
+                    f"{path}.{name}",
+                )
+        out[name] = arr
+    return out
+
+
+def _to_gtsam(manifold: str, value: object) -> object:
+    if manifold == "SO3":
+        if isinstance(value, np.ndarray) and value.shape == (3, 3):
+            return gtsam.Rot3(value)
+        return rot3(value)  # type: ignore[arg-type]
+    if manifold == "SE3":
+        return pose3(value)  # type: ignore[arg-type]
+    return np.asarray(value, dtype=float)
+
+
+def _to_wire(manifold: str, value: object) -> list[float]:
+    if manifold == "SO3":
+        return matrix_to_quat(value.matrix())  # type: ignore[attr-defined]
+    if manifold == "SE3":
+        return pose3_to_list(value)  # type: ignore[arg-type]
+    return [float(x) for x in np.asarray(value)]
+
+
+class Solver:
+    """One compiled problem and its receding-horizon state (warm start, obstacle estimates)."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.compiled: CompiledProblem = compile_problem(problem)
+        self.model = self.compiled.model
+        self.reference = ReferenceTrajectory(problem)
+        self.obstacles = ObstacleField(problem.obstacles)
+        self._margins = self._obstacle_margins()
+        self._previous: tuple[float, gtsam.Values] | None = None
+        self.factor_names = self.compiled.factor_names()
+        self._groups = self.compiled.grouped()
+
+    # ----------------------------------------------------------------------------- inputs
+    def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
+        self.obstacles.apply(updates)
+
+    def reset(self) -> None:
+        """Forget the warm start: the next solve starts from a rollout of the reference."""
+        self._previous = None
+
+    # ------------------------------------------------------------------------------ solve
+    def solve(
+        self,
+        state: dict[str, list[float]],
+        t: float = 0.0,
+        obstacles: list[ObstacleUpdate] | None = None,
+        reference: list[dict[str, list[float]]] | None = None,
+    ) -> Solution:
+        start = time.perf_counter()
+        p = self.problem
+        N, dt = p.horizon.steps, p.horizon.dt
+        try:
+            x0 = parse_state(p, state)
+        except InputError as e:
+            if e.code != "non_finite":
+                raise
+            return self._invalid(t, start, e.message)
+        ref_states = (
+            self._parse_reference(reference) if reference is not None
+            else self.reference.window(t, dt, N + 1)
+        )
+        ref_controls = self.reference.controls(ref_states, dt)
+        predicted = self._predict_obstacles(t, obstacles)
+
+        self._set_priors(x0, ref_states, ref_controls)
+        initial = self._initial_values(x0, t, ref_states, ref_controls)
+        values, status, iterations, message = self._optimise(initial, start)
+        if status != "diverged":
+            self._previous = (t, values)
+        else:
+            self._previous = None
+        return self._report(values, status, iterations, t, ref_states, predicted, start, message)
+
+    # ------------------------------------------------------------------------ internals
+    def _parse_reference(self, reference: list[dict[str, list[float]]]) -> list[dict]:
+        N = self.problem.horizon.steps
+        if len(reference) != N + 1:
+            raise InputError("invalid_request", f"reference needs {N + 1} states", "reference")
+        out = []
+        for k, r in enumerate(reference):
+            parsed = parse_state(self.problem, r, f"reference[{k}]")
+            out.append(
+                {
+                    c: quat_to_matrix(v) if self.problem.state[c] == "SO3" else v
+                    for c, v in parsed.items()
+                }
+            )
+        return out
+
+    def _obstacle_margins(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for f in self.problem.factors:
+            if isinstance(f, CbfFactor | VcbfFactor):
+                for name in f.obstacles or [o.name for o in self.problem.obstacles]:
+                    out[name] = max(out.get(name, 0.0), f.margin)
+        return out
+
+    def _predict_obstacles(self, t: float, overrides: list[ObstacleUpdate] | None) -> dict:
+        N, dt = self.problem.horizon.steps, self.problem.horizon.dt
+        field = self.obstacles
+        if overrides:
+            # an override applies to this solve only: predict from a copy of the field
+            field = ObstacleField(self.problem.obstacles)
+            field.tracks = {n: type(tr)(**vars(tr)) for n, tr in self.obstacles.tracks.items()}
+            field.apply(overrides)
+        predicted = field.predict(t, dt, N + 1)
+        for name, slots in self.compiled.obstacle_slots.items():
+            pos, vel = predicted[name]
+            radius = field.tracks[name].radius
+            for i, slot in enumerate(slots):
+                k = i % (N + 1)
+                slot.center[:] = pos[k]
+                slot.velocity[:] = vel[k]
+                slot.d_safe = radius + slot.margin
+        return {n: (pos, field.tracks[n]) for n, (pos, _) in predicted.items()}
+
+    def _set_priors(self, x0: dict, ref_states: list[dict], ref_controls: list[np.ndarray]) -> None:
+        graph = self.compiled.graph
+        for c, slot in self.compiled.initial_priors.items():
+            graph.replace(slot.index, prior(slot.manifold, slot.key, _to_gtsam(slot.manifold, x0[c]), slot.noise))
+        for k, slots in enumerate(self.compiled.reference_priors):
+            for c, slot in slots.items():
+                target = _to_gtsam(slot.manifold, ref_states[k][c])
+                graph.replace(slot.index, prior(slot.manifold, slot.key, target, slot.noise))
+        for k, slot in enumerate(self.compiled.control_priors):
+            graph.replace(slot.index, gtsam.PriorFactorVector(slot.key, ref_controls[k], slot.noise))
+
+    def _initial_values(self, x0: dict, t: float, ref_states: list, ref_controls: list) -> gtsam.Values:
+        p = self.problem
+        N, dt = p.horizon.steps, p.horizon.dt
+        keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
+        values = gtsam.Values()
+        shift = None
+        if self._previous is not None and p.solver.warm_start == "shift":
+            t_prev, prev = self._previous
+            s = round((t - t_prev) / dt)
+            if 0 <= s <= N:
+                shift = (s, prev)
+        if shift is not None:
+            s, prev = shift
+            for k in range(N + 1):
+                src = min(k + s, N)
+                for c, key in keys[k].items():
+                    self._insert_like(values, key, prev, keys[src][c], c)
+            for k in range(N):
+                values.insert(ukeys[k], prev.atVector(ukeys[min(k + s, N - 1)]))
+        else:
+            # cold start: roll the model out from x0 under the reference's feed-forward controls
+            states = self._rollout(x0, ref_controls)
+            for k in range(N + 1):
+                for c, key in keys[k].items():
+                    values.insert(key, _to_gtsam(p.state[c], states[k][c]))
+            for k in range(N):
+                values.insert(ukeys[k], np.asarray(ref_controls[k], float))
+        for c, key in keys[0].items():
+            values.update(key, _to_gtsam(p.state[c], x0[c]))
+        return values
+
+    def _insert_like(self, values: gtsam.Values, key: int, prev: gtsam.Values, src: int, c: str) -> None:
+        manifold = self.problem.state[c]
+        if manifold == "SO3":
+            values.insert(key, prev.atRot3(src))
+        elif manifold == "SE3":
+            values.insert(key, prev.atPose3(src))
+        else:
+            values.insert(key, prev.atVector(src))
+
+    def _rollout(self, x0: dict, controls: list[np.ndarray]) -> list[dict]:
+        dt = self.problem.horizon.dt
+        if "p" in self.problem.state:
+            R, pos, v = quat_to_matrix(x0["R"]), x0["p"].copy(), x0["v"].copy()
+            out = [{"R": R, "p": pos, "v": v}]
+            for u in controls:
+                R, pos, v = self.model.step(R, pos, v, u, dt)  # type: ignore[attr-defined]
+                out.append({"R": R, "p": pos, "v": v})
+            return out
+        R, w = quat_to_matrix(x0["R"]), x0["omega"].copy()
+        out = [{"R": R, "omega": w}]
+        for u in controls:
+            R, w = self.model.step(R, w, u, dt)  # type: ignore[attr-defined]
+            out.append({"R": R, "omega": w})
+        return out
+
+    def _optimise(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
+        cfg = self.problem.solver
+        graph = self.compiled.graph
+        realtime = cfg.mode == "realtime"
+        budget = cfg.iterations if realtime else cfg.max_iterations
+        if cfg.type == "gauss_newton":
+            params = gtsam.GaussNewtonParams()
+            params.setMaxIterations(budget)
+            optimizer = gtsam.GaussNewtonOptimizer(graph, initial, params)
+        else:
+            params = gtsam.LevenbergMarquardtParams()
+            params.setMaxIterations(budget)
+            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+        best_values, best_error = initial, optimizer.error()
+        if not math.isfinite(best_error):
+            return initial, "diverged", 0, "cost is not finite at the initial guess"
+        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
+        status = "ok" if realtime else "max_iterations"
+        iterations = 0
+        previous_error = best_error
+        while iterations < budget:
+            if deadline is not None and time.perf_counter() - start > deadline:
+                status = "deadline"
+                break
+            try:
+                optimizer.iterate()
+            except RuntimeError as e:
+                return best_values, "diverged", iterations, f"linear solve failed: {e}"
+            iterations += 1
+            err = optimizer.error()
+            if not math.isfinite(err):
+                return best_values, "diverged", iterations, "cost became non-finite"
+            if err <= best_error:
+                # values() is a view into the optimizer, which dies with this call
+                best_values, best_error = gtsam.Values(optimizer.values()), err
+            if not realtime:
+                decrease = previous_error - err
+                if abs(decrease) <= cfg.absolute_tolerance or (
+                    previous_error > 0 and abs(decrease) / previous_error <= cfg.relative_tolerance
+                ):
+                    status = "converged"
+                    break
+            previous_error = err
+        return best_values, status, iterations, ""
+
+    def _report(self, values, status, iterations, t, ref_states, predicted, start, message) -> Solution:
+        p = self.problem
+        keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
+        graph = self.compiled.graph
+        states = []
+        for k in range(p.horizon.steps + 1):
+            row = {}
+            for c, key in keys[k].items():
+                row[c] = _to_wire(p.state[c], self._at(values, key, c))
+            states.append(row)
+        layout = [(name, spec.dim) for name, spec in p.controls.items()]
+        controls = []
+        for key in ukeys:
+            u = values.atVector(key)
+            row, i = {}, 0
+            for name, dim in layout:
+                row[name] = [float(x) for x in u[i : i + dim]]
+                i += dim
+            controls.append(row)
+        residuals = {}
+        total = 0.0
+        for name, entries in self._groups.items():
+            e = sum(graph.at(f.index).error(values) for f in entries)
+            total += e
+            residuals[name] = math.sqrt(max(2.0 * e, 0.0))
+        reference = [
+            {c: _to_wire(p.state[c], _to_gtsam(p.state[c], r[c])) for c in p.state} for r in ref_states
+        ]
+        obstacles = [
+            ObstaclePrediction(
+                name=name,
+                shape=track.spec.shape,
+                radius=track.radius,
+                margin=self._margins.get(name, 0.0),
+                positions=[[float(x) for x in row] for row in pos],
+            )
+            for name, (pos, track) in predicted.items()
+        ]
+        cost = total if math.isfinite(total) else None
+        return Solution(
+            status=status,
+            t=t,
+            controls=controls,
+            states=states,
+            reference=reference,
+            obstacles=obstacles,
+            cost=cost,
+            iterations=iterations,
+            solve_ms=(time.perf_counter() - start) * 1000.0,
+            residuals=residuals,
+            message=message,
+        )
+
+    def _at(self, values: gtsam.Values, key: int, c: str) -> object:
+        manifold = self.problem.state[c]
+        if manifold == "SO3":
+            return values.atRot3(key)
+        if manifold == "SE3":
+            return values.atPose3(key)
+        return values.atVector(key)
+
+    def _invalid(self, t: float, start: float, message: str) -> Solution:
+        return Solution(
+            status="invalid_state",
+            t=t,
+            controls=[],
+            states=[],
+            reference=[],
+            obstacles=[],
+            cost=None,
+            iterations=0,
+            solve_ms=(time.perf_counter() - start) * 1000.0,
+            residuals={},
+            message=message,
+        )
