@@ -22,4 +22,4 @@ initial_state:
   R: [1.0, 0.0, 0.0, 0.0]
   p: [2.0, 0.0, 1.0]
   v: [0.0, 1.5, 0.0]
-solver: {type: gauss_newton, mode: realtime, iterations: 2}
+solver: {type: gauss_newton, mode: realtime, iterations: 1}

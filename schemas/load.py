@@ -1,4 +1,4 @@
-"""Read a problem file and turn every failure into `FILE: path.to.field: what was expected` lines."""
+"""Read a problem file; every failure becomes `FILE: path.to.field: what was expected`."""
 
 from __future__ import annotations
 

@@ -13,7 +13,9 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="unit quaternion w, x, y, z")]
+Quat = Annotated[
+    list[float], Field(min_length=4, max_length=4, description="unit quaternion w, x, y, z")
+]
 Sigma = Annotated[float, Field(gt=0.0, description="standard deviation")]
 SigmaSpec = Sigma | list[Annotated[float, Field(gt=0.0)]]
 
@@ -40,7 +42,7 @@ def manifold_dim(manifold: str) -> int:
 
 
 def manifold_ambient(manifold: str) -> int:
-    """Length of a component's value on the wire: quaternion for SO3, [qw qx qy qz x y z] for SE3."""
+    """Numbers of a component on the wire: quaternion for SO3, [qw qx qy qz x y z] for SE3."""
     if manifold == "SO3":
         return 4
     if manifold == "SE3":
@@ -252,7 +254,7 @@ class DynamicsFactor(Strict):
         None, description="explicit sigma per state component of the residual"
     )
     regularization: float = Field(
-        1e-3,
+        0.05,
         gt=0.0,
         le=1.0,
         description="eq. (11) is singular (its p/v block has rank 3); this fraction of each "

@@ -27,10 +27,11 @@ from schemas.problem import (
     VcbfFactor,
     manifold_dim,
 )
+from service import batch as batching
 from service.factors import barrier, control
 from service.factors.dynamics import dynamics_factor, dynamics_noise
 from service.factors.noise import diagonal, sigmas
-from service.models import make_model
+from service.models import RigidBodyModel, make_model
 
 # one symbol character per component kind; controls use 'u'
 _SYMBOLS = "abcdefghijklmnopqrstvwxyz"
@@ -68,6 +69,7 @@ class CompiledProblem:
     reference_priors: list[dict[str, PriorSlot]]  # per step k (1..N), may be empty
     control_priors: list[PriorSlot]
     obstacle_slots: dict[str, list[barrier.ObstacleSlot]]  # per obstacle, per step 0..N
+    batch: batching.Batch = field(default_factory=batching.Batch)
     hinge_kinds: set[str] = field(default_factory=set)
 
     @property
@@ -124,8 +126,14 @@ def compile_problem(problem: Problem) -> CompiledProblem:
     # dynamics, eq. (10)
     dyn: DynamicsFactor = problem.factor("dynamics")
     dnoise = dynamics_noise(model, dyn, dt)
+    batch = batching.Batch()
+    rigid = isinstance(model, RigidBodyModel)
+    fam = batch.add(batching.DynamicsFamily(model, state_keys, control_keys, dt)) if rigid else None
     for k in range(N):
-        f = dynamics_factor(model, state_keys[k], control_keys[k], state_keys[k + 1], dt, dnoise)
+        cache = (batch, fam, k) if rigid else None
+        f = dynamics_factor(
+            model, state_keys[k], control_keys[k], state_keys[k + 1], dt, dnoise, cache
+        )
         add(f, f"dynamics[{k}]", "dynamics", k)
 
     # reference, eq. (14), and terminal
@@ -166,20 +174,28 @@ def compile_problem(problem: Problem) -> CompiledProblem:
     bounds: ControlBoundsFactor | None = problem.factor("control_bounds")
     if bounds is not None:
         lo = np.concatenate(
-            [np.array(c.min, float) if c.min else np.full(c.dim, -np.inf) for c in problem.controls.values()]
+            [
+                np.array(c.min, float) if c.min else np.full(c.dim, -np.inf)
+                for c in problem.controls.values()
+            ]
         )
         hi = np.concatenate(
-            [np.array(c.max, float) if c.max else np.full(c.dim, np.inf) for c in problem.controls.values()]
+            [
+                np.array(c.max, float) if c.max else np.full(c.dim, np.inf)
+                for c in problem.controls.values()
+            ]
         )
         noise = gtsam.noiseModel.Isotropic.Sigma(m, bounds.sigma)
+        bfam = batch.add(batching.BoundsRows(control_keys, lo, hi))
         for k in range(N):
-            f = control.control_bounds(control_keys[k], lo, hi, noise)
+            f = control.control_bounds(control_keys[k], lo, hi, noise, (batch, bfam, k))
             add(f, f"control_bounds[{k}]", "control_bounds", k)
 
     # barriers
     obstacle_slots: dict[str, list[barrier.ObstacleSlot]] = {}
     by_name = {o.name: o for o in problem.obstacles}
-
+    cbf_rows = batch.add(batching.BarrierRows(False, None))
+    vcbf_rows = batch.add(batching.BarrierRows(True, model)) if rigid else None
 
     for spec in problem.factors:
         if isinstance(spec, CbfFactor | VcbfFactor):
@@ -193,13 +209,32 @@ def compile_problem(problem: Problem) -> CompiledProblem:
                 if isinstance(spec, CbfFactor):
                     for k in range(1, N + 1):
                         keys = state_keys[k]
-                        f = barrier.distance_cbf(keys["p"], keys["v"], slots[k], spec.alpha, cyl, noise)
+                        row = cbf_rows.add_row(keys, None, slots[k], spec.alpha, 0.0, cyl)
+                        f = barrier.distance_cbf(
+                            keys["p"],
+                            keys["v"],
+                            slots[k],
+                            spec.alpha,
+                            cyl,
+                            noise,
+                            (batch, cbf_rows, row),
+                        )
                         add(f, f"cbf[{name}][{k}]", "cbf", k)
                 else:
                     for k in range(N):
+                        row = vcbf_rows.add_row(
+                            state_keys[k], control_keys[k], slots[k], spec.alpha, spec.gamma, cyl
+                        )
                         f = barrier.vcbf(
-                            model, state_keys[k], control_keys[k], slots[k],
-                            spec.alpha, spec.gamma, cyl, noise,
+                            model,
+                            state_keys[k],
+                            control_keys[k],
+                            slots[k],
+                            spec.alpha,
+                            spec.gamma,
+                            cyl,
+                            noise,
+                            (batch, vcbf_rows, row),
                         )
                         add(f, f"vcbf[{name}][{k}]", "vcbf", k)
         elif isinstance(spec, GeofenceFactor):
@@ -223,6 +258,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
         reference_priors=reference_priors,
         control_priors=control_priors,
         obstacle_slots=obstacle_slots,
+        batch=batch,
         hinge_kinds={"cbf", "vcbf", "geofence", "control_bounds"},
     )
 

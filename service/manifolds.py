@@ -49,7 +49,9 @@ def right_jacobian(w: np.ndarray) -> np.ndarray:
     if th2 < _EPS:
         return np.eye(3) - 0.5 * W + (W @ W) / 6.0
     th = math.sqrt(th2)
-    return np.eye(3) - ((1.0 - math.cos(th)) / th2) * W + ((th - math.sin(th)) / (th2 * th)) * (W @ W)
+    return (
+        np.eye(3) - ((1.0 - math.cos(th)) / th2) * W + ((th - math.sin(th)) / (th2 * th)) * (W @ W)
+    )
 
 
 def right_jacobian_inv(w: np.ndarray) -> np.ndarray:
@@ -81,12 +83,24 @@ def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(R: np.ndarray) -> list[float]:
-    """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0."""
-    q = gtsam.Rot3(R).toQuaternion()
-    out = [q.w(), q.x(), q.y(), q.z()]
-    if out[0] < 0:
-        out = [-c for c in out]
-    return out
+    """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0 (Shepperd's method)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s]
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = [(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s]
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = [(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = [(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s]
+    n = math.sqrt(sum(c * c for c in q))
+    sign = -1.0 if q[0] < 0.0 else 1.0
+    return [sign * c / n for c in q]
 
 
 def rot3(q: list[float] | np.ndarray) -> gtsam.Rot3:

@@ -81,14 +81,21 @@ def _translation(ref: object, t: float) -> Kinematics:
     raise TypeError(f"not a translation reference: {type(ref).__name__}")
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross costs ~10 µs on 3-vectors; this runs 2(N+1) times per solve
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def flat_attitude(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
     """Rotation whose body z is along acc + g e3 with the given heading."""
     f = acc + np.array([0.0, 0.0, g])
     zb = f / max(np.linalg.norm(f), 1e-6)
     xc = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    yb = np.cross(zb, xc)
+    yb = _cross(zb, xc)
     yb /= max(np.linalg.norm(yb), 1e-9)
-    xb = np.cross(yb, zb)
+    xb = _cross(yb, zb)
     return np.column_stack([xb, yb, zb])
 
 

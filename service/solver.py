@@ -1,4 +1,4 @@
-"""Receding horizon: set x_0, shift the warm start, update reference and obstacles, optimise, report.
+"""Receding horizon: set x_0, shift the warm start, update reference and obstacles, optimise.
 
 `Solver(problem).solve(state, t)` never raises for numerical trouble: a NaN/inf state gives
 status `invalid_state`, a failed linear solve or non-finite cost gives `diverged`. Malformed
@@ -15,7 +15,7 @@ import gtsam
 import numpy as np
 
 from schemas.messages import ObstaclePrediction, ObstacleUpdate, Solution
-from schemas.problem import CbfFactor, Problem, VcbfFactor, manifold_ambient
+from schemas.problem import CbfFactor, Problem, VcbfFactor, manifold_ambient, manifold_dim
 from service.errors import InputError
 from service.factors.reference import prior
 from service.graph import CompiledProblem, compile_problem
@@ -24,6 +24,7 @@ from service.obstacles import ObstacleField
 from service.reference import ReferenceTrajectory
 
 QUAT_TOLERANCE = 1e-3
+LINE_SEARCH_STEPS = 4
 
 
 def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "state") -> dict:
@@ -34,7 +35,9 @@ def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "st
         if name not in problem.state:
             known = ", ".join(problem.state)
             raise InputError(
-                "unknown_component", f"unknown component {name!r} (known: {known})", f"{path}.{name}"
+                "unknown_component",
+                f"unknown component {name!r} (known: {known})",
+                f"{path}.{name}",
             )
     out = {}
     for name, manifold in problem.state.items():
@@ -79,6 +82,12 @@ def _to_wire(manifold: str, value: object) -> list[float]:
     return [float(x) for x in np.asarray(value)]
 
 
+def _reference_to_wire(manifold: str, value: object) -> list[float]:
+    if manifold == "SO3" and isinstance(value, np.ndarray) and value.shape == (3, 3):
+        return matrix_to_quat(value)
+    return _to_wire(manifold, _to_gtsam(manifold, value))
+
+
 class Solver:
     """One compiled problem and its receding-horizon state (warm start, obstacle estimates)."""
 
@@ -92,6 +101,15 @@ class Solver:
         self._previous: tuple[float, gtsam.Values] | None = None
         self.factor_names = self.compiled.factor_names()
         self._groups = self.compiled.grouped()
+        # the graph's structure never changes, so one fill-reducing ordering serves every solve
+        self._ordering = self.compiled.graph.orderingCOLAMD()
+        self._dims = {k: 3 for keys in self.compiled.state_keys for k in keys.values()}
+        for keys in self.compiled.state_keys:
+            for c, k in keys.items():
+                self._dims[k] = manifold_dim(problem.state[c])
+        for k in self.compiled.control_keys:
+            self._dims[k] = problem.control_dim
+        self._unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self._dims.values())}
 
     # ----------------------------------------------------------------------------- inputs
     def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
@@ -119,7 +137,8 @@ class Solver:
                 raise
             return self._invalid(t, start, e.message)
         ref_states = (
-            self._parse_reference(reference) if reference is not None
+            self._parse_reference(reference)
+            if reference is not None
             else self.reference.window(t, dt, N + 1)
         )
         ref_controls = self.reference.controls(ref_states, dt)
@@ -180,15 +199,22 @@ class Solver:
     def _set_priors(self, x0: dict, ref_states: list[dict], ref_controls: list[np.ndarray]) -> None:
         graph = self.compiled.graph
         for c, slot in self.compiled.initial_priors.items():
-            graph.replace(slot.index, prior(slot.manifold, slot.key, _to_gtsam(slot.manifold, x0[c]), slot.noise))
+            graph.replace(
+                slot.index,
+                prior(slot.manifold, slot.key, _to_gtsam(slot.manifold, x0[c]), slot.noise),
+            )
         for k, slots in enumerate(self.compiled.reference_priors):
             for c, slot in slots.items():
                 target = _to_gtsam(slot.manifold, ref_states[k][c])
                 graph.replace(slot.index, prior(slot.manifold, slot.key, target, slot.noise))
         for k, slot in enumerate(self.compiled.control_priors):
-            graph.replace(slot.index, gtsam.PriorFactorVector(slot.key, ref_controls[k], slot.noise))
+            graph.replace(
+                slot.index, gtsam.PriorFactorVector(slot.key, ref_controls[k], slot.noise)
+            )
 
-    def _initial_values(self, x0: dict, t: float, ref_states: list, ref_controls: list) -> gtsam.Values:
+    def _initial_values(
+        self, x0: dict, t: float, ref_states: list, ref_controls: list
+    ) -> gtsam.Values:
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
         keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
@@ -201,12 +227,20 @@ class Solver:
                 shift = (s, prev)
         if shift is not None:
             s, prev = shift
-            for k in range(N + 1):
-                src = min(k + s, N)
+            for k in range(N + 1 - s):
                 for c, key in keys[k].items():
-                    self._insert_like(values, key, prev, keys[src][c], c)
-            for k in range(N):
-                values.insert(ukeys[k], prev.atVector(ukeys[min(k + s, N - 1)]))
+                    self._insert_like(values, key, prev, keys[k + s][c], c)
+            for k in range(N - s):
+                values.insert(ukeys[k], prev.atVector(ukeys[k + s]))
+            # the s steps beyond the old horizon: hold the reference's feed-forward control
+            # and roll the model on, so the tail starts dynamically consistent
+            for k in range(N - s, N):
+                values.insert(ukeys[k], np.asarray(ref_controls[k], float))
+            if s > 0:
+                tail = self._rollout(self._state_at(values, N - s), ref_controls[N - s :])
+                for j, st in enumerate(tail[1:], start=N - s + 1):
+                    for c, key in keys[j].items():
+                        values.insert(key, _to_gtsam(p.state[c], st[c]))
         else:
             # cold start: roll the model out from x0 under the reference's feed-forward controls
             states = self._rollout(x0, ref_controls)
@@ -219,7 +253,16 @@ class Solver:
             values.update(key, _to_gtsam(p.state[c], x0[c]))
         return values
 
-    def _insert_like(self, values: gtsam.Values, key: int, prev: gtsam.Values, src: int, c: str) -> None:
+    def _state_at(self, values: gtsam.Values, k: int) -> dict:
+        out = {}
+        for c, key in self.compiled.state_keys[k].items():
+            v = self._at(values, key, c)
+            out[c] = matrix_to_quat(v.matrix()) if self.problem.state[c] == "SO3" else np.array(v)
+        return out
+
+    def _insert_like(
+        self, values: gtsam.Values, key: int, prev: gtsam.Values, src: int, c: str
+    ) -> None:
         manifold = self.problem.state[c]
         if manifold == "SO3":
             values.insert(key, prev.atRot3(src))
@@ -244,52 +287,119 @@ class Solver:
             out.append({"R": R, "omega": w})
         return out
 
+    def _evaluate(self, values: gtsam.Values, linearize: bool):
+        """Cost at `values` and, if asked, the linearised graph there, from one batch pass."""
+        batch = self.compiled.batch
+        graph = self.compiled.graph
+        try:
+            batch.prepare(values, jacobians=linearize)
+            error = graph.error(values)
+            linear = graph.linearize(values) if linearize and math.isfinite(error) else None
+        finally:
+            batch.disarm()
+        return error, linear
+
     def _optimise(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
         cfg = self.problem.solver
-        graph = self.compiled.graph
+        if cfg.type == "levenberg_marquardt":
+            return self._levenberg_marquardt(initial, start)
         realtime = cfg.mode == "realtime"
         budget = cfg.iterations if realtime else cfg.max_iterations
-        if cfg.type == "gauss_newton":
-            params = gtsam.GaussNewtonParams()
-            params.setMaxIterations(budget)
-            optimizer = gtsam.GaussNewtonOptimizer(graph, initial, params)
-        else:
-            params = gtsam.LevenbergMarquardtParams()
-            params.setMaxIterations(budget)
-            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
-        best_values, best_error = initial, optimizer.error()
-        if not math.isfinite(best_error):
-            return initial, "diverged", 0, "cost is not finite at the initial guess"
         deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
+        values = initial
+        error, linear = self._evaluate(values, linearize=True)
+        if not math.isfinite(error):
+            return initial, "diverged", 0, "cost is not finite at the initial guess"
+        best_values, best_error = values, error
         status = "ok" if realtime else "max_iterations"
         iterations = 0
-        previous_error = best_error
         while iterations < budget:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break
             try:
-                optimizer.iterate()
+                delta = self._solve_linear(linear, values)
             except RuntimeError as e:
-                return best_values, "diverged", iterations, f"linear solve failed: {e}"
+                first = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
+                return best_values, "diverged", iterations, f"linear solve failed: {first}"
             iterations += 1
-            err = optimizer.error()
-            if not math.isfinite(err):
-                return best_values, "diverged", iterations, "cost became non-finite"
-            if err <= best_error:
-                # values() is a view into the optimizer, which dies with this call
-                best_values, best_error = gtsam.Values(optimizer.values()), err
-            if not realtime:
-                decrease = previous_error - err
-                if abs(decrease) <= cfg.absolute_tolerance or (
-                    previous_error > 0 and abs(decrease) / previous_error <= cfg.relative_tolerance
-                ):
-                    status = "converged"
+            previous = error
+            more = iterations < budget
+            # backtracking: a hinge that switches on inside the full Gauss-Newton step can
+            # make it worse than where it started; halve the step until the cost decreases
+            for _ in range(LINE_SEARCH_STEPS):
+                trial = values.retract(delta)
+                error, linear = self._evaluate(trial, linearize=more)
+                if math.isfinite(error) and error <= previous:
                     break
-            previous_error = err
+                delta.scaleInPlace(0.5)
+            values = trial
+            if not math.isfinite(error):
+                return best_values, "diverged", iterations, "cost became non-finite"
+            if error <= best_error:
+                best_values, best_error = values, error
+            if not realtime and self._converged(previous, error):
+                status = "converged"
+                break
         return best_values, status, iterations, ""
 
-    def _report(self, values, status, iterations, t, ref_states, predicted, start, message) -> Solution:
+    def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
+        try:
+            return linear.optimize(self._ordering)
+        except RuntimeError:
+            # a nearly singular system (e.g. a state far outside what the weights expect):
+            # take one damped step, as Levenberg-Marquardt would, instead of giving up
+            damped = gtsam.GaussianFactorGraph(linear)
+            for key, dim in self._dims.items():
+                damped.add(
+                    gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self._unit[dim])
+                )
+            return damped.optimize(self._ordering)
+
+    def _converged(self, previous: float, error: float) -> bool:
+        cfg = self.problem.solver
+        decrease = previous - error
+        return abs(decrease) <= cfg.absolute_tolerance or (
+            previous > 0 and abs(decrease) / previous <= cfg.relative_tolerance
+        )
+
+    def _levenberg_marquardt(self, initial: gtsam.Values, start: float):
+        # gtsam's LM keeps its damping between iterations and evaluates factors itself, so the
+        # callbacks take their direct (unbatched) path here
+        cfg = self.problem.solver
+        realtime = cfg.mode == "realtime"
+        budget = cfg.iterations if realtime else cfg.max_iterations
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(budget)
+        params.setOrdering(self._ordering)
+        lm = gtsam.LevenbergMarquardtOptimizer(self.compiled.graph, initial, params)
+        error = lm.error()
+        if not math.isfinite(error):
+            return initial, "diverged", 0, "cost is not finite at the initial guess"
+        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
+        values, status, iterations = initial, ("ok" if realtime else "max_iterations"), 0
+        while iterations < budget:
+            if deadline is not None and time.perf_counter() - start > deadline:
+                status = "deadline"
+                break
+            try:
+                lm.iterate()
+            except RuntimeError as e:
+                return values, "diverged", iterations, f"linear solve failed: {e}"
+            iterations += 1
+            previous, error = error, lm.error()
+            if not math.isfinite(error):
+                return values, "diverged", iterations, "cost became non-finite"
+            # values() is a view into the optimizer, which dies with this call
+            values = gtsam.Values(lm.values())
+            if not realtime and self._converged(previous, error):
+                status = "converged"
+                break
+        return values, status, iterations, ""
+
+    def _report(
+        self, values, status, iterations, t, ref_states, predicted, start, message
+    ) -> Solution:
         p = self.problem
         keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
         graph = self.compiled.graph
@@ -310,13 +420,16 @@ class Solver:
             controls.append(row)
         residuals = {}
         total = 0.0
-        for name, entries in self._groups.items():
-            e = sum(graph.at(f.index).error(values) for f in entries)
-            total += e
-            residuals[name] = math.sqrt(max(2.0 * e, 0.0))
-        reference = [
-            {c: _to_wire(p.state[c], _to_gtsam(p.state[c], r[c])) for c in p.state} for r in ref_states
-        ]
+        batch = self.compiled.batch
+        try:
+            batch.prepare(values, jacobians=False)
+            for name, entries in self._groups.items():
+                e = sum(graph.at(f.index).error(values) for f in entries)
+                total += e
+                residuals[name] = math.sqrt(max(2.0 * e, 0.0))
+        finally:
+            batch.disarm()
+        reference = [{c: _reference_to_wire(p.state[c], r[c]) for c in p.state} for r in ref_states]
         obstacles = [
             ObstaclePrediction(
                 name=name,

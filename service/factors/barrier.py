@@ -41,10 +41,21 @@ def _relative(p: np.ndarray, v: np.ndarray, slot: ObstacleSlot, cylinder: bool):
     return q, w
 
 
-def distance_cbf(kp: int, kv: int, slot: ObstacleSlot, alpha: float, cylinder: bool, noise):
+def _armed(cache: tuple | None):
+    return cache if cache is not None else (None, None, 0)
+
+
+def distance_cbf(
+    kp: int, kv: int, slot: ObstacleSlot, alpha: float, cylinder: bool, noise, cache=None
+):
     """Eq. (19) with h = 1/d_safe - 1/d, dh/dt = q^T w / d^3."""
+    batch, family, row = _armed(cache)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        if batch is not None and batch.armed:
+            if H is not None:
+                family.fill(row, H)
+            return family.err[row]
         q, w = _relative(values.atPoint3(kp), values.atVector(kv), slot, cylinder)
         d = max(math.sqrt(float(q @ q)), 1e-6)
         d3 = d * d * d
@@ -76,13 +87,19 @@ def vcbf(
     gamma: float,
     cylinder: bool,
     noise,
+    cache: tuple | None = None,
 ):
     """Eqs. (20)-(22): h = 1/d_safe - 1/d + gamma n^T w, on R, p, v of step k and u_k."""
     kR, kp, kv = keys["R"], keys["p"], keys["v"]
     accel_world = model.accel_world  # type: ignore[attr-defined]
     m = model.control_dim  # type: ignore[attr-defined]
+    batch, family, row = _armed(cache)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        if batch is not None and batch.armed:
+            if H is not None:
+                family.fill(row, H)
+            return family.err[row]
         R = values.atRot3(kR).matrix()
         v = values.atVector(kv)
         u = values.atVector(ku)

@@ -1,4 +1,4 @@
-"""Control factors: eq. (12) bounds (hinge), eq. (13) rate (gtsam BetweenFactorVector), reference."""
+"""Control factors: eq. (12) bounds (hinge), eq. (13) rate (BetweenFactorVector), reference."""
 
 from __future__ import annotations
 
@@ -11,11 +11,18 @@ def control_rate(u_prev: int, u: int, noise: gtsam.noiseModel.Base) -> gtsam.Bet
     return gtsam.BetweenFactorVector(u_prev, u, np.zeros(dim), noise)
 
 
-def control_bounds(u: int, lo: np.ndarray, hi: np.ndarray, noise) -> gtsam.CustomFactor:
+def control_bounds(
+    u: int, lo: np.ndarray, hi: np.ndarray, noise, cache: tuple | None = None
+) -> gtsam.CustomFactor:
     """max(u - u_max, 0) + max(u_min - u, 0) element-wise; unbounded elements are +-inf."""
     dim = lo.shape[0]
+    batch, family, row = cache if cache is not None else (None, None, 0)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        if batch is not None and batch.armed:
+            if H is not None:
+                family.fill(row, H)
+            return family.err[row]
         x = values.atVector(u)
         over = x - hi
         under = lo - x

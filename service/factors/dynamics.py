@@ -22,13 +22,25 @@ def dynamics_noise(model: object, spec: DynamicsFactor, dt: float) -> gtsam.nois
 
 
 def rigid_body_dynamics(
-    model: RigidBodyModel, keys0: dict[str, int], u: int, keys1: dict[str, int], dt: float, noise
+    model: RigidBodyModel,
+    keys0: dict[str, int],
+    u: int,
+    keys1: dict[str, int],
+    dt: float,
+    noise,
+    cache: tuple | None = None,
 ) -> gtsam.CustomFactor:
+    """`cache` = (Batch, DynamicsFamily, row): while armed the callback hands out its row."""
     kR0, kp0, kv0 = keys0["R"], keys0["p"], keys0["v"]
     kR1, kp1, kv1 = keys1["R"], keys1["p"], keys1["v"]
     residual = model.dynamics_residual
+    batch, family, row = cache if cache is not None else (None, None, 0)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
+        if batch is not None and batch.armed:
+            if H is not None:
+                family.fill(row, H)
+            return family.err[row]
         return residual(
             values.atRot3(kR0).matrix(),
             values.atPoint3(kp0),
@@ -64,7 +76,9 @@ def attitude_dynamics(
     return gtsam.CustomFactor(noise, [kR0, kw0, u, kR1, kw1], error)
 
 
-def dynamics_factor(model: object, keys0: dict, u: int, keys1: dict, dt: float, noise):
+def dynamics_factor(
+    model: object, keys0: dict, u: int, keys1: dict, dt: float, noise, cache: tuple | None = None
+):
     if isinstance(model, RigidBodyAttitude):
         return attitude_dynamics(model, keys0, u, keys1, dt, noise)
-    return rigid_body_dynamics(model, keys0, u, keys1, dt, noise)  # type: ignore[arg-type]
+    return rigid_body_dynamics(model, keys0, u, keys1, dt, noise, cache)  # type: ignore[arg-type]

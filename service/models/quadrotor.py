@@ -22,6 +22,9 @@ class Quadrotor(RigidBodyModel):
     def body_accel(self, u: np.ndarray, b: np.ndarray) -> np.ndarray:
         return (u[3] * E3 - self.drag * b) / self.mass
 
+    def body_accel_n(self, u: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return (u[:, 3:4] * E3 - self.drag * b) / self.mass
+
     def body_accel_du(self, u: np.ndarray, b: np.ndarray) -> np.ndarray:
         return self._du
 

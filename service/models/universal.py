@@ -21,6 +21,9 @@ class Universal(RigidBodyModel):
     def body_accel(self, u: np.ndarray, b: np.ndarray) -> np.ndarray:
         return u[3:6]
 
+    def body_accel_n(self, u: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return u[:, 3:6]
+
     def body_accel_du(self, u: np.ndarray, b: np.ndarray) -> np.ndarray:
         return self._du
 
