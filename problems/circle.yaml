@@ -15,11 +15,11 @@ factors:
   - {type: control_reference, sigma: [1.0, 1.0, 1.0, 2.0]}
   - {type: control_rate, sigma: [0.5, 0.5, 0.5, 1.0]}
   - {type: control_bounds, sigma: 0.01}
-  - {type: vcbf, alpha: 2.0, gamma: 0.3, margin: 0.2, sigma: 0.02}
+  - {type: vcbf, alpha: 2.0, gamma: 0.3, margin: 0.2, sigma: 0.05}
 obstacles:
   - {name: ball, shape: sphere, center: [0.0, 2.0, 1.0], radius: 0.3}
 initial_state:
   R: [1.0, 0.0, 0.0, 0.0]
   p: [2.0, 0.0, 1.0]
   v: [0.0, 1.5, 0.0]
-solver: {type: gauss_newton, mode: realtime, iterations: 1}
+solver: {type: gauss_newton, mode: realtime, iterations: 2}

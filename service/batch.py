@@ -60,20 +60,49 @@ def mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", A, x)
 
 
+class Snapshot:
+    """Each variable kind read out of a Values once per evaluation, as stacked arrays."""
+
+    def __init__(self, state_keys: list[dict[str, int]], control_keys: list[int]):
+        self.state_keys, self.control_keys = state_keys, control_keys
+        self.values: gtsam.Values | None = None
+        self.cache: dict[str, np.ndarray] = {}
+
+    def reset(self, values: gtsam.Values) -> None:
+        self.values = values
+        self.cache = {}
+
+    def get(self, name: str) -> np.ndarray:
+        arr = self.cache.get(name)
+        if arr is None:
+            vals = self.values
+            if name == "u":
+                arr = np.array([vals.atVector(k) for k in self.control_keys])
+            elif name == "R":
+                arr = np.array([vals.atRot3(k["R"]).matrix() for k in self.state_keys])
+            else:
+                arr = np.array([vals.atVector(k[name]) for k in self.state_keys])
+            self.cache[name] = arr
+        return arr
+
+
 class Batch:
     """Armed flag plus the per-family caches of one compiled graph."""
 
-    def __init__(self):
+    def __init__(self, state_keys: list[dict[str, int]] | None = None, control_keys=None):
         self.armed = False
         self.families: list[object] = []
+        self.snapshot = Snapshot(state_keys or [], control_keys or [])
 
     def add(self, family: object) -> object:
         self.families.append(family)
         return family
 
     def prepare(self, values: gtsam.Values, jacobians: bool) -> None:
+        self.snapshot.reset(values)
         for fam in self.families:
-            fam.evaluate(values, jacobians)  # type: ignore[attr-defined]
+            fam.evaluate(self.snapshot, jacobians)  # type: ignore[attr-defined]
+        self.snapshot.reset(None)  # type: ignore[arg-type]
         self.armed = True
 
     def disarm(self) -> None:
@@ -88,13 +117,10 @@ class DynamicsFamily:
         self.err = np.zeros((0, 9))
         self.J: list[np.ndarray] = []
 
-    def evaluate(self, values: gtsam.Values, jacobians: bool) -> None:
-        model, dt, keys = self.model, self.dt, self.keys
+    def evaluate(self, snap: Snapshot, jacobians: bool) -> None:
+        model, dt = self.model, self.dt
         n = len(self.ukeys)
-        R = np.array([values.atRot3(k["R"]).matrix() for k in keys])
-        p = np.array([values.atPoint3(k["p"]) for k in keys])
-        v = np.array([values.atVector(k["v"]) for k in keys])
-        u = np.array([values.atVector(k) for k in self.ukeys])
+        R, p, v, u = snap.get("R"), snap.get("p"), snap.get("v"), snap.get("u")
         R0, R1, p0, p1, v0, v1 = R[:n], R[1:], p[:n], p[1:], v[:n], v[1:]
         Rt = R0.transpose(0, 2, 1)
         b = mv(Rt, v0)
@@ -150,26 +176,30 @@ class BarrierRows:
     def __init__(self, vcbf: bool, model: object | None):
         self.vcbf = vcbf
         self.model = model
-        self.rows: list[tuple[dict[str, int], int | None, object, float, float, bool]] = []
+        self.rows: list[tuple[int, object, float, float, bool]] = []
         self.err = np.zeros(0)
         self.J: list[np.ndarray] = []
+        self.steps = np.zeros(0, dtype=int)
 
-    def add_row(self, keys, ukey, slot, alpha: float, gamma: float, cylinder: bool) -> int:
-        self.rows.append((keys, ukey, slot, alpha, gamma, cylinder))
+    def add_row(self, step: int, slot, alpha: float, gamma: float, cylinder: bool) -> int:
+        self.rows.append((step, slot, alpha, gamma, cylinder))
+        self.steps = np.array([r[0] for r in self.rows], dtype=int)
+        self.alpha = np.array([r[2] for r in self.rows])
+        self.gamma = np.array([r[3] for r in self.rows])
+        self.mask = np.array([[1.0, 1.0, 0.0] if r[4] else [1.0, 1.0, 1.0] for r in self.rows])
         return len(self.rows) - 1
 
-    def evaluate(self, values: gtsam.Values, jacobians: bool) -> None:
+    def evaluate(self, snap: Snapshot, jacobians: bool) -> None:
         if not self.rows:
             return
-        rows = self.rows
-        p = np.array([values.atPoint3(r[0]["p"]) for r in rows])
-        v = np.array([values.atVector(r[0]["v"]) for r in rows])
-        c = np.array([r[2].center for r in rows])
-        vo = np.array([r[2].velocity for r in rows])
-        ds = np.array([r[2].d_safe for r in rows])
-        alpha = np.array([r[3] for r in rows])
-        gamma = np.array([r[4] for r in rows])
-        mask = np.array([[1.0, 1.0, 0.0] if r[5] else [1.0, 1.0, 1.0] for r in rows])
+        ks = self.steps
+        p = snap.get("p")[ks]
+        v = snap.get("v")[ks]
+        slots = [r[1] for r in self.rows]
+        c = np.array([s.center for s in slots])
+        vo = np.array([s.velocity for s in slots])
+        ds = np.array([s.d_safe for s in slots])
+        alpha, gamma, mask = self.alpha, self.gamma, self.mask
         q = (p - c) * mask
         w = (v - vo) * mask
         d = np.maximum(np.linalg.norm(q, axis=1), 1e-6)
@@ -194,8 +224,8 @@ class BarrierRows:
                     np.where(on, -gw * mask, 0.0)[:, None, :],
                 ]
             return
-        R = np.array([values.atRot3(r[0]["R"]).matrix() for r in rows])
-        u = np.array([values.atVector(r[1]) for r in rows])
+        R = snap.get("R")[ks]
+        u = snap.get("u")[ks]
         model = self.model
         b = np.einsum("nji,nj->ni", R, v)
         ab = model.body_accel_n(u, b)  # type: ignore[union-attr]
@@ -247,8 +277,8 @@ class BoundsRows:
         self.err = np.zeros((0, lo.shape[0]))
         self.J: np.ndarray = np.zeros((0,))
 
-    def evaluate(self, values: gtsam.Values, jacobians: bool) -> None:
-        u = np.array([values.atVector(k) for k in self.ukeys])
+    def evaluate(self, snap: Snapshot, jacobians: bool) -> None:
+        u = snap.get("u")
         over = u - self.hi
         under = self.lo - u
         self.err = np.maximum(over, 0.0) + np.maximum(under, 0.0)

@@ -70,6 +70,8 @@ class CompiledProblem:
     control_priors: list[PriorSlot]
     obstacle_slots: dict[str, list[barrier.ObstacleSlot]]  # per obstacle, per step 0..N
     batch: batching.Batch = field(default_factory=batching.Batch)
+    # graph index -> (batched family, row, whitening): residual norms read from the batch
+    batched: dict[int, tuple[object, int, object]] = field(default_factory=dict)
     hinge_kinds: set[str] = field(default_factory=set)
 
     @property
@@ -94,10 +96,14 @@ def compile_problem(problem: Problem) -> CompiledProblem:
     graph = gtsam.NonlinearFactorGraph()
     catalogue: list[NamedFactor] = []
 
-    def add(factor, name: str, kind: str, step: int) -> int:
+    batched: dict[int, tuple[object, int, object]] = {}
+
+    def add(factor, name: str, kind: str, step: int, cache=None, whiten=None) -> int:
         graph.add(factor)
         idx = graph.size() - 1
         catalogue.append(NamedFactor(name, kind, step, idx))
+        if cache is not None:
+            batched[idx] = (cache[1], cache[2], whiten)
         return idx
 
     comps = list(problem.state)
@@ -126,7 +132,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
     # dynamics, eq. (10)
     dyn: DynamicsFactor = problem.factor("dynamics")
     dnoise = dynamics_noise(model, dyn, dt)
-    batch = batching.Batch()
+    batch = batching.Batch(state_keys, control_keys)
     rigid = isinstance(model, RigidBodyModel)
     fam = batch.add(batching.DynamicsFamily(model, state_keys, control_keys, dt)) if rigid else None
     for k in range(N):
@@ -134,7 +140,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
         f = dynamics_factor(
             model, state_keys[k], control_keys[k], state_keys[k + 1], dt, dnoise, cache
         )
-        add(f, f"dynamics[{k}]", "dynamics", k)
+        add(f, f"dynamics[{k}]", "dynamics", k, cache, np.asarray(dnoise.R()))
 
     # reference, eq. (14), and terminal
     ref: ReferenceFactor | None = problem.factor("reference")
@@ -188,8 +194,9 @@ def compile_problem(problem: Problem) -> CompiledProblem:
         noise = gtsam.noiseModel.Isotropic.Sigma(m, bounds.sigma)
         bfam = batch.add(batching.BoundsRows(control_keys, lo, hi))
         for k in range(N):
-            f = control.control_bounds(control_keys[k], lo, hi, noise, (batch, bfam, k))
-            add(f, f"control_bounds[{k}]", "control_bounds", k)
+            cache = (batch, bfam, k)
+            f = control.control_bounds(control_keys[k], lo, hi, noise, cache)
+            add(f, f"control_bounds[{k}]", "control_bounds", k, cache, 1.0 / bounds.sigma)
 
     # barriers
     obstacle_slots: dict[str, list[barrier.ObstacleSlot]] = {}
@@ -209,7 +216,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
                 if isinstance(spec, CbfFactor):
                     for k in range(1, N + 1):
                         keys = state_keys[k]
-                        row = cbf_rows.add_row(keys, None, slots[k], spec.alpha, 0.0, cyl)
+                        row = cbf_rows.add_row(k, slots[k], spec.alpha, 0.0, cyl)
                         f = barrier.distance_cbf(
                             keys["p"],
                             keys["v"],
@@ -222,9 +229,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
                         add(f, f"cbf[{name}][{k}]", "cbf", k)
                 else:
                     for k in range(N):
-                        row = vcbf_rows.add_row(
-                            state_keys[k], control_keys[k], slots[k], spec.alpha, spec.gamma, cyl
-                        )
+                        row = vcbf_rows.add_row(k, slots[k], spec.alpha, spec.gamma, cyl)
                         f = barrier.vcbf(
                             model,
                             state_keys[k],
@@ -259,6 +264,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
         control_priors=control_priors,
         obstacle_slots=obstacle_slots,
         batch=batch,
+        batched=batched,
         hinge_kinds={"cbf", "vcbf", "geofence", "control_bounds"},
     )
 

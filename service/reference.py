@@ -99,6 +99,17 @@ def flat_attitude(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
     return np.column_stack([xb, yb, zb])
 
 
+def flat_attitudes(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
+    """flat_attitude for a stack of accelerations (n, 3) -> (n, 3, 3)."""
+    f = acc + np.array([0.0, 0.0, g])
+    zb = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-6)
+    xc = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    yb = np.cross(zb, xc)
+    yb /= np.maximum(np.linalg.norm(yb, axis=1, keepdims=True), 1e-9)
+    xb = np.cross(yb, zb)
+    return np.stack([xb, yb, zb], axis=2)
+
+
 class ReferenceTrajectory:
     """Samples the reference at t, t+dt, ... and the matching control reference."""
 
@@ -118,17 +129,18 @@ class ReferenceTrajectory:
         """`count` reference states from t0: R as 3x3 matrix, vectors as numpy arrays."""
         if isinstance(self.ref, AttitudeReference):
             return [self._attitude(t0 + k * dt, dt) for k in range(count)]
-        yaw = self.ref.yaw
-        out = []
-        for k in range(count):
-            kin = self.kinematics(t0 + k * dt)
-            # drag opposes velocity: the thrust axis also has to cancel it
-            acc = kin.a + self.drag * kin.v / self.mass
-            out.append({"R": flat_attitude(acc, yaw, self.g), "p": kin.p, "v": kin.v})
-        return out
+        kins = [self.kinematics(t0 + k * dt) for k in range(count)]
+        p = np.array([k.p for k in kins])
+        v = np.array([k.v for k in kins])
+        # drag opposes velocity: the thrust axis also has to cancel it
+        acc = np.array([k.a for k in kins]) + self.drag * v / self.mass
+        R = flat_attitudes(acc, self.ref.yaw, self.g)
+        return [{"R": R[k], "p": p[k], "v": v[k]} for k in range(count)]
 
     def controls(self, states: list[dict[str, object]], dt: float) -> list[np.ndarray]:
         """Feed-forward control per step: body rates from the attitude reference, thrust."""
+        if self.kind != "rigid_body_attitude":
+            return self._translation_controls(states, dt)
         out = []
         for k in range(len(states) - 1):
             Ra, Rb = states[k]["R"], states[k + 1]["R"]
@@ -146,6 +158,21 @@ class ReferenceTrajectory:
             else:
                 out.append(np.concatenate([omega, Ra.T @ acc]))  # type: ignore[union-attr]
         return out
+
+    def _translation_controls(self, states: list[dict], dt: float) -> list[np.ndarray]:
+        from service.batch import log_so3_n
+
+        R = np.array([s["R"] for s in states])
+        v = np.array([s["v"] for s in states])
+        omega = log_so3_n(np.einsum("nji,njk->nik", R[:-1], R[1:])) / dt
+        acc = (v[1:] - v[:-1]) / dt + self.drag * v[:-1] / self.mass
+        acc[:, 2] += self.g
+        if self.kind == "quadrotor":
+            thrust = self.mass * np.einsum("ni,ni->n", acc, R[:-1, :, 2])
+            u = np.concatenate([omega, thrust[:, None]], axis=1)
+        else:
+            u = np.concatenate([omega, np.einsum("nji,nj->ni", R[:-1], acc)], axis=1)
+        return list(u)
 
     def _attitude(self, t: float, dt: float) -> dict[str, object]:
         kf = self.ref.keyframes  # type: ignore[union-attr]

@@ -99,6 +99,7 @@ class Solver:
         self.obstacles = ObstacleField(problem.obstacles)
         self._margins = self._obstacle_margins()
         self._previous: tuple[float, gtsam.Values] | None = None
+        self._batch_holds: gtsam.Values | None = None  # the values the batch rows belong to
         self.factor_names = self.compiled.factor_names()
         self._groups = self.compiled.grouped()
         # the graph's structure never changes, so one fill-reducing ordering serves every solve
@@ -293,6 +294,7 @@ class Solver:
         graph = self.compiled.graph
         try:
             batch.prepare(values, jacobians=linearize)
+            self._batch_holds = values
             error = graph.error(values)
             linear = graph.linearize(values) if linearize and math.isfinite(error) else None
         finally:
@@ -402,7 +404,6 @@ class Solver:
     ) -> Solution:
         p = self.problem
         keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
-        graph = self.compiled.graph
         states = []
         for k in range(p.horizon.steps + 1):
             row = {}
@@ -418,20 +419,12 @@ class Solver:
                 row[name] = [float(x) for x in u[i : i + dim]]
                 i += dim
             controls.append(row)
-        residuals = {}
-        total = 0.0
-        batch = self.compiled.batch
-        try:
-            batch.prepare(values, jacobians=False)
-            for name, entries in self._groups.items():
-                e = sum(graph.at(f.index).error(values) for f in entries)
-                total += e
-                residuals[name] = math.sqrt(max(2.0 * e, 0.0))
-        finally:
-            batch.disarm()
+        residuals = self._residuals(values)
+        total = 0.5 * sum(r * r for r in residuals.values())
         reference = [{c: _reference_to_wire(p.state[c], r[c]) for c in p.state} for r in ref_states]
+        # the solver's own output is well-formed by construction: skip re-validation
         obstacles = [
-            ObstaclePrediction(
+            ObstaclePrediction.model_construct(
                 name=name,
                 shape=track.spec.shape,
                 radius=track.radius,
@@ -441,7 +434,7 @@ class Solver:
             for name, (pos, track) in predicted.items()
         ]
         cost = total if math.isfinite(total) else None
-        return Solution(
+        return Solution.model_construct(
             status=status,
             t=t,
             controls=controls,
@@ -454,6 +447,33 @@ class Solver:
             residuals=residuals,
             message=message,
         )
+
+    def _residuals(self, values: gtsam.Values) -> dict[str, float]:
+        """Whitened residual norm per named factor; batched families read the batch's rows."""
+        graph = self.compiled.graph
+        batched = self.compiled.batched
+        batch = self.compiled.batch
+        out = {}
+        try:
+            if self._batch_holds is values:
+                batch.armed = True  # the last evaluation was at these values: rows are current
+            else:
+                batch.prepare(values, jacobians=False)
+            for name, entries in self._groups.items():
+                sq = 0.0
+                for f in entries:
+                    hit = batched.get(f.index)
+                    if hit is None:
+                        sq += 2.0 * graph.at(f.index).error(values)
+                        continue
+                    family, row, whiten = hit
+                    r = family.err[row]  # type: ignore[attr-defined]
+                    w = whiten @ r if isinstance(whiten, np.ndarray) else whiten * r
+                    sq += float(w @ w)
+                out[name] = math.sqrt(max(sq, 0.0))
+        finally:
+            batch.disarm()
+        return out
 
     def _at(self, values: gtsam.Values, key: int, c: str) -> object:
         manifold = self.problem.state[c]

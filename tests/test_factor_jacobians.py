@@ -164,3 +164,17 @@ def test_vcbf_thrust_jacobian_with_moving_obstacle_and_paper_eq25() -> None:
     paper = gamma * alpha * float(n @ R[:, 2]) / mass
     assert dT == pytest.approx(ours, rel=1e-9)
     assert abs(dT - paper) > 1e-3 * max(1.0, abs(paper))
+
+
+def test_reported_residuals_equal_gtsam_factor_errors() -> None:
+    from service.solver import Solver
+
+    solver = Solver(_problem("multi_obstacle"))
+    rng = np.random.default_rng(5)
+    values = random_values(solver.compiled, rng, spread=0.8)
+    _place_obstacles_near(solver.compiled, values, rng)
+    reported = solver._residuals(values)
+    graph = solver.compiled.graph
+    for name, entries in solver.compiled.grouped().items():
+        expected = np.sqrt(2.0 * sum(graph.at(e.index).error(values) for e in entries))
+        assert reported[name] == pytest.approx(expected, rel=1e-9, abs=1e-12), name

@@ -1,0 +1,122 @@
+"""graphmpc bench FILE: closed-loop timing and tracking, optionally against CasADi+IPOPT."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "closed-loop benchmark: tick time (median, p95, p99), tracking RMSE, clearance"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", help="problem YAML")
+    p.add_argument("--ticks", type=int, default=200, help="closed-loop ticks (default 200)")
+    p.add_argument("--baseline", choices=["casadi"], help="also run CasADi+IPOPT NMPC")
+    p.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    p.add_argument(
+        "--sweep",
+        metavar="NAME=V1,V2,..",
+        help="repeat over horizon=10,20,40 or obstacles=0,1,4,16",
+    )
+    p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
+    p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _one(problem, args, label: str) -> dict:
+    from tqdm import tqdm
+
+    from bench.closed_loop import casadi_controller, graphmpc_controller, run
+
+    names = ["graphmpc"] + (["casadi"] if args.baseline else [])
+    total = args.ticks * len(names)
+    bar = tqdm(total=total, desc=label, file=sys.stderr, disable=args.no_progress, leave=False)
+    out: dict = {"problem": problem.name, "ticks": args.ticks}
+    for name in names:
+        make = graphmpc_controller if name == "graphmpc" else casadi_controller
+        out[name] = run(problem, make(problem), name, args.ticks, bar.update).summary()
+    bar.close()
+    if args.baseline:
+        g, c = out["graphmpc"]["tick_ms"], out["casadi"]["tick_ms"]
+        out["ratios"] = {
+            "median_vs_casadi_median": g["median"] / c["median"],
+            "p99_vs_casadi_median": g["p99"] / c["median"],
+        }
+    return out
+
+
+def _print(result: dict, label: str = "") -> None:
+    head = f"{result['problem']}{' ' + label if label else ''}, {result['ticks']} ticks"
+    print(head)
+    print(
+        f"  {'controller':<10} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
+        f"{'rmse m':>8} {'clear m':>8} {'failed':>6}"
+    )
+    for name in ("graphmpc", "casadi"):
+        if name not in result:
+            continue
+        r = result[name]
+        t = r["tick_ms"]
+        rmse = r["tracking_rmse_m"]
+        clear = r["min_clearance_m"]
+        print(
+            f"  {name:<10} {t['median']:>10.3f} {t['p95']:>8.3f} {t['p99']:>8.3f} "
+            f"{r['iterations']['median']:>6.0f} {rmse if rmse is not None else float('nan'):>8.3f} "
+            f"{clear if clear is not None else float('nan'):>8.3f} {r['failed_ticks']:>6}"
+        )
+    if "ratios" in result:
+        q = result["ratios"]
+        print(
+            f"  graphmpc median / casadi median = {q['median_vs_casadi_median']:.2f}; "
+            f"graphmpc p99 / casadi median = {q['p99_vs_casadi_median']:.2f}"
+        )
+
+
+def main(args: argparse.Namespace) -> int:
+    from schemas.load import ProblemError, load_problem
+
+    try:
+        problem = load_problem(args.file)
+    except ProblemError as e:
+        print(e, file=sys.stderr)
+        return 2
+    if args.zenoh:
+        from bench.zenoh_roundtrip import run as zenoh_run
+
+        result = zenoh_run(args.file, args.ticks, args.clients)
+        print(json.dumps(result, indent=2))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(result, f, indent=2)
+        return 0
+    if args.sweep:
+        from bench.sweeps import SWEEPS
+
+        name, _, values = args.sweep.partition("=")
+        if name not in SWEEPS or not values:
+            print(
+                f"--sweep: expected horizon=... or obstacles=..., got {args.sweep!r}",
+                file=sys.stderr,
+            )
+            return 2
+        try:
+            levels = [int(v) for v in values.split(",")]
+        except ValueError:
+            print(f"--sweep: values must be integers, got {values!r}", file=sys.stderr)
+            return 2
+        results = []
+        for level in levels:
+            variant = SWEEPS[name](problem, level)
+            r = _one(variant, args, f"{name}={level}")
+            r["sweep"] = {name: level}
+            _print(r, f"{name}={level}")
+            results.append(r)
+        output: object = {"sweep": name, "results": results}
+    else:
+        output = _one(problem, args, problem.name)
+        _print(output)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(output, f, indent=2)
+    return 0
