@@ -1,4 +1,4 @@
-# A spacecraft's 170° slew that passes through pitch 90°: an Euler-angle (ZYX) formulation
+# A spacecraft's 170° pitch-over that passes through pitch 90°: an Euler-angle (ZYX) formulation
 # meets gimbal lock on this path; on SO(3) it is one smooth geodesic.
 name: attitude
 description: Rigid-body attitude slew of 170 degrees through pitch 90 (no Euler-angle singularity).
@@ -11,8 +11,8 @@ reference:
   type: attitude
   keyframes:
     - {t: 0.0, q: [1.0, 0.0, 0.0, 0.0]}
-    # rotation of 170° about (0.2, 0.96, 0.2)/|.|: pitch passes 90° on the way
-    - {t: 6.0, q: [0.0871557, 0.1990, 0.9552, 0.1990]}
+    # 170° about the body y axis: the ZYX pitch angle passes 90° on the way
+    - {t: 6.0, q: [0.0871557, 0.0, 0.9961947, 0.0]}
 factors:
   - {type: dynamics, sigma: {R: 0.001, omega: 0.001}}
   - {type: reference, sigma: {R: 0.2, omega: 0.5}}

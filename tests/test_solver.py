@@ -1,0 +1,180 @@
+"""The receding-horizon solver: Solution shape, input errors, statuses, closed-loop behaviour."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from bench.closed_loop import graphmpc_controller, run
+from schemas.load import load_problem
+from schemas.messages import ObstacleUpdate, Solution
+from schemas.problem import Problem
+from service.errors import InputError
+from service.solver import Solver
+
+
+def _variant(name: str, edit) -> Problem:
+    data = yaml.safe_load(open(f"problems/{name}.yaml"))
+    edit(data)
+    return Problem.model_validate(data)
+
+
+@pytest.fixture(scope="module")
+def circle() -> Problem:
+    return load_problem("problems/circle.yaml")
+
+
+def test_solution_has_one_control_per_step_and_named_residuals(circle: Problem) -> None:
+    sol = Solver(circle).solve(circle.initial_state, 0.0)
+    N = circle.horizon.steps
+    assert sol.status == "ok"
+    assert len(sol.controls) == N and len(sol.states) == N + 1 and len(sol.reference) == N + 1
+    assert set(sol.controls[0]) == {"omega", "thrust"}
+    np.testing.assert_allclose(sol.states[0]["p"], circle.initial_state["p"], atol=1e-3)
+    for k in range(N):
+        assert f"dynamics[{k}]" in sol.residuals and f"vcbf[ball][{k}]" in sol.residuals
+    assert "terminal" in sol.residuals and "initial" in sol.residuals
+    # near hover at the start: thrust about m g
+    assert sol.controls[0]["thrust"][0] == pytest.approx(9.81, abs=1.0)
+    Solution.model_validate_json(sol.model_dump_json())  # round-trips through JSON
+
+
+@pytest.mark.parametrize(
+    ("state", "code", "path"),
+    [
+        (
+            {"R": [1, 0, 0, 0], "p": [0, 0, 1], "v": [0, 0, 0], "q": [1]},
+            "unknown_component",
+            "state.q",
+        ),
+        ({"R": [1, 0, 0, 0], "p": [0, 0, 1]}, "invalid_request", "state.v"),
+        ({"R": [1, 0, 0, 0], "p": [0, 0], "v": [0, 0, 0]}, "invalid_request", "state.p"),
+        ({"R": [1, 1, 0, 0], "p": [0, 0, 1], "v": [0, 0, 0]}, "not_unit_quaternion", "state.R"),
+    ],
+)
+def test_malformed_state_raises_input_error_naming_the_field(circle, state, code, path) -> None:
+    with pytest.raises(InputError) as e:
+        Solver(circle).solve(state, 0.0)
+    assert (e.value.code, e.value.path) == (code, path)
+
+
+def test_nan_state_gives_a_status_not_an_exception(circle: Problem) -> None:
+    solver = Solver(circle)
+    sol = solver.solve({"R": [1, 0, 0, 0], "p": [math.nan, 0, 1], "v": [0, 0, 0]}, 0.0)
+    assert sol.status == "invalid_state" and sol.controls == []
+    assert solver.solve(circle.initial_state, 0.0).status == "ok"  # still serves afterwards
+
+
+def test_absurd_state_never_raises(circle: Problem) -> None:
+    sol = Solver(circle).solve({"R": [0, 1, 0, 0], "p": [1e6, -1e6, 1e6], "v": [1e4, 0, 0]}, 0.0)
+    assert sol.status in ("ok", "diverged")
+
+
+def test_converge_mode_reaches_tolerance_and_lowers_cost(circle: Problem) -> None:
+    rt = Solver(circle).solve(circle.initial_state, 0.0)
+    conv = _variant("circle", lambda d: d.__setitem__("solver", {"mode": "converge"}))
+    sol = Solver(conv).solve(conv.initial_state, 0.0)
+    assert sol.status == "converged" and sol.iterations > rt.iterations
+    assert sol.cost < rt.cost
+
+
+def test_deadline_returns_best_iterate_with_status_deadline() -> None:
+    p = _variant(
+        "circle",
+        lambda d: d.__setitem__(
+            "solver", {"mode": "converge", "max_iterations": 50, "deadline_ms": 0.001}
+        ),
+    )
+    sol = Solver(p).solve(p.initial_state, 0.0)
+    assert sol.status == "deadline" and len(sol.controls) == p.horizon.steps
+
+
+def test_levenberg_marquardt_solves_too() -> None:
+    p = _variant(
+        "circle",
+        lambda d: d.__setitem__("solver", {"type": "levenberg_marquardt", "mode": "converge"}),
+    )
+    sol = Solver(p).solve(p.initial_state, 0.0)
+    assert sol.status in ("converged", "max_iterations")
+    gn = _variant("circle", lambda d: d.__setitem__("solver", {"mode": "converge"}))
+    assert sol.cost == pytest.approx(Solver(gn).solve(gn.initial_state, 0.0).cost, rel=0.05)
+
+
+def test_obstacle_update_moves_the_prediction_and_unknown_name_is_an_error(circle) -> None:
+    solver = Solver(circle)
+    solver.set_obstacles(
+        [ObstacleUpdate(name="ball", position=[2.0, 0.5, 1.0], velocity=[0, 1, 0])]
+    )
+    sol = solver.solve(circle.initial_state, 0.0)
+    ball = sol.obstacles[0]
+    np.testing.assert_allclose(ball.positions[0], [2.0, 0.5, 1.0])
+    np.testing.assert_allclose(ball.positions[10], [2.0, 0.5 + 10 * circle.horizon.dt, 1.0])
+    # the ball now sits right ahead: the vCBF is active at the start of the horizon
+    assert sol.residuals["vcbf[ball][0]"] > 0 or sol.states[5]["p"][0] < 1.99
+    with pytest.raises(InputError) as e:
+        solver.set_obstacles([ObstacleUpdate(name="wall", position=[0, 0, 0])])
+    assert (e.value.code, e.value.path) == ("unknown_obstacle", "obstacles[0].name")
+
+
+def test_closed_loop_circle_tracks_and_avoids_the_ball(circle: Problem) -> None:
+    result = run(circle, graphmpc_controller(circle), "graphmpc", 160).summary()
+    assert result["failed_ticks"] == 0
+    assert result["tracking_rmse_m"] < 0.3
+    assert result["min_clearance_m"] > 0.1  # never inside the ball (radius 0.3)
+
+
+def test_closed_loop_without_obstacle_factor_would_collide(circle: Problem) -> None:
+    """The ball sits on the path: only the CBF keeps the vehicle out of it."""
+    p = _variant("circle", lambda d: d.__setitem__("factors", d["factors"][:6]))
+    result = run(p, graphmpc_controller(p), "graphmpc", 160).summary()
+    assert result["min_clearance_m"] < 0.0
+
+
+def test_hover_converges_to_the_target() -> None:
+    p = load_problem("problems/hover.yaml")
+    solver = Solver(p)
+    from service.sim.plant import make_plant
+
+    plant = make_plant(p)
+    for i in range(100):
+        sol = solver.solve(plant.state(), i * p.horizon.dt)
+        u = sol.controls[0]
+        plant.step(u["omega"], u["thrust"][0], p.horizon.dt)
+    assert np.linalg.norm(np.asarray(plant.p) - np.array(p.reference.position)) < 0.05
+
+
+def test_attitude_slew_through_pitch_90_on_so3() -> None:
+    """A 170° slew through pitch 90° (gimbal lock for ZYX Euler angles) converges on SO(3)."""
+    p = load_problem("problems/attitude.yaml")
+    result = run(p, graphmpc_controller(p), "graphmpc", 90)
+    final_error = result.tracking_errors[-1]
+    assert final_error < 0.1  # rad from the final keyframe
+    from service.sim.plant import make_plant
+
+    # replay to find the largest pitch (ZYX) the body passed through
+    solver, plant = Solver(p), make_plant(p)
+    max_pitch = 0.0
+    for i in range(90):
+        sol = solver.solve(plant.state(), i * p.horizon.dt)
+        plant.step(sol.controls[0]["torque"], p.horizon.dt)
+        R = np.asarray(plant.R)
+        max_pitch = max(max_pitch, abs(math.degrees(math.asin(max(-1.0, min(1.0, -R[2, 0]))))))
+    assert max_pitch > 80.0
+
+
+def test_static_obstacle_alpha_sweep_smaller_alpha_keeps_more_distance() -> None:
+    """Paper Fig. 5: as alpha decreases the vehicle keeps a larger minimum distance."""
+    clearances = []
+    for alpha in (0.3, 1.2):
+        p = _variant("static_obstacle", lambda d: d["factors"][6].__setitem__("alpha", alpha))
+        clearances.append(run(p, graphmpc_controller(p), "g", 160).summary()["min_clearance_m"])
+    assert clearances[0] > clearances[1] > 0.0
+
+
+def test_moving_obstacle_vcbf_avoids_the_ball() -> None:
+    p = load_problem("problems/moving_obstacle.yaml")
+    result = run(p, graphmpc_controller(p), "g", 200).summary()
+    assert result["failed_ticks"] == 0 and result["min_clearance_m"] > 0.0
