@@ -169,7 +169,7 @@ def test_static_obstacle_alpha_sweep_smaller_alpha_keeps_more_distance() -> None
     """Paper Fig. 5: as alpha decreases the vehicle keeps a larger minimum distance."""
     clearances = []
     for alpha in (0.3, 1.2):
-        p = _variant("static_obstacle", lambda d: d["factors"][6].__setitem__("alpha", alpha))
+        p = _variant("static_obstacle", lambda d, a=alpha: d["factors"][6].__setitem__("alpha", a))
         clearances.append(run(p, graphmpc_controller(p), "g", 160).summary()["min_clearance_m"])
     assert clearances[0] > clearances[1] > 0.0
 
