@@ -103,6 +103,53 @@ def matrix_to_quat(R: np.ndarray) -> list[float]:
     return [sign * c / n for c in q]
 
 
+def matrices_to_quats(R: np.ndarray) -> np.ndarray:
+    """Stack of rotation matrices (n, 3, 3) -> unit quaternions (n, 4) [w, x, y, z], w >= 0."""
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    # the largest of 4w^2, 4x^2, 4y^2, 4z^2 gives the best-conditioned branch (Shepperd)
+    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    cand = np.stack(
+        [
+            np.stack(
+                [1 + tr, R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 2, 1] - R[:, 1, 2],
+                    1 + 2 * R[:, 0, 0] - tr,
+                    R[:, 0, 1] + R[:, 1, 0],
+                    R[:, 0, 2] + R[:, 2, 0],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 0, 2] - R[:, 2, 0],
+                    R[:, 0, 1] + R[:, 1, 0],
+                    1 + 2 * R[:, 1, 1] - tr,
+                    R[:, 1, 2] + R[:, 2, 1],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 1, 0] - R[:, 0, 1],
+                    R[:, 0, 2] + R[:, 2, 0],
+                    R[:, 1, 2] + R[:, 2, 1],
+                    1 + 2 * R[:, 2, 2] - tr,
+                ],
+                1,
+            ),
+        ],
+        axis=1,
+    )
+    q = cand[np.arange(R.shape[0]), np.argmax(d, axis=1)]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
+    return q
+
+
 def rot3(q: list[float] | np.ndarray) -> gtsam.Rot3:
     return gtsam.Rot3(quat_to_matrix(q))
 

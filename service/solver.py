@@ -19,7 +19,14 @@ from schemas.problem import CbfFactor, Problem, VcbfFactor, manifold_ambient, ma
 from service.errors import InputError
 from service.factors.reference import prior
 from service.graph import CompiledProblem, compile_problem
-from service.manifolds import matrix_to_quat, pose3, pose3_to_list, quat_to_matrix, rot3
+from service.manifolds import (
+    matrices_to_quats,
+    matrix_to_quat,
+    pose3,
+    pose3_to_list,
+    quat_to_matrix,
+    rot3,
+)
 from service.obstacles import ObstacleField
 from service.reference import ReferenceTrajectory
 
@@ -102,6 +109,13 @@ class Solver:
         self._batch_holds: gtsam.Values | None = None  # the values the batch rows belong to
         self.factor_names = self.compiled.factor_names()
         self._groups = self.compiled.grouped()
+        # per name: (family, row, graph index); family None means ask gtsam for the error
+        self._plan = [
+            (name, [(*self.compiled.batched.get(f.index, (None, 0))[:2], f.index) for f in fs])
+            for name, fs in self._groups.items()
+        ]
+        families = {id(fam): (fam, w) for fam, _, w in self.compiled.batched.values()}
+        self._families = list(families.values())
         # the graph's structure never changes, so one fill-reducing ordering serves every solve
         self._ordering = self.compiled.graph.orderingCOLAMD()
         self._dims = {k: 3 for keys in self.compiled.state_keys for k in keys.values()}
@@ -404,24 +418,23 @@ class Solver:
     ) -> Solution:
         p = self.problem
         keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
-        states = []
-        for k in range(p.horizon.steps + 1):
-            row = {}
-            for c, key in keys[k].items():
-                row[c] = _to_wire(p.state[c], self._at(values, key, c))
-            states.append(row)
-        layout = [(name, spec.dim) for name, spec in p.controls.items()]
-        controls = []
-        for key in ukeys:
-            u = values.atVector(key)
-            row, i = {}, 0
-            for name, dim in layout:
-                row[name] = [float(x) for x in u[i : i + dim]]
-                i += dim
-            controls.append(row)
+        columns = {c: self._wire_column(values, [kk[c] for kk in keys], c) for c in p.state}
+        states = [{c: columns[c][k] for c in p.state} for k in range(p.horizon.steps + 1)]
+        u = np.array([values.atVector(key) for key in ukeys])
+        split, i = {}, 0
+        for name, spec in p.controls.items():
+            split[name] = u[:, i : i + spec.dim].tolist()
+            i += spec.dim
+        controls = [{name: split[name][k] for name in split} for k in range(len(ukeys))]
         residuals = self._residuals(values)
         total = 0.5 * sum(r * r for r in residuals.values())
-        reference = [{c: _reference_to_wire(p.state[c], r[c]) for c in p.state} for r in ref_states]
+        ref_columns = {}
+        for c, man in p.state.items():
+            if man == "SO3":
+                ref_columns[c] = matrices_to_quats(np.array([r[c] for r in ref_states])).tolist()
+            else:
+                ref_columns[c] = [_reference_to_wire(man, r[c]) for r in ref_states]
+        reference = [{c: ref_columns[c][k] for c in p.state} for k in range(len(ref_states))]
         # the solver's own output is well-formed by construction: skip re-validation
         obstacles = [
             ObstaclePrediction.model_construct(
@@ -429,7 +442,7 @@ class Solver:
                 shape=track.spec.shape,
                 radius=track.radius,
                 margin=self._margins.get(name, 0.0),
-                positions=[[float(x) for x in row] for row in pos],
+                positions=pos.tolist(),
             )
             for name, (pos, track) in predicted.items()
         ]
@@ -448,29 +461,37 @@ class Solver:
             message=message,
         )
 
+    def _wire_column(self, values: gtsam.Values, keys: list[int], c: str) -> list[list[float]]:
+        manifold = self.problem.state[c]
+        if manifold == "SO3":
+            return matrices_to_quats(np.array([values.atRot3(k).matrix() for k in keys])).tolist()
+        if manifold == "SE3":
+            return [pose3_to_list(values.atPose3(k)) for k in keys]
+        return np.array([values.atVector(k) for k in keys]).tolist()
+
     def _residuals(self, values: gtsam.Values) -> dict[str, float]:
         """Whitened residual norm per named factor; batched families read the batch's rows."""
         graph = self.compiled.graph
-        batched = self.compiled.batched
         batch = self.compiled.batch
-        out = {}
         try:
             if self._batch_holds is values:
                 batch.armed = True  # the last evaluation was at these values: rows are current
             else:
                 batch.prepare(values, jacobians=False)
-            for name, entries in self._groups.items():
+            squared = {}
+            for family, whiten in self._families:
+                err = family.err  # type: ignore[attr-defined]
+                w = err @ whiten.T if isinstance(whiten, np.ndarray) else err * whiten
+                squared[id(family)] = np.einsum("ij,ij->i", w, w)
+            out = {}
+            for name, entries in self._plan:
                 sq = 0.0
-                for f in entries:
-                    hit = batched.get(f.index)
-                    if hit is None:
-                        sq += 2.0 * graph.at(f.index).error(values)
-                        continue
-                    family, row, whiten = hit
-                    r = family.err[row]  # type: ignore[attr-defined]
-                    w = whiten @ r if isinstance(whiten, np.ndarray) else whiten * r
-                    sq += float(w @ w)
-                out[name] = math.sqrt(max(sq, 0.0))
+                for family, row, index in entries:
+                    if family is None:
+                        sq += 2.0 * graph.at(index).error(values)
+                    else:
+                        sq += squared[id(family)][row]
+                out[name] = math.sqrt(max(float(sq), 0.0))
         finally:
             batch.disarm()
         return out
