@@ -1,0 +1,99 @@
+"""Closed loop: the real Solver on problems/circle.yaml flies the simulated vehicle through the
+MAVSDK bridge (real MAVSDK, loopback UDP) for 10 s of the circle."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from schemas.load import load_problem
+from schemas.messages import Setpoint, SolveRequest, Status
+from service.mavsdk_bridge import start_bridge
+from service.reference import ReferenceTrajectory
+from service.sim.vehicle import SimVehicle
+from service.solver import Solver
+from tests.mavsdk_helpers import free_udp_port
+
+pytestmark = pytest.mark.timeout(120)
+
+FLIGHT_S = 10.0
+RMSE_BOUND_M = 0.35  # position vs the circle, after the first second (it starts at rest)
+CLEARANCE_BOUND_M = 0.05  # distance to the ball's surface; the CBF margin is 0.2 m
+
+
+def test_circle_closed_loop_through_mavsdk():
+    problem = load_problem("problems/circle.yaml")
+    solver = Solver(problem)
+    ref = ReferenceTrajectory(problem)
+    ball = problem.obstacles[0]
+    port = free_udp_port()
+    published: list[tuple[str, object]] = []
+    veh = SimVehicle.from_problem(problem, target=f"127.0.0.1:{port}", airborne=True).start()
+
+    def solve(req: SolveRequest):
+        return solver.solve(req.state, req.t, obstacles=req.obstacles, reference=req.reference)
+
+    handle = start_bridge(
+        solve,
+        problem,
+        "circle",
+        f"udpin://127.0.0.1:{port}",
+        offboard=True,
+        failsafe="hold",
+        publish=lambda suffix, msg: published.append((suffix, msg)),
+        # This test is about tracking; the watchdog's defaults (0.3 s, 3) are tested in
+        # test_failsafe.py. The shared 2-core test machine stalls this process for ~0.3 s at
+        # times, which the defaults rightly treat as a failure.
+        telemetry_timeout_s=0.6,
+        max_failures=6,
+    )
+    truth: list[tuple[float, np.ndarray]] = []
+    try:
+        assert handle.wait_for(lambda s: s.state == "offboard", 30), handle.status
+        assert veh.snapshot()["mode"] == "OFFBOARD"
+        t_start = time.monotonic()
+        while time.monotonic() - t_start < FLIGHT_S:
+            truth.append((time.monotonic(), np.array(veh.snapshot()["p"])))
+            time.sleep(0.02)
+            assert handle.status.state == "offboard", handle.status
+        msg_rate = veh.setpoint_rate(FLIGHT_S - 1.0)
+        new_rate = veh.setpoint_rate(FLIGHT_S - 1.0, distinct=True)
+    finally:
+        handle.stop()
+        end_mode = veh.snapshot()["mode"]
+        veh.stop()
+
+    hist = list(handle.stats.history)
+    assert hist, "no ticks recorded"
+    t0 = hist[-1].wall - hist[-1].t  # monotonic time of plan t = 0
+    errors, clearances = [], []
+    for wall, p in truth:
+        t = wall - t0
+        clearances.append(float(np.linalg.norm(p - np.array(ball.center))) - ball.radius)
+        if t >= 1.0:
+            errors.append(float(np.linalg.norm(p - ref.kinematics(t).p)))
+    rmse = math.sqrt(float(np.mean(np.square(errors))))
+    print(
+        f"closed loop: rmse {rmse:.3f} m, min clearance {min(clearances):.3f} m, "
+        f"setpoints {msg_rate:.1f}/s ({new_rate:.1f}/s distinct)"
+    )
+    assert len(errors) > 0.8 * (FLIGHT_S - 1.0) / 0.05
+    assert rmse < RMSE_BOUND_M
+    assert min(clearances) > CLEARANCE_BOUND_M
+    # It really went round: the circle's far side (x = -2) was reached.
+    assert min(p[0] for _, p in truth) < -1.5
+    assert all(0.4 < p[2] < 1.6 for _, p in truth)
+    # Setpoints: >= 20 Hz at the vehicle, and nearly every tick a new one (20 Hz control rate).
+    assert msg_rate >= 20.0
+    assert new_rate >= 0.8 * problem.rate_hz()  # 2 shared cores: allow for scheduling jitter
+    # What was sent was published, and the stop left the vehicle in its own Hold.
+    setpoints = [m for s, m in published if s == "setpoint"]
+    statuses = [m for s, m in published if s == "status"]
+    assert all(isinstance(m, Setpoint) for m in setpoints) and len(setpoints) > 150
+    assert all(isinstance(m, Status) for m in statuses)
+    assert {"offboard", "stopped"} <= {m.state for m in statuses}
+    assert handle.status.state == "stopped" and handle.status.failsafe == "hold"
+    assert end_mode == "HOLD"

@@ -1,0 +1,236 @@
+"""The bridge's watchdog and PX4's own offboard-loss failsafe, on the simulated vehicle."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from schemas.load import load_problem
+from schemas.messages import Solution, SolveRequest, Status
+from service.mavsdk_bridge import BridgeHandle, start_bridge
+from service.sim.vehicle import SimVehicle
+from service.solver import Solver
+from tests.mavsdk_helpers import free_udp_port
+
+pytestmark = pytest.mark.timeout(120)
+PROBLEM = load_problem("problems/circle.yaml")
+TELEMETRY_TIMEOUT_S = 0.3
+
+
+@contextlib.contextmanager
+def flying(
+    wrap: Callable[[Callable[[SolveRequest], Solution]], Callable[[SolveRequest], Solution]]
+    | None = None,
+    *,
+    failsafe: str = "hold",
+    com_of_loss_t: float = 1.0,
+) -> Iterator[tuple[SimVehicle, BridgeHandle, list[Status]]]:
+    """The vehicle flying the circle in OFFBOARD through the bridge; both stopped after."""
+    solver = Solver(PROBLEM)
+
+    def solve(req: SolveRequest) -> Solution:
+        return solver.solve(req.state, req.t)
+
+    port = free_udp_port()
+    statuses: list[Status] = []
+    veh = SimVehicle.from_problem(
+        PROBLEM, target=f"127.0.0.1:{port}", airborne=True, com_of_loss_t=com_of_loss_t
+    ).start()
+    handle = start_bridge(
+        wrap(solve) if wrap else solve,
+        PROBLEM,
+        "circle",
+        f"udpin://127.0.0.1:{port}",
+        offboard=True,
+        failsafe=failsafe,
+        telemetry_timeout_s=TELEMETRY_TIMEOUT_S,
+        publish=lambda suffix, msg: statuses.append(msg) if suffix == "status" else None,
+    )
+    try:
+        assert handle.wait_for(lambda s: s.state in ("offboard", "failsafe"), 30), handle.status
+        yield veh, handle, statuses
+    finally:
+        handle.stop()
+        veh.stop()
+
+
+def _wait(pred: Callable[[], bool], timeout: float) -> float | None:
+    """Seconds until pred() held, polling at 5 ms, or None."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if pred():
+            return time.monotonic() - t0
+        time.sleep(0.005)
+    return None
+
+
+@pytest.mark.parametrize("policy", ["hold", "hover"])
+def test_telemetry_stopped_triggers_failsafe_within_half_a_second(policy):
+    with flying(failsafe=policy) as (veh, handle, statuses):
+        time.sleep(1.0)
+        assert handle.status.state == "offboard"
+        veh.mute_telemetry = True  # estimator output stops; link and acks stay up
+        if policy == "hold":
+            latency = _wait(lambda: veh.snapshot()["mode"] == "HOLD", 2.0)
+        else:
+            # Level attitude at hover thrust replaces the plan's body rates at the vehicle.
+            latency = _wait(lambda: veh.snapshot()["setpoint_kind"] == "attitude", 2.0)
+        print(f"telemetry stopped -> {policy} at the vehicle after {latency} s")
+        assert latency is not None and latency <= 0.5
+        assert handle.status.state == "failsafe" and handle.status.failsafe == policy
+        assert "telemetry stale" in handle.status.reason
+        fs = [s for s in statuses if s.state == "failsafe"]
+        assert fs and fs[0].failsafe == policy
+        if policy == "hover":
+            assert veh.snapshot()["mode"] == "OFFBOARD"
+            time.sleep(1.0)  # the hover setpoint is flown: it stays up and level
+            s = veh.snapshot()
+            assert not s["on_ground"] and abs(s["omega"][0]) < 0.2 and abs(s["omega"][1]) < 0.2
+
+
+def test_solver_failing_triggers_failsafe_after_k_in_a_row():
+    calls = {"n": 0}
+
+    def wrap(solve):
+        def failing(req: SolveRequest) -> Solution:
+            sol = solve(req)
+            calls["n"] += 1
+            if calls["n"] > 30:
+                return sol.model_copy(update={"status": "diverged", "message": "forced"})
+            return sol
+
+        return failing
+
+    with flying(wrap) as (veh, handle, _):
+        assert handle.wait_for(lambda s: s.state == "failsafe", 10), handle.status
+        assert "diverged" in handle.status.reason and "3 in a row" in handle.status.reason
+        assert veh.wait_for(lambda s: s["mode"] == "HOLD", 1.0)
+        n_at_failsafe = calls["n"]
+        time.sleep(0.5)
+        # Latched: no more plans are flown, and it does not go back to offboard by itself.
+        assert veh.snapshot()["mode"] == "HOLD"
+        assert handle.status.state == "failsafe"
+        assert calls["n"] <= n_at_failsafe + 1
+
+
+def test_non_finite_control_triggers_land():
+    def wrap(solve):
+        def nan_thrust(req: SolveRequest) -> Solution:
+            sol = solve(req)
+            if req.t > 1.0:
+                controls = [dict(u, thrust=[float("nan")]) for u in sol.controls]
+                return sol.model_construct(**{**dict(sol), "controls": controls})
+            return sol
+
+        return nan_thrust
+
+    with flying(wrap, failsafe="land") as (veh, handle, _):
+        assert handle.wait_for(lambda s: s.state == "failsafe", 10), handle.status
+        assert "unusable control" in handle.status.reason
+        assert veh.wait_for(lambda s: s["mode"] == "LAND", 1.0)
+
+
+def test_slow_solver_misses_deadlines_then_failsafe():
+    def wrap(solve):
+        def slow(req: SolveRequest) -> Solution:
+            if req.t > 1.0:
+                time.sleep(0.2)  # four control periods
+            return solve(req)
+
+        return slow
+
+    with flying(wrap) as (veh, handle, _):
+        assert handle.wait_for(lambda s: s.state == "failsafe", 10), handle.status
+        assert "deadline" in handle.status.reason
+        assert veh.wait_for(lambda s: s["mode"] == "HOLD", 1.0)
+
+
+def test_isolated_failures_do_not_trigger_failsafe():
+    calls = {"n": 0}
+
+    def wrap(solve):
+        def flaky(req: SolveRequest) -> Solution:
+            sol = solve(req)
+            calls["n"] += 1
+            if calls["n"] % 4 == 0:  # every fourth solve fails: never 3 in a row
+                return sol.model_copy(update={"status": "diverged"})
+            return sol
+
+        return flaky
+
+    with flying(wrap) as (veh, handle, _):
+        time.sleep(2.0)
+        assert handle.status.state != "failsafe", handle.status
+        assert handle.stats.failures >= 5
+        assert veh.snapshot()["mode"] == "OFFBOARD"
+
+
+def _serve(port: int, zport: int, log) -> subprocess.Popen:  # noqa: ANN001 - a file
+    return subprocess.Popen(
+        [
+            sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])",
+            "serve", "problems/circle.yaml",
+            "--listen", f"tcp/127.0.0.1:{zport}",
+            "--mavsdk", f"udpin://127.0.0.1:{port}", "--offboard", "--failsafe", "hold",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=log,
+        start_new_session=True,
+    )  # fmt: skip
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+def test_service_process_gone_leaves_vehicle_in_hold(how, tmp_path):
+    loss_t = 1.0
+    log_path = tmp_path / "serve.log"
+    log = log_path.open("w")
+    port = free_udp_port()
+    veh = SimVehicle.from_problem(
+        PROBLEM, target=f"127.0.0.1:{port}", airborne=True, com_of_loss_t=loss_t
+    ).start()
+    proc = _serve(port, _free_tcp_port(), log)
+    try:
+        took_over = veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 60)
+        assert took_over, f"service never took over:\n{log_path.read_text()[-3000:]}"
+        time.sleep(2.0)
+        assert veh.snapshot()["mode"] == "OFFBOARD" and veh.setpoint_rate(1.0) >= 20
+        t_kill = time.monotonic()
+        os.kill(proc.pid, getattr(signal, how))
+        latency = _wait(lambda: veh.snapshot()["mode"] == "HOLD", loss_t + 5.0)
+        print(f"service {how} -> vehicle HOLD after {latency} s")
+        assert latency is not None
+        events = " | ".join(veh.events_since(t_kill))
+        if how == "SIGKILL":
+            # Nobody left to command anything: the vehicle's own offboard-loss failsafe.
+            assert loss_t - 0.1 <= latency <= loss_t + 0.6
+            assert "offboard setpoints lost" in events
+        else:
+            # A clean stop: the bridge commands hold itself, well before the loss timeout.
+            assert latency < loss_t
+            assert "DO_SET_MODE" in events
+        proc.wait(timeout=15)
+        time.sleep(2.0)  # and it is not a stale offboard: it holds, in the air
+        s = veh.snapshot()
+        assert s["mode"] == "HOLD" and s["armed"] and not s["on_ground"]
+        assert abs(s["v"][2]) < 0.3
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        log.close()
+        veh.stop()
