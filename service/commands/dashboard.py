@@ -1,0 +1,81 @@
+"""graphmpc dashboard: the Viser page for any graphmpc service on the network."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+HELP = "open the live dashboard (3D scene, factor graph, residuals) for a running service"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--connect",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="zenoh endpoint of a service or router (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--instance", help="instance to show first (default: the first one that announces itself)"
+    )
+    p.add_argument(
+        "--port", type=int, default=8080, help="HTTP port; 0 picks a free one (default 8080)"
+    )
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1)"
+    )
+    p.add_argument("--scene-hz", type=float, default=25.0, help="3D redraw cap (default 25)")
+    p.add_argument(
+        "--nice",
+        type=int,
+        default=10,
+        help="lower this process's CPU priority by N so a solver on the same machine always "
+        "wins the cores (default 10; 0 keeps it)",
+    )
+    p.add_argument("--plots-hz", type=float, default=3.0, help="heatmap redraw cap (default 3)")
+
+
+def main(args: argparse.Namespace) -> int:
+    import os
+
+    from web.app import Dashboard
+
+    if args.nice > 0:
+        os.nice(args.nice)
+    if args.scene_hz <= 0 or args.plots_hz <= 0:
+        print("graphmpc dashboard: --scene-hz and --plots-hz must be > 0", file=sys.stderr)
+        return 2
+    try:
+        dash = Dashboard(
+            connect=args.connect,
+            instance=args.instance,
+            port=args.port,
+            host=args.host,
+            scene_hz=args.scene_hz,
+            plots_hz=args.plots_hz,
+        ).start()
+    except Exception as e:  # zenoh or the HTTP server could not start: say which, exit 2
+        print(f"graphmpc dashboard: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        # Scripts and tests read the URL from this line: the port is the one actually bound.
+        print(f"graphmpc dashboard: {dash.url} (zenoh {args.connect})", flush=True)
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        dash.close()
+        s = dash.stats
+        # One line for scripts (web/measure.py reads it): how the page kept up with the stream.
+        print(
+            f"graphmpc dashboard: drew {s.frames} frames from {s.plans_received} plans "
+            f"(skipped {s.skipped}), {s.plot_updates} heatmap updates, "
+            f"{s.frames / max(s.seconds, 1e-9):.1f} frames/s over {s.seconds:.1f} s",
+            flush=True,
+        )
+    return 0

@@ -1,0 +1,191 @@
+"""Residual heatmap and per-kind bar chart (plotly), and cost / solve time / iteration time series
+(uPlot). Plotly figures are heavy to send and draw, so the app redraws them at a few Hz; uPlot
+takes raw arrays and keeps up with the scene."""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+import plotly.io
+import viser
+import viser.uplot as uplot
+
+from schemas.messages import Plan
+from web.colors import LOG_MAX, LOG_MIN, log_residual, plotly_colorscale
+from web.names import HINGE_KINDS, parse
+from web.residuals import ResidualTable
+
+_LAYOUT = dict(
+    margin=dict(l=8, r=8, t=28, b=8),
+    paper_bgcolor="rgba(0,0,0,0)",
+    plot_bgcolor="rgba(0,0,0,0)",
+    font=dict(size=10),
+)
+_CONFIG = {"displayModeBar": False, "responsive": True}
+GREY = "rgb(205,205,205)"
+# Plain specs carry no plotly template, so the axis styling the template would give is spelt out.
+_AXIS = dict(automargin=True, ticks="", zeroline=False, showline=False, gridcolor="#e5e5e5")
+
+
+class Figure:
+    """A plotly figure as the plain dict plotly.js reads. viser's plotly handle only calls
+    to_json() on what it is given; skipping plotly's Python-side validation makes a redraw
+    ~0.3 ms instead of ~15 ms. tests/test_dashboard.py checks the specs against go.Figure."""
+
+    def __init__(self, spec: dict[str, Any]):
+        self.spec = spec
+
+    def to_json(self) -> str:
+        return plotly.io.to_json(self.spec, validate=False)
+
+
+def _title(text: str) -> dict[str, Any]:
+    return dict(text=text, x=0.01, font=dict(size=11))
+
+
+def heatmap_spec(table: ResidualTable) -> dict[str, Any]:
+    """Factor group × step, coloured by log10 residual. One-sided factors sitting at zero are a
+    separate grey layer, so the active ones stand out as coloured cells at a glance."""
+    values = table.values
+    hinge = np.array([parse(g).kind in HINGE_KINDS for g in table.groups], dtype=bool)[:, None]
+    inactive = hinge & (values == 0.0)
+    shown = np.where(np.isfinite(values) & ~inactive, log_residual(values), np.nan)
+    text = [
+        [f"{n}: {v:.3g}" if n else "" for n, v in zip(row, vals, strict=True)]
+        for row, vals in zip(table.names, values, strict=True)
+    ]
+    steps = list(range(table.steps + 1))
+    common = dict(type="heatmap", x=steps, y=table.groups, text=text, xgap=1, ygap=1)
+    return dict(
+        data=[
+            dict(
+                common,
+                z=np.where(inactive, 0.0, np.nan),
+                colorscale=[[0, GREY], [1, GREY]],
+                showscale=False,
+                hovertemplate="%{text} (inactive)<extra></extra>",
+            ),
+            dict(
+                common,
+                z=shown,
+                zmin=LOG_MIN,
+                zmax=LOG_MAX,
+                colorscale=plotly_colorscale(),
+                hovertemplate="%{text}<extra></extra>",
+                colorbar=dict(
+                    thickness=8,
+                    len=0.9,
+                    title=dict(text="log₁₀ r", side="right"),
+                    tickvals=list(range(int(LOG_MIN), int(LOG_MAX) + 1)),
+                ),
+            ),
+        ],
+        layout=dict(
+            _LAYOUT,
+            title=_title("whitened residual per factor and step"),
+            yaxis=dict(_AXIS, autorange="reversed", type="category", showgrid=False),
+            xaxis=dict(_AXIS, title=dict(text="step k", standoff=2), dtick=2, showgrid=False),
+        ),
+    )
+
+
+def totals_spec(table: ResidualTable) -> dict[str, Any]:
+    kinds = table.kinds
+    active = {k: 0 for k in kinds}
+    for g, cols in table.active.items():
+        active[parse(g).kind] += len(cols)
+    hover = [
+        f"{k}: ½Σr² = {table.totals[k]:.4g}<br>{table.counts[k]} factors"
+        + (f", {active[k]} active" if k in HINGE_KINDS else "")
+        for k in kinds
+    ]
+    return dict(
+        data=[
+            dict(
+                type="bar",
+                x=kinds,
+                y=[table.totals[k] for k in kinds],  # a log axis leaves zeros out: no bar
+                marker=dict(
+                    color=["rgb(215,48,39)" if active[k] else "rgb(69,117,180)" for k in kinds]
+                ),
+                hovertext=hover,
+                hoverinfo="text",
+            )
+        ],
+        layout=dict(
+            _LAYOUT,
+            title=_title("cost share per factor type (red: constraint active)"),
+            yaxis=dict(_AXIS, type="log", exponentformat="power", dtick=1),
+            xaxis=dict(_AXIS),
+        ),
+    )
+
+
+class ResidualPlots:
+    def __init__(self, server: viser.ViserServer):
+        empty = ResidualTable([], 1, np.zeros((0, 2)), [], {}, {})
+        # Adding the first plotly element ships plotly.js (~4.6 MB) to each browser: do it at
+        # start-up, not on the first plan. viser 1.1 draws plotly at height = width * aspect.
+        self.heatmap = server.gui.add_plotly(
+            Figure(heatmap_spec(empty)), aspect=0.95, config=_CONFIG
+        )
+        self.totals = server.gui.add_plotly(Figure(totals_spec(empty)), aspect=0.55, config=_CONFIG)
+        self.updates = 0
+
+    def update(self, table: ResidualTable) -> None:
+        self.heatmap.figure = Figure(heatmap_spec(table))
+        self.totals.figure = Figure(totals_spec(table))
+        self.updates += 1
+
+
+# The cost spans decades (1e-3 while tracking, 1e3 while a barrier bites), so it is plotted as
+# log10 on a linear axis: a log axis cannot show a zero cost and crowds its tick labels.
+SERIES = (
+    ("cost", "log₁₀ cost", "#d7301f"),
+    ("solve_ms", "solve time (ms)", "#2c7fb8"),
+    ("iterations", "iterations", "#31a354"),
+)
+
+
+class Timing:
+    """Rolling history of the plans the dashboard rendered, one uPlot chart per quantity."""
+
+    def __init__(self, server: viser.ViserServer, history: int = 400):
+        self._t: deque[float] = deque(maxlen=history)
+        self._y = {key: deque(maxlen=history) for key, *_ in SERIES}
+        self.charts = {}
+        for key, label, color in SERIES:
+            self.charts[key] = server.gui.add_uplot(
+                data=(np.zeros(2), np.zeros(2)),
+                series=(
+                    uplot.Series(label="t (s)"),
+                    uplot.Series(label=label, stroke=color, width=1.5),
+                ),
+                scales={"x": uplot.Scale(time=False)},
+                axes=(uplot.Axis(), uplot.Axis(size=48)),
+                legend=uplot.Legend(show=True),
+                height=110,
+            )
+
+    def reset(self) -> None:
+        self._t.clear()
+        for ys in self._y.values():
+            ys.clear()
+
+    def record(self, plan: Plan) -> None:
+        if self._t and plan.t < self._t[-1]:
+            self.reset()  # time went backwards: the service restarted
+        self._t.append(plan.t)
+        cost = plan.cost if plan.cost is not None else np.nan
+        self._y["cost"].append(np.log10(max(cost, 1e-12)) if np.isfinite(cost) else np.nan)
+        self._y["solve_ms"].append(plan.solve_ms)
+        self._y["iterations"].append(float(plan.iterations))
+
+    def update(self) -> None:
+        if len(self._t) < 2:
+            return
+        t = np.array(self._t)
+        for key, chart in self.charts.items():
+            chart.data = (t, np.array(self._y[key], dtype=float))

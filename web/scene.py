@@ -1,0 +1,245 @@
+"""The 3D scene: reference and predicted trajectories, the vehicle, its trail, obstacles with their
+safety shells and predicted motion, the geofence, and the setpoint being sent.
+
+Every handle is made once and then only has its properties assigned, so a frame is a handful of
+small property updates that viser coalesces per client if a browser falls behind.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import viser
+
+from schemas.messages import ObstaclePrediction, Plan, Setpoint
+from schemas.problem import BoxGeofence, Problem
+from web.geometry import attitude, box_edges, plane_patch, polyline, positions, quat_to_matrix
+
+REFERENCE = (255, 140, 0)
+PREDICTED = (30, 110, 230)
+TRAIL = (120, 120, 120)
+OBSTACLE = (200, 40, 40)
+FENCE = (60, 160, 60)
+FENCE_ACTIVE = (230, 50, 50)
+SETPOINT = (20, 170, 90)
+FAILSAFE = (230, 50, 50)
+
+TRAIL_POINTS = 600
+HOVER_ARROW_M = 0.35  # arrow length at hover thrust
+Z_RANGE = (0.0, 3.0)  # vertical cylinders are unbounded: draw this band (or the geofence's)
+
+
+class ObstacleView:
+    """One obstacle: its body, its translucent shell at radius + margin, its predicted track."""
+
+    def __init__(
+        self, server: viser.ViserServer, o: ObstaclePrediction, z_range: tuple[float, float]
+    ):
+        root = f"/obstacles/{o.name}"
+        self.shape, self.radius, self.margin = o.shape, o.radius, o.margin
+        self.z_mid = 0.5 * (z_range[0] + z_range[1])
+        height = z_range[1] - z_range[0]
+
+        def solid(name: str, r: float, **kw):
+            if o.shape == "sphere":
+                return server.scene.add_icosphere(f"{root}/{name}", r, OBSTACLE, **kw)
+            return server.scene.add_cylinder(f"{root}/{name}", r, height, OBSTACLE, **kw)
+
+        shell = o.radius + o.margin
+        self.body = solid("body", o.radius)
+        self.shell = solid("shell", shell, opacity=0.22, cast_shadow=False)
+        # Where the service predicts it at the end of the horizon.
+        self.ghost = solid("ghost", shell, wireframe=True, opacity=0.35, visible=False)
+        self.track = server.scene.add_line_segments(
+            f"{root}/track", np.zeros((1, 2, 3)), OBSTACLE, thickness=0.015
+        )
+        self.label = server.scene.add_label(f"{root}/label", o.name, font_screen_scale=0.7)
+
+    def update(self, o: ObstaclePrediction) -> None:
+        pos = np.asarray(o.positions, dtype=float)
+        if self.shape == "cylinder":
+            pos[:, 2] = self.z_mid
+        now = pos[0]
+        self.body.position = now
+        self.shell.position = now
+        top = (o.radius + o.margin) if self.shape == "sphere" else self.z_mid
+        self.label.position = now + np.array([0.0, 0.0, top + 0.15])
+        moving = bool(np.linalg.norm(pos[-1] - pos[0]) > 1e-3)
+        self.track.visible = moving
+        self.ghost.visible = moving
+        if moving:
+            self.track.points = polyline(pos)
+            self.ghost.position = pos[-1]
+        if o.radius != self.radius or o.margin != self.margin:
+            # The service can update an obstacle's radius at run time.
+            self.body.radius = o.radius
+            self.shell.radius = self.ghost.radius = o.radius + o.margin
+            self.radius, self.margin = o.radius, o.margin
+
+    def remove(self) -> None:
+        for h in (self.body, self.shell, self.track, self.ghost, self.label):
+            h.remove()
+
+
+class Scene:
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        s = server.scene
+        s.set_up_direction("+z")
+        s.add_grid("/ground", width=12.0, height=12.0, cell_size=0.5, plane="xy")
+        self.reference = s.add_line_segments(
+            "/reference", np.zeros((1, 2, 3)), REFERENCE, thickness=0.02
+        )
+        self.predicted = s.add_line_segments(
+            "/predicted", np.zeros((1, 2, 3)), PREDICTED, thickness=0.03
+        )
+        self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), TRAIL, thickness=0.012)
+        self.vehicle = s.add_frame("/vehicle", axes_length=0.25, axes_radius=0.008)
+        arms = np.array([[[-1, -1, 0], [1, 1, 0]], [[-1, 1, 0], [1, -1, 0]]]) * 0.12
+        s.add_line_segments("/vehicle/arms", arms, (40, 40, 40), thickness=0.02)
+        self.setpoint = s.add_arrows(
+            "/setpoint",
+            np.zeros((1, 2, 3)),
+            SETPOINT,
+            shaft_radius=0.012,
+            head_radius=0.03,
+            head_length=0.06,
+            visible=False,
+        )
+        self.fence = s.add_line_segments(
+            "/geofence/edges", np.zeros((1, 2, 3)), FENCE, thickness=0.015, visible=False
+        )
+        self.fence_planes: list = []
+        self.obstacles: dict[str, ObstacleView] = {}
+        self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
+        self._problem: Problem | None = None
+        self._z_range = Z_RANGE
+        self.following = False
+        server.initial_camera.position = (3.2, -4.4, 3.4)
+        server.initial_camera.look_at = (0.0, 0.3, 0.6)
+
+    # ------------------------------------------------------------------------------- problem
+
+    def set_problem(self, problem: Problem | None) -> None:
+        """Draw what the problem file fixes: the geofence (boxes as edges, half-spaces as
+        translucent patches around the reference)."""
+        self._problem = problem
+        for h in self.fence_planes:
+            h.remove()
+        self.fence_planes = []
+        fence = problem.geofence if problem else None
+        self.fence.visible = fence is not None
+        z_range = (fence.min[2], fence.max[2]) if isinstance(fence, BoxGeofence) else Z_RANGE
+        if z_range != self._z_range:
+            self._z_range = z_range
+            for view in self.obstacles.values():
+                view.remove()
+            self.obstacles.clear()  # redrawn at the next plan with the new height
+        if fence is None:
+            return
+        if isinstance(fence, BoxGeofence):
+            self.fence.points = box_edges(np.array(fence.min), np.array(fence.max))
+            return
+        self.fence.visible = False
+        for i, plane in enumerate(fence.halfspaces()):
+            v, f = plane_patch(np.array(plane.normal), plane.offset, np.zeros(3), 6.0)
+            self.fence_planes.append(
+                self.server.scene.add_mesh_simple(
+                    f"/geofence/plane{i}",
+                    v,
+                    f,
+                    color=FENCE,
+                    opacity=0.15,
+                    side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+            )
+
+    def follow(self, p: np.ndarray) -> None:
+        """Keep every browser's camera on p at the distance and angle its user chose: a
+        one-second horizon is a metre or two, too small to read from a fixed camera."""
+        for client in self.server.get_clients().values():
+            cam = client.camera
+            try:
+                # Assigning position moves look_at with it, so this is a pure translation.
+                cam.position = cam.position + (np.asarray(p) - cam.look_at)
+            except AssertionError:
+                pass  # this browser has not reported its camera yet
+
+    def reset_trail(self) -> None:
+        self._trail.clear()
+        self.trail.visible = False
+
+    # --------------------------------------------------------------------------------- frame
+
+    def update(
+        self, plan: Plan, setpoint: Setpoint | None, active_planes: set[int] | None = None
+    ) -> None:
+        pred = positions(plan.states)
+        ref = positions(plan.reference)
+        self.predicted.points = polyline(pred)
+        self.reference.points = polyline(ref)
+        q = attitude(plan.states[0])
+        self.vehicle.wxyz = q
+        self.vehicle.position = pred[0]
+        if self.following:
+            self.follow(pred[len(pred) // 2])  # the middle of the plan: x_0 and x_N both in view
+        self._update_trail(pred[0])
+        self._update_setpoint(plan, setpoint, pred[0], quat_to_matrix(q))
+        self._update_obstacles(plan.obstacles)
+        self._update_fence(active_planes or set())
+
+    def _update_trail(self, p: np.ndarray) -> None:
+        if self._trail and np.linalg.norm(p - self._trail[-1]) > 2.0:
+            self._trail.clear()  # a jump means a restart or a new vehicle, not flight
+        if not self._trail or np.linalg.norm(p - self._trail[-1]) > 0.01:
+            self._trail.append(p.copy())
+        if len(self._trail) >= 2:
+            self.trail.points = polyline(np.array(self._trail))
+            self.trail.visible = True
+
+    def _update_setpoint(
+        self, plan: Plan, sp: Setpoint | None, p: np.ndarray, R: np.ndarray
+    ) -> None:
+        """Thrust along body z, hover-length at hover thrust: the bridge's setpoint when it is
+        streaming, else the plan's first control."""
+        length = None
+        color = SETPOINT
+        if sp is not None and abs(sp.t - plan.t) < 1.0:
+            hover = getattr(self._problem.model, "hover_thrust", 0.5) if self._problem else 0.5
+            length = HOVER_ARROW_M * sp.thrust / max(hover, 1e-6)
+            color = FAILSAFE if sp.source == "failsafe" else SETPOINT
+        elif plan.controls and "thrust" in plan.controls[0]:
+            model = self._problem.model if self._problem else None
+            weight = getattr(model, "mass", 1.0) * getattr(model, "gravity", 9.81)
+            length = HOVER_ARROW_M * plan.controls[0]["thrust"][0] / weight
+        if length is None:
+            self.setpoint.visible = False
+            return
+        tip = p + R[:, 2] * max(length, 1e-3)
+        self.setpoint.points = np.array([[p, tip]], dtype=np.float32)
+        self.setpoint.colors = np.array([color], dtype=np.uint8)
+        self.setpoint.visible = True
+
+    def _update_obstacles(self, obstacles: list[ObstaclePrediction]) -> None:
+        names = {o.name for o in obstacles}
+        for gone in set(self.obstacles) - names:
+            self.obstacles.pop(gone).remove()
+        for o in obstacles:
+            if not o.positions:
+                continue
+            view = self.obstacles.get(o.name)
+            if view is None or view.shape != o.shape:
+                if view is not None:
+                    view.remove()
+                view = self.obstacles[o.name] = ObstacleView(self.server, o, self._z_range)
+            view.update(o)
+
+    def _update_fence(self, active: set[int]) -> None:
+        """Planes (and the box) turn red while their geofence CBF is active."""
+        for i, h in enumerate(self.fence_planes):
+            h.color = FENCE_ACTIVE if i in active else FENCE
+        if self.fence.visible:
+            self.fence.colors = np.array(FENCE_ACTIVE if active else FENCE, dtype=np.uint8)

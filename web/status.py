@@ -1,0 +1,130 @@
+"""The status panel: which instance and problem, how the solver and the bridge are doing, how the
+dashboard itself keeps up; the instance selector and the pause button."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import viser
+
+from schemas.messages import Plan, Setpoint, Status
+
+WAITING = "(waiting for a service)"
+
+
+@dataclass
+class Snapshot:
+    """Everything one status line is made of, gathered by the app for one frame."""
+
+    instance: str | None
+    problem: str | None
+    plan: Plan | None
+    status: Status | None
+    setpoint: Setpoint | None
+    plan_hz: float
+    render_hz: float
+    dropped: int
+    paused: bool
+    active: str
+    error: str = ""
+
+
+def _num(x: float | None, fmt: str) -> str:
+    return "—" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
+def markdown(s: Snapshot) -> str:
+    """Short lines of text: each fact has a fixed word before it, so a reader (or a test) can
+    find it."""
+    if s.instance is None:
+        waiting = "**No instance yet.** Waiting for a graphmpc service on the network…"
+        return waiting + (f"  \n⚠ {s.error}" if s.error else "")
+    lines = [f"**instance** `{s.instance}` · **problem** `{s.problem or '…'}`"]
+    p = s.plan
+    if p is None:
+        lines.append("waiting for the first plan…")
+    else:
+        state = "**PAUSED** · " if s.paused else ""
+        lines.append(
+            f"{state}**solver** {p.status} · seq {p.seq} · t {p.t:.2f} s"
+            + (f" · _{p.message}_" if p.message else "")
+        )
+        lines.append(
+            f"solve {p.solve_ms:.2f} ms · iterations {p.iterations} · cost {_num(p.cost, '.4g')}"
+        )
+    lines.append(f"plans {s.plan_hz:.1f} Hz · drawn {s.render_hz:.1f} Hz · skipped {s.dropped}")
+    st = s.status
+    if st is None:
+        lines.append("bridge: no status messages (solver only)")
+    else:
+        fs = f"**FAILSAFE {st.failsafe}**" if st.failsafe else "failsafe off"
+        why = f" ({st.reason})" if st.reason else ""
+        lines.append(f"bridge **{st.state}** · tick {st.tick_hz:.1f} Hz · {fs}{why}")
+        extra = []
+        if st.tracking_error_m is not None:
+            extra.append(f"tracking error {st.tracking_error_m:.2f} m")
+        if st.clearance_m is not None:
+            extra.append(f"clearance {st.clearance_m:.2f} m")
+        if extra:
+            lines.append(" · ".join(extra))
+    sp = s.setpoint
+    if sp is not None:
+        lines.append(
+            f"setpoint ({sp.source}) rates {sp.roll_rate_deg_s:.0f}/{sp.pitch_rate_deg_s:.0f}/"
+            f"{sp.yaw_rate_deg_s:.0f} °/s · thrust {sp.thrust:.2f}"
+        )
+    lines.append(f"active constraints: {s.active}")
+    if s.error:
+        lines.append(f"⚠ {s.error}")
+    return "  \n".join(lines)
+
+
+class StatusPanel:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        on_instance: Callable[[str], None],
+        on_pause: Callable[[bool], None],
+    ):
+        self.selector = server.gui.add_dropdown(
+            "Instance", (WAITING,), hint="graphmpc services announcing themselves (liveliness)"
+        )
+        self.pause = server.gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+        self.text = server.gui.add_markdown(markdown(_blank()))
+        self.paused = False
+        self._options: tuple[str, ...] = (WAITING,)
+        self._last = ""
+
+        @self.selector.on_update
+        def _(_: viser.GuiEvent) -> None:
+            if self.selector.value != WAITING:
+                on_instance(self.selector.value)
+
+        @self.pause.on_click
+        def _(_: viser.GuiEvent) -> None:
+            self.paused = not self.paused
+            self.pause.label = "Resume" if self.paused else "Pause"
+            self.pause.icon = viser.Icon.PLAYER_PLAY if self.paused else viser.Icon.PLAYER_PAUSE
+            on_pause(self.paused)
+
+    def set_instances(self, names: list[str], current: str | None) -> None:
+        options = tuple(names) if names else (WAITING,)
+        if current is not None and current not in options:
+            options = (*options, current)
+        if options != self._options:
+            self._options = options
+            self.selector.options = options
+        if current is not None and self.selector.value != current:
+            self.selector.value = current
+
+    def render(self, snapshot: Snapshot) -> None:
+        text = markdown(snapshot)
+        if text != self._last:
+            self._last = text
+            self.text.content = text
+
+
+def _blank() -> Snapshot:
+    return Snapshot(None, None, None, None, None, 0.0, 0.0, 0, False, "none")
