@@ -226,7 +226,9 @@ def compile_problem(problem: Problem) -> CompiledProblem:
                             noise,
                             (batch, cbf_rows, row),
                         )
-                        add(f, f"cbf[{name}][{k}]", "cbf", k)
+                        add(
+                            f, f"cbf[{name}][{k}]", "cbf", k, (batch, cbf_rows, row), 1 / spec.sigma
+                        )
                 else:
                     for k in range(N):
                         row = vcbf_rows.add_row(k, slots[k], spec.alpha, spec.gamma, cyl)
@@ -241,7 +243,8 @@ def compile_problem(problem: Problem) -> CompiledProblem:
                             noise,
                             (batch, vcbf_rows, row),
                         )
-                        add(f, f"vcbf[{name}][{k}]", "vcbf", k)
+                        cache = (batch, vcbf_rows, row)
+                        add(f, f"vcbf[{name}][{k}]", "vcbf", k, cache, 1.0 / spec.sigma)
         elif isinstance(spec, GeofenceFactor):
             noise = gtsam.noiseModel.Isotropic.Sigma(1, spec.sigma)
             for j, hs in enumerate(problem.geofence.halfspaces()):  # type: ignore[union-attr]
