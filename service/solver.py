@@ -365,7 +365,7 @@ class Solver:
         except RuntimeError:
             # a nearly singular system (e.g. a state far outside what the weights expect):
             # take one damped step, as Levenberg-Marquardt would, instead of giving up
-            damped = gtsam.GaussianFactorGraph(linear)
+            damped = linear.clone()
             for key, dim in self._dims.items():
                 damped.add(
                     gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self._unit[dim])

@@ -178,3 +178,11 @@ def test_moving_obstacle_vcbf_avoids_the_ball() -> None:
     p = load_problem("problems/moving_obstacle.yaml")
     result = run(p, graphmpc_controller(p), "g", 200).summary()
     assert result["failed_ticks"] == 0 and result["min_clearance_m"] > 0.0
+
+
+def test_near_singular_system_takes_a_damped_step_and_the_next_solve_is_fine(circle) -> None:
+    """A huge vertical speed makes the Gauss-Newton system indeterminate (found by fuzzing)."""
+    solver = Solver(circle)
+    wild = solver.solve({"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, -1e6]}, 0.0)
+    assert wild.status in ("ok", "diverged")
+    assert solver.solve(circle.initial_state, 0.05).status == "ok"

@@ -1,0 +1,109 @@
+"""clients.Client against an in-process Service (real Zenoh sessions on loopback)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from clients import (
+    Client,
+    GraphmpcError,
+    ReplyTimeoutError,
+    UnknownInstance,
+    UnknownInstanceError,
+    _error_of,
+)
+from schemas.load import load_problem
+from schemas.messages import ErrorReply
+from service.server_config import ConfigError
+from tests.zenoh_helpers import CIRCLE, endpoint, free_port
+
+pytestmark = pytest.mark.timeout(120)
+
+PROBLEM = load_problem(CIRCLE)
+X0 = PROBLEM.initial_state
+YAML = CIRCLE.read_text()
+
+
+@pytest.fixture(scope="module")
+def port():
+    from service.server import Service
+
+    p = free_port()
+    with Service([("one", PROBLEM, YAML), ("two", PROBLEM, YAML)], listen=[endpoint(p)]):
+        yield p
+
+
+@pytest.fixture(scope="module")
+def client(port):
+    with Client(endpoint(port), timeout=20) as c:
+        c.wait_for("one")
+        yield c
+
+
+def test_errors_carry_the_error_reply():
+    err = GraphmpcError.from_reply(ErrorReply(code="busy", message="full", path=None), "one")
+    assert (err.code, err.message, err.path, err.instance) == ("busy", "full", None, "one")
+    assert str(err) == "one: busy: full"
+    unknown = GraphmpcError.from_reply(ErrorReply(code="unknown_instance", message="m"))
+    assert isinstance(unknown, UnknownInstanceError) and UnknownInstance is UnknownInstanceError
+    assert isinstance(_error_of(b"Timeout", "x"), ReplyTimeoutError)  # zenoh's own timeout
+    assert _error_of(b"\xff garbage", "x").code == "internal"
+
+
+def test_discovery(client):
+    assert client.instances() == ["one", "two"]
+    assert client.is_alive("one") and not client.is_alive("three")
+    with pytest.raises(UnknownInstanceError):
+        client.wait_for("three", timeout=0.5)
+
+
+def test_solve_takes_numpy_and_tuples(client):
+    state = {"R": (1.0, 0.0, 0.0, 0.0), "p": np.array([2.0, 0.0, 1.0]), "v": [0, 1.5, 0]}
+    reply = client.solve("two", state, t=0.5, obstacles=[{"name": "ball", "position": [0, 2, 1]}])
+    assert reply.instance == "two" and reply.t == 0.5
+
+
+def test_unknown_instance_and_bad_input(client):
+    with pytest.raises(UnknownInstanceError) as e:
+        client.solve("three", X0)
+    assert e.value.code == "unknown_instance" and e.value.instance == "three"
+    with pytest.raises(GraphmpcError) as e:
+        client.solve("one", {"R": [1, 0, 0, 0], "p": [0, 0, 0]})
+    assert (e.value.code, e.value.path) == ("invalid_request", "state.v")
+    with pytest.raises(ValueError):  # rejected before it is sent: the models are shared
+        client.solve("one", {**X0, "p": [float("nan"), 0, 0]})
+
+
+def test_timeout(client):
+    with pytest.raises(ReplyTimeoutError) as e:
+        client.solve("one", X0, timeout=0.0005)  # far below one solve
+    assert e.value.code == "timeout"
+    assert client.solve("one", X0).status in ("ok", "converged")  # and nothing is stuck
+
+
+def test_stream_and_subscribe_all_instances(client):
+    seen, done = [], threading.Event()
+
+    def on_plan(plan):
+        seen.append((plan.instance, plan.seq))
+        if {("one", 1), ("two", 1)} <= set(seen):
+            done.set()
+
+    with client.subscribe_plan("*", on_plan):
+        time.sleep(0.3)
+        with client.stream_state("one") as a, client.stream_state("two") as b:
+            assert a.send(X0, t=0.0) == 0 and b.send(X0, t=0.0) == 0
+            time.sleep(0.2)
+            assert a.send(X0, t=0.05) == 1 and b.send(X0, t=0.05) == 1
+            assert done.wait(30), seen
+
+
+def test_no_service_there():
+    t = time.monotonic()
+    with pytest.raises(ConfigError):
+        Client(endpoint(free_port()))
+    assert time.monotonic() - t < 30
