@@ -99,6 +99,26 @@ def casadi_controller(problem: Problem) -> Controller:
     return control
 
 
+def dfbc_controller(problem: Problem) -> Controller:
+    from bench.dfbc import Dfbc
+
+    law = Dfbc(problem)
+
+    def control(state: dict, t: float) -> tuple[np.ndarray, Tick]:
+        start = time.perf_counter()
+        u = law.control(state, t)
+        return u, Tick((time.perf_counter() - start) * 1000.0, 0, "ok")
+
+    return control
+
+
+CONTROLLERS = {
+    "graphmpc": graphmpc_controller,
+    "casadi": casadi_controller,
+    "dfbc": dfbc_controller,
+}
+
+
 def _apply(plant: object, problem: Problem, u: np.ndarray, dt: float) -> None:
     kind = problem.model.type
     if kind == "quadrotor":
@@ -115,9 +135,11 @@ def run(
     name: str,
     ticks: int,
     progress: Callable[[], None] | None = None,
+    plant_options: dict | None = None,
 ) -> Run:
+    """`plant_options` go to the plant (e.g. rate_time_constant, wind, noise_std, seed)."""
     dt = problem.horizon.dt
-    plant = make_plant(problem)
+    plant = make_plant(problem, **(plant_options or {}))
     reference = ReferenceTrajectory(problem)
     result = Run(name)
     u_last = None

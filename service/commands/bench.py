@@ -12,13 +12,26 @@ HELP = "closed-loop benchmark: tick time (median, p95, p99), tracking RMSE, clea
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="problem YAML")
     p.add_argument("--ticks", type=int, default=200, help="closed-loop ticks (default 200)")
-    p.add_argument("--baseline", choices=["casadi"], help="also run CasADi+IPOPT NMPC")
+    p.add_argument(
+        "--baseline",
+        action="append",
+        choices=["casadi", "dfbc"],
+        help="also run CasADi+IPOPT NMPC (casadi) or the differential-flatness controller (dfbc); "
+        "repeatable",
+    )
     p.add_argument("--json", metavar="OUT", help="write the results as JSON")
     p.add_argument(
         "--sweep",
         metavar="NAME=V1,V2,..",
         help="repeat over horizon=10,20,40 or obstacles=0,1,4,16",
     )
+    p.add_argument(
+        "--rate-lag",
+        type=float,
+        metavar="TAU",
+        help="plant body-rate loop time constant, s (default: rates follow the command exactly)",
+    )
+    p.add_argument("--wind", type=float, nargs=3, metavar=("X", "Y", "Z"), help="wind, m/s")
     p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
     p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -27,17 +40,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _one(problem, args, label: str) -> dict:
     from tqdm import tqdm
 
-    from bench.closed_loop import casadi_controller, graphmpc_controller, run
+    from bench.closed_loop import CONTROLLERS, run
 
-    names = ["graphmpc"] + (["casadi"] if args.baseline else [])
+    names = ["graphmpc"] + list(dict.fromkeys(args.baseline or []))
     total = args.ticks * len(names)
     bar = tqdm(total=total, desc=label, file=sys.stderr, disable=args.no_progress, leave=False)
     out: dict = {"problem": problem.name, "ticks": args.ticks}
+    plant = {}
+    if args.rate_lag:
+        plant["rate_time_constant"] = args.rate_lag
+    if args.wind:
+        plant["wind"] = list(args.wind)
+    if plant:
+        out["plant"] = plant
     for name in names:
-        make = graphmpc_controller if name == "graphmpc" else casadi_controller
-        out[name] = run(problem, make(problem), name, args.ticks, bar.update).summary()
+        ctrl = CONTROLLERS[name](problem)
+        out[name] = run(problem, ctrl, name, args.ticks, bar.update, plant).summary()
     bar.close()
-    if args.baseline:
+    if "casadi" in out:
         g, c = out["graphmpc"]["tick_ms"], out["casadi"]["tick_ms"]
         out["ratios"] = {
             "median_vs_casadi_median": g["median"] / c["median"],
@@ -53,7 +73,7 @@ def _print(result: dict, label: str = "") -> None:
         f"  {'controller':<10} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
         f"{'rmse m':>8} {'clear m':>8} {'failed':>6}"
     )
-    for name in ("graphmpc", "casadi"):
+    for name in ("graphmpc", "casadi", "dfbc"):
         if name not in result:
             continue
         r = result[name]
