@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint format schema clean system
+.PHONY: run test bench lint format schema clean system dashboard
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,15 @@ test: $(STAMP) system lint
 
 bench: $(STAMP)
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --json bench.json
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep horizon=10,20,40,80
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16
+	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
+	$(PY) -m bench.scenarios
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 1
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 4
+
+dashboard: $(STAMP)
+	$(VENV)/bin/graphmpc dashboard --connect tcp/127.0.0.1:7447 --port 8080
 
 schema: $(STAMP)
 	$(VENV)/bin/graphmpc schema
