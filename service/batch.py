@@ -60,6 +60,23 @@ def mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", A, x)
 
 
+def callback(direct, cache: tuple | None):
+    """The CustomFactor callback: while the batch is armed, hand out the cached row; otherwise
+    compute directly. `cache` is (Batch, family, row) or None for an unbatched factor."""
+    if cache is None:
+        return direct
+    batch, family, row = cache
+
+    def error(this, values: gtsam.Values, H: list | None) -> np.ndarray:
+        if batch.armed:
+            if H is not None:
+                family.fill(row, H)
+            return family.err[row]
+        return direct(this, values, H)
+
+    return error
+
+
 class Snapshot:
     """Each variable kind read out of a Values once per evaluation, as stacked arrays."""
 

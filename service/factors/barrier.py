@@ -17,6 +17,8 @@ import math
 import gtsam
 import numpy as np
 
+from service.batch import callback
+
 _PLANE = np.diag([1.0, 1.0, 0.0])
 
 
@@ -41,21 +43,12 @@ def _relative(p: np.ndarray, v: np.ndarray, slot: ObstacleSlot, cylinder: bool):
     return q, w
 
 
-def _armed(cache: tuple | None):
-    return cache if cache is not None else (None, None, 0)
-
-
 def distance_cbf(
     kp: int, kv: int, slot: ObstacleSlot, alpha: float, cylinder: bool, noise, cache=None
 ):
     """Eq. (19) with h = 1/d_safe - 1/d, dh/dt = q^T w / d^3."""
-    batch, family, row = _armed(cache)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
-        if batch is not None and batch.armed:
-            if H is not None:
-                family.fill(row, H)
-            return family.err[row]
         q, w = _relative(values.atPoint3(kp), values.atVector(kv), slot, cylinder)
         d = max(math.sqrt(float(q @ q)), 1e-6)
         d3 = d * d * d
@@ -75,7 +68,7 @@ def distance_cbf(
                 H[1] = np.zeros((1, 3))
         return np.array([-f if active else 0.0])
 
-    return gtsam.CustomFactor(noise, [kp, kv], error)
+    return gtsam.CustomFactor(noise, [kp, kv], callback(error, cache))
 
 
 def vcbf(
@@ -93,13 +86,8 @@ def vcbf(
     kR, kp, kv = keys["R"], keys["p"], keys["v"]
     accel_world = model.accel_world  # type: ignore[attr-defined]
     m = model.control_dim  # type: ignore[attr-defined]
-    batch, family, row = _armed(cache)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
-        if batch is not None and batch.armed:
-            if H is not None:
-                family.fill(row, H)
-            return family.err[row]
         R = values.atRot3(kR).matrix()
         v = values.atVector(kv)
         u = values.atVector(ku)
@@ -145,7 +133,7 @@ def vcbf(
                 H[3] = np.zeros((1, m))
         return np.array([-f if active else 0.0])
 
-    return gtsam.CustomFactor(noise, [kR, kp, kv, ku], error)
+    return gtsam.CustomFactor(noise, [kR, kp, kv, ku], callback(error, cache))
 
 
 def geofence_cbf(kp: int, kv: int, normal: np.ndarray, offset: float, alpha: float, noise):

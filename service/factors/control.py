@@ -5,6 +5,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from service.batch import callback
+
 
 def control_rate(u_prev: int, u: int, noise: gtsam.noiseModel.Base) -> gtsam.BetweenFactorVector:
     dim = noise.dim()
@@ -16,13 +18,8 @@ def control_bounds(
 ) -> gtsam.CustomFactor:
     """max(u - u_max, 0) + max(u_min - u, 0) element-wise; unbounded elements are +-inf."""
     dim = lo.shape[0]
-    batch, family, row = cache if cache is not None else (None, None, 0)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
-        if batch is not None and batch.armed:
-            if H is not None:
-                family.fill(row, H)
-            return family.err[row]
         x = values.atVector(u)
         over = x - hi
         under = lo - x
@@ -32,4 +29,4 @@ def control_bounds(
         return err
 
     assert noise.dim() == dim
-    return gtsam.CustomFactor(noise, [u], error)
+    return gtsam.CustomFactor(noise, [u], callback(error, cache))

@@ -6,6 +6,7 @@ import gtsam
 import numpy as np
 
 from schemas.problem import DynamicsFactor
+from service.batch import callback
 from service.factors.noise import sigmas
 from service.models import RigidBodyAttitude, RigidBodyModel
 
@@ -34,13 +35,8 @@ def rigid_body_dynamics(
     kR0, kp0, kv0 = keys0["R"], keys0["p"], keys0["v"]
     kR1, kp1, kv1 = keys1["R"], keys1["p"], keys1["v"]
     residual = model.dynamics_residual
-    batch, family, row = cache if cache is not None else (None, None, 0)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
-        if batch is not None and batch.armed:
-            if H is not None:
-                family.fill(row, H)
-            return family.err[row]
         return residual(
             values.atRot3(kR0).matrix(),
             values.atPoint3(kp0),
@@ -53,7 +49,7 @@ def rigid_body_dynamics(
             H,
         )
 
-    return gtsam.CustomFactor(noise, [kR0, kp0, kv0, u, kR1, kp1, kv1], error)
+    return gtsam.CustomFactor(noise, [kR0, kp0, kv0, u, kR1, kp1, kv1], callback(error, cache))
 
 
 def attitude_dynamics(
