@@ -71,7 +71,7 @@ def callback(direct, cache: tuple | None):
         if batch.armed:
             if H is not None:
                 family.fill(row, H)
-            return family.err[row]
+            return family.error_of(row)
         return direct(this, values, H)
 
     return error
@@ -186,6 +186,9 @@ class DynamicsFamily:
         for i, J in enumerate(self.J):
             H[i] = J[row]
 
+    def error_of(self, row: int) -> np.ndarray:
+        return self.err[row]
+
 
 class BarrierRows:
     """Stacked obstacle CBF rows (cbf or vcbf): one row per (obstacle, step)."""
@@ -197,18 +200,25 @@ class BarrierRows:
         self.err = np.zeros(0)
         self.J: list[np.ndarray] = []
         self.steps = np.zeros(0, dtype=int)
+        self._stacked = False
 
     def add_row(self, step: int, slot, alpha: float, gamma: float, cylinder: bool) -> int:
         self.rows.append((step, slot, alpha, gamma, cylinder))
+        self._stacked = False
+        return len(self.rows) - 1
+
+    def _stack(self) -> None:
         self.steps = np.array([r[0] for r in self.rows], dtype=int)
         self.alpha = np.array([r[2] for r in self.rows])
         self.gamma = np.array([r[3] for r in self.rows])
         self.mask = np.array([[1.0, 1.0, 0.0] if r[4] else [1.0, 1.0, 1.0] for r in self.rows])
-        return len(self.rows) - 1
+        self._stacked = True
 
     def evaluate(self, snap: Snapshot, jacobians: bool) -> None:
         if not self.rows:
             return
+        if not self._stacked:
+            self._stack()
         ks = self.steps
         p = snap.get("p")[ks]
         v = snap.get("v")[ks]
@@ -281,9 +291,13 @@ class BarrierRows:
             np.where(on, -np.einsum("ni,nij->nj", ga, Jau), 0.0)[:, None, :],
         ]
 
-    def fill(self, row: int, H: list) -> None:
+    def fill(self, rows: slice, H: list) -> None:
+        """One factor holds the contiguous rows of every obstacle at its step."""
         for i, J in enumerate(self.J):
-            H[i] = J[row]
+            H[i] = J[rows, 0, :]
+
+    def error_of(self, rows: slice) -> np.ndarray:
+        return self.err[rows, 0]
 
 
 class BoundsRows:
@@ -305,3 +319,6 @@ class BoundsRows:
 
     def fill(self, row: int, H: list) -> None:
         H[0] = self.J[row]
+
+    def error_of(self, row: int) -> np.ndarray:
+        return self.err[row]

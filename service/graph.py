@@ -39,12 +39,21 @@ _SYMBOLS = "abcdefghijklmnopqrstvwxyz"
 
 @dataclass
 class NamedFactor:
-    """A catalogue entry: the factor's name and where it sits in the graph."""
+    """A catalogue entry: the factor's name and where it sits in the graph.
+
+    Several entries may share one graph factor (every obstacle's CBF row at a step); `row` is
+    the entry's first residual row in it. Batched entries also name their family's row and the
+    whitening (sqrt information, or 1/sigma) that turns it into a whitened residual.
+    """
 
     name: str
     kind: str
     step: int
     index: int  # position in the NonlinearFactorGraph
+    row: int = 0
+    family: object | None = None
+    family_row: int | slice = 0
+    whiten: object = None
 
 
 @dataclass
@@ -70,8 +79,6 @@ class CompiledProblem:
     control_priors: list[PriorSlot]
     obstacle_slots: dict[str, list[barrier.ObstacleSlot]]  # per obstacle, per step 0..N
     batch: batching.Batch = field(default_factory=batching.Batch)
-    # graph index -> (batched family, row, whitening): residual norms read from the batch
-    batched: dict[int, tuple[object, int, object]] = field(default_factory=dict)
     hinge_kinds: set[str] = field(default_factory=set)
 
     @property
@@ -96,14 +103,13 @@ def compile_problem(problem: Problem) -> CompiledProblem:
     graph = gtsam.NonlinearFactorGraph()
     catalogue: list[NamedFactor] = []
 
-    batched: dict[int, tuple[object, int, object]] = {}
-
     def add(factor, name: str, kind: str, step: int, cache=None, whiten=None) -> int:
         graph.add(factor)
         idx = graph.size() - 1
-        catalogue.append(NamedFactor(name, kind, step, idx))
+        entry = NamedFactor(name, kind, step, idx)
         if cache is not None:
-            batched[idx] = (cache[1], cache[2], whiten)
+            entry.family, entry.family_row, entry.whiten = cache[1], cache[2], whiten
+        catalogue.append(entry)
         return idx
 
     comps = list(problem.state)
@@ -206,45 +212,50 @@ def compile_problem(problem: Problem) -> CompiledProblem:
 
     for spec in problem.factors:
         if isinstance(spec, CbfFactor | VcbfFactor):
-            noise = gtsam.noiseModel.Isotropic.Sigma(1, spec.sigma)
-            for name in spec.obstacles or list(by_name):
-                obs = by_name[name]
+            names = spec.obstacles or list(by_name)
+            if not names:
+                continue
+            slots = {}
+            for name in names:
                 # one slot set per (obstacle, factor family): margins may differ
-                slots = [barrier.ObstacleSlot(obs.radius, spec.margin) for _ in range(N + 1)]
-                obstacle_slots.setdefault(name, []).extend(slots)
-                cyl = obs.shape == "cylinder"
-                if isinstance(spec, CbfFactor):
-                    for k in range(1, N + 1):
-                        keys = state_keys[k]
-                        row = cbf_rows.add_row(k, slots[k], spec.alpha, 0.0, cyl)
-                        f = barrier.distance_cbf(
-                            keys["p"],
-                            keys["v"],
-                            slots[k],
-                            spec.alpha,
-                            cyl,
-                            noise,
-                            (batch, cbf_rows, row),
-                        )
-                        add(
-                            f, f"cbf[{name}][{k}]", "cbf", k, (batch, cbf_rows, row), 1 / spec.sigma
-                        )
+                slots[name] = [
+                    barrier.ObstacleSlot(by_name[name].radius, spec.margin) for _ in range(N + 1)
+                ]
+                obstacle_slots.setdefault(name, []).extend(slots[name])
+            cylinder = {n: by_name[n].shape == "cylinder" for n in names}
+            gamma = getattr(spec, "gamma", 0.0)
+            is_cbf = isinstance(spec, CbfFactor)
+            family = cbf_rows if is_cbf else vcbf_rows
+            # every obstacle's row at a step shares that step's variables: one factor per step
+            # holds them all, so n obstacles cost one Python callback per linearisation, not n
+            noise = gtsam.noiseModel.Isotropic.Sigma(len(names), spec.sigma)
+            for k in range(1, N + 1) if is_cbf else range(N):
+                rows = [(slots[n][k], spec.alpha, gamma, cylinder[n]) for n in names]
+                first = None
+                for n in names:
+                    r = family.add_row(k, slots[n][k], spec.alpha, gamma, cylinder[n])
+                    first = r if first is None else first
+                cache = (batch, family, slice(first, first + len(names)))
+                keys = state_keys[k]
+                if is_cbf:
+                    f = barrier.distance_cbf(keys["p"], keys["v"], rows, noise, cache)
                 else:
-                    for k in range(N):
-                        row = vcbf_rows.add_row(k, slots[k], spec.alpha, spec.gamma, cyl)
-                        f = barrier.vcbf(
-                            model,
-                            state_keys[k],
-                            control_keys[k],
-                            slots[k],
-                            spec.alpha,
-                            spec.gamma,
-                            cyl,
-                            noise,
-                            (batch, vcbf_rows, row),
+                    f = barrier.vcbf(model, keys, control_keys[k], rows, noise, cache)
+                graph.add(f)
+                idx = graph.size() - 1
+                for i, n in enumerate(names):
+                    catalogue.append(
+                        NamedFactor(
+                            f"{spec.type}[{n}][{k}]",
+                            spec.type,
+                            k,
+                            idx,
+                            row=i,
+                            family=family,
+                            family_row=first + i,
+                            whiten=1.0 / spec.sigma,
                         )
-                        cache = (batch, vcbf_rows, row)
-                        add(f, f"vcbf[{name}][{k}]", "vcbf", k, cache, 1.0 / spec.sigma)
+                    )
         elif isinstance(spec, GeofenceFactor):
             noise = gtsam.noiseModel.Isotropic.Sigma(1, spec.sigma)
             for j, hs in enumerate(problem.geofence.halfspaces()):  # type: ignore[union-attr]
@@ -267,7 +278,6 @@ def compile_problem(problem: Problem) -> CompiledProblem:
         control_priors=control_priors,
         obstacle_slots=obstacle_slots,
         batch=batch,
-        batched=batched,
         hinge_kinds={"cbf", "vcbf", "geofence", "control_bounds"},
     )
 

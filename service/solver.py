@@ -111,10 +111,10 @@ class Solver:
         self._groups = self.compiled.grouped()
         # per name: (family, row, graph index); family None means ask gtsam for the error
         self._plan = [
-            (name, [(*self.compiled.batched.get(f.index, (None, 0))[:2], f.index) for f in fs])
+            (name, [(f.family, f.family_row, f.index) for f in fs])
             for name, fs in self._groups.items()
         ]
-        families = {id(fam): (fam, w) for fam, _, w in self.compiled.batched.values()}
+        families = {id(f.family): (f.family, f.whiten) for f in self.compiled.catalogue if f.family}
         self._families = list(families.values())
         # the graph's structure never changes, so one fill-reducing ordering serves every solve
         self._ordering = self.compiled.graph.orderingCOLAMD()

@@ -192,7 +192,8 @@ def test_cost_and_barriers_equal_graphmpcs_factors() -> None:
     assert sorted(mpc.g_names[i] for i in barrier_rows) == sorted(graph_barriers)
     violated = 0
     for i in barrier_rows:
-        hinge = graph.at(by_name[mpc.g_names[i]].index).unwhitenedError(values)[0]
+        entry = by_name[mpc.g_names[i]]
+        hinge = graph.at(entry.index).unwhitenedError(values)[entry.row]
         violated += g[i] < 0
         assert max(-g[i], 0.0) == pytest.approx(hinge, abs=1e-8), mpc.g_names[i]
     assert violated > 10  # the comparison saw active barriers too

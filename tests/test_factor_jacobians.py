@@ -68,7 +68,11 @@ def test_every_factor_matches_numerical_jacobian(case: str) -> None:
     for _ in range(6):
         values = random_values(compiled, rng, spread=0.8)
         _place_obstacles_near(compiled, values, rng)
+        checked: set[int] = set()
         for entry in compiled.catalogue:
+            if entry.index in checked:  # every obstacle's CBF row at a step is one factor
+                continue
+            checked.add(entry.index)
             factor = compiled.graph.at(entry.index)
             seen.add(entry.kind)
             err = factor.error(values)
@@ -175,6 +179,13 @@ def test_reported_residuals_equal_gtsam_factor_errors() -> None:
     _place_obstacles_near(solver.compiled, values, rng)
     reported = solver._residuals(values)
     graph = solver.compiled.graph
+    sharing: dict[int, int] = {}
+    for e in solver.compiled.catalogue:
+        sharing[e.index] = sharing.get(e.index, 0) + 1
+    assert max(sharing.values()) == len(solver.problem.obstacles)  # one vCBF factor per step
     for name, entries in solver.compiled.grouped().items():
-        expected = np.sqrt(2.0 * sum(graph.at(e.index).error(values) for e in entries))
-        assert reported[name] == pytest.approx(expected, rel=1e-9, abs=1e-12), name
+        sq = 0.0
+        for e in entries:
+            w = np.asarray(graph.at(e.index).whitenedError(values))
+            sq += w[e.row] ** 2 if sharing[e.index] > 1 else float(w @ w)
+        assert reported[name] == pytest.approx(np.sqrt(sq), rel=1e-9, abs=1e-12), name

@@ -1,5 +1,5 @@
 """Control barrier function factors: distance CBF (eq. 19), velocity-extended CBF (eqs. 20-22)
-and the geofence CBF (Fig. 3b). Each is a hinge max(-(dh/dt + alpha h), 0) on one step.
+and the geofence CBF (Fig. 3b). Each row is a hinge max(-(dh/dt + alpha h), 0) on one step.
 
 The obstacle's predicted centre and velocity at the factor's step live in an `ObstacleSlot`
 that the solver overwrites before every solve, so the compiled graph never changes shape.
@@ -43,95 +43,111 @@ def _relative(p: np.ndarray, v: np.ndarray, slot: ObstacleSlot, cylinder: bool):
     return q, w
 
 
-def distance_cbf(
-    kp: int, kv: int, slot: ObstacleSlot, alpha: float, cylinder: bool, noise, cache=None
-):
-    """Eq. (19) with h = 1/d_safe - 1/d, dh/dt = q^T w / d^3."""
+Row = tuple[ObstacleSlot, float, float, bool]  # slot, alpha, gamma, cylinder
+
+
+def _cbf_row(p: np.ndarray, v: np.ndarray, row: Row):
+    """Eq. (19) for one obstacle: hinge value and its gradients in p and v."""
+    slot, alpha, _, cylinder = row
+    q, w = _relative(p, v, slot, cylinder)
+    d = max(math.sqrt(float(q @ q)), 1e-6)
+    d3 = d * d * d
+    qw = float(q @ w)
+    f = alpha * (1.0 / slot.d_safe - 1.0 / d) + qw / d3
+    if f >= 0.0:
+        return 0.0, None
+    gq = alpha * q / d3 + w / d3 - 3.0 * qw * q / (d3 * d * d)
+    gw = q / d3
+    if cylinder:
+        gq, gw = gq @ _PLANE, gw @ _PLANE
+    return -f, (-gq, -gw)
+
+
+def distance_cbf(kp: int, kv: int, rows: list[Row], noise, cache: tuple | None = None):
+    """Eq. (19), h = 1/d_safe - 1/d and dh/dt = q^T w / d^3, one residual row per obstacle.
+
+    All obstacles of a step share its p and v, so they share one factor (one Python callback
+    per linearisation however many obstacles there are)."""
+    n = len(rows)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
-        q, w = _relative(values.atPoint3(kp), values.atVector(kv), slot, cylinder)
-        d = max(math.sqrt(float(q @ q)), 1e-6)
-        d3 = d * d * d
-        qw = float(q @ w)
-        f = alpha * (1.0 / slot.d_safe - 1.0 / d) + qw / d3
-        active = f < 0.0
+        p, v = values.atPoint3(kp), values.atVector(kv)
+        err = np.zeros(n)
+        Jp, Jv = np.zeros((n, 3)), np.zeros((n, 3))
+        for i, row in enumerate(rows):
+            err[i], grads = _cbf_row(p, v, row)
+            if grads is not None:
+                Jp[i], Jv[i] = grads
         if H is not None:
-            if active:
-                gq = alpha * q / d3 + w / d3 - 3.0 * qw * q / (d3 * d * d)
-                gw = q / d3
-                if cylinder:
-                    gq, gw = gq @ _PLANE, gw @ _PLANE
-                H[0] = -gq.reshape(1, 3)
-                H[1] = -gw.reshape(1, 3)
-            else:
-                H[0] = np.zeros((1, 3))
-                H[1] = np.zeros((1, 3))
-        return np.array([-f if active else 0.0])
+            H[0], H[1] = Jp, Jv
+        return err
 
     return gtsam.CustomFactor(noise, [kp, kv], callback(error, cache))
+
+
+def _vcbf_row(q_p: np.ndarray, v: np.ndarray, aw_full, Ha, row: Row, m: int):
+    """Eqs. (20)-(22) for one obstacle: hinge value and its gradients in R, p, v, u."""
+    slot, alpha, gamma, cylinder = row
+    q, w = _relative(q_p, v, slot, cylinder)
+    aw = np.array([aw_full[0], aw_full[1], 0.0]) if cylinder else aw_full
+    d = max(math.sqrt(float(q @ q)), 1e-6)
+    n = q / d
+    s = float(n @ w)
+    ww = float(w @ w)
+    na = float(n @ aw)
+    h = 1.0 / slot.d_safe - 1.0 / d + gamma * s
+    hdot = s / (d * d) + gamma * (ww - s * s) / d + gamma * na
+    f = hdot + alpha * h
+    if f >= 0.0 or Ha is None:
+        return max(-f, 0.0), None
+    d3 = d * d * d
+    wt = w - s * n  # w's part across n: ds/dq = wt / d
+    gq = (
+        alpha * q / d3
+        + alpha * gamma * wt / d
+        + w / d3
+        - 3.0 * s * q / (d3 * d)
+        - gamma * (2.0 * s * wt / (d * d) + (ww - s * s) * q / d3)
+        + gamma * (aw - na * n) / d
+    )
+    gw = alpha * gamma * n + q / d3 + gamma * 2.0 * wt / d
+    ga = gamma * n
+    if cylinder:
+        gq, gw, ga = gq @ _PLANE, gw @ _PLANE, ga @ _PLANE
+    JaR, Jav, Jau = Ha
+    return -f, (-(ga @ JaR), -gq, -(gw + ga @ Jav), -(ga @ Jau))
 
 
 def vcbf(
     model: object,
     keys: dict[str, int],
     ku: int,
-    slot: ObstacleSlot,
-    alpha: float,
-    gamma: float,
-    cylinder: bool,
+    rows: list[Row],
     noise,
     cache: tuple | None = None,
 ):
-    """Eqs. (20)-(22): h = 1/d_safe - 1/d + gamma n^T w, on R, p, v of step k and u_k."""
+    """Eqs. (20)-(22), h = 1/d_safe - 1/d + gamma n^T w, on R, p, v of step k and u_k; one
+    residual row per obstacle, all in one factor as they share the step's variables."""
     kR, kp, kv = keys["R"], keys["p"], keys["v"]
     accel_world = model.accel_world  # type: ignore[attr-defined]
     m = model.control_dim  # type: ignore[attr-defined]
+    count = len(rows)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
         R = values.atRot3(kR).matrix()
-        v = values.atVector(kv)
-        u = values.atVector(ku)
-        q, w = _relative(values.atPoint3(kp), v, slot, cylinder)
+        p, v, u = values.atPoint3(kp), values.atVector(kv), values.atVector(ku)
         Ha = [] if H is not None else None
         aw = accel_world(R, v, u, Ha)
-        if cylinder:
-            aw = np.array([aw[0], aw[1], 0.0])
-        d = max(math.sqrt(float(q @ q)), 1e-6)
-        n = q / d
-        s = float(n @ w)
-        ww = float(w @ w)
-        na = float(n @ aw)
-        h = 1.0 / slot.d_safe - 1.0 / d + gamma * s
-        hdot = s / (d * d) + gamma * (ww - s * s) / d + gamma * na
-        f = hdot + alpha * h
-        active = f < 0.0
+        err = np.zeros(count)
+        J = [np.zeros((count, 3)), np.zeros((count, 3)), np.zeros((count, 3)), np.zeros((count, m))]
+        for i, row in enumerate(rows):
+            err[i], grads = _vcbf_row(p, v, aw, Ha, row, m)
+            if grads is not None:
+                for block, g in zip(J, grads, strict=True):
+                    block[i] = g
         if H is not None:
-            if active:
-                d3 = d * d * d
-                wt = w - s * n  # w's part across n: ds/dq = wt / d
-                gq = (
-                    alpha * q / d3
-                    + alpha * gamma * wt / d
-                    + w / d3
-                    - 3.0 * s * q / (d3 * d)
-                    - gamma * (2.0 * s * wt / (d * d) + (ww - s * s) * q / d3)
-                    + gamma * (aw - na * n) / d
-                )
-                gw = alpha * gamma * n + q / d3 + gamma * 2.0 * wt / d
-                ga = gamma * n
-                if cylinder:
-                    gq, gw, ga = gq @ _PLANE, gw @ _PLANE, ga @ _PLANE
-                JaR, Jav, Jau = Ha  # type: ignore[misc]
-                H[0] = -(ga @ JaR).reshape(1, 3)
-                H[1] = -gq.reshape(1, 3)
-                H[2] = -(gw + ga @ Jav).reshape(1, 3)
-                H[3] = -(ga @ Jau).reshape(1, m)
-            else:
-                H[0] = np.zeros((1, 3))
-                H[1] = np.zeros((1, 3))
-                H[2] = np.zeros((1, 3))
-                H[3] = np.zeros((1, m))
-        return np.array([-f if active else 0.0])
+            H[0], H[1], H[2], H[3] = J
+        return err
 
     return gtsam.CustomFactor(noise, [kR, kp, kv, ku], callback(error, cache))
 
