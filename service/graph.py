@@ -257,14 +257,18 @@ def compile_problem(problem: Problem) -> CompiledProblem:
                         )
                     )
         elif isinstance(spec, GeofenceFactor):
-            noise = gtsam.noiseModel.Isotropic.Sigma(1, spec.sigma)
-            for j, hs in enumerate(problem.geofence.halfspaces()):  # type: ignore[union-attr]
+            planes = []
+            for hs in problem.geofence.halfspaces():  # type: ignore[union-attr]
                 n = np.array(hs.normal, float)
-                offset = hs.offset - spec.margin * float(np.linalg.norm(n))
-                for k in range(1, N + 1):
-                    keys = state_keys[k]
-                    f = barrier.geofence_cbf(keys["p"], keys["v"], n, offset, spec.alpha, noise)
-                    add(f, f"geofence[{j}][{k}]", "geofence", k)
+                planes.append((n, hs.offset - spec.margin * float(np.linalg.norm(n))))
+            # as for obstacles: every plane's row at a step in one factor
+            noise = gtsam.noiseModel.Isotropic.Sigma(len(planes), spec.sigma)
+            for k in range(1, N + 1):
+                keys = state_keys[k]
+                graph.add(barrier.geofence_cbf(keys["p"], keys["v"], planes, spec.alpha, noise))
+                idx = graph.size() - 1
+                for j in range(len(planes)):
+                    catalogue.append(NamedFactor(f"geofence[{j}][{k}]", "geofence", k, idx, row=j))
 
     return CompiledProblem(
         problem=problem,

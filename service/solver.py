@@ -110,8 +110,19 @@ class Solver:
         self.factor_names = self.compiled.factor_names()
         self._groups = self.compiled.grouped()
         # per name: (family, row, graph index); family None means ask gtsam for the error
+        shared: dict[int, int] = {}
+        for f in self.compiled.catalogue:
+            shared[f.index] = shared.get(f.index, 0) + 1
+        # per name: (batched family, its row, graph index, row in that factor or None if the
+        # entry owns the whole factor)
         self._plan = [
-            (name, [(f.family, f.family_row, f.index) for f in fs])
+            (
+                name,
+                [
+                    (f.family, f.family_row, f.index, f.row if shared[f.index] > 1 else None)
+                    for f in fs
+                ],
+            )
             for name, fs in self._groups.items()
         ]
         families = {id(f.family): (f.family, f.whiten) for f in self.compiled.catalogue if f.family}
@@ -484,13 +495,19 @@ class Solver:
                 w = err @ whiten.T if isinstance(whiten, np.ndarray) else err * whiten
                 squared[id(family)] = np.einsum("ij,ij->i", w, w)
             out = {}
+            whitened: dict[int, np.ndarray] = {}
             for name, entries in self._plan:
                 sq = 0.0
-                for family, row, index in entries:
-                    if family is None:
-                        sq += 2.0 * graph.at(index).error(values)
-                    else:
+                for family, row, index, factor_row in entries:
+                    if family is not None:
                         sq += squared[id(family)][row]
+                    elif factor_row is None:
+                        sq += 2.0 * graph.at(index).error(values)
+                    else:  # one row of a factor shared by several names (geofence planes)
+                        w = whitened.get(index)
+                        if w is None:
+                            w = whitened[index] = np.asarray(graph.at(index).whitenedError(values))
+                        sq += float(w[factor_row]) ** 2
                 out[name] = math.sqrt(max(float(sq), 0.0))
         finally:
             batch.disarm()

@@ -182,7 +182,8 @@ def test_reported_residuals_equal_gtsam_factor_errors() -> None:
     sharing: dict[int, int] = {}
     for e in solver.compiled.catalogue:
         sharing[e.index] = sharing.get(e.index, 0) + 1
-    assert max(sharing.values()) == len(solver.problem.obstacles)  # one vCBF factor per step
+    vcbf_index = next(e.index for e in solver.compiled.catalogue if e.kind == "vcbf")
+    assert sharing[vcbf_index] == len(solver.problem.obstacles)  # one vCBF factor per step
     for name, entries in solver.compiled.grouped().items():
         sq = 0.0
         for e in entries:

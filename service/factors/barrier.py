@@ -152,23 +152,20 @@ def vcbf(
     return gtsam.CustomFactor(noise, [kR, kp, kv, ku], callback(error, cache))
 
 
-def geofence_cbf(kp: int, kv: int, normal: np.ndarray, offset: float, alpha: float, noise):
-    """Half-space n^T p <= offset - margin: h = offset - n^T p, dh/dt = -n^T v (n unit)."""
-    nrm = float(np.linalg.norm(normal))
-    n = np.asarray(normal, float) / nrm
-    off = offset / nrm
-    Jp = alpha * n.reshape(1, 3)
-    Jv = n.reshape(1, 3)
-    zero = np.zeros((1, 3))
+def geofence_cbf(kp: int, kv: int, planes: list[tuple[np.ndarray, float]], alpha: float, noise):
+    """Half-spaces n^T p <= offset (margin already taken off): h = offset - n^T p,
+    dh/dt = -n^T v with n unit; one row per plane, all planes of a step in one factor."""
+    normals = np.array([n / np.linalg.norm(n) for n, _ in planes])
+    offsets = np.array([off / np.linalg.norm(n) for n, off in planes])
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
         p = values.atPoint3(kp)
         v = values.atVector(kv)
-        f = alpha * (off - float(n @ p)) - float(n @ v)
-        active = f < 0.0
+        f = alpha * (offsets - normals @ p) - normals @ v
+        active = (f < 0.0)[:, None]
         if H is not None:
-            H[0] = Jp if active else zero
-            H[1] = Jv if active else zero
-        return np.array([-f if active else 0.0])
+            H[0] = np.where(active, alpha * normals, 0.0)
+            H[1] = np.where(active, normals, 0.0)
+        return np.where(active[:, 0], -f, 0.0)
 
     return gtsam.CustomFactor(noise, [kp, kv], error)
