@@ -201,11 +201,17 @@ def test_in_process_publish_and_bridge_hookup(monkeypatch):
         fake.start_bridge = start_bridge
         monkeypatch.setitem(sys.modules, "service.mavsdk_bridge", fake)
         args = argparse.Namespace(
-            mavsdk="udpin://127.0.0.1:14540", offboard=True, rate=25.0, failsafe="hold"
+            mavsdk="udpin://127.0.0.1:14540",
+            offboard=True,
+            rate=25.0,
+            failsafe="hold",
+            telemetry_timeout=0.5,
+            max_failures=4,
         )
         handle = serve_cmd._start_bridge(svc, "local", args)
         assert calls["instance"] == "local" and calls["url"] == "udpin://127.0.0.1:14540"
         assert (calls["offboard"], calls["rate_hz"], calls["failsafe"]) == (True, 25.0, "hold")
+        assert (calls["telemetry_timeout_s"], calls["max_failures"]) == (0.5, 4)
         assert calls["reply"].status in ("ok", "converged")
         assert calls["publish"] == svc.instances["local"].publish
         handle.stop()

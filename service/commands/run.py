@@ -32,6 +32,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="what the bridge commands when telemetry goes stale or solves fail",
     )
     p.add_argument(
+        "--telemetry-timeout",
+        type=float,
+        default=0.3,
+        metavar="S",
+        help="failsafe when telemetry is older than this (default 0.3 s)",
+    )
+    p.add_argument(
+        "--max-failures",
+        type=int,
+        default=3,
+        metavar="K",
+        help="failsafe after K failed or late solves in a row (default 3)",
+    )
+    p.add_argument(
         "--gcs",
         action="append",
         default=[],
@@ -156,6 +170,8 @@ def main(args: argparse.Namespace) -> int:
             failsafe=args.failsafe,
             publish=service.publisher(name),
             takeoff_altitude=float(problem.initial_state["p"][2]),
+            telemetry_timeout_s=args.telemetry_timeout,
+            max_failures=args.max_failures,
         )
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()

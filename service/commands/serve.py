@@ -58,6 +58,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="bridge tick rate (default: the problem's solver rate)",
     )
     bridge.add_argument("--failsafe", choices=("hover", "hold", "land"), default="hover")
+    bridge.add_argument(
+        "--telemetry-timeout",
+        type=float,
+        default=0.3,
+        metavar="S",
+        help="failsafe when telemetry is older than this (default 0.3 s)",
+    )
+    bridge.add_argument(
+        "--max-failures",
+        type=int,
+        default=3,
+        metavar="K",
+        help="failsafe after K failed or late solves in a row (default 3)",
+    )
 
 
 def _instances(args: argparse.Namespace) -> list[tuple[str, object, str]]:
@@ -151,4 +165,6 @@ def _start_bridge(service, name: str, args: argparse.Namespace):
         rate_hz=args.rate,
         failsafe=args.failsafe,
         publish=inst.publish,
+        telemetry_timeout_s=args.telemetry_timeout,
+        max_failures=args.max_failures,
     )
