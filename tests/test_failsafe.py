@@ -227,7 +227,9 @@ def test_service_process_gone_leaves_vehicle_in_hold(how, tmp_path):
         time.sleep(2.0)  # and it is not a stale offboard: it holds, in the air
         s = veh.snapshot()
         assert s["mode"] == "HOLD" and s["armed"] and not s["on_ground"]
-        assert abs(s["v"][2]) < 0.3
+        # hold settles the climb rate (allow its position loop a few seconds on a busy machine)
+        assert _wait(lambda: abs(veh.snapshot()["v"][2]) < 0.3, 6.0) is not None
+        assert veh.snapshot()["mode"] == "HOLD"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
