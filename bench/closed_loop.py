@@ -68,18 +68,17 @@ def clearance(problem: Problem, p: np.ndarray, t: float) -> float | None:
     return best
 
 
-Controller = Callable[[dict, float], tuple[np.ndarray, Tick]]
+# state, t -> (first control or None, iterations, status); `run` times each call
+Controller = Callable[[dict, float], tuple[np.ndarray | None, int, str]]
 
 
 def graphmpc_controller(problem: Problem) -> Controller:
     solver = Solver(problem)
 
-    def control(state: dict, t: float) -> tuple[np.ndarray, Tick]:
-        start = time.perf_counter()
+    def control(state: dict, t: float) -> tuple[np.ndarray | None, int, str]:
         sol = solver.solve(state, t)
-        ms = (time.perf_counter() - start) * 1000.0
         u = np.concatenate([sol.controls[0][c] for c in problem.controls]) if sol.controls else None
-        return u, Tick(ms, sol.iterations, sol.status)
+        return u, sol.iterations, sol.status
 
     return control
 
@@ -89,12 +88,10 @@ def casadi_controller(problem: Problem) -> Controller:
 
     mpc = CasadiMpc(problem)
 
-    def control(state: dict, t: float) -> tuple[np.ndarray, Tick]:
-        start = time.perf_counter()
+    def control(state: dict, t: float) -> tuple[np.ndarray | None, int, str]:
         res = mpc.solve(state, t)
-        ms = (time.perf_counter() - start) * 1000.0
         u = np.asarray(res.controls[0], float) if res.ok else None
-        return u, Tick(ms, int(res.iterations), str(res.status))
+        return u, int(res.iterations), str(res.status)
 
     return control
 
@@ -103,13 +100,7 @@ def dfbc_controller(problem: Problem) -> Controller:
     from bench.dfbc import Dfbc
 
     law = Dfbc(problem)
-
-    def control(state: dict, t: float) -> tuple[np.ndarray, Tick]:
-        start = time.perf_counter()
-        u = law.control(state, t)
-        return u, Tick((time.perf_counter() - start) * 1000.0, 0, "ok")
-
-    return control
+    return lambda state, t: (law.control(state, t), 0, "ok")
 
 
 CONTROLLERS = {
@@ -145,7 +136,9 @@ def run(
     u_last = None
     for i in range(ticks):
         t = i * dt
-        u, tick = controller(plant.state(), t)  # type: ignore[attr-defined]
+        start = time.perf_counter()
+        u, iterations, status = controller(plant.state(), t)  # type: ignore[attr-defined]
+        tick = Tick((time.perf_counter() - start) * 1000.0, iterations, status)
         result.ticks.append(tick)
         if u is None or tick.status not in OK:
             result.failures += 1
