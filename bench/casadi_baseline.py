@@ -68,7 +68,7 @@ from service.manifolds import matrix_to_quat, quat_to_matrix
 from service.models import make_model
 from service.obstacles import ObstacleField
 from service.reference import ReferenceTrajectory
-from service.solver import parse_state
+from service.wire import parse_state
 
 EPS_EXP = 1e-14  # under the sqrt of |phi|^2 in Exp and of |v|^2 in Log: exact to ~1e-7 rad
 EPS_DIST = 1e-12  # under the sqrt of the obstacle distance (graphmpc clamps d at 1e-6)

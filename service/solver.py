@@ -15,84 +15,15 @@ import gtsam
 import numpy as np
 
 from schemas.messages import ObstaclePrediction, ObstacleUpdate, Solution
-from schemas.problem import CbfFactor, Problem, VcbfFactor, manifold_ambient, manifold_dim
+from schemas.problem import CbfFactor, Problem, VcbfFactor
 from service.errors import InputError
 from service.factors.reference import prior
 from service.graph import CompiledProblem, compile_problem
-from service.manifolds import (
-    matrices_to_quats,
-    matrix_to_quat,
-    pose3,
-    pose3_to_list,
-    quat_to_matrix,
-    rot3,
-)
+from service.manifolds import matrices_to_quats, matrix_to_quat, pose3_to_list, quat_to_matrix
 from service.obstacles import ObstacleField
+from service.optimizer import Optimizer
 from service.reference import ReferenceTrajectory
-
-QUAT_TOLERANCE = 1e-3
-LINE_SEARCH_STEPS = 4
-
-
-def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "state") -> dict:
-    """Wire state -> per-component numpy/gtsam-ready values; InputError names the field."""
-    if not isinstance(state, dict):
-        raise InputError("invalid_request", "state must be a mapping of components", path)
-    for name in state:
-        if name not in problem.state:
-            known = ", ".join(problem.state)
-            raise InputError(
-                "unknown_component",
-                f"unknown component {name!r} (known: {known})",
-                f"{path}.{name}",
-            )
-    out = {}
-    for name, manifold in problem.state.items():
-        if name not in state:
-            raise InputError("invalid_request", f"missing component {name!r}", f"{path}.{name}")
-        value = state[name]
-        n = manifold_ambient(manifold)
-        if not isinstance(value, list | tuple) or len(value) != n:
-            raise InputError(
-                "invalid_request", f"{manifold} component needs {n} numbers", f"{path}.{name}"
-            )
-        arr = np.asarray(value, dtype=float)
-        if not np.all(np.isfinite(arr)):
-            raise InputError("non_finite", "values must be finite numbers", f"{path}.{name}")
-        if manifold in ("SO3", "SE3"):
-            norm = float(np.linalg.norm(arr[:4]))
-            if abs(norm - 1.0) > QUAT_TOLERANCE:
-                raise InputError(
-                    "not_unit_quaternion",
-                    f"quaternion [w, x, y, z] must have unit norm (got {norm:.6g})",
-                    f"{path}.{name}",
-                )
-        out[name] = arr
-    return out
-
-
-def _to_gtsam(manifold: str, value: object) -> object:
-    if manifold == "SO3":
-        if isinstance(value, np.ndarray) and value.shape == (3, 3):
-            return gtsam.Rot3(value)
-        return rot3(value)  # type: ignore[arg-type]
-    if manifold == "SE3":
-        return pose3(value)  # type: ignore[arg-type]
-    return np.asarray(value, dtype=float)
-
-
-def _to_wire(manifold: str, value: object) -> list[float]:
-    if manifold == "SO3":
-        return matrix_to_quat(value.matrix())  # type: ignore[attr-defined]
-    if manifold == "SE3":
-        return pose3_to_list(value)  # type: ignore[arg-type]
-    return [float(x) for x in np.asarray(value)]
-
-
-def _reference_to_wire(manifold: str, value: object) -> list[float]:
-    if manifold == "SO3" and isinstance(value, np.ndarray) and value.shape == (3, 3):
-        return matrix_to_quat(value)
-    return _to_wire(manifold, _to_gtsam(manifold, value))
+from service.wire import parse_state, reference_to_wire, to_gtsam
 
 
 class Solver:
@@ -106,10 +37,8 @@ class Solver:
         self.obstacles = ObstacleField(problem.obstacles)
         self._margins = self._obstacle_margins()
         self._previous: tuple[float, gtsam.Values] | None = None
-        self._batch_holds: gtsam.Values | None = None  # the values the batch rows belong to
         self.factor_names = self.compiled.factor_names()
         self._groups = self.compiled.grouped()
-        # per name: (family, row, graph index); family None means ask gtsam for the error
         shared: dict[int, int] = {}
         for f in self.compiled.catalogue:
             shared[f.index] = shared.get(f.index, 0) + 1
@@ -127,15 +56,7 @@ class Solver:
         ]
         families = {id(f.family): (f.family, f.whiten) for f in self.compiled.catalogue if f.family}
         self._families = list(families.values())
-        # the graph's structure never changes, so one fill-reducing ordering serves every solve
-        self._ordering = self.compiled.graph.orderingCOLAMD()
-        self._dims = {k: 3 for keys in self.compiled.state_keys for k in keys.values()}
-        for keys in self.compiled.state_keys:
-            for c, k in keys.items():
-                self._dims[k] = manifold_dim(problem.state[c])
-        for k in self.compiled.control_keys:
-            self._dims[k] = problem.control_dim
-        self._unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self._dims.values())}
+        self._optimizer = Optimizer(self.compiled, problem.solver)
 
     # ----------------------------------------------------------------------------- inputs
     def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
@@ -172,7 +93,7 @@ class Solver:
 
         self._set_priors(x0, ref_states, ref_controls)
         initial = self._initial_values(x0, t, ref_states, ref_controls)
-        values, status, iterations, message = self._optimise(initial, start)
+        values, status, iterations, message = self._optimizer.run(initial, start)
         if status != "diverged":
             self._previous = (t, values)
         else:
@@ -227,11 +148,11 @@ class Solver:
         for c, slot in self.compiled.initial_priors.items():
             graph.replace(
                 slot.index,
-                prior(slot.manifold, slot.key, _to_gtsam(slot.manifold, x0[c]), slot.noise),
+                prior(slot.manifold, slot.key, to_gtsam(slot.manifold, x0[c]), slot.noise),
             )
         for k, slots in enumerate(self.compiled.reference_priors):
             for c, slot in slots.items():
-                target = _to_gtsam(slot.manifold, ref_states[k][c])
+                target = to_gtsam(slot.manifold, ref_states[k][c])
                 graph.replace(slot.index, prior(slot.manifold, slot.key, target, slot.noise))
         for k, slot in enumerate(self.compiled.control_priors):
             graph.replace(
@@ -266,17 +187,17 @@ class Solver:
                 tail = self._rollout(self._state_at(values, N - s), ref_controls[N - s :])
                 for j, st in enumerate(tail[1:], start=N - s + 1):
                     for c, key in keys[j].items():
-                        values.insert(key, _to_gtsam(p.state[c], st[c]))
+                        values.insert(key, to_gtsam(p.state[c], st[c]))
         else:
             # cold start: roll the model out from x0 under the reference's feed-forward controls
             states = self._rollout(x0, ref_controls)
             for k in range(N + 1):
                 for c, key in keys[k].items():
-                    values.insert(key, _to_gtsam(p.state[c], states[k][c]))
+                    values.insert(key, to_gtsam(p.state[c], states[k][c]))
             for k in range(N):
                 values.insert(ukeys[k], np.asarray(ref_controls[k], float))
         for c, key in keys[0].items():
-            values.update(key, _to_gtsam(p.state[c], x0[c]))
+            values.update(key, to_gtsam(p.state[c], x0[c]))
         return values
 
     def _state_at(self, values: gtsam.Values, k: int) -> dict:
@@ -313,117 +234,6 @@ class Solver:
             out.append({"R": R, "omega": w})
         return out
 
-    def _evaluate(self, values: gtsam.Values, linearize: bool):
-        """Cost at `values` and, if asked, the linearised graph there, from one batch pass."""
-        batch = self.compiled.batch
-        graph = self.compiled.graph
-        try:
-            batch.prepare(values, jacobians=linearize)
-            self._batch_holds = values
-            error = graph.error(values)
-            linear = graph.linearize(values) if linearize and math.isfinite(error) else None
-        finally:
-            batch.disarm()
-        return error, linear
-
-    def _optimise(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
-        cfg = self.problem.solver
-        if cfg.type == "levenberg_marquardt":
-            return self._levenberg_marquardt(initial, start)
-        realtime = cfg.mode == "realtime"
-        budget = cfg.iterations if realtime else cfg.max_iterations
-        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
-        values = initial
-        error, linear = self._evaluate(values, linearize=True)
-        if not math.isfinite(error):
-            return initial, "diverged", 0, "cost is not finite at the initial guess"
-        best_values, best_error = values, error
-        status = "ok" if realtime else "max_iterations"
-        iterations = 0
-        while iterations < budget:
-            if deadline is not None and time.perf_counter() - start > deadline:
-                status = "deadline"
-                break
-            try:
-                delta = self._solve_linear(linear, values)
-            except RuntimeError as e:
-                first = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
-                return best_values, "diverged", iterations, f"linear solve failed: {first}"
-            iterations += 1
-            previous = error
-            more = iterations < budget
-            # backtracking: a hinge that switches on inside the full Gauss-Newton step can
-            # make it worse than where it started; halve the step until the cost decreases
-            for _ in range(LINE_SEARCH_STEPS):
-                trial = values.retract(delta)
-                error, linear = self._evaluate(trial, linearize=more)
-                if math.isfinite(error) and error <= previous:
-                    break
-                delta.scaleInPlace(0.5)
-            values = trial
-            if not math.isfinite(error):
-                return best_values, "diverged", iterations, "cost became non-finite"
-            if error <= best_error:
-                best_values, best_error = values, error
-            if not realtime and self._converged(previous, error):
-                status = "converged"
-                break
-        return best_values, status, iterations, ""
-
-    def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
-        try:
-            return linear.optimize(self._ordering)
-        except RuntimeError:
-            # a nearly singular system (e.g. a state far outside what the weights expect):
-            # take one damped step, as Levenberg-Marquardt would, instead of giving up
-            damped = linear.clone()
-            for key, dim in self._dims.items():
-                damped.add(
-                    gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self._unit[dim])
-                )
-            return damped.optimize(self._ordering)
-
-    def _converged(self, previous: float, error: float) -> bool:
-        cfg = self.problem.solver
-        decrease = previous - error
-        return abs(decrease) <= cfg.absolute_tolerance or (
-            previous > 0 and abs(decrease) / previous <= cfg.relative_tolerance
-        )
-
-    def _levenberg_marquardt(self, initial: gtsam.Values, start: float):
-        # gtsam's LM keeps its damping between iterations and evaluates factors itself, so the
-        # callbacks take their direct (unbatched) path here
-        cfg = self.problem.solver
-        realtime = cfg.mode == "realtime"
-        budget = cfg.iterations if realtime else cfg.max_iterations
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(budget)
-        params.setOrdering(self._ordering)
-        lm = gtsam.LevenbergMarquardtOptimizer(self.compiled.graph, initial, params)
-        error = lm.error()
-        if not math.isfinite(error):
-            return initial, "diverged", 0, "cost is not finite at the initial guess"
-        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
-        values, status, iterations = initial, ("ok" if realtime else "max_iterations"), 0
-        while iterations < budget:
-            if deadline is not None and time.perf_counter() - start > deadline:
-                status = "deadline"
-                break
-            try:
-                lm.iterate()
-            except RuntimeError as e:
-                return values, "diverged", iterations, f"linear solve failed: {e}"
-            iterations += 1
-            previous, error = error, lm.error()
-            if not math.isfinite(error):
-                return values, "diverged", iterations, "cost became non-finite"
-            # values() is a view into the optimizer, which dies with this call
-            values = gtsam.Values(lm.values())
-            if not realtime and self._converged(previous, error):
-                status = "converged"
-                break
-        return values, status, iterations, ""
-
     def _report(
         self, values, status, iterations, t, ref_states, predicted, start, message
     ) -> Solution:
@@ -444,7 +254,7 @@ class Solver:
             if man == "SO3":
                 ref_columns[c] = matrices_to_quats(np.array([r[c] for r in ref_states])).tolist()
             else:
-                ref_columns[c] = [_reference_to_wire(man, r[c]) for r in ref_states]
+                ref_columns[c] = [reference_to_wire(man, r[c]) for r in ref_states]
         reference = [{c: ref_columns[c][k] for c in p.state} for k in range(len(ref_states))]
         # the solver's own output is well-formed by construction: skip re-validation
         obstacles = [
@@ -485,7 +295,7 @@ class Solver:
         graph = self.compiled.graph
         batch = self.compiled.batch
         try:
-            if self._batch_holds is values:
+            if self._optimizer.holds is values:
                 batch.armed = True  # the last evaluation was at these values: rows are current
             else:
                 batch.prepare(values, jacobians=False)
