@@ -186,3 +186,18 @@ def test_near_singular_system_takes_a_damped_step_and_the_next_solve_is_fine(cir
     wild = solver.solve({"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, -1e6]}, 0.0)
     assert wild.status in ("ok", "diverged")
     assert solver.solve(circle.initial_state, 0.05).status == "ok"
+
+
+def test_solve_command_prints_a_solution_with_one_control_per_step(circle) -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [sys.executable, "-m", "service.cli", "solve", "problems/circle.yaml", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    sol = Solution.model_validate_json(res.stdout)
+    assert sol.status == "ok" and len(sol.controls) == circle.horizon.steps
