@@ -30,7 +30,7 @@ from schemas.problem import (
 from service import batch as batching
 from service.factors import barrier, control
 from service.factors.dynamics import dynamics_factor, dynamics_noise
-from service.factors.noise import diagonal, sigmas
+from service.factors.noise import diagonal
 from service.models import RigidBodyModel, make_model
 
 # one symbol character per component kind; controls use 'u'
@@ -231,10 +231,7 @@ def compile_problem(problem: Problem) -> CompiledProblem:
             noise = gtsam.noiseModel.Isotropic.Sigma(len(names), spec.sigma)
             for k in range(1, N + 1) if is_cbf else range(N):
                 rows = [(slots[n][k], spec.alpha, gamma, cylinder[n]) for n in names]
-                first = None
-                for n in names:
-                    r = family.add_row(k, slots[n][k], spec.alpha, gamma, cylinder[n])
-                    first = r if first is None else first
+                first = [family.add_row(k, *row) for row in rows][0]
                 cache = (batch, family, slice(first, first + len(names)))
                 keys = state_keys[k]
                 if is_cbf:
@@ -284,7 +281,3 @@ def compile_problem(problem: Problem) -> CompiledProblem:
         batch=batch,
         hinge_kinds={"cbf", "vcbf", "geofence", "control_bounds"},
     )
-
-
-def sigma_vector(spec: float | list[float], dim: int) -> np.ndarray:
-    return sigmas(spec, dim)

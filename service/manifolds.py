@@ -1,4 +1,4 @@
-"""Exp/Log/⊞/⊟ and their Jacobians on SO(3), SE(3) and R^n, in plain numpy.
+"""Exp/Log on SO(3), the right Jacobian inverse, and rotation/pose conversions, in plain numpy.
 
 These run inside factor callbacks at ~100 calls per solver iteration, so they avoid gtsam object
 round trips and allocate little. Perturbations are on the right: R ⊞ δ = R Exp(δ) (gtsam's Rot3
@@ -43,17 +43,6 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     return (0.5 * th / math.sin(th)) * v
 
 
-def right_jacobian(w: np.ndarray) -> np.ndarray:
-    th2 = float(w @ w)
-    W = hat(w)
-    if th2 < _EPS:
-        return np.eye(3) - 0.5 * W + (W @ W) / 6.0
-    th = math.sqrt(th2)
-    return (
-        np.eye(3) - ((1.0 - math.cos(th)) / th2) * W + ((th - math.sin(th)) / (th2 * th)) * (W @ W)
-    )
-
-
 def right_jacobian_inv(w: np.ndarray) -> np.ndarray:
     th2 = float(w @ w)
     W = hat(w)
@@ -62,10 +51,6 @@ def right_jacobian_inv(w: np.ndarray) -> np.ndarray:
     th = math.sqrt(th2)
     coef = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
     return np.eye(3) + 0.5 * W + coef * (W @ W)
-
-
-def left_jacobian_inv(w: np.ndarray) -> np.ndarray:
-    return right_jacobian_inv(-w)
 
 
 def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
@@ -161,20 +146,3 @@ def pose3(v: list[float] | np.ndarray) -> gtsam.Pose3:
 
 def pose3_to_list(P: gtsam.Pose3) -> list[float]:
     return matrix_to_quat(P.rotation().matrix()) + list(np.asarray(P.translation()))
-
-
-def boxminus(manifold: str, a: object, b: object) -> np.ndarray:
-    """a ⊟ b: the tangent vector δ with a = b ⊞ δ."""
-    if manifold == "SO3":
-        return log_so3(b.matrix().T @ a.matrix())  # type: ignore[attr-defined]
-    if manifold == "SE3":
-        return np.asarray(b.localCoordinates(a))  # type: ignore[attr-defined]
-    return np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-
-
-def boxplus(manifold: str, a: object, d: np.ndarray) -> object:
-    if manifold == "SO3":
-        return gtsam.Rot3(a.matrix() @ exp_so3(d))  # type: ignore[attr-defined]
-    if manifold == "SE3":
-        return a.retract(d)  # type: ignore[attr-defined]
-    return np.asarray(a, dtype=float) + d

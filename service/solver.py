@@ -176,7 +176,7 @@ class Solver:
             s, prev = shift
             for k in range(N + 1 - s):
                 for c, key in keys[k].items():
-                    self._insert_like(values, key, prev, keys[k + s][c], c)
+                    values.insert(key, self._at(prev, keys[k + s][c], c))
             for k in range(N - s):
                 values.insert(ukeys[k], prev.atVector(ukeys[k + s]))
             # the s steps beyond the old horizon: hold the reference's feed-forward control
@@ -206,17 +206,6 @@ class Solver:
             v = self._at(values, key, c)
             out[c] = matrix_to_quat(v.matrix()) if self.problem.state[c] == "SO3" else np.array(v)
         return out
-
-    def _insert_like(
-        self, values: gtsam.Values, key: int, prev: gtsam.Values, src: int, c: str
-    ) -> None:
-        manifold = self.problem.state[c]
-        if manifold == "SO3":
-            values.insert(key, prev.atRot3(src))
-        elif manifold == "SE3":
-            values.insert(key, prev.atPose3(src))
-        else:
-            values.insert(key, prev.atVector(src))
 
     def _rollout(self, x0: dict, controls: list[np.ndarray]) -> list[dict]:
         dt = self.problem.horizon.dt

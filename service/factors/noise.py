@@ -14,8 +14,3 @@ def sigmas(spec: float | list[float], dim: int) -> np.ndarray:
 
 def diagonal(spec: float | list[float], dim: int) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Diagonal.Sigmas(sigmas(spec, dim))
-
-
-def whitener(noise: gtsam.noiseModel.Base, dim: int) -> np.ndarray:
-    """The square-root information matrix, to report whitened residual norms cheaply."""
-    return np.asarray(noise.R()) if hasattr(noise, "R") else np.eye(dim)

@@ -33,6 +33,3 @@ class Quadrotor(RigidBodyModel):
 
     def hover_control(self) -> np.ndarray:
         return np.array([0.0, 0.0, 0.0, self.mass * self.g])
-
-    def thrust_newtons(self, u: np.ndarray) -> float:
-        return float(u[3])

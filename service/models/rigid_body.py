@@ -8,8 +8,6 @@ Residual rows are ordered [p, R, v] as in the paper.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from service.manifolds import exp_so3, hat, log_so3, right_jacobian_inv
@@ -132,6 +130,3 @@ class RigidBodyModel:
 
     def residual_rows(self) -> dict[str, slice]:
         return {"p": slice(0, 3), "R": slice(3, 6), "v": slice(6, 9)}
-
-    def thrust_newtons(self, u: np.ndarray) -> float:
-        return float(self.mass * math.sqrt(float(u[3:6] @ u[3:6])))
