@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Position = Annotated[list[float], Field(min_length=2, max_length=3)]
 Components = dict[str, list[float]]
 
 SolveStatus = Literal[
@@ -40,8 +41,8 @@ class ObstacleUpdate(Message):
     """The obstacle's measured position and velocity at time t (constant-velocity prediction)."""
 
     name: str
-    position: Vec3
-    velocity: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    position: Position = Field(description="m, in the problem's position dimension (2 or 3)")
+    velocity: Position | None = Field(None, description="m/s; default zero")
     radius: float | None = Field(None, gt=0.0)
 
     @field_validator("position", "velocity")
@@ -92,7 +93,7 @@ class ObstaclePrediction(Message):
     shape: Literal["sphere", "cylinder"]
     radius: float
     margin: float = Field(description="largest CBF margin applied to it, m")
-    positions: list[Vec3] = Field(description="predicted centre at x_0..x_N")
+    positions: list[Position] = Field(description="predicted centre at x_0..x_N")
 
 
 class Solution(Message):

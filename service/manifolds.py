@@ -1,148 +1,333 @@
-"""Exp/Log on SO(3), the right Jacobian inverse, and rotation/pose conversions, in plain numpy.
+"""The state manifolds, one type each in one registry: R<n>, SO2, SE2, SO3, SE3.
 
-These run inside factor callbacks at ~100 calls per solver iteration, so they avoid gtsam object
-round trips and allocate little. Perturbations are on the right: R ⊞ δ = R Exp(δ) (gtsam's Rot3
-retraction), p ⊞ δ = p + δ. For SE(3) the tangent is ordered [ω, t] as gtsam's Pose3.
-Reference: Solà, Deray, Atchuthan, "A micro Lie theory for state estimation in robotics".
+Each type knows, on top of its contract half (`schemas.manifolds`: tangent dimension, wire form):
+- its *point*, the numpy value references, rollouts and the plant hold (R<n>, SO2 and SE2 as
+  flat arrays [.., theta], SO3 as a 3x3 matrix, SE3 as a 4x4 homogeneous matrix), and the flat
+  column (`data`) the compiled kernels read;
+- its gtsam value and prior factor;
+- ⊞/⊟ numerically and symbolically. Every group's ⊞ is gtsam's retraction X ⊞ δ = X Exp(δ), ⊟
+  is Log(X⁻¹ Y) (tests check both against gtsam). Tangent orders: SE2 [vx, vy, ω], SE3 [ω, v].
+
+The compiler differentiates r(X ⊞ δ) at δ = 0. There only the first-order term of Exp matters,
+so `chart` is X (I + δ^): the right-perturbation Jacobian, exactly, with no branch in the code.
 """
 
 from __future__ import annotations
 
-import math
+import functools
 
+import casadi as ca
 import gtsam
 import numpy as np
 
-_EPS = 1e-8
+from schemas.manifolds import ManifoldSpec, spec
+from service.compiler import lie
+from service.compiler.expressions import GroupValue
+from service.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 
 
-def hat(w: np.ndarray) -> np.ndarray:
-    x, y, z = w
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+class Manifold:
+    """Base: a manifold type; subclasses fill in the group-specific parts."""
+
+    def __init__(self, s: ManifoldSpec):
+        self.spec = s
+        self.name = s.name
+        self.dim = s.dim
+        self.wire = s.wire
+
+    data: int  # numbers in the kernel's column for one point
+
+    def __repr__(self) -> str:
+        return f"<manifold {self.name}>"
+
+    # wire <-> point (the wire form is validated by schemas.manifolds.ManifoldSpec.check_wire)
+    def from_wire(self, w) -> np.ndarray:
+        return np.asarray(w, dtype=float).copy()
+
+    def to_wire(self, x: np.ndarray) -> list[float]:
+        return [float(v) for v in np.ravel(x)]
+
+    # point <-> kernel column
+    def to_data(self, x: np.ndarray) -> np.ndarray:
+        return np.ravel(x, order="F")
+
+    def from_data(self, d: np.ndarray) -> np.ndarray:
+        return np.asarray(d, dtype=float).copy()
+
+    def identity(self) -> np.ndarray:
+        return np.zeros(self.dim)
+
+    # gtsam
+    def to_gtsam(self, x: np.ndarray) -> object:
+        return np.asarray(x, dtype=float)
+
+    def at(self, values: gtsam.Values, key: int) -> object:
+        return values.atVector(key)
+
+    def from_gtsam(self, value: object) -> np.ndarray:
+        return np.asarray(value, dtype=float)
+
+    def prior(self, key: int, x: np.ndarray, noise) -> gtsam.NonlinearFactor:
+        return gtsam.PriorFactorVector(key, np.asarray(x, dtype=float), noise)
+
+    def read(self, values: gtsam.Values, keys: list[int], out: np.ndarray) -> None:
+        """Write every key's point into the columns of `out` (data x len(keys))."""
+        for j, key in enumerate(keys):
+            out[:, j] = values.atVector(key)
+
+    # numeric geometry
+    def retract(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        return np.asarray(x, dtype=float) + delta
+
+    def local(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.asarray(b, dtype=float) - a
+
+    # symbolic
+    def value(self, d: ca.SX) -> ca.SX | GroupValue:
+        """The expression language's value of a point given its kernel column `d`."""
+        return d
+
+    def chart(self, d: ca.SX, delta: ca.SX) -> ca.SX | GroupValue:
+        """X ⊞ δ to first order in δ (exact for the Jacobian at δ = 0)."""
+        return d + delta
+
+    def sym_retract(self, x: ca.SX | GroupValue, delta: ca.SX) -> ca.SX | GroupValue:
+        return x + delta
+
+    def sym_local(self, a: ca.SX | GroupValue, b: ca.SX | GroupValue) -> ca.SX:
+        return b - a
+
+    def sym_data(self, x: ca.SX | GroupValue) -> ca.SX:
+        return x
 
 
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    th2 = float(w @ w)
-    W = hat(w)
-    if th2 < _EPS:
-        return np.eye(3) + W + 0.5 * (W @ W)
-    th = math.sqrt(th2)
-    return np.eye(3) + (math.sin(th) / th) * W + ((1.0 - math.cos(th)) / th2) * (W @ W)
+class Euclidean(Manifold):
+    def __init__(self, s: ManifoldSpec):
+        super().__init__(s)
+        self.data = s.dim
 
 
-def log_so3(R: np.ndarray) -> np.ndarray:
-    # gtsam's Rot3.Logmap handles the angle-near-pi branch robustly; reuse it there.
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    if c > 1.0 - 1e-10:
-        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-        return 0.5 * v
-    if c < -0.99:
-        return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R)))
-    th = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return (0.5 * th / math.sin(th)) * v
+class SO2(Manifold):
+    data = 1
+
+    def to_gtsam(self, x):
+        return gtsam.Rot2(float(np.ravel(x)[0]))
+
+    def at(self, values, key):
+        return values.atRot2(key)
+
+    def from_gtsam(self, value):
+        return np.array([value.theta()])
+
+    def prior(self, key, x, noise):
+        return gtsam.PriorFactorRot2(key, self.to_gtsam(x), noise)
+
+    def read(self, values, keys, out):
+        for j, key in enumerate(keys):
+            out[0, j] = values.atRot2(key).theta()
+
+    def retract(self, x, delta):
+        return np.array([_wrap(float(np.ravel(x)[0]) + float(np.ravel(delta)[0]))])
+
+    def local(self, a, b):
+        return np.array([_wrap(float(np.ravel(b)[0]) - float(np.ravel(a)[0]))])
+
+    def value(self, d):
+        return GroupValue("SO2", R=lie.rot2(d[0]), theta=d[0])
+
+    def chart(self, d, delta):
+        return self.value(d + delta)
+
+    def sym_retract(self, x, delta):
+        return GroupValue("SO2", R=lie.rot2(x.theta + delta[0]), theta=x.theta + delta[0])
+
+    def sym_local(self, a, b):
+        dth = b.theta - a.theta
+        return ca.atan2(ca.sin(dth), ca.cos(dth))
+
+    def sym_data(self, x):
+        return x.theta
 
 
-def right_jacobian_inv(w: np.ndarray) -> np.ndarray:
-    th2 = float(w @ w)
-    W = hat(w)
-    if th2 < _EPS:
-        return np.eye(3) + 0.5 * W + (W @ W) / 12.0
-    th = math.sqrt(th2)
-    coef = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
-    return np.eye(3) + 0.5 * W + coef * (W @ W)
+class SE2(Manifold):
+    data = 3
+
+    def identity(self):
+        return np.zeros(3)
+
+    def to_gtsam(self, x):
+        return gtsam.Pose2(*(float(v) for v in x))
+
+    def at(self, values, key):
+        return values.atPose2(key)
+
+    def from_gtsam(self, value):
+        return np.array([value.x(), value.y(), value.theta()])
+
+    def prior(self, key, x, noise):
+        return gtsam.PriorFactorPose2(key, self.to_gtsam(x), noise)
+
+    def read(self, values, keys, out):
+        for j, key in enumerate(keys):
+            P = values.atPose2(key)
+            out[0, j], out[1, j], out[2, j] = P.x(), P.y(), P.theta()
+
+    def retract(self, x, delta):
+        return self.from_gtsam(self.to_gtsam(x).retract(np.asarray(delta, dtype=float)))
+
+    def local(self, a, b):
+        return np.asarray(self.to_gtsam(a).localCoordinates(self.to_gtsam(b)))
+
+    def value(self, d):
+        return GroupValue("SE2", R=lie.rot2(d[2]), t=d[0:2], theta=d[2])
+
+    def chart(self, d, delta):
+        # X ⊞ δ = (t + R δt, θ + δθ) to first order
+        t = d[0:2] + ca.mtimes(lie.rot2(d[2]), delta[0:2])
+        th = d[2] + delta[2]
+        return GroupValue("SE2", R=lie.rot2(th), t=t, theta=th)
+
+    def sym_retract(self, x, delta):
+        dth, dt = lie.exp_se2(delta)
+        th = x.theta + dth
+        return GroupValue("SE2", R=lie.rot2(th), t=x.t + ca.mtimes(x.R, dt), theta=th)
+
+    def sym_local(self, a, b):
+        dth = b.theta - a.theta
+        return lie.log_se2(dth, ca.mtimes(a.R.T, b.t - a.t))
+
+    def sym_data(self, x):
+        return ca.vertcat(x.t, x.theta)
 
 
-def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] -> rotation matrix."""
-    w, x, y, z = (float(c) for c in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+class SO3(Manifold):
+    data = 9
+
+    def from_wire(self, w):
+        return quat_to_matrix(w)
+
+    def to_wire(self, x):
+        return matrix_to_quat(x)
+
+    def from_data(self, d):
+        return np.array(d, dtype=float).reshape(3, 3, order="F")  # a copy: d may be a buffer
+
+    def identity(self):
+        return np.eye(3)
+
+    def to_gtsam(self, x):
+        return gtsam.Rot3(np.asarray(x, dtype=float))
+
+    def at(self, values, key):
+        return values.atRot3(key)
+
+    def from_gtsam(self, value):
+        return value.matrix()
+
+    def prior(self, key, x, noise):
+        return gtsam.PriorFactorRot3(key, self.to_gtsam(x), noise)
+
+    def read(self, values, keys, out):
+        for j, key in enumerate(keys):
+            out[:, j] = values.atRot3(key).matrix().ravel(order="F")
+
+    def retract(self, x, delta):
+        return x @ exp_so3(np.asarray(delta, dtype=float))
+
+    def local(self, a, b):
+        return log_so3(a.T @ b)
+
+    def value(self, d):
+        return GroupValue("SO3", R=ca.reshape(d, 3, 3))
+
+    def chart(self, d, delta):
+        R = ca.reshape(d, 3, 3)
+        return GroupValue("SO3", R=R + ca.mtimes(R, ca.skew(delta)))
+
+    def sym_retract(self, x, delta):
+        return GroupValue("SO3", R=ca.mtimes(x.R, lie.exp_so3(delta)))
+
+    def sym_local(self, a, b):
+        return lie.log_so3(ca.mtimes(a.R.T, b.R))
+
+    def sym_data(self, x):
+        return ca.reshape(x.R, 9, 1)
 
 
-def matrix_to_quat(R: np.ndarray) -> list[float]:
-    """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0 (Shepperd's method)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-    tr = r00 + r11 + r22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s]
-    elif r00 > r11 and r00 > r22:
-        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
-        q = [(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s]
-    elif r11 > r22:
-        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
-        q = [(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
-        q = [(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s]
-    n = math.sqrt(sum(c * c for c in q))
-    sign = -1.0 if q[0] < 0.0 else 1.0
-    return [sign * c / n for c in q]
+class SE3(Manifold):
+    data = 12
+
+    def from_wire(self, w):
+        X = np.eye(4)
+        X[:3, :3] = quat_to_matrix(w[:4])
+        X[:3, 3] = w[4:7]
+        return X
+
+    def to_wire(self, x):
+        return matrix_to_quat(x[:3, :3]) + [float(v) for v in x[:3, 3]]
+
+    def to_data(self, x):
+        return np.concatenate([x[:3, :3].ravel(order="F"), x[:3, 3]])
+
+    def from_data(self, d):
+        X = np.eye(4)
+        X[:3, :3] = np.asarray(d[:9], dtype=float).reshape(3, 3, order="F")
+        X[:3, 3] = d[9:12]
+        return X
+
+    def identity(self):
+        return np.eye(4)
+
+    def to_gtsam(self, x):
+        return gtsam.Pose3(np.asarray(x, dtype=float))
+
+    def at(self, values, key):
+        return values.atPose3(key)
+
+    def from_gtsam(self, value):
+        return value.matrix()
+
+    def prior(self, key, x, noise):
+        return gtsam.PriorFactorPose3(key, self.to_gtsam(x), noise)
+
+    def read(self, values, keys, out):
+        for j, key in enumerate(keys):
+            out[:, j] = self.to_data(values.atPose3(key).matrix())
+
+    def retract(self, x, delta):
+        return self.to_gtsam(x).retract(np.asarray(delta, dtype=float)).matrix()
+
+    def local(self, a, b):
+        return np.asarray(self.to_gtsam(a).localCoordinates(self.to_gtsam(b)))
+
+    def value(self, d):
+        return GroupValue("SE3", R=ca.reshape(d[0:9], 3, 3), t=d[9:12])
+
+    def chart(self, d, delta):
+        R = ca.reshape(d[0:9], 3, 3)
+        return GroupValue(
+            "SE3", R=R + ca.mtimes(R, ca.skew(delta[0:3])), t=d[9:12] + ca.mtimes(R, delta[3:6])
+        )
+
+    def sym_retract(self, x, delta):
+        dR, dt = lie.exp_se3(delta)
+        return GroupValue("SE3", R=ca.mtimes(x.R, dR), t=x.t + ca.mtimes(x.R, dt))
+
+    def sym_local(self, a, b):
+        return lie.log_se3(ca.mtimes(a.R.T, b.R), ca.mtimes(a.R.T, b.t - a.t))
+
+    def sym_data(self, x):
+        return ca.vertcat(ca.reshape(x.R, 9, 1), x.t)
 
 
-def matrices_to_quats(R: np.ndarray) -> np.ndarray:
-    """Stack of rotation matrices (n, 3, 3) -> unit quaternions (n, 4) [w, x, y, z], w >= 0."""
-    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
-    # the largest of 4w^2, 4x^2, 4y^2, 4z^2 gives the best-conditioned branch (Shepperd)
-    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
-    cand = np.stack(
-        [
-            np.stack(
-                [1 + tr, R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
-                1,
-            ),
-            np.stack(
-                [
-                    R[:, 2, 1] - R[:, 1, 2],
-                    1 + 2 * R[:, 0, 0] - tr,
-                    R[:, 0, 1] + R[:, 1, 0],
-                    R[:, 0, 2] + R[:, 2, 0],
-                ],
-                1,
-            ),
-            np.stack(
-                [
-                    R[:, 0, 2] - R[:, 2, 0],
-                    R[:, 0, 1] + R[:, 1, 0],
-                    1 + 2 * R[:, 1, 1] - tr,
-                    R[:, 1, 2] + R[:, 2, 1],
-                ],
-                1,
-            ),
-            np.stack(
-                [
-                    R[:, 1, 0] - R[:, 0, 1],
-                    R[:, 0, 2] + R[:, 2, 0],
-                    R[:, 1, 2] + R[:, 2, 1],
-                    1 + 2 * R[:, 2, 2] - tr,
-                ],
-                1,
-            ),
-        ],
-        axis=1,
-    )
-    q = cand[np.arange(R.shape[0]), np.argmax(d, axis=1)]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
-    return q
+_TYPES: dict[str, type[Manifold]] = {"SO2": SO2, "SE2": SE2, "SO3": SO3, "SE3": SE3}
 
 
-def rot3(q: list[float] | np.ndarray) -> gtsam.Rot3:
-    return gtsam.Rot3(quat_to_matrix(q))
+@functools.cache
+def manifold(name: str) -> Manifold:
+    """The registry: the manifold type for a name in the problem file (`R3`, `SE2`, ...)."""
+    return _TYPES.get(name, Euclidean)(spec(name))
 
 
-def pose3(v: list[float] | np.ndarray) -> gtsam.Pose3:
-    """[qw, qx, qy, qz, x, y, z] -> Pose3."""
-    return gtsam.Pose3(rot3(v[:4]), np.asarray(v[4:7], dtype=float))
-
-
-def pose3_to_list(P: gtsam.Pose3) -> list[float]:
-    return matrix_to_quat(P.rotation().matrix()) + list(np.asarray(P.translation()))
+def _wrap(a: float) -> float:
+    return float(np.arctan2(np.sin(a), np.cos(a)))

@@ -45,8 +45,8 @@ def obstacle_truth(obstacle: Obstacle, t: float) -> tuple[np.ndarray, np.ndarray
         return c + v * t, v
     if isinstance(m, EllipticalMotion):
         pos, vel = EllipsePath(m).at(t)
-        return c + pos, vel
-    return c, np.zeros(3)
+        return c + pos[: c.size], vel[: c.size]
+    return c, np.zeros(c.size)
 
 
 @dataclass
@@ -64,7 +64,8 @@ class TrackedObstacle:
             if self.path is None:
                 self.path = EllipsePath(m)
             pos, vel = self.path.at(t)
-            return np.array(self.spec.center, float) + pos, vel
+            c = np.array(self.spec.center, float)
+            return c + pos[: c.size], vel[: c.size]
         return obstacle_truth(self.spec, t)
 
 
@@ -86,9 +87,17 @@ class ObstacleField:
                     f"unknown obstacle {u.name!r} (known: {known})",
                     f"{path}[{i}].name",
                 )
+            d = len(self.tracks[u.name].spec.center)
+            if len(u.position) != d or (u.velocity is not None and len(u.velocity) != d):
+                raise InputError(
+                    "invalid_request",
+                    f"obstacle {u.name!r} is {d}-D: position and velocity need {d} numbers",
+                    f"{path}[{i}].position",
+                )
         for u in updates:
             tr = self.tracks[u.name]
-            tr.measured = (np.array(u.position, float), np.array(u.velocity, float))
+            vel = np.zeros(len(u.position)) if u.velocity is None else np.array(u.velocity, float)
+            tr.measured = (np.array(u.position, float), vel)
             if u.radius is not None:
                 tr.radius = u.radius
 

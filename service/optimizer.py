@@ -11,7 +11,6 @@ import gtsam
 import numpy as np
 
 from schemas.problem import Solver as SolverSettings
-from schemas.problem import manifold_dim
 from service.graph import CompiledProblem
 
 LINE_SEARCH_STEPS = 4
@@ -31,7 +30,7 @@ class Optimizer:
         self._dims = {}
         for keys in compiled.state_keys:
             for c, k in keys.items():
-                self._dims[k] = manifold_dim(problem.state[c])
+                self._dims[k] = compiled.manifolds[c].dim
         for k in compiled.control_keys:
             self._dims[k] = problem.control_dim
         self._unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self._dims.values())}
@@ -41,16 +40,16 @@ class Optimizer:
         return self._optimise(initial, start)
 
     def _evaluate(self, values: gtsam.Values, linearize: bool):
-        """Cost at `values` and, if asked, the linearised graph there, from one batch pass."""
-        batch = self.compiled.batch
-        graph = self.compiled.graph
+        """Cost at `values` and, if asked, the linearised graph there, from one kernel call."""
+        compiled = self.compiled
+        graph = compiled.graph
         try:
-            batch.prepare(values, jacobians=linearize)
+            compiled.prepare(values)
             self.holds = values
             error = graph.error(values)
             linear = graph.linearize(values) if linearize and math.isfinite(error) else None
         finally:
-            batch.disarm()
+            compiled.batch.armed = False
         return error, linear
 
     def _optimise(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:

@@ -1,8 +1,9 @@
 """Reference trajectories: the problem's `reference` sampled over the horizon window.
 
-For translation references the attitude and thrust references come from differential flatness
-(thrust axis along a + g e3, yaw held), so the reference factor pulls the attitude the way the
-vehicle must tilt to follow the path rather than toward level.
+A path gives position, velocity and heading (its tangent). For the multirotor presets the
+attitude and thrust references come from differential flatness (thrust axis along a + g e3, yaw
+held), so the reference factor pulls the attitude the way the vehicle must tilt to follow the
+path rather than toward level; any other model's SO2/SO3/SE2/SE3 components get the heading.
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ from schemas.problem import (
     HoverReference,
     LineReference,
     Problem,
+    SetpointReference,
     WaypointsReference,
 )
-from service.manifolds import exp_so3, log_so3, quat_to_matrix
+from service.manifolds import manifold
+from service.rotations import exp_so3, log_so3, log_so3_n, quat_to_matrix
 
 
 @dataclass
@@ -116,52 +119,98 @@ class ReferenceTrajectory:
     def __init__(self, problem: Problem):
         self.problem = problem
         self.ref = problem.reference
-        self.kind = problem.model.type
-        self.g = getattr(problem.model, "gravity", 9.81)
-        self.mass = getattr(problem.model, "mass", 1.0)
-        drag = getattr(problem.model, "drag", [0.0, 0.0, 0.0])
-        self.drag = np.array(drag, float)
+        self.kind = problem.preset
+        model = problem.model
+        self.g = getattr(model, "gravity", 9.81)
+        self.mass = getattr(model, "mass", 1.0)
+        self.drag = np.array(getattr(model, "drag", [0.0, 0.0, 0.0]), float)
+        self.d = problem.position_dim
+        self.position = problem.position
+        self.velocity = problem.velocity_component(problem.position) if problem.position else None
+        self.targets = problem._reference_targets()
+        self.flat = self.kind in ("quadrotor", "universal")
+        self.control_ref = np.concatenate(
+            [np.array(c.reference or [0.0] * c.dim, float) for c in problem.controls.values()]
+        ) if problem.controls else np.zeros(0)
 
     def kinematics(self, t: float) -> Kinematics:
-        return _translation(self.ref, t)
+        return _translation(_padded(self.ref), t)
 
     def window(self, t0: float, dt: float, count: int) -> list[dict[str, object]]:
-        """`count` reference states from t0: R as 3x3 matrix, vectors as numpy arrays."""
+        """`count` reference points from t0, per targeted component (numpy points)."""
         if isinstance(self.ref, AttitudeReference):
             return [self._attitude(t0 + k * dt, dt) for k in range(count)]
+        if isinstance(self.ref, SetpointReference):
+            state = self.problem.state
+            pts = {c: manifold(state[c]).from_wire(v) for c, v in self.ref.state.items()}
+            return [dict(pts) for _ in range(count)]
         kins = [self.kinematics(t0 + k * dt) for k in range(count)]
         p = np.array([k.p for k in kins])
         v = np.array([k.v for k in kins])
-        # drag opposes velocity: the thrust axis also has to cancel it
-        acc = np.array([k.a for k in kins]) + self.drag * v / self.mass
-        R = flat_attitudes(acc, self.ref.yaw, self.g)
-        return [{"R": R[k], "p": p[k], "v": v[k]} for k in range(count)]
-
-    def controls(self, states: list[dict[str, object]], dt: float) -> list[np.ndarray]:
-        """Feed-forward control per step: body rates from the attitude reference, thrust."""
-        if self.kind != "rigid_body_attitude":
-            return self._translation_controls(states, dt)
+        if self.flat:
+            # drag opposes velocity: the thrust axis also has to cancel it
+            acc = np.array([k.a for k in kins]) + self.drag * v / self.mass
+            R = flat_attitudes(acc, self.ref.yaw, self.g)
+            return [{"R": R[k], "p": p[k], "v": v[k]} for k in range(count)]
+        heading = _headings(v, self.ref.yaw)
         out = []
-        for k in range(len(states) - 1):
-            Ra, Rb = states[k]["R"], states[k + 1]["R"]
-            omega = log_so3(Ra.T @ Rb) / dt  # type: ignore[union-attr]
-            if self.kind == "rigid_body_attitude":
-                J = np.array(self.problem.model.inertia)
-                out.append(np.cross(omega, J * omega))
-                continue
-            vk = np.asarray(states[k]["v"])
-            vn = np.asarray(states[k + 1]["v"])
-            acc = (vn - vk) / dt + self.drag * vk / self.mass + np.array([0.0, 0.0, self.g])
-            if self.kind == "quadrotor":
-                thrust = self.mass * float(acc @ Ra[:, 2])  # type: ignore[index]
-                out.append(np.concatenate([omega, [thrust]]))
-            else:
-                out.append(np.concatenate([omega, Ra.T @ acc]))  # type: ignore[union-attr]
+        for k in range(count):
+            out.append(self._targets(p[k, : self.d], v[k, : self.d], heading[k]))
         return out
 
-    def _translation_controls(self, states: list[dict], dt: float) -> list[np.ndarray]:
-        from service.batch import log_so3_n
+    def context(self, t0: float, dt: float, count: int) -> np.ndarray:
+        """Per step [t, ref.position, ref.velocity, ref.yaw] for the generic factors."""
+        d = max(self.d, 1)
+        out = np.zeros((2 * d + 2, count))
+        out[0] = t0 + dt * np.arange(count)
+        if self.ref.type in ("hover", "line", "circle", "figure_eight", "waypoints") and self.d:
+            kins = [self.kinematics(t0 + k * dt) for k in range(count)]
+            v = np.array([k.v for k in kins])
+            out[1 : 1 + d] = np.array([k.p for k in kins])[:, :d].T
+            out[1 + d : 1 + 2 * d] = v[:, :d].T
+            out[1 + 2 * d] = _headings(v, self.ref.yaw)
+        return out
 
+    def _targets(self, p: np.ndarray, v: np.ndarray, heading: float) -> dict[str, object]:
+        out: dict[str, object] = {}
+        c, s = math.cos(heading), math.sin(heading)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        for comp, man in self.problem.state.items():
+            if comp not in self.targets:
+                continue
+            if comp == self.position:
+                if man == "SE2":
+                    out[comp] = np.array([p[0], p[1], heading])
+                elif man == "SE3":
+                    X = np.eye(4)
+                    X[:3, :3], X[:3, 3] = Rz, p
+                    out[comp] = X
+                else:
+                    out[comp] = p.copy()
+            elif comp == self.velocity:
+                out[comp] = v.copy()
+            elif man == "SO2":
+                out[comp] = np.array([heading])
+            elif man == "SO3":
+                out[comp] = Rz
+        return out
+
+    def controls(self, states: list[dict[str, object]], dt: float) -> list[np.ndarray]:
+        """Feed-forward control per step: the presets' from the reference (body rates, thrust,
+        torque); any other model's from its controls' `reference` (default zero)."""
+        if self.flat:
+            return self._translation_controls(states, dt)
+        if self.kind == "rigid_body_attitude" and isinstance(self.ref, AttitudeReference):
+            out = []
+            J = np.array(self.problem.model.inertia)
+            for k in range(len(states) - 1):
+                Ra, Rb = states[k]["R"], states[k + 1]["R"]
+                omega = log_so3(Ra.T @ Rb) / dt  # type: ignore[union-attr]
+                out.append(np.cross(omega, J * omega))
+            return out
+        return [self.control_ref.copy() for _ in range(len(states) - 1)]
+
+    def _translation_controls(self, states: list[dict], dt: float) -> list[np.ndarray]:
         R = np.array([s["R"] for s in states])
         v = np.array([s["v"] for s in states])
         omega = log_so3_n(np.einsum("nji,njk->nik", R[:-1], R[1:])) / dt
@@ -176,12 +225,45 @@ class ReferenceTrajectory:
 
     def _attitude(self, t: float, dt: float) -> dict[str, object]:
         kf = self.ref.keyframes  # type: ignore[union-attr]
+        rot = next(c for c, m in self.problem.state.items() if m == "SO3")
+        rate = self.problem.velocity_component(rot)
         if t <= kf[0].t or len(kf) == 1:
-            R = quat_to_matrix(kf[0].q if t <= kf[0].t else kf[-1].q)
-            return {"R": R, "omega": np.zeros(3)}
-        for a, b in zip(kf, kf[1:], strict=False):
-            if t <= b.t:
-                Ra, Rb = quat_to_matrix(a.q), quat_to_matrix(b.q)
-                rate = log_so3(Ra.T @ Rb) / (b.t - a.t)
-                return {"R": Ra @ exp_so3(rate * (t - a.t)), "omega": rate}
-        return {"R": quat_to_matrix(kf[-1].q), "omega": np.zeros(3)}
+            R, w = quat_to_matrix(kf[0].q if t <= kf[0].t else kf[-1].q), np.zeros(3)
+        else:
+            R, w = quat_to_matrix(kf[-1].q), np.zeros(3)
+            for a, b in zip(kf, kf[1:], strict=False):
+                if t <= b.t:
+                    Ra, Rb = quat_to_matrix(a.q), quat_to_matrix(b.q)
+                    w = log_so3(Ra.T @ Rb) / (b.t - a.t)
+                    R = Ra @ exp_so3(w * (t - a.t))
+                    break
+        out: dict[str, object] = {rot: R}
+        if rate is not None:
+            out[rate] = w
+        return out
+
+
+def _padded(ref: object) -> object:
+    """A 2-D path's points padded to 3-D, so one kinematics function serves both."""
+    fields = {"position", "start", "end"}
+    if not any(len(getattr(ref, f, [0, 0, 0])) == 2 for f in fields) and not isinstance(
+        ref, WaypointsReference
+    ):
+        return ref
+    data = ref.model_dump()  # type: ignore[attr-defined]
+    for f in fields & set(data):
+        data[f] = list(data[f]) + [0.0] * (3 - len(data[f]))
+    for pt in data.get("points", []):
+        pt["position"] = list(pt["position"]) + [0.0] * (3 - len(pt["position"]))
+    return type(ref).model_validate(data)  # type: ignore[attr-defined]
+
+
+def _headings(v: np.ndarray, yaw: float) -> np.ndarray:
+    """Path tangent angle per step; where the path stops, the last heading (or `yaw`) holds."""
+    out = np.empty(v.shape[0])
+    last = yaw
+    for k in range(v.shape[0]):
+        if math.hypot(v[k, 0], v[k, 1]) > 1e-6:
+            last = math.atan2(v[k, 1], v[k, 0])
+        out[k] = last
+    return out

@@ -17,45 +17,38 @@ import numpy as np
 from schemas.messages import ObstaclePrediction, ObstacleUpdate, Solution
 from schemas.problem import CbfFactor, Problem, VcbfFactor
 from service.errors import InputError
-from service.factors.reference import prior
 from service.graph import CompiledProblem, compile_problem
-from service.manifolds import matrices_to_quats, matrix_to_quat, pose3_to_list, quat_to_matrix
 from service.obstacles import ObstacleField
 from service.optimizer import Optimizer
 from service.reference import ReferenceTrajectory
-from service.wire import parse_state, reference_to_wire, to_gtsam
+from service.rotations import matrices_to_quats
+from service.wire import parse_state
 
 
 class Solver:
     """One compiled problem and its receding-horizon state (warm start, obstacle estimates)."""
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem, backend: str = "auto"):
         self.problem = problem
-        self.compiled: CompiledProblem = compile_problem(problem)
-        self.model = self.compiled.model
+        self.compiled: CompiledProblem = compile_problem(problem, backend=backend)
+        self.program = self.compiled.program
+        self.manifolds = self.compiled.manifolds
         self.reference = ReferenceTrajectory(problem)
         self.obstacles = ObstacleField(problem.obstacles)
         self._margins = self._obstacle_margins()
         self._previous: tuple[float, gtsam.Values] | None = None
         self.factor_names = self.compiled.factor_names()
-        self._groups = self.compiled.grouped()
-        shared: dict[int, int] = {}
-        for f in self.compiled.catalogue:
-            shared[f.index] = shared.get(f.index, 0) + 1
-        # per name: (batched family, its row, graph index, row in that factor or None if the
-        # entry owns the whole factor)
+        # per name: (family, column, rows) for compiled entries, or (None, graph index, None)
         self._plan = [
             (
                 name,
                 [
-                    (f.family, f.family_row, f.index, f.row if shared[f.index] > 1 else None)
+                    (f.family, f.column, f.rows) if f.family is not None else (None, f.index, None)
                     for f in fs
                 ],
             )
-            for name, fs in self._groups.items()
+            for name, fs in self.compiled.grouped().items()
         ]
-        families = {id(f.family): (f.family, f.whiten) for f in self.compiled.catalogue if f.family}
-        self._families = list(families.values())
         self._optimizer = Optimizer(self.compiled, problem.solver)
 
     # ----------------------------------------------------------------------------- inputs
@@ -90,6 +83,7 @@ class Solver:
         )
         ref_controls = self.reference.controls(ref_states, dt)
         predicted = self._predict_obstacles(t, obstacles)
+        self._set_parameters(t)
 
         self._set_priors(x0, ref_states, ref_controls)
         initial = self._initial_values(x0, t, ref_states, ref_controls)
@@ -108,12 +102,7 @@ class Solver:
         out = []
         for k, r in enumerate(reference):
             parsed = parse_state(self.problem, r, f"reference[{k}]")
-            out.append(
-                {
-                    c: quat_to_matrix(v) if self.problem.state[c] == "SO3" else v
-                    for c, v in parsed.items()
-                }
-            )
+            out.append({c: self.manifolds[c].from_wire(v) for c, v in parsed.items()})
         return out
 
     def _obstacle_margins(self) -> dict[str, float]:
@@ -133,27 +122,41 @@ class Solver:
             field.tracks = {n: type(tr)(**vars(tr)) for n, tr in self.obstacles.tracks.items()}
             field.apply(overrides)
         predicted = field.predict(t, dt, N + 1)
-        for name, slots in self.compiled.obstacle_slots.items():
-            pos, vel = predicted[name]
-            radius = field.tracks[name].radius
-            for i, slot in enumerate(slots):
-                k = i % (N + 1)
-                slot.center[:] = pos[k]
-                slot.velocity[:] = vel[k]
-                slot.d_safe = radius + slot.margin
+        prog = self.program
+        for fam, buf in zip(prog.families, prog.params, strict=True):
+            if fam.param_kind != "obstacles":
+                continue
+            d = self.problem.position_dim
+            ks = np.asarray(fam.steps)
+            for i, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+                pos, vel = predicted[name]
+                base = i * (2 * d + 1)
+                buf[base : base + d] = pos[ks].T
+                buf[base + d : base + 2 * d] = vel[ks].T
+                buf[base + 2 * d] = field.tracks[name].radius + margin
         return {n: (pos, field.tracks[n]) for n, (pos, _) in predicted.items()}
+
+    def _set_parameters(self, t: float) -> None:
+        """Per-step times and the reference context the compiled families read."""
+        prog, p = self.program, self.problem
+        dt = p.horizon.dt
+        context = None
+        for fam, buf in zip(prog.families, prog.params, strict=True):
+            ks = np.asarray(fam.steps, dtype=float)
+            if fam.param_kind == "time":
+                buf[0] = t + ks * dt
+            elif fam.param_kind == "context":
+                if context is None:
+                    context = self.reference.context(t, dt, p.horizon.steps + 1)
+                buf[...] = context[:, fam.steps.start : fam.steps.stop]
 
     def _set_priors(self, x0: dict, ref_states: list[dict], ref_controls: list[np.ndarray]) -> None:
         graph = self.compiled.graph
         for c, slot in self.compiled.initial_priors.items():
-            graph.replace(
-                slot.index,
-                prior(slot.manifold, slot.key, to_gtsam(slot.manifold, x0[c]), slot.noise),
-            )
+            graph.replace(slot.index, slot.manifold.prior(slot.key, x0[c], slot.noise))
         for k, slots in enumerate(self.compiled.reference_priors):
             for c, slot in slots.items():
-                target = to_gtsam(slot.manifold, ref_states[k][c])
-                graph.replace(slot.index, prior(slot.manifold, slot.key, target, slot.noise))
+                graph.replace(slot.index, slot.manifold.prior(slot.key, ref_states[k][c], slot.noise))
         for k, slot in enumerate(self.compiled.control_priors):
             graph.replace(
                 slot.index, gtsam.PriorFactorVector(slot.key, ref_controls[k], slot.noise)
@@ -184,43 +187,36 @@ class Solver:
             for k in range(N - s, N):
                 values.insert(ukeys[k], np.asarray(ref_controls[k], float))
             if s > 0:
-                tail = self._rollout(self._state_at(values, N - s), ref_controls[N - s :])
+                tail = self._rollout(
+                    self._state_at(values, N - s), ref_controls[N - s :], t + (N - s) * dt
+                )
                 for j, st in enumerate(tail[1:], start=N - s + 1):
                     for c, key in keys[j].items():
-                        values.insert(key, to_gtsam(p.state[c], st[c]))
+                        values.insert(key, self.manifolds[c].to_gtsam(st[c]))
         else:
             # cold start: roll the model out from x0 under the reference's feed-forward controls
-            states = self._rollout(x0, ref_controls)
+            states = self._rollout(x0, ref_controls, t)
             for k in range(N + 1):
                 for c, key in keys[k].items():
-                    values.insert(key, to_gtsam(p.state[c], states[k][c]))
+                    values.insert(key, self.manifolds[c].to_gtsam(states[k][c]))
             for k in range(N):
                 values.insert(ukeys[k], np.asarray(ref_controls[k], float))
         for c, key in keys[0].items():
-            values.update(key, to_gtsam(p.state[c], x0[c]))
+            values.update(key, self.manifolds[c].to_gtsam(x0[c]))
         return values
 
     def _state_at(self, values: gtsam.Values, k: int) -> dict:
         out = {}
         for c, key in self.compiled.state_keys[k].items():
-            v = self._at(values, key, c)
-            out[c] = matrix_to_quat(v.matrix()) if self.problem.state[c] == "SO3" else np.array(v)
+            m = self.manifolds[c]
+            out[c] = m.from_gtsam(m.at(values, key))
         return out
 
-    def _rollout(self, x0: dict, controls: list[np.ndarray]) -> list[dict]:
+    def _rollout(self, x0: dict, controls: list[np.ndarray], t: float = 0.0) -> list[dict]:
         dt = self.problem.horizon.dt
-        if "p" in self.problem.state:
-            R, pos, v = quat_to_matrix(x0["R"]), x0["p"].copy(), x0["v"].copy()
-            out = [{"R": R, "p": pos, "v": v}]
-            for u in controls:
-                R, pos, v = self.model.step(R, pos, v, u, dt)  # type: ignore[attr-defined]
-                out.append({"R": R, "p": pos, "v": v})
-            return out
-        R, w = quat_to_matrix(x0["R"]), x0["omega"].copy()
-        out = [{"R": R, "omega": w}]
-        for u in controls:
-            R, w = self.model.step(R, w, u, dt)  # type: ignore[attr-defined]
-            out.append({"R": R, "omega": w})
+        out = [x0]
+        for k, u in enumerate(controls):
+            out.append(self.program.step(out[-1], u, t + k * dt))
         return out
 
     def _report(
@@ -238,13 +234,14 @@ class Solver:
         controls = [{name: split[name][k] for name in split} for k in range(len(ukeys))]
         residuals = self._residuals(values)
         total = 0.5 * sum(r * r for r in residuals.values())
+        targeted = [c for c in p.state if c in ref_states[0]]
         ref_columns = {}
-        for c, man in p.state.items():
-            if man == "SO3":
+        for c in targeted:
+            if p.state[c] == "SO3":  # vectorised: this runs every tick
                 ref_columns[c] = matrices_to_quats(np.array([r[c] for r in ref_states])).tolist()
             else:
-                ref_columns[c] = [reference_to_wire(man, r[c]) for r in ref_states]
-        reference = [{c: ref_columns[c][k] for c in p.state} for k in range(len(ref_states))]
+                ref_columns[c] = [self.manifolds[c].to_wire(r[c]) for r in ref_states]
+        reference = [{c: ref_columns[c][k] for c in targeted} for k in range(len(ref_states))]
         # the solver's own output is well-formed by construction: skip re-validation
         obstacles = [
             ObstaclePrediction.model_construct(
@@ -272,53 +269,35 @@ class Solver:
         )
 
     def _wire_column(self, values: gtsam.Values, keys: list[int], c: str) -> list[list[float]]:
-        manifold = self.problem.state[c]
-        if manifold == "SO3":
+        m = self.manifolds[c]
+        if self.problem.state[c] == "SO3":
             return matrices_to_quats(np.array([values.atRot3(k).matrix() for k in keys])).tolist()
-        if manifold == "SE3":
-            return [pose3_to_list(values.atPose3(k)) for k in keys]
-        return np.array([values.atVector(k) for k in keys]).tolist()
+        return [m.to_wire(m.from_gtsam(m.at(values, k))) for k in keys]
 
     def _residuals(self, values: gtsam.Values) -> dict[str, float]:
-        """Whitened residual norm per named factor; batched families read the batch's rows."""
-        graph = self.compiled.graph
-        batch = self.compiled.batch
+        """Whitened residual norm per named factor; compiled families read the kernel's rows."""
+        compiled = self.compiled
+        graph = compiled.graph
+        prog = self.program
         try:
-            if self._optimizer.holds is values:
-                batch.armed = True  # the last evaluation was at these values: rows are current
-            else:
-                batch.prepare(values, jacobians=False)
-            squared = {}
-            for family, whiten in self._families:
-                err = family.err  # type: ignore[attr-defined]
-                w = err @ whiten.T if isinstance(whiten, np.ndarray) else err * whiten
-                squared[id(family)] = np.einsum("ij,ij->i", w, w)
-            out = {}
-            whitened: dict[int, np.ndarray] = {}
-            for name, entries in self._plan:
-                sq = 0.0
-                for family, row, index, factor_row in entries:
-                    if family is not None:
-                        sq += squared[id(family)][row]
-                    elif factor_row is None:
-                        sq += 2.0 * graph.at(index).error(values)
-                    else:  # one row of a factor shared by several names (geofence planes)
-                        w = whitened.get(index)
-                        if w is None:
-                            w = whitened[index] = np.asarray(graph.at(index).whitenedError(values))
-                        sq += float(w[factor_row]) ** 2
-                out[name] = math.sqrt(max(float(sq), 0.0))
+            if self._optimizer.holds is not values:
+                compiled.prepare(values)
+            squared = [np.square(f.whiten @ r) for f, r in zip(prog.families, prog.residuals, strict=True)]
         finally:
-            batch.disarm()
+            compiled.batch.armed = False
+        out = {}
+        for name, entries in self._plan:
+            sq = 0.0
+            for family, where, rows in entries:
+                if family is not None:
+                    sq += float(squared[family][rows, where].sum())
+                else:
+                    sq += 2.0 * graph.at(where).error(values)
+            out[name] = math.sqrt(max(sq, 0.0))
         return out
 
     def _at(self, values: gtsam.Values, key: int, c: str) -> object:
-        manifold = self.problem.state[c]
-        if manifold == "SO3":
-            return values.atRot3(key)
-        if manifold == "SE3":
-            return values.atPose3(key)
-        return values.atVector(key)
+        return self.manifolds[c].at(values, key)
 
     def _invalid(self, t: float, start: float, message: str) -> Solution:
         return Solution(

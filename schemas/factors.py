@@ -1,0 +1,172 @@
+"""The `factors:` of a problem file: the paper's factor types and the generic expression ones.
+
+Each factor is a family of residual rows over the horizon's steps; a hinge row is
+max(g, 0) and is zero where its constraint holds.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from schemas.common import Expr, Name, Sigma, SigmaSpec, Strict, finite
+
+class DynamicsFactor(Strict):
+    """Eq. (10). Noise from eq. (11) through sigma_acc/sigma_omega, or explicit per-row sigmas."""
+
+    type: Literal["dynamics"]
+    sigma_acc: Sigma | None = Field(None, description="sigma_a of eq. (11), m/s^2")
+    sigma_omega: Sigma | None = Field(None, description="sigma_omega of eq. (11), rad/s")
+    sigma: dict[str, SigmaSpec] | None = Field(
+        None, description="explicit sigma per state component of the residual"
+    )
+    regularization: float = Field(
+        0.05,
+        gt=0.0,
+        le=1.0,
+        description="eq. (11) is singular (its p/v block has rank 3); this fraction of each "
+        "diagonal is added so the noise model is positive definite",
+    )
+
+    @model_validator(mode="after")
+    def _one_noise(self) -> DynamicsFactor:
+        paper = self.sigma_acc is not None or self.sigma_omega is not None
+        if paper and self.sigma is not None:
+            raise ValueError("give either sigma_acc/sigma_omega (eq. 11) or sigma, not both")
+        if not paper and self.sigma is None:
+            raise ValueError("give sigma_acc and sigma_omega (eq. 11) or sigma")
+        if paper and (self.sigma_acc is None or self.sigma_omega is None):
+            raise ValueError("eq. (11) needs both sigma_acc and sigma_omega")
+        return self
+
+
+class ReferenceFactor(Strict):
+    """Eq. (14): x_k ⊟ x_k^ref per component, k = 1..N (k = N too unless a terminal factor)."""
+
+    type: Literal["reference"]
+    sigma: dict[str, SigmaSpec]
+
+
+class TerminalFactor(Strict):
+    """x_N ⊟ x_N^ref with its own sigmas (the P of eq. 4)."""
+
+    type: Literal["terminal"]
+    sigma: dict[str, SigmaSpec]
+
+
+class ControlReferenceFactor(Strict):
+    """u_k - u_k^ref (hover thrust, zero rates / the reference's feed-forward)."""
+
+    type: Literal["control_reference"]
+    sigma: SigmaSpec
+
+
+class ControlRateFactor(Strict):
+    """Eq. (13): u_k - u_{k-1}."""
+
+    type: Literal["control_rate"]
+    sigma: SigmaSpec
+
+
+class ControlBoundsFactor(Strict):
+    """Eq. (12): hinge on the controls' min/max."""
+
+    type: Literal["control_bounds"]
+    sigma: Sigma
+
+
+class CbfFactor(Strict):
+    """Eq. (19): distance CBF, max(-(dh + alpha h), 0) with h = 1/d_safe - 1/d."""
+
+    type: Literal["cbf"]
+    alpha: float = Field(gt=0.0)
+    margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
+    sigma: Sigma
+    obstacles: list[str] | None = Field(None, description="names; default all obstacles")
+
+
+class VcbfFactor(Strict):
+    """Eqs. (20)-(22): velocity-extended CBF with the obstacle's velocity."""
+
+    type: Literal["vcbf"]
+    alpha: float = Field(gt=0.0)
+    gamma: float = Field(ge=0.0)
+    margin: float = Field(0.0, ge=0.0)
+    sigma: Sigma
+    obstacles: list[str] | None = None
+
+
+class GeofenceFactor(Strict):
+    """Fig. 3b: a CBF per half-space of the problem's geofence."""
+
+    type: Literal["geofence"]
+    alpha: float = Field(gt=0.0)
+    margin: float = Field(0.0, ge=0.0)
+    sigma: Sigma
+
+Steps = Literal["all", "terminal"] | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+STEPS_HELP = (
+    "all: every step the expression can act on (k = 1..N for a state-only expression, "
+    "k = 0..N-1 when it reads controls); terminal: k = N; [a, b]: k = a..b inclusive"
+)
+
+
+class ExpressionFactor(Strict):
+    """A user residual r(x_k, u_k) weighted by sigma: r / sigma enters the cost squared."""
+
+    type: Literal["expression"]
+    name: Name
+    residual: Expr
+    sigma: SigmaSpec
+    steps: Steps = Field("all", description=STEPS_HELP)
+
+
+class InequalityFactor(Strict):
+    """A hinge: max(expr - upper, 0) and/or max(lower - expr, 0), element-wise."""
+
+    type: Literal["inequality"]
+    name: Name
+    expr: Expr
+    upper: float | list[float] | None = None
+    lower: float | list[float] | None = None
+    sigma: SigmaSpec
+    steps: Steps = Field("all", description=STEPS_HELP)
+
+    @model_validator(mode="after")
+    def _a_bound(self) -> InequalityFactor:
+        if self.upper is None and self.lower is None:
+            raise ValueError("give upper, lower or both")
+        for b in (self.upper, self.lower):
+            if b is not None:
+                finite(b if isinstance(b, list) else [b])
+        return self
+
+
+class BarrierFactor(Strict):
+    """A CBF on any h(x) >= 0: max(-(dh/dt + alpha h), 0), dh/dt by automatic differentiation
+    along the model's dynamics."""
+
+    type: Literal["barrier"]
+    name: Name
+    h: Expr
+    alpha: float = Field(gt=0.0)
+    sigma: Sigma
+
+
+Factor = Annotated[
+    DynamicsFactor
+    | ReferenceFactor
+    | TerminalFactor
+    | ControlReferenceFactor
+    | ControlRateFactor
+    | ControlBoundsFactor
+    | CbfFactor
+    | VcbfFactor
+    | GeofenceFactor
+    | ExpressionFactor
+    | InequalityFactor
+    | BarrierFactor,
+    Field(discriminator="type"),
+]
+GENERIC_KINDS = ("expression", "inequality", "barrier")

@@ -1,0 +1,117 @@
+"""The `reference:` of a problem file: paths, a setpoint, attitude keyframes.
+
+A path reference gives position (in the position's dimension: 2 or 3 numbers), velocity and
+heading (the path tangent) to the reference factor.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator
+
+from schemas.common import Quat, Strict, Vec2or3, finite
+
+class HoverReference(Strict):
+    type: Literal["hover"]
+    position: Vec2or3
+    yaw: float = 0.0
+
+
+class LineReference(Strict):
+    """From start to end at constant speed, then hold at end."""
+
+    type: Literal["line"]
+    start: Vec2or3
+    end: Vec2or3
+    speed: float = Field(gt=0.0, description="m/s")
+    yaw: float = 0.0
+
+
+class CircleReference(Strict):
+    type: Literal["circle"]
+    radius: float = Field(gt=0.0, description="m")
+    speed: float = Field(gt=0.0, description="m/s along the circle")
+    height: float = Field(1.0, description="m")
+    center: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.0, 0.0]
+    clockwise: bool = False
+    yaw: float = 0.0
+
+
+class FigureEightReference(Strict):
+    """Lemniscate of Gerono: x = a sin(wt), y = (b/2) sin(2wt); period in seconds."""
+
+    type: Literal["figure_eight"]
+    size: Annotated[list[float], Field(min_length=2, max_length=2)] = [2.0, 2.0]
+    period: float = Field(gt=0.0, description="s for one full figure eight")
+    height: float = 1.0
+    center: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.0, 0.0]
+    yaw: float = 0.0
+
+
+class Waypoint(Strict):
+    t: float = Field(ge=0.0, description="s")
+    position: Vec2or3
+
+
+class WaypointsReference(Strict):
+    """Piecewise-linear in time through timed waypoints; holds the last one."""
+
+    type: Literal["waypoints"]
+    points: list[Waypoint] = Field(min_length=1)
+    yaw: float = 0.0
+
+    @field_validator("points")
+    @classmethod
+    def _increasing(cls, pts: list[Waypoint]) -> list[Waypoint]:
+        if any(b.t <= a.t for a, b in zip(pts, pts[1:], strict=False)):
+            raise ValueError("waypoint times must increase strictly")
+        return pts
+
+
+class SetpointReference(Strict):
+    """A constant target state, per component in wire form (only the components the reference
+    and terminal factors weight are needed)."""
+
+    type: Literal["setpoint"]
+    state: dict[str, list[float]]
+
+
+class AttitudeKeyframe(Strict):
+    t: float = Field(ge=0.0)
+    q: Quat
+
+    @field_validator("q")
+    @classmethod
+    def _unit(cls, q: list[float]) -> list[float]:
+        finite(q)
+        if abs(math.sqrt(sum(x * x for x in q)) - 1.0) > 1e-3:
+            raise ValueError("quaternion must have unit norm")
+        return q
+
+
+class AttitudeReference(Strict):
+    """Slerp between timed orientations (constant body rate between keyframes)."""
+
+    type: Literal["attitude"]
+    keyframes: list[AttitudeKeyframe] = Field(min_length=1)
+
+    @field_validator("keyframes")
+    @classmethod
+    def _increasing(cls, kf: list[AttitudeKeyframe]) -> list[AttitudeKeyframe]:
+        if any(b.t <= a.t for a, b in zip(kf, kf[1:], strict=False)):
+            raise ValueError("keyframe times must increase strictly")
+        return kf
+
+Reference = Annotated[
+    HoverReference
+    | LineReference
+    | CircleReference
+    | FigureEightReference
+    | WaypointsReference
+    | SetpointReference
+    | AttitudeReference,
+    Field(discriminator="type"),
+]
+TRANSLATION_REFERENCES = ("hover", "line", "circle", "figure_eight", "waypoints")

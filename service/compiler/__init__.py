@@ -1,0 +1,1 @@
+"""The factor compiler: expressions on manifolds -> CasADi -> native residual/Jacobian kernels."""

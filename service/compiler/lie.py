@@ -1,0 +1,93 @@
+"""Exp and Log of SO(2), SE(2), SO(3), SE(3) as CasADi SX expressions, exact at every angle
+that a receding horizon meets (small-angle Taylor branches; SO(3) Log is ill-conditioned only
+at exactly pi, where its axis is undefined anyway).
+
+Tangent orders follow gtsam: SE2 [vx, vy, w], SE3 [w, v].
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+_SMALL = 1e-8  # theta^2 below which the Taylor branch is exact to double precision
+
+
+def hat2(w: ca.SX) -> ca.SX:
+    return ca.vertcat(ca.horzcat(0, -w), ca.horzcat(w, 0))
+
+
+def rot2(theta: ca.SX) -> ca.SX:
+    c, s = ca.cos(theta), ca.sin(theta)
+    return ca.vertcat(ca.horzcat(c, -s), ca.horzcat(s, c))
+
+
+def _coefficients(th2: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3 with their Taylor series near zero."""
+    th = ca.sqrt(th2)
+    small = th2 < _SMALL
+    a = ca.if_else(small, 1 - th2 / 6, ca.sin(th) / th)
+    b = ca.if_else(small, 0.5 - th2 / 24, (1 - ca.cos(th)) / th2)
+    c = ca.if_else(small, 1.0 / 6 - th2 / 120, (th - ca.sin(th)) / (th2 * th))
+    return a, b, c
+
+
+def exp_so3(w: ca.SX) -> ca.SX:
+    a, b, _ = _coefficients(ca.sumsqr(w))
+    W = ca.skew(w)
+    return ca.SX.eye(3) + a * W + b * ca.mtimes(W, W)
+
+
+def log_so3(R: ca.SX) -> ca.SX:
+    v = ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])
+    s2 = ca.sumsqr(v) / 4  # sin(theta)^2
+    c = (R[0, 0] + R[1, 1] + R[2, 2] - 1) / 2
+    th = ca.atan2(ca.sqrt(s2), c)
+    # theta / (2 sin theta), with sin^2 standing in for theta^2 in the series
+    scale = ca.if_else(s2 < _SMALL, 0.5 + s2 / 12, th / (2 * ca.sqrt(s2)))
+    return scale * v
+
+
+def _v_inverse_so3(w: ca.SX) -> ca.SX:
+    th2 = ca.sumsqr(w)
+    th = ca.sqrt(th2)
+    W = ca.skew(w)
+    k = ca.if_else(
+        th2 < _SMALL, 1.0 / 12 + th2 / 720, 1 / th2 - (1 + ca.cos(th)) / (2 * th * ca.sin(th))
+    )
+    return ca.SX.eye(3) - 0.5 * W + k * ca.mtimes(W, W)
+
+
+def exp_se3(xi: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(R, t) of Exp([w, v])."""
+    w, v = xi[0:3], xi[3:6]
+    a, b, c = _coefficients(ca.sumsqr(w))
+    W = ca.skew(w)
+    WW = ca.mtimes(W, W)
+    R = ca.SX.eye(3) + a * W + b * WW
+    V = ca.SX.eye(3) + b * W + c * WW
+    return R, ca.mtimes(V, v)
+
+
+def log_se3(R: ca.SX, t: ca.SX) -> ca.SX:
+    w = log_so3(R)
+    return ca.vertcat(w, ca.mtimes(_v_inverse_so3(w), t))
+
+
+def _v_se2(w: ca.SX) -> ca.SX:
+    th2 = w * w
+    a, b, _ = _coefficients(th2)
+    return ca.vertcat(ca.horzcat(a, -b * w), ca.horzcat(b * w, a))
+
+
+def exp_se2(xi: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(theta, t) of Exp([vx, vy, w])."""
+    w = xi[2]
+    return w, ca.mtimes(_v_se2(w), xi[0:2])
+
+
+def log_se2(theta: ca.SX, t: ca.SX) -> ca.SX:
+    w = ca.atan2(ca.sin(theta), ca.cos(theta))
+    a, b, _ = _coefficients(w * w)
+    # V = [[a, -b w], [b w, a]] is a scaled rotation: its inverse is its transpose / det
+    Vinv = ca.vertcat(ca.horzcat(a, b * w), ca.horzcat(-b * w, a)) / (a * a + b * b * w * w)
+    return ca.vertcat(ca.mtimes(Vinv, t), w)

@@ -1,0 +1,140 @@
+"""A problem's model as CasADi expressions: continuous dynamics, the integrators and the
+discrete dynamics residual, all on the manifold.
+
+Points enter as their kernel columns (`Manifold.data` numbers per component) so that every
+family's residual is a plain SX function of columns, controls and parameters; the families module
+turns columns into right-perturbation Jacobians by the chain rule through each chart.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from schemas import expressions as ex
+from schemas.problem import Problem
+from service.compiler.expressions import lower
+from service.manifolds import Manifold, manifold
+
+
+class SymbolicModel:
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        spec = problem.expression_model
+        self.integrator = spec.integrator
+        self.manifolds: dict[str, Manifold] = {c: manifold(m) for c, m in problem.state.items()}
+        self.parameters = {n: ca.DM(np.array(v, dtype=float)) for n, v in spec.parameters.items()}
+        self.nodes = {c: ex.parse(spec.dynamics[c]) for c in problem.state}
+        self.control_slices: dict[str, slice] = {}
+        i = 0
+        for name, c in problem.controls.items():
+            self.control_slices[name] = slice(i, i + c.dim)
+            i += c.dim
+        self.m = i
+        self.position = problem.position
+        self.velocity_of = {c: problem.velocity_component(c) for c in problem.state}
+
+    # ------------------------------------------------------------------- symbols
+    def columns(self, prefix: str) -> dict[str, ca.SX]:
+        return {c: ca.SX.sym(f"{prefix}{c}", m.data) for c, m in self.manifolds.items()}
+
+    def points(self, cols: dict[str, ca.SX]) -> dict[str, object]:
+        return {c: self.manifolds[c].value(d) for c, d in cols.items()}
+
+    def env(self, points: dict[str, object], u: ca.SX, t: ca.SX, ref: dict | None = None):
+        env: dict[str, object] = dict(self.parameters)
+        env["t"] = t
+        env.update(points)
+        for name, sl in self.control_slices.items():
+            env[name] = u[sl]
+        if ref is not None:
+            env["ref"] = ref
+        return env
+
+    # ------------------------------------------------------------------ dynamics
+    def f(self, points: dict[str, object], u: ca.SX, t: ca.SX) -> dict[str, ca.SX]:
+        """Tangent velocity of every component (continuous time)."""
+        env = self.env(points, u, t)
+        out = {}
+        for c, node in self.nodes.items():
+            out[c] = ca.reshape(lower(node, env), self.manifolds[c].dim, 1)
+        return out
+
+    def _retract(self, points: dict, tangent: dict[str, ca.SX], scale: float) -> dict:
+        return {c: self.manifolds[c].sym_retract(x, scale * tangent[c]) for c, x in points.items()}
+
+    def step(self, points: dict, u: ca.SX, t: ca.SX, dt: float) -> dict[str, object]:
+        """x_{k+1} from x_k under u_k: the point that makes the dynamics residual zero."""
+        k1 = self.f(points, u, t)
+        if self.integrator == "euler":
+            return self._retract(points, k1, dt)
+        if self.integrator == "eq10":
+            move = {c: dt * k1[c] for c in points}
+            for c, w in self.velocity_of.items():
+                if w is not None and self.problem.state[c].startswith("R"):
+                    move[c] = move[c] + 0.5 * dt * dt * k1[w]
+            return self._retract(points, move, 1.0)
+        k2 = self.f(self._retract(points, k1, dt / 2), u, t + dt / 2)
+        k3 = self.f(self._retract(points, k2, dt / 2), u, t + dt / 2)
+        k4 = self.f(self._retract(points, k3, dt), u, t + dt)
+        mean = {c: (k1[c] + 2 * k2[c] + 2 * k3[c] + k4[c]) / 6 for c in points}
+        return self._retract(points, mean, dt)
+
+    def residual(self, p0: dict, u: ca.SX, p1: dict, t: ca.SX, dt: float) -> ca.SX:
+        """The dynamics factor's rows, component by component in state order."""
+        rows = []
+        if self.integrator == "eq10":
+            # eq. (10): Log(R0^T R1) - dt w; p1 - p0 - dt v0 - dt²/2 v'; v1 - v0 - dt v', the
+            # position and velocity rows in the body frame of x_k as the paper writes them (the
+            # rotation changes no norm, but it does change the Jacobians and so each GN step)
+            f = self.f(p0, u, t)
+            attitude = next((c for c, m in self.problem.state.items() if m == "SO3"), None)
+            chain = {c for c, w in self.velocity_of.items() if w is not None} | {
+                w for w in self.velocity_of.values() if w is not None
+            }
+            for c, m in self.manifolds.items():
+                w = self.velocity_of[c]
+                r = m.sym_local(p0[c], p1[c]) - dt * f[c]
+                if w is not None and self.problem.state[c].startswith("R"):
+                    r = r - 0.5 * dt * dt * f[w]
+                if attitude is not None and c in chain and self.problem.state[c] == "R3":
+                    r = ca.mtimes(p0[attitude].R.T, r)
+                rows.append(r)
+        else:
+            pred = self.step(p0, u, t, dt)
+            rows = [m.sym_local(pred[c], p1[c]) for c, m in self.manifolds.items()]
+        return ca.vertcat(*rows)
+
+    # ------------------------------------------------------------------ position
+    def position_point(self, points: dict) -> ca.SX:
+        """The position (R2/R3, or an SE2/SE3 pose's translation)."""
+        x = points[self.position]
+        return x.t if hasattr(x, "t") and x.t is not None else x
+
+    def position_velocity(self, points: dict, u: ca.SX, t: ca.SX) -> ca.SX:
+        """d/dt of the position in the world frame, from the dynamics."""
+        xi = self.f(points, u, t)[self.position]
+        man = self.problem.state[self.position]
+        x = points[self.position]
+        if man == "SE2":
+            return ca.mtimes(x.R, xi[0:2])
+        if man == "SE3":
+            return ca.mtimes(x.R, xi[3:6])
+        return xi
+
+    # ---------------------------------------------------------------- chain rule
+    def chart_jacobian(self, c: str, d: ca.SX) -> ca.SX:
+        """d(column of X ⊞ δ)/dδ at δ = 0: the chain-rule factor to the tangent space."""
+        m = self.manifolds[c]
+        delta = ca.SX.sym("delta", m.dim)
+        moved = m.sym_data(m.chart(d, delta))
+        return ca.substitute(ca.jacobian(moved, delta), delta, ca.DM.zeros(m.dim))
+
+    def time_derivative(self, h: ca.SX, cols: dict[str, ca.SX], u: ca.SX, t: ca.SX) -> ca.SX:
+        """dh/dt along the dynamics: sum over components of dh/dδ_c · f_c (right-trivialised)."""
+        f = self.f(self.points(cols), u, t)
+        out = ca.jacobian(h, t) if ca.depends_on(h, t) else ca.SX.zeros(h.shape)
+        for c, d in cols.items():
+            if ca.depends_on(h, d):
+                out = out + ca.mtimes(ca.mtimes(ca.jacobian(h, d), self.chart_jacobian(c, d)), f[c])
+        return out

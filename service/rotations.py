@@ -1,0 +1,139 @@
+"""Exp/Log on SO(3) and quaternion/matrix conversions in plain numpy, for the numeric paths
+(references, warm starts, the simulator) that run outside the compiled kernels.
+
+Perturbations are on the right: R ⊞ δ = R Exp(δ), gtsam's Rot3 retraction.
+Reference: Solà, Deray, Atchuthan, "A micro Lie theory for state estimation in robotics".
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+_EPS = 1e-8
+
+
+def hat(w: np.ndarray) -> np.ndarray:
+    x, y, z = w
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    th2 = float(w @ w)
+    W = hat(w)
+    if th2 < _EPS:
+        return np.eye(3) + W + 0.5 * (W @ W)
+    th = math.sqrt(th2)
+    return np.eye(3) + (math.sin(th) / th) * W + ((1.0 - math.cos(th)) / th2) * (W @ W)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    # gtsam's Rot3.Logmap handles the angle-near-pi branch robustly; reuse it there.
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    if c > 1.0 - 1e-10:
+        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+        return 0.5 * v
+    if c < -0.99:
+        return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R)))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return (0.5 * th / math.sin(th)) * v
+
+
+
+def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] -> rotation matrix."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> list[float]:
+    """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0 (Shepperd's method)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s]
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = [(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s]
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = [(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = [(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s]
+    n = math.sqrt(sum(c * c for c in q))
+    sign = -1.0 if q[0] < 0.0 else 1.0
+    return [sign * c / n for c in q]
+
+
+def matrices_to_quats(R: np.ndarray) -> np.ndarray:
+    """Stack of rotation matrices (n, 3, 3) -> unit quaternions (n, 4) [w, x, y, z], w >= 0."""
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    # the largest of 4w^2, 4x^2, 4y^2, 4z^2 gives the best-conditioned branch (Shepperd)
+    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    cand = np.stack(
+        [
+            np.stack(
+                [1 + tr, R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 2, 1] - R[:, 1, 2],
+                    1 + 2 * R[:, 0, 0] - tr,
+                    R[:, 0, 1] + R[:, 1, 0],
+                    R[:, 0, 2] + R[:, 2, 0],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 0, 2] - R[:, 2, 0],
+                    R[:, 0, 1] + R[:, 1, 0],
+                    1 + 2 * R[:, 1, 1] - tr,
+                    R[:, 1, 2] + R[:, 2, 1],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 1, 0] - R[:, 0, 1],
+                    R[:, 0, 2] + R[:, 2, 0],
+                    R[:, 1, 2] + R[:, 2, 1],
+                    1 + 2 * R[:, 2, 2] - tr,
+                ],
+                1,
+            ),
+        ],
+        axis=1,
+    )
+    q = cand[np.arange(R.shape[0]), np.argmax(d, axis=1)]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
+    return q
+
+
+def log_so3_n(R: np.ndarray) -> np.ndarray:
+    """log_so3 for a stack of rotations (n, 3, 3) -> (n, 3)."""
+    c = np.clip(0.5 * (R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0), -1.0, 1.0)
+    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    th = np.arccos(c)
+    s = np.sin(th)
+    small = th < 1e-4
+    scale = np.where(small, 0.5 + th * th / 12.0, 0.5 * th / np.where(small, 1.0, s))
+    out = scale[:, None] * v
+    for i in np.nonzero(c < -0.99)[0]:  # rare: gtsam's robust branch near pi
+        out[i] = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R[i])))
+    return out
