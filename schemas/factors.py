@@ -12,6 +12,7 @@ from pydantic import Field, model_validator
 
 from schemas.common import Expr, Name, Sigma, SigmaSpec, Strict, finite
 
+
 class DynamicsFactor(Strict):
     """Eq. (10). Noise from eq. (11) through sigma_acc/sigma_omega, or explicit per-row sigmas."""
 
@@ -105,7 +106,11 @@ class GeofenceFactor(Strict):
     margin: float = Field(0.0, ge=0.0)
     sigma: Sigma
 
-Steps = Literal["all", "terminal"] | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+
+Steps = (
+    Literal["all", "terminal"]
+    | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+)
 STEPS_HELP = (
     "all: every step the expression can act on (k = 1..N for a state-only expression, "
     "k = 0..N-1 when it reads controls); terminal: k = N; [a, b]: k = a..b inclusive"

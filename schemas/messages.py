@@ -47,8 +47,8 @@ class ObstacleUpdate(Message):
 
     @field_validator("position", "velocity")
     @classmethod
-    def _finite(cls, v: list[float]) -> list[float]:
-        if not all(math.isfinite(x) for x in v):
+    def _finite(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and not all(math.isfinite(x) for x in v):
             raise ValueError("values must be finite numbers")
         return v
 

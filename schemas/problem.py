@@ -37,7 +37,6 @@ from schemas.model import (
     PRESET_STATE,
     ExpressionModel,
     Model,
-    Preset,
     QuadrotorModel,
     RigidBodyAttitudeModel,
     UniversalModel,
@@ -68,16 +67,55 @@ from schemas.world import (
 )
 
 __all__ = [
-    "AttitudeKeyframe", "AttitudeReference", "BarrierFactor", "BoxGeofence", "CbfFactor",
-    "CircleReference", "ConstantVelocityMotion", "ControlBoundsFactor", "ControlRateFactor",
-    "ControlReferenceFactor", "ControlSpec", "DynamicsFactor", "EllipticalMotion",
-    "ExpressionFactor", "ExpressionModel", "Factor", "FigureEightReference", "Geofence",
-    "GeofenceFactor", "HalfSpace", "HalfSpaceGeofence", "Horizon", "HoverReference",
-    "InequalityFactor", "LineReference", "Model", "Motion", "Obstacle", "Problem",
-    "QuadrotorModel", "Quat", "Reference", "ReferenceFactor", "RigidBodyAttitudeModel", "Sigma",
-    "SigmaSpec", "SetpointReference", "Solver", "StaticMotion", "Steps", "TerminalFactor",
-    "UniversalModel", "VcbfFactor", "Vec3", "Waypoint", "WaypointsReference", "manifold_dim",
-    "manifold_ambient", "TRANSLATION_REFERENCES",
+    "AttitudeKeyframe",
+    "AttitudeReference",
+    "BarrierFactor",
+    "BoxGeofence",
+    "CbfFactor",
+    "CircleReference",
+    "ConstantVelocityMotion",
+    "ControlBoundsFactor",
+    "ControlRateFactor",
+    "ControlReferenceFactor",
+    "ControlSpec",
+    "DynamicsFactor",
+    "EllipticalMotion",
+    "ExpressionFactor",
+    "ExpressionModel",
+    "Factor",
+    "FigureEightReference",
+    "Geofence",
+    "GeofenceFactor",
+    "HalfSpace",
+    "HalfSpaceGeofence",
+    "Horizon",
+    "HoverReference",
+    "InequalityFactor",
+    "LineReference",
+    "Model",
+    "Motion",
+    "Obstacle",
+    "Problem",
+    "QuadrotorModel",
+    "Quat",
+    "Reference",
+    "ReferenceFactor",
+    "RigidBodyAttitudeModel",
+    "Sigma",
+    "SigmaSpec",
+    "SetpointReference",
+    "Solver",
+    "StaticMotion",
+    "Steps",
+    "TerminalFactor",
+    "UniversalModel",
+    "VcbfFactor",
+    "Vec3",
+    "Waypoint",
+    "WaypointsReference",
+    "manifold_dim",
+    "manifold_ambient",
+    "TRANSLATION_REFERENCES",
 ]
 
 RESERVED = {"pi", "e1", "e2", "e3", "t", "ref", "next"}
@@ -98,8 +136,9 @@ class ControlSpec(Strict):
     min: list[float] | None = Field(None, description="lower bound per element")
     max: list[float] | None = Field(None, description="upper bound per element")
     reference: list[float] | None = Field(
-        None, description="target of the control_reference factor (default zero; presets use "
-        "the reference's feed-forward)"
+        None,
+        description="target of the control_reference factor (default zero; presets use "
+        "the reference's feed-forward)",
     )
 
     @model_validator(mode="after")
@@ -140,8 +179,6 @@ class Solver(Strict):
     rate_hz: float | None = Field(
         None, gt=0.0, le=1000.0, description="receding-horizon tick rate; default 1/horizon.dt"
     )
-
-
 
 
 class Problem(Strict):
@@ -281,10 +318,16 @@ class Problem(Strict):
     def _check_names(self) -> None:
         params = set(self.expression_model.parameters)
         seen: dict[str, str] = {}
-        for where, names in (("state", self.state), ("controls", self.controls), ("model.parameters", params)):
+        for where, names in (
+            ("state", self.state),
+            ("controls", self.controls),
+            ("model.parameters", params),
+        ):
             for n in names:
                 if n in RESERVED or n in ex.FUNCTIONS:
-                    raise ValueError(f"{where}.{n}: {n!r} is a reserved name of the expression language")
+                    raise ValueError(
+                        f"{where}.{n}: {n!r} is a reserved name of the expression language"
+                    )
                 if n in seen and not (self.preset and where == "model.parameters"):
                     raise ValueError(f"{where}.{n}: the name is already used in {seen[n]}")
                 seen.setdefault(n, where)
@@ -307,13 +350,17 @@ class Problem(Strict):
             raise ValueError("obstacles and geofence need a model with a position")
         for i, o in enumerate(self.obstacles):
             if len(o.center) != d:
-                raise ValueError(f"obstacles[{i}].center: needs {d} numbers (the position's dimension)")
+                raise ValueError(
+                    f"obstacles[{i}].center: needs {d} numbers (the position's dimension)"
+                )
             if isinstance(o.motion, ConstantVelocityMotion) and len(o.motion.velocity) != d:
                 raise ValueError(f"obstacles[{i}].motion.velocity: needs {d} numbers")
         if self.geofence is not None:
             for j, hs in enumerate(self.geofence.halfspaces()):
                 if len(hs.normal) != d:
-                    raise ValueError(f"geofence: plane {j} needs a {d}-D normal (the position's dimension)")
+                    raise ValueError(
+                        f"geofence: plane {j} needs a {d}-D normal (the position's dimension)"
+                    )
 
     def _reference_targets(self) -> set[str]:
         """The components the problem's reference gives a target for."""
@@ -343,7 +390,9 @@ class Problem(Strict):
             d = self.position_dim
             for path, pts in _reference_points(ref):
                 if len(pts) != d:
-                    raise ValueError(f"reference.{path}: needs {d} numbers (the position's dimension)")
+                    raise ValueError(
+                        f"reference.{path}: needs {d} numbers (the position's dimension)"
+                    )
         if isinstance(ref, SetpointReference):
             for c, value in ref.state.items():
                 if c not in self.state:
@@ -428,7 +477,9 @@ class Problem(Strict):
         if f.type == "barrier" and shape not in ((), (1,)):
             raise ValueError(f"{where}.h: shape {ex.format_shape(shape)} where () is needed")
         if len(shape) > 1:
-            raise ValueError(f"{where}.{field}: a residual is a scalar or a vector, got {ex.format_shape(shape)}")
+            raise ValueError(
+                f"{where}.{field}: a residual is a scalar or a vector, got {ex.format_shape(shape)}"
+            )
         rows = shape[0] if shape else 1
         sigmas = [("sigma", f.sigma)]
         if f.type == "inequality":

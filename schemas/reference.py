@@ -13,6 +13,7 @@ from pydantic import Field, field_validator
 
 from schemas.common import Quat, Strict, Vec2or3, finite
 
+
 class HoverReference(Strict):
     type: Literal["hover"]
     position: Vec2or3
@@ -103,6 +104,7 @@ class AttitudeReference(Strict):
         if any(b.t <= a.t for a, b in zip(kf, kf[1:], strict=False)):
             raise ValueError("keyframe times must increase strictly")
         return kf
+
 
 Reference = Annotated[
     HoverReference

@@ -9,6 +9,7 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas.common import Strict, Vec2or3, finite
 
+
 class StaticMotion(Strict):
     type: Literal["static"]
 

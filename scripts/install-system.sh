@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# Installs the Debian packages the test suite drives for real: Chromium for the dashboard's browser test.
+# Installs the Debian packages graphmpc and its tests drive for real: a C compiler for the factor
+# kernels (without one they run, slower, in CasADi's virtual machine) and Chromium for the
+# dashboard's browser test.
 set -euo pipefail
 need=()
+command -v cc >/dev/null 2>&1 || need+=(gcc libc6-dev)
 [ -x /usr/bin/chromium ] || need+=(chromium)
 if [ ${#need[@]} -eq 0 ]; then exit 0; fi
 if [ "$(id -u)" -ne 0 ]; then

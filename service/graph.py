@@ -115,7 +115,10 @@ def _callback(compiled_batch: Batch, program: Program, i: int, j: int, keys: lis
     """The CustomFactor callback of family i at its j-th step."""
     fam = program.families[i]
     err = program.residuals[i][:, j]
-    blocks = [J[:, j * d : (j + 1) * d] for J, d in zip(program.jacobians[i], program.dims[id(fam)], strict=True)]
+    blocks = [
+        J[:, j * d : (j + 1) * d]
+        for J, d in zip(program.jacobians[i], program.dims[id(fam)], strict=True)
+    ]
     params = program.params[i]
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
@@ -125,7 +128,9 @@ def _callback(compiled_batch: Batch, program: Program, i: int, j: int, keys: lis
                     H[a] = block
             return err
         columns = [
-            values.atVector(key) if man is None else man.to_data(man.from_gtsam(man.at(values, key)))
+            values.atVector(key)
+            if man is None
+            else man.to_data(man.from_gtsam(man.at(values, key)))
             for key, man in zip(keys, mans, strict=True)
         ]
         r, J = program.single(i, columns, None if params is None else params[:, j])

@@ -129,9 +129,13 @@ class ReferenceTrajectory:
         self.velocity = problem.velocity_component(problem.position) if problem.position else None
         self.targets = problem._reference_targets()
         self.flat = self.kind in ("quadrotor", "universal")
-        self.control_ref = np.concatenate(
-            [np.array(c.reference or [0.0] * c.dim, float) for c in problem.controls.values()]
-        ) if problem.controls else np.zeros(0)
+        self.control_ref = (
+            np.concatenate(
+                [np.array(c.reference or [0.0] * c.dim, float) for c in problem.controls.values()]
+            )
+            if problem.controls
+            else np.zeros(0)
+        )
 
     def kinematics(self, t: float) -> Kinematics:
         return _translation(_padded(self.ref), t)
@@ -152,7 +156,7 @@ class ReferenceTrajectory:
             acc = np.array([k.a for k in kins]) + self.drag * v / self.mass
             R = flat_attitudes(acc, self.ref.yaw, self.g)
             return [{"R": R[k], "p": p[k], "v": v[k]} for k in range(count)]
-        heading = _headings(v, self.ref.yaw)
+        heading = _headings(self.ref, v, t0 + dt * np.arange(count))
         out = []
         for k in range(count):
             out.append(self._targets(p[k, : self.d], v[k, : self.d], heading[k]))
@@ -168,7 +172,7 @@ class ReferenceTrajectory:
             v = np.array([k.v for k in kins])
             out[1 : 1 + d] = np.array([k.p for k in kins])[:, :d].T
             out[1 + d : 1 + 2 * d] = v[:, :d].T
-            out[1 + 2 * d] = _headings(v, self.ref.yaw)
+            out[1 + 2 * d] = _headings(self.ref, v, out[0])
         return out
 
     def _targets(self, p: np.ndarray, v: np.ndarray, heading: float) -> dict[str, object]:
@@ -258,12 +262,33 @@ def _padded(ref: object) -> object:
     return type(ref).model_validate(data)  # type: ignore[attr-defined]
 
 
-def _headings(v: np.ndarray, yaw: float) -> np.ndarray:
-    """Path tangent angle per step; where the path stops, the last heading (or `yaw`) holds."""
+def _headings(ref: object, v: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Path tangent angle per step; where the path stands still, the heading it last moved
+    along (before it starts: the one it will start along; a hover: its `yaw`)."""
     out = np.empty(v.shape[0])
-    last = yaw
     for k in range(v.shape[0]):
         if math.hypot(v[k, 0], v[k, 1]) > 1e-6:
-            last = math.atan2(v[k, 1], v[k, 0])
-        out[k] = last
+            out[k] = math.atan2(v[k, 1], v[k, 0])
+        else:
+            out[k] = _resting_heading(ref, float(times[k]))
     return out
+
+
+def _resting_heading(ref: object, t: float) -> float:
+    legs: list[tuple[float, list[float], list[float]]] = []
+    if isinstance(ref, LineReference):
+        legs = [(0.0, ref.start, ref.end)]
+    elif isinstance(ref, WaypointsReference):
+        legs = [
+            (a.t, a.position, b.position) for a, b in zip(ref.points, ref.points[1:], strict=False)
+        ]
+    moving = [
+        (t0, b[0] - a[0], b[1] - a[1])
+        for t0, a, b in legs
+        if math.hypot(b[0] - a[0], b[1] - a[1]) > 1e-9
+    ]
+    if not moving:
+        return float(getattr(ref, "yaw", 0.0))
+    past = [m for m in moving if m[0] <= t]
+    _, dx, dy = past[-1] if past else moving[0]
+    return math.atan2(dy, dx)

@@ -156,7 +156,9 @@ class Solver:
             graph.replace(slot.index, slot.manifold.prior(slot.key, x0[c], slot.noise))
         for k, slots in enumerate(self.compiled.reference_priors):
             for c, slot in slots.items():
-                graph.replace(slot.index, slot.manifold.prior(slot.key, ref_states[k][c], slot.noise))
+                graph.replace(
+                    slot.index, slot.manifold.prior(slot.key, ref_states[k][c], slot.noise)
+                )
         for k, slot in enumerate(self.compiled.control_priors):
             graph.replace(
                 slot.index, gtsam.PriorFactorVector(slot.key, ref_controls[k], slot.noise)
@@ -234,6 +236,12 @@ class Solver:
         controls = [{name: split[name][k] for name in split} for k in range(len(ukeys))]
         residuals = self._residuals(values)
         total = 0.5 * sum(r * r for r in residuals.values())
+        overflow = [n for n, r in residuals.items() if not math.isfinite(r)]
+        if overflow:
+            # the wire carries numbers only: a residual past float range is left out and named
+            residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
+            status = "diverged"
+            message = f"residuals beyond float range: {', '.join(overflow[:5])}"
         targeted = [c for c in p.state if c in ref_states[0]]
         ref_columns = {}
         for c in targeted:
@@ -282,7 +290,9 @@ class Solver:
         try:
             if self._optimizer.holds is not values:
                 compiled.prepare(values)
-            squared = [np.square(f.whiten @ r) for f, r in zip(prog.families, prog.residuals, strict=True)]
+            squared = [
+                np.square(f.whiten @ r) for f, r in zip(prog.families, prog.residuals, strict=True)
+            ]
         finally:
             compiled.batch.armed = False
         out = {}

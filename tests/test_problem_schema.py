@@ -58,7 +58,7 @@ def test_cross_field_rules() -> None:
     assert _broken(lambda d: d["state"].__setitem__("p", "R2"))[0].startswith(
         "state: model quadrotor needs exactly the components"
     )
-    assert "initial_state.R: quaternion must have unit norm" in _broken(
+    assert "initial_state.R: quaternion [w, x, y, z] must have unit norm (got 1.41421)" in _broken(
         lambda d: d["initial_state"].__setitem__("R", [1.0, 1.0, 0.0, 0.0])
     )
     assert _broken(lambda d: d["factors"][6].__setitem__("obstacles", ["nope"])) == [

@@ -337,3 +337,31 @@ def test_in_process_api_solve_matches_wire(client):
         local = inst.solve(SolveRequest(state=X0, t=0.0))
         assert local.instance == "local"
         assert same_solution(local, wire)
+
+
+HOSTILE_EXPRESSIONS = [
+    "__import__('os').system('true')",
+    "().__class__",
+    "v.__dict__",
+    "10**10**10",
+    "(" * 10000 + "v" + ")" * 10000,
+    "lambda: 1",
+    "thrst * e3",
+]
+
+
+@pytest.mark.parametrize("expr", HOSTILE_EXPRESSIONS)
+def test_swap_with_a_hostile_expression_is_refused_and_the_old_problem_serves(client, expr):
+    reset(client)
+    hostile = YAML.replace(
+        "model: {type: quadrotor, mass: 1.0, drag: [0.3, 0.3, 0.2], hover_thrust: 0.5}",
+        "model: {type: expression, parameters: {m: 1.0, g: 9.81}, position: p, "
+        "dynamics: {R: omega, p: v, v: " + json.dumps(expr) + "}}",
+    )
+    assert hostile != YAML
+    with pytest.raises(GraphmpcError) as e:
+        client.swap_problem("circle", hostile)
+    assert e.value.code == "invalid_problem"
+    assert "model.dynamics.v" in (e.value.path or "") + e.value.message
+    assert client.get_problem("circle").yaml == YAML
+    assert client.solve("circle", X0).status in ("ok", "converged")

@@ -57,9 +57,6 @@ class Family:
     margins: list[float] = field(default_factory=list)
     hinge: bool = False
 
-    def name_at(self, template: str, k: int) -> str:
-        return template.format(k=k)
-
 
 def _whitening(noise: gtsam.noiseModel.Base) -> np.ndarray:
     return np.asarray(noise.R())
@@ -154,7 +151,14 @@ class Builder:
         noise = self._dynamics_noise(spec)
         steps = range(0, self.N)
         return self._family(
-            "dynamics", r, cols, u, t, steps, noise, [("dynamics[{k}]", slice(0, r.shape[0]))],
+            "dynamics",
+            r,
+            cols,
+            u,
+            t,
+            steps,
+            noise,
+            [("dynamics[{k}]", slice(0, r.shape[0]))],
             param_kind="time",
         )
 
@@ -187,14 +191,31 @@ class Builder:
 
     def control_bounds(self, spec: ControlBoundsFactor) -> Family:
         cols, u, t = self._step_symbols()
-        lo = np.concatenate([np.array(c.min, float) if c.min else np.full(c.dim, -BIG) for c in self.problem.controls.values()])
-        hi = np.concatenate([np.array(c.max, float) if c.max else np.full(c.dim, BIG) for c in self.problem.controls.values()])
+        lo = np.concatenate(
+            [
+                np.array(c.min, float) if c.min else np.full(c.dim, -BIG)
+                for c in self.problem.controls.values()
+            ]
+        )
+        hi = np.concatenate(
+            [
+                np.array(c.max, float) if c.max else np.full(c.dim, BIG)
+                for c in self.problem.controls.values()
+            ]
+        )
         r = ca.fmax(u - ca.DM(hi), 0) + ca.fmax(ca.DM(lo) - u, 0)
         noise = gtsam.noiseModel.Isotropic.Sigma(self.model.m, spec.sigma)
         params = ca.SX.sym("none", 0)
         return self._family(
-            "control_bounds", r, cols, u, params, range(0, self.N), noise,
-            [("control_bounds[{k}]", slice(0, self.model.m))], hinge=True,
+            "control_bounds",
+            r,
+            cols,
+            u,
+            params,
+            range(0, self.N),
+            noise,
+            [("control_bounds[{k}]", slice(0, self.model.m))],
+            hinge=True,
         )
 
     def obstacles(self, spec: CbfFactor | VcbfFactor) -> Family | None:
@@ -215,7 +236,11 @@ class Builder:
         rows = []
         for i, name in enumerate(names):
             base = i * (2 * d + 1)
-            c, vo, ds = params[base : base + d], params[base + d : base + 2 * d], params[base + 2 * d]
+            c, vo, ds = (
+                params[base : base + d],
+                params[base + d : base + 2 * d],
+                params[base + 2 * d],
+            )
             mask = np.ones(d)
             if by_name[name].shape == "cylinder" and d == 3:
                 mask[2] = 0.0  # a vertical cylinder: distances in the horizontal plane
@@ -239,10 +264,22 @@ class Builder:
         uses_u = ca.depends_on(r, u)
         steps = range(0, self.N) if isinstance(spec, VcbfFactor) else self._steps(uses_u)
         noise = gtsam.noiseModel.Isotropic.Sigma(n, spec.sigma)
-        templates = [(f"{spec.type}[{name}][{{k}}]", slice(i, i + 1)) for i, name in enumerate(names)]
+        templates = [
+            (f"{spec.type}[{name}][{{k}}]", slice(i, i + 1)) for i, name in enumerate(names)
+        ]
         return self._family(
-            spec.type, r, cols, u, params, steps, noise, templates, hinge=True,
-            param_kind="obstacles", obstacles=names, margins=[spec.margin] * n,
+            spec.type,
+            r,
+            cols,
+            u,
+            params,
+            steps,
+            noise,
+            templates,
+            hinge=True,
+            param_kind="obstacles",
+            obstacles=names,
+            margins=[spec.margin] * n,
         )
 
     def geofence(self, spec: GeofenceFactor) -> Family:
@@ -260,8 +297,15 @@ class Builder:
         noise = gtsam.noiseModel.Isotropic.Sigma(len(rows), spec.sigma)
         templates = [(f"geofence[{j}][{{k}}]", slice(j, j + 1)) for j in range(len(rows))]
         return self._family(
-            "geofence", r, cols, u, ca.SX.sym("none", 0), self._steps(ca.depends_on(r, u)),
-            noise, templates, hinge=True,
+            "geofence",
+            r,
+            cols,
+            u,
+            ca.SX.sym("none", 0),
+            self._steps(ca.depends_on(r, u)),
+            noise,
+            templates,
+            hinge=True,
         )
 
     def generic(self, spec: ExpressionFactor | InequalityFactor | BarrierFactor) -> Family:
@@ -269,7 +313,11 @@ class Builder:
         cols, u, t = self._step_symbols()
         d = max(self.problem.position_dim, 1)
         ctx = ca.SX.sym("context", 2 * d + 2)  # t, ref.position, ref.velocity, ref.yaw
-        ref = {"position": ctx[1 : 1 + d], "velocity": ctx[1 + d : 1 + 2 * d], "yaw": ctx[1 + 2 * d]}
+        ref = {
+            "position": ctx[1 : 1 + d],
+            "velocity": ctx[1 + d : 1 + 2 * d],
+            "yaw": ctx[1 + 2 * d],
+        }
         env = m.env(m.points(cols[0]), u, ctx[0], ref)
         if isinstance(spec, ExpressionFactor):
             r = ca.vec(lower(ex.parse(spec.residual), env))
@@ -289,6 +337,14 @@ class Builder:
         steps = self._steps(ca.depends_on(r, u), getattr(spec, "steps", "all"))
         noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
         return self._family(
-            spec.type, r, cols, u, ctx, steps, noise, [(f"{spec.name}[{{k}}]", slice(0, r.shape[0]))],
-            hinge=hinge, param_kind="context",
+            spec.type,
+            r,
+            cols,
+            u,
+            ctx,
+            steps,
+            noise,
+            [(f"{spec.name}[{{k}}]", slice(0, r.shape[0]))],
+            hinge=hinge,
+            param_kind="context",
         )

@@ -13,7 +13,7 @@ import numpy as np
 
 from schemas import expressions as ex
 from schemas.problem import Problem
-from service.compiler.expressions import lower
+from service.compiler.expressions import GroupValue, lower
 from service.manifolds import Manifold, manifold
 
 
@@ -109,7 +109,7 @@ class SymbolicModel:
     def position_point(self, points: dict) -> ca.SX:
         """The position (R2/R3, or an SE2/SE3 pose's translation)."""
         x = points[self.position]
-        return x.t if hasattr(x, "t") and x.t is not None else x
+        return x.t if isinstance(x, GroupValue) else x
 
     def position_velocity(self, points: dict, u: ca.SX, t: ca.SX) -> ca.SX:
         """d/dt of the position in the world frame, from the dynamics."""

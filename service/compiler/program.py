@@ -37,7 +37,7 @@ class Program:
     def __init__(self, problem: Problem, backend: str = "auto"):
         start = time.perf_counter()
         self.problem = problem
-        self.N = N = problem.horizon.steps
+        self.N = problem.horizon.steps
         self.model = model = SymbolicModel(problem)
         self.families = self._families(Builder(problem, model))
         tag = hashlib.sha256(problem.model_dump_json().encode()).hexdigest()[:10]
