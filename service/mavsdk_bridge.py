@@ -233,6 +233,19 @@ class BridgeHandle:
             log.error("bridge: did not stop within %.0f s", timeout)
 
 
+def px4_refusal(problem: Problem) -> str | None:
+    """Why the bridge cannot fly `problem`, or None: PX4's offboard setpoints are body rates and
+    collective thrust, which only the multirotor presets' controls map onto."""
+    model = problem.model
+    if isinstance(model, QuadrotorModel | UniversalModel):
+        return None
+    return (
+        f"the MAVSDK bridge maps body rates and thrust to PX4 offboard setpoints, which only the "
+        f"quadrotor and universal presets have; model {model.type!r} "
+        f"(controls {', '.join(problem.controls)}) cannot be flown through PX4"
+    )
+
+
 class _Bridge:
     def __init__(
         self,
@@ -253,8 +266,9 @@ class _Bridge:
         publish_plans: bool = True,
     ) -> None:
         model = problem.model
-        if not isinstance(model, QuadrotorModel | UniversalModel):
-            raise ValueError(f"the MAVSDK bridge flies quadrotor problems, not {model.type}")
+        refusal = px4_refusal(problem)
+        if refusal is not None:
+            raise ValueError(refusal)
         if failsafe not in FAILSAFES:
             raise ValueError(f"failsafe must be one of {FAILSAFES}, got {failsafe!r}")
         if max_failures < 1 or telemetry_timeout_s <= 0:

@@ -104,3 +104,19 @@ def test_bad_arguments_are_refused():
         start_bridge(solve, PROBLEM, "x", "udpin://127.0.0.1:1", offboard=True, failsafe="pray")
     with pytest.raises(ValueError):
         start_bridge(solve, PROBLEM, "x", "udpin://127.0.0.1:1", offboard=True, rate_hz=5000)
+
+
+def test_a_model_px4_cannot_fly_is_refused_before_anything_starts():
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "service.cli", "serve", "problems/rover.yaml"]
+        + ["--mavsdk", "udpin://127.0.0.1:14998", "--listen", "tcp/127.0.0.1:7499"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert "cannot be flown through PX4" in out.stderr and "controls v, w" in out.stderr
+    assert "Traceback" not in out.stderr

@@ -115,6 +115,13 @@ def main(args: argparse.Namespace) -> int:
     except ProblemError as e:
         print(e, file=sys.stderr)
         return 2
+    if args.mavsdk:
+        from service.mavsdk_bridge import px4_refusal
+
+        refusal = px4_refusal(problems[0][1])
+        if refusal is not None:
+            print(f"graphmpc serve: {refusal}", file=sys.stderr)
+            return 2
     listen = args.listen
     if listen is None and args.config is None:
         listen = [DEFAULT_ENDPOINT]
