@@ -24,6 +24,7 @@ class ManifoldSpec:
     wire: int
     wire_form: str
     quaternion: bool = False  # the wire form starts with a unit quaternion [w, x, y, z]
+    translation: int = 0  # dimension of the translation a position factor can use (0: none)
 
     def check_wire(self, value: list[float]) -> None:
         """Raise ValueError unless `value` is a finite wire form of this manifold."""
@@ -39,10 +40,10 @@ class ManifoldSpec:
 
 GROUPS: dict[str, ManifoldSpec] = {
     "SO2": ManifoldSpec("SO2", 1, 1, "[theta] in rad"),
-    "SE2": ManifoldSpec("SE2", 3, 3, "[x, y, theta]: m, m, rad"),
+    "SE2": ManifoldSpec("SE2", 3, 3, "[x, y, theta]: m, m, rad", translation=2),
     "SO3": ManifoldSpec("SO3", 3, 4, "unit quaternion [w, x, y, z]", quaternion=True),
     "SE3": ManifoldSpec(
-        "SE3", 6, 7, "[qw, qx, qy, qz, x, y, z]: unit quaternion then m", quaternion=True
+        "SE3", 6, 7, "[qw, qx, qy, qz, x, y, z]: unit quaternion then m", True, translation=3
     ),
 }
 NAMES = "R<n> (n = 1..99), SO2, SE2, SO3 or SE3"
@@ -56,7 +57,7 @@ def spec(name: str) -> ManifoldSpec:
     if m is None:
         raise ValueError(f"manifold must be {NAMES}, got {name!r}")
     n = int(m.group(1))
-    return ManifoldSpec(name, n, n, f"{n} numbers")
+    return ManifoldSpec(name, n, n, f"{n} numbers", translation=n if n in (2, 3) else 0)
 
 
 def dim(name: str) -> int:

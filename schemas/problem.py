@@ -243,7 +243,7 @@ class Problem(Strict):
         if pos is None:
             return 0
         man = self.state[pos]
-        return {"SE2": 2, "SE3": 3}.get(man, manifolds.dim(man))
+        return manifolds.spec(man).translation
 
     @property
     def control_dim(self) -> int:
@@ -309,7 +309,7 @@ class Problem(Strict):
             if m.position not in self.state:
                 raise ValueError(f"model.position: {m.position!r} is not a state component")
             man = self.state[m.position]
-            if man not in ("R2", "R3", "SE2", "SE3"):
+            if not manifolds.spec(man).translation:
                 raise ValueError(f"model.position: {m.position} is {man}; needs R2, R3, SE2 or SE3")
         kinds = self.expression_kinds(with_ref=False)
         for c, f in m.dynamics.items():
@@ -460,9 +460,14 @@ class Problem(Strict):
                 self._check_generic(where, f)
 
     def _check_eq11(self, where: str) -> None:
-        heads = {self.velocity_component(c) for c in self.state} - {None}
+        # a position/velocity pair: an R<n> component whose derivative is another R<n> one
+        pairs = {
+            c: w
+            for c, m in self.state.items()
+            if m.startswith("R") and (w := self.velocity_component(c)) and self.state[w] == m
+        }
         for c, man in self.state.items():
-            chained = self.velocity_component(c) is not None or c in heads
+            chained = c in pairs or c in pairs.values()
             if man not in ("SO2", "SO3") and not (man.startswith("R") and chained):
                 raise ValueError(
                     f"{where}: eq. (11) noise (sigma_acc, sigma_omega) covers rotations and "

@@ -23,7 +23,7 @@ import numpy as np
 from schemas.manifolds import ManifoldSpec, spec
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
-from service.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
+from service.rotations import exp_so3, log_so3, matrices_to_quats, matrix_to_quat, quat_to_matrix
 
 
 class Manifold:
@@ -46,6 +46,10 @@ class Manifold:
 
     def to_wire(self, x: np.ndarray) -> list[float]:
         return [float(v) for v in np.ravel(x)]
+
+    def to_wire_many(self, xs: list[np.ndarray]) -> list[list[float]]:
+        """Many points at once (a Solution's column: this runs every tick)."""
+        return [self.to_wire(x) for x in xs]
 
     # point <-> kernel column
     def to_data(self, x: np.ndarray) -> np.ndarray:
@@ -99,6 +103,14 @@ class Manifold:
 
     def sym_data(self, x: ca.SX | GroupValue) -> ca.SX:
         return x
+
+    def sym_translation(self, x: ca.SX | GroupValue) -> ca.SX:
+        """The point's translation (a position component: R2/R3 itself, a pose's t)."""
+        return x
+
+    def sym_translation_rate(self, x: ca.SX | GroupValue, xi: ca.SX) -> ca.SX:
+        """d/dt of the translation in the world frame, given the tangent velocity xi."""
+        return xi
 
 
 class Euclidean(Manifold):
@@ -199,6 +211,12 @@ class SE2(Manifold):
     def sym_data(self, x):
         return ca.vertcat(x.t, x.theta)
 
+    def sym_translation(self, x):
+        return x.t
+
+    def sym_translation_rate(self, x, xi):
+        return ca.mtimes(x.R, xi[0:2])
+
 
 class SO3(Manifold):
     data = 9
@@ -208,6 +226,9 @@ class SO3(Manifold):
 
     def to_wire(self, x):
         return matrix_to_quat(x)
+
+    def to_wire_many(self, xs):
+        return matrices_to_quats(np.array(xs)).tolist()
 
     def from_data(self, d):
         return np.array(d, dtype=float).reshape(3, 3, order="F")  # a copy: d may be a buffer
@@ -318,6 +339,12 @@ class SE3(Manifold):
 
     def sym_data(self, x):
         return ca.vertcat(ca.reshape(x.R, 9, 1), x.t)
+
+    def sym_translation(self, x):
+        return x.t
+
+    def sym_translation_rate(self, x, xi):
+        return ca.mtimes(x.R, xi[3:6])
 
 
 _TYPES: dict[str, type[Manifold]] = {"SO2": SO2, "SE2": SE2, "SO3": SO3, "SE3": SE3}

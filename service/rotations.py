@@ -24,7 +24,7 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     th2 = float(w @ w)
     W = hat(w)
     if th2 < _EPS:
-        return np.eye(3) + W + 0.5 * (W @ W)
+        return np.eye(3) + (1.0 - th2 / 6.0) * W + (0.5 - th2 / 24.0) * (W @ W)
     th = math.sqrt(th2)
     return np.eye(3) + (math.sin(th) / th) * W + ((1.0 - math.cos(th)) / th2) * (W @ W)
 
@@ -40,7 +40,6 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     th = math.acos(c)
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     return (0.5 * th / math.sin(th)) * v
-
 
 
 def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:

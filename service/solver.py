@@ -21,7 +21,6 @@ from service.graph import CompiledProblem, compile_problem
 from service.obstacles import ObstacleField
 from service.optimizer import Optimizer
 from service.reference import ReferenceTrajectory
-from service.rotations import matrices_to_quats
 from service.wire import parse_state
 
 
@@ -245,10 +244,7 @@ class Solver:
         targeted = [c for c in p.state if c in ref_states[0]]
         ref_columns = {}
         for c in targeted:
-            if p.state[c] == "SO3":  # vectorised: this runs every tick
-                ref_columns[c] = matrices_to_quats(np.array([r[c] for r in ref_states])).tolist()
-            else:
-                ref_columns[c] = [self.manifolds[c].to_wire(r[c]) for r in ref_states]
+            ref_columns[c] = self.manifolds[c].to_wire_many([r[c] for r in ref_states])
         reference = [{c: ref_columns[c][k] for c in targeted} for k in range(len(ref_states))]
         # the solver's own output is well-formed by construction: skip re-validation
         obstacles = [
@@ -278,9 +274,7 @@ class Solver:
 
     def _wire_column(self, values: gtsam.Values, keys: list[int], c: str) -> list[list[float]]:
         m = self.manifolds[c]
-        if self.problem.state[c] == "SO3":
-            return matrices_to_quats(np.array([values.atRot3(k).matrix() for k in keys])).tolist()
-        return [m.to_wire(m.from_gtsam(m.at(values, k))) for k in keys]
+        return m.to_wire_many([m.from_gtsam(m.at(values, k)) for k in keys])
 
     def _residuals(self, values: gtsam.Values) -> dict[str, float]:
         """Whitened residual norm per named factor; compiled families read the kernel's rows."""

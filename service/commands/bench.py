@@ -8,6 +8,9 @@ import sys
 
 HELP = "closed-loop benchmark: tick time (median, p95, p99), tracking RMSE, clearance"
 
+# The plant (bench/plant.py) integrates the problem's own continuous dynamics (RKMK4 on the
+# manifold) for any model; --rate-lag and --wind are defined for any model too (see there).
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="problem YAML")
@@ -29,9 +32,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--rate-lag",
         type=float,
         metavar="TAU",
-        help="plant body-rate loop time constant, s (default: rates follow the command exactly)",
+        help="plant actuator lag time constant, s, on the rate controls (a rotation's velocity, "
+        "e.g. the quadrotor's omega), else on every control (default: controls act at once)",
     )
-    p.add_argument("--wind", type=float, nargs=3, metavar=("X", "Y", "Z"), help="wind, m/s")
+    p.add_argument(
+        "--wind",
+        type=float,
+        nargs="+",
+        metavar="W",
+        help="wind, m/s, one number per position dimension (2 or 3): the velocity's derivative "
+        "sees the air-relative velocity (models whose position's derivative is a state)",
+    )
     p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
     p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -56,6 +67,7 @@ def _one(problem, args, label: str) -> dict:
     for name in names:
         ctrl = CONTROLLERS[name](problem)
         out[name] = run(problem, ctrl, name, args.ticks, bar.update, plant).summary()
+    out["tracking"] = out["graphmpc"]["tracking"]
     bar.close()
     if "casadi" in out:
         g, c = out["graphmpc"]["tick_ms"], out["casadi"]["tick_ms"]
@@ -71,7 +83,7 @@ def _print(result: dict, label: str = "") -> None:
     print(head)
     print(
         f"  {'controller':<10} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
-        f"{'rmse m':>8} {'clear m':>8} {'failed':>6}"
+        f"{'rmse':>8} {'clear m':>8} {'failed':>6}"
     )
     for name in ("graphmpc", "casadi", "dfbc"):
         if name not in result:
@@ -85,6 +97,9 @@ def _print(result: dict, label: str = "") -> None:
             f"{r['iterations']['median']:>6.0f} {rmse if rmse is not None else float('nan'):>8.3f} "
             f"{clear if clear is not None else float('nan'):>8.3f} {r['failed_ticks']:>6}"
         )
+    unit = {"attitude": "rad, rotation angle", "setpoint": "|x ⊟ x_ref|"}
+    kind = result.get("tracking", "position")
+    print(f"  rmse: {kind} error ({unit.get(kind, 'm')})")
     if "ratios" in result:
         q = result["ratios"]
         print(
@@ -134,7 +149,11 @@ def main(args: argparse.Namespace) -> int:
             results.append(r)
         output: object = {"sweep": name, "results": results}
     else:
-        output = _one(problem, args, problem.name)
+        try:
+            output = _one(problem, args, problem.name)
+        except ValueError as e:  # plant options the model cannot take (wind without velocity)
+            print(f"graphmpc bench: {e}", file=sys.stderr)
+            return 2
         _print(output)
     if args.json:
         with open(args.json, "w") as f:

@@ -178,15 +178,15 @@ class Builder:
         for c, sl in offsets.items():
             if self.problem.state[c] in ("SO2", "SO3"):
                 P[sl, sl] = sw2 * np.eye(dims[c])
-        for c, w in self.model.velocity_of.items():
-            if w is None or not self.problem.state[c].startswith("R"):
-                continue
+        for c, w in self.model.pairs.items():
             a, b, n = offsets[c], offsets[w], dims[c]
             P[a, a] = 0.25 * dt * dt * sa2 * np.eye(n)
             P[a, b] = P[b, a] = 0.5 * dt * sa2 * np.eye(n)
             P[b, b] = sa2 * np.eye(n)
         P *= dt * dt
         P += spec.regularization * np.diag(np.diag(P))
+        if np.any(np.diag(P) <= 0):  # the schema's eq. (11) check lets none through
+            raise ValueError("eq. (11) noise leaves a dynamics row without covariance")
         return gtsam.noiseModel.Gaussian.Covariance(P)
 
     def control_bounds(self, spec: ControlBoundsFactor) -> Family:

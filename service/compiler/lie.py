@@ -26,7 +26,7 @@ def _coefficients(th2: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
     th = ca.sqrt(th2)
     small = th2 < _SMALL
     a = ca.if_else(small, 1 - th2 / 6, ca.sin(th) / th)
-    b = ca.if_else(small, 0.5 - th2 / 24, (1 - ca.cos(th)) / th2)
+    b = ca.if_else(small, 0.5 - th2 / 24, 2 * ca.sin(th / 2) ** 2 / th2)  # no 1 - cos cancellation
     c = ca.if_else(small, 1.0 / 6 - th2 / 120, (th - ca.sin(th)) / (th2 * th))
     return a, b, c
 
@@ -42,8 +42,9 @@ def log_so3(R: ca.SX) -> ca.SX:
     s2 = ca.sumsqr(v) / 4  # sin(theta)^2
     c = (R[0, 0] + R[1, 1] + R[2, 2] - 1) / 2
     th = ca.atan2(ca.sqrt(s2), c)
-    # theta / (2 sin theta), with sin^2 standing in for theta^2 in the series
-    scale = ca.if_else(s2 < _SMALL, 0.5 + s2 / 12, th / (2 * ca.sqrt(s2)))
+    # theta / (2 sin theta), with sin^2 standing in for theta^2 in the series; sin is small
+    # near pi too, where the series would be wrong: only near identity (cos > 0) take it
+    scale = ca.if_else(ca.logic_and(s2 < _SMALL, c > 0), 0.5 + s2 / 12, th / (2 * ca.sqrt(s2)))
     return scale * v
 
 

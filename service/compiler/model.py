@@ -13,7 +13,7 @@ import numpy as np
 
 from schemas import expressions as ex
 from schemas.problem import Problem
-from service.compiler.expressions import GroupValue, lower
+from service.compiler.expressions import lower
 from service.manifolds import Manifold, manifold
 
 
@@ -32,7 +32,12 @@ class SymbolicModel:
             i += c.dim
         self.m = i
         self.position = problem.position
-        self.velocity_of = {c: problem.velocity_component(c) for c in problem.state}
+        # position/velocity pairs (p: v with both R<n>): eq. (10) integrates them second order
+        self.pairs: dict[str, str] = {}
+        for c, m in problem.state.items():
+            w = problem.velocity_component(c)
+            if w is not None and m.startswith("R") and problem.state[w] == m:
+                self.pairs[c] = w
 
     # ------------------------------------------------------------------- symbols
     def columns(self, prefix: str) -> dict[str, ca.SX]:
@@ -70,9 +75,8 @@ class SymbolicModel:
             return self._retract(points, k1, dt)
         if self.integrator == "eq10":
             move = {c: dt * k1[c] for c in points}
-            for c, w in self.velocity_of.items():
-                if w is not None and self.problem.state[c].startswith("R"):
-                    move[c] = move[c] + 0.5 * dt * dt * k1[w]
+            for c, w in self.pairs.items():
+                move[c] = move[c] + 0.5 * dt * dt * k1[w]
             return self._retract(points, move, 1.0)
         k2 = self.f(self._retract(points, k1, dt / 2), u, t + dt / 2)
         k3 = self.f(self._retract(points, k2, dt / 2), u, t + dt / 2)
@@ -89,14 +93,11 @@ class SymbolicModel:
             # rotation changes no norm, but it does change the Jacobians and so each GN step)
             f = self.f(p0, u, t)
             attitude = next((c for c, m in self.problem.state.items() if m == "SO3"), None)
-            chain = {c for c, w in self.velocity_of.items() if w is not None} | {
-                w for w in self.velocity_of.values() if w is not None
-            }
+            chain = set(self.pairs) | set(self.pairs.values())
             for c, m in self.manifolds.items():
-                w = self.velocity_of[c]
                 r = m.sym_local(p0[c], p1[c]) - dt * f[c]
-                if w is not None and self.problem.state[c].startswith("R"):
-                    r = r - 0.5 * dt * dt * f[w]
+                if c in self.pairs:
+                    r = r - 0.5 * dt * dt * f[self.pairs[c]]
                 if attitude is not None and c in chain and self.problem.state[c] == "R3":
                     r = ca.mtimes(p0[attitude].R.T, r)
                 rows.append(r)
@@ -108,19 +109,12 @@ class SymbolicModel:
     # ------------------------------------------------------------------ position
     def position_point(self, points: dict) -> ca.SX:
         """The position (R2/R3, or an SE2/SE3 pose's translation)."""
-        x = points[self.position]
-        return x.t if isinstance(x, GroupValue) else x
+        return self.manifolds[self.position].sym_translation(points[self.position])
 
     def position_velocity(self, points: dict, u: ca.SX, t: ca.SX) -> ca.SX:
         """d/dt of the position in the world frame, from the dynamics."""
         xi = self.f(points, u, t)[self.position]
-        man = self.problem.state[self.position]
-        x = points[self.position]
-        if man == "SE2":
-            return ca.mtimes(x.R, xi[0:2])
-        if man == "SE3":
-            return ca.mtimes(x.R, xi[3:6])
-        return xi
+        return self.manifolds[self.position].sym_translation_rate(points[self.position], xi)
 
     # ---------------------------------------------------------------- chain rule
     def chart_jacobian(self, c: str, d: ca.SX) -> ca.SX:
