@@ -28,3 +28,21 @@ def test_solution_unchanged(name: str) -> None:
         a, b = _flat(got, key), _flat(want, key)
         assert a.shape == b.shape
         assert np.max(np.abs(a - b)) < 1e-6, (key, float(np.max(np.abs(a - b))))
+
+
+def test_casadi_virtual_machine_gives_the_native_kernels_answer() -> None:
+    """The fallback without a C compiler evaluates the same functions in CasADi's VM."""
+    from schemas.load import load_problem
+    from service.solver import Solver
+
+    problem = load_problem("problems/circle.yaml")
+    native, vm = Solver(problem, backend="native"), Solver(problem, backend="casadi")
+    assert native.program.library.backend == "native"
+    assert vm.program.library.backend == "casadi"
+    state = {c: list(v) for c, v in problem.initial_state.items()}
+    for tick in range(3):
+        a, b = native.solve(state, tick * 0.05), vm.solve(state, tick * 0.05)
+        ua = np.array([x for u in a.controls for v in u.values() for x in v])
+        ub = np.array([x for u in b.controls for v in u.values() for x in v])
+        assert np.max(np.abs(ua - ub)) < 1e-9
+        state = a.states[1]
