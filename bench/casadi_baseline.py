@@ -1,36 +1,41 @@
 """CasADi + IPOPT nonlinear MPC on the very same problem as graphmpc (`graphmpc bench --baseline
-casadi`).
+casadi`), generated from the same expressions for any model.
 
-What is the same as graphmpc's compiled graph (service/graph.py):
-  * horizon N, dt; the reference window (ReferenceTrajectory.window) and its feed-forward
-    controls (ReferenceTrajectory.controls); obstacle predictions (ObstacleField.predict);
-  * the discrete dynamics (the models' `step`, eq. 10 with zero residual):
-        R1 = R0 Exp(w dt),  p1 = p0 + v0 dt - g e3 dt^2/2 + R0 a_b dt^2/2,
-        v1 = v0 - g e3 dt + R0 a_b dt
-    with a_b = body_accel(u, R0^T v0); for the attitude model w1 = w0 + dt J^-1 (tau - w0 x J w0);
-  * the least-squares terms with the same weights, 0.5 (r / sigma)^2: reference (k = 1..N, or
-    1..N-1 with a terminal term at N), terminal, control reference (k = 0..N-1), control rate
-    (k = 1..N-1). The rotation error is the exact SO(3) log Log(R_ref^T R), computed from the
-    quaternion q_ref^* (x) q as 2 atan2(|v|, |w|) v / |v| (hemisphere-corrected);
-  * the CBF expressions of service/factors/barrier.py (distance CBF on steps 1..N, vCBF on
-    0..N-1 with R, p, v of step k and u_k, geofence on 1..N; same alpha, gamma, margins, cylinder
-    projection).
+What is the same as graphmpc's compiled graph (service/graph.py, service/compiler):
+  * horizon N, dt; the reference window (ReferenceTrajectory.window), its feed-forward controls
+    (ReferenceTrajectory.controls) and the generic factors' context (ReferenceTrajectory.context);
+    obstacle predictions (ObstacleField.predict);
+  * every factor's residual: the families of service/compiler/families.py (dynamics, cbf, vcbf,
+    geofence, expression, inequality, barrier) are built by the same Builder from the same
+    SymbolicModel, and their single-step functions `family.fn` are called on the NLP's symbols
+    (output 0, the residual rows);
+  * the least-squares terms with the same weights, 0.5 |W r|^2: reference and terminal priors
+    as x ⊟ x_ref = Log(x_ref⁻¹ x) per targeted component with their sigmas (k = 1..N, or 1..N-1
+    with the terminal term at N), control reference (k = 0..N-1) and control rate (k = 1..N-1),
+    each user `expression` factor whitened by its family's `whiten`.
 
 What differs, on purpose (this is the textbook NMPC transcription):
-  * dynamics are hard equality constraints (multiple shooting) and x_0 is a parameter, not the
-    eq. (11) / P_0 priors; control bounds are IPOPT box bounds, not the eq. (12) hinge; each CBF
-    is a hard inequality f >= 0 where graphmpc penalises max(-f, 0) / sigma;
-  * the attitude is a unit quaternion [w, x, y, z] per step (4 variables, 4 equalities); its Exp
-    uses sqrt(|phi|^2 + eps) so the expression and its derivatives stay finite at phi = 0;
-  * IPOPT with exact Hessians (CasADi SX AD) solves each tick to tol (not a fixed iteration count).
+  * the dynamics family's rows are hard equality constraints (multiple shooting) and x_0 is a
+    parameter, not the eq. (11) / P_0 priors; control bounds are IPOPT box bounds (when the
+    problem has a control_bounds factor), not the eq. (12) hinge;
+  * every hinge family row max(a, 0) (cbf, vcbf, geofence, inequality, barrier) is the hard
+    inequality a <= 0 where graphmpc penalises (max(a, 0) / sigma)^2; `a` is read off the
+    family's own expression graph (its top node is fmax(a, 0));
+  * states live on their manifolds through tangent increments: X_k = X̄_k ⊞ δ_k with X̄_k, the
+    linearisation point, a parameter (the shifted previous solution or the cold-start rollout)
+    and δ_k the decision variable, via each manifold's exact `sym_retract`. Any group works
+    (R<n>, SO2, SE2, SO3, SE3); no quaternion norm constraint is needed;
+  * IPOPT with exact Hessians (CasADi SX AD) solves each tick to tol (not a fixed iteration
+    count). service.compiler.lie keeps every branch's derivative finite at θ = 0, where every
+    warm start sits (δ = 0), so reverse-mode AD (IPOPT's gradient and Hessian) is NaN-free.
 
-Options: `soft_barriers=True` replaces each hard CBF by a slack s >= 0, f + s >= 0 with cost
-0.5 (s / sigma)^2, which is graphmpc's hinge exactly (same objective, different solver);
-`jit=True` compiles the NLP functions with gcc at build time (~10 s at -O1): their evaluation
-gets ~3x faster, but on circle.yaml it is only ~25 % of IPOPT's time, so ticks gain <= ~10 %.
-The warm start shifts the previous primal and dual solution by round((t - t_prev) / dt) steps
-and rolls the model on under the held last control for the new tail; a first solve (or one after
-`reset()`) starts from the rollout of the reference's feed-forward controls, as graphmpc does.
+Options: `soft_barriers=True` replaces each hard hinge constraint by a slack s >= 0, a - s <= 0
+with cost 0.5 (s / sigma)^2, which is graphmpc's hinge exactly (same objective, different
+solver); `jit=True` compiles the NLP functions with gcc at build time. The warm start shifts the
+previous primal and dual solution by round((t - t_prev) / dt) steps (X̄ re-centred on the shifted
+solution, so δ restarts at 0) and rolls the model on under the held last control for the new
+tail; a first solve (or one after `reset()`) starts from the rollout of the reference's
+feed-forward controls, as graphmpc does.
 
 Run `python -m bench.casadi_baseline problems/circle.yaml --ticks 200` for a closed-loop timing.
 """
@@ -47,31 +52,26 @@ import numpy as np
 
 from schemas.messages import ObstacleUpdate
 from schemas.problem import (
+    BarrierFactor,
     CbfFactor,
     ControlBoundsFactor,
     ControlRateFactor,
     ControlReferenceFactor,
+    DynamicsFactor,
+    ExpressionFactor,
     GeofenceFactor,
+    InequalityFactor,
     Problem,
-    QuadrotorModel,
     ReferenceFactor,
-    RigidBodyAttitudeModel,
     TerminalFactor,
-    UniversalModel,
     VcbfFactor,
-    manifold_ambient,
-    manifold_dim,
 )
+from service.compiler.families import Builder, Family
+from service.compiler.model import SymbolicModel
 from service.errors import InputError
-from service.factors.noise import sigmas
-from service.manifolds import matrix_to_quat, quat_to_matrix
-from service.models import make_model
 from service.obstacles import ObstacleField
 from service.reference import ReferenceTrajectory
 from service.wire import parse_state
-
-EPS_EXP = 1e-14  # under the sqrt of |phi|^2 in Exp and of |v|^2 in Log: exact to ~1e-7 rad
-EPS_DIST = 1e-12  # under the sqrt of the obstacle distance (graphmpc clamps d at 1e-6)
 
 IPOPT_STATUS = {
     "Solve_Succeeded": "converged",
@@ -90,12 +90,12 @@ class BaselineResult:
     """One tick of the baseline, shaped like the parts of a graphmpc Solution the bench uses."""
 
     controls: np.ndarray  # (N, m), u_0..u_{N-1} stacked in the model's order
-    states: list[dict[str, list[float]]]  # x_0..x_N; SO3 as a quaternion [w, x, y, z], w >= 0
+    states: list[dict[str, list[float]]]  # x_0..x_N in wire form (SO3 quaternion w >= 0)
     status: str  # converged | acceptable | max_iterations | deadline | infeasible | failed | ...
     iterations: int
     solve_ms: float  # wall time of the whole solve() call
     ipopt_ms: float = 0.0  # IPOPT's own wall time (inside solve_ms)
-    cost: float | None = None  # 0.5 sum (r / sigma)^2 of the least-squares terms
+    cost: float | None = None  # the NLP objective at the solution
     message: str = ""  # IPOPT's return_status, or why there was no solve
     control_names: list[tuple[str, int]] = field(default_factory=list)
 
@@ -117,185 +117,60 @@ class BaselineResult:
         return out
 
 
-# ------------------------------------------------------------------------ casadi rotation helpers
+# ------------------------------------------------------------------------------- helpers
 
 
-def quat_mul(a, b):
-    """Hamilton product of [w, x, y, z] quaternions."""
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return ca.vertcat(
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
+def families(problem: Problem, builder: Builder) -> list[Family]:
+    """The problem's compiled families, in factor order (as service.compiler.program does)."""
+    out = []
+    for spec in problem.factors:
+        if isinstance(spec, DynamicsFactor):
+            out.append(builder.dynamics(spec))
+        elif isinstance(spec, ControlBoundsFactor):
+            out.append(builder.control_bounds(spec))
+        elif isinstance(spec, CbfFactor | VcbfFactor):
+            fam = builder.obstacles(spec)
+            if fam is not None:
+                out.append(fam)
+        elif isinstance(spec, GeofenceFactor):
+            out.append(builder.geofence(spec))
+        elif isinstance(spec, ExpressionFactor | InequalityFactor | BarrierFactor):
+            out.append(builder.generic(spec))
+    return out
 
 
-def quat_conj(q):
-    return ca.vertcat(q[0], -q[1], -q[2], -q[3])
+def hinge_argument(e: ca.SX) -> ca.SX | None:
+    """a of a hinge row fmax(a, 0) (or fmax(0, a)); None if the row is not of that form."""
+    if e.is_op(ca.OP_FMAX) and e.n_dep() == 2:
+        x, y = e.dep(0), e.dep(1)
+        if y.is_zero():
+            return x
+        if x.is_zero():
+            return y
+    return None
 
 
-def quat_exp(phi):
-    """Exp of a rotation vector as a unit quaternion; smooth at phi = 0 (sqrt of |phi|^2 + eps)."""
-    th = ca.sqrt(ca.dot(phi, phi) + EPS_EXP)
-    return ca.vertcat(ca.cos(0.5 * th), (ca.sin(0.5 * th) / th) * phi)
+def _sigmas(s: float | list[float], n: int) -> np.ndarray:
+    return np.full(n, float(s)) if not isinstance(s, list) else np.asarray(s, dtype=float)
 
 
-def quat_log(q):
-    """The SO(3) log (rotation vector, angle in [0, pi]) of the rotation of q (any norm)."""
-    sgn = ca.if_else(q[0] >= 0, 1.0, -1.0)
-    w = sgn * q[0]
-    v = sgn * q[1:4]
-    nv = ca.sqrt(ca.dot(v, v) + EPS_EXP)
-    return (2.0 * ca.atan2(nv, w) / nv) * v
+class _Parameters:
+    """The NLP's parameter vector: named symbol blocks and where each sits."""
 
+    def __init__(self) -> None:
+        self.symbols: list[ca.SX] = []
+        self.slices: dict[object, slice] = {}
+        self.size = 0
 
-def quat_to_rot(q):
-    """Rotation matrix of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return ca.vertcat(
-        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-    )
+    def add(self, key: object, n: int, name: str) -> ca.SX:
+        s = ca.SX.sym(name, n)
+        self.symbols.append(s)
+        self.slices[key] = slice(self.size, self.size + n)
+        self.size += n
+        return s
 
-
-# ------------------------------------------------------------------------------ model dynamics
-
-
-class _Layout:
-    """Where each state component sits in the stacked state vector (SO3 as 4 quaternion slots)."""
-
-    def __init__(self, state: dict[str, str]):
-        self.slices: dict[str, slice] = {}
-        self.manifolds = dict(state)
-        i = 0
-        for name, man in state.items():
-            if man not in ("SO3",) and not man.startswith("R"):
-                raise NotImplementedError(f"casadi baseline: manifold {man} is not supported")
-            n = manifold_ambient(man)
-            self.slices[name] = slice(i, i + n)
-            i += n
-        self.nx = i
-
-    def get(self, x, name: str):
-        sl = self.slices[name]
-        return x[sl.start : sl.stop]
-
-    def pack(self, values: dict[str, object]) -> np.ndarray:
-        """Component values (SO3 as 3x3 matrix or quaternion) -> stacked numpy state."""
-        out = np.zeros(self.nx)
-        for name, sl in self.slices.items():
-            v = values[name]
-            if self.manifolds[name] == "SO3":
-                a = np.asarray(v, float)
-                v = matrix_to_quat(a) if a.shape == (3, 3) else a / np.linalg.norm(a)
-            out[sl] = np.asarray(v, float)
-        return out
-
-    def unpack(self, x: np.ndarray) -> dict[str, list[float]]:
-        out = {}
-        for name, sl in self.slices.items():
-            v = np.asarray(x[sl], float)
-            if self.manifolds[name] == "SO3":
-                n = np.linalg.norm(v)
-                v = v / n if n > 0 else v
-                if v[0] < 0:
-                    v = -v
-            out[name] = [float(c) for c in v]
-        return out
-
-
-class _Dynamics:
-    """The model's discrete step and world acceleration as casadi expressions."""
-
-    def __init__(self, spec, layout: _Layout, dt: float):
-        self.spec = spec
-        self.layout = layout
-        self.dt = dt
-
-    def body_accel(self, u, b):
-        s = self.spec
-        if isinstance(s, QuadrotorModel):
-            d, m = s.drag, s.mass
-            return ca.vertcat(-d[0] * b[0] / m, -d[1] * b[1] / m, (u[3] - d[2] * b[2]) / m)
-        if isinstance(s, UniversalModel):
-            return u[3:6]
-        raise TypeError(type(s).__name__)
-
-    def accel_world(self, x, u):
-        """a_w = -g e3 + R a_b(u, R^T v): the vCBF's acceleration."""
-        L = self.layout
-        R = quat_to_rot(L.get(x, "R"))
-        v = L.get(x, "v")
-        return R @ self.body_accel(u, R.T @ v) - ca.vertcat(0, 0, self.spec.gravity)
-
-    def step(self, x, u):
-        L, dt = self.layout, self.dt
-        q = L.get(x, "R")
-        if isinstance(self.spec, RigidBodyAttitudeModel):
-            w = L.get(x, "omega")
-            J = np.array(self.spec.inertia, float)
-            Jw = ca.vertcat(J[0] * w[0], J[1] * w[1], J[2] * w[2])
-            rhs = u - ca.cross(w, Jw)
-            w1 = w + dt * ca.vertcat(rhs[0] / J[0], rhs[1] / J[1], rhs[2] / J[2])
-            parts = {"R": quat_mul(q, quat_exp(w * dt)), "omega": w1}
-        else:
-            p, v = L.get(x, "p"), L.get(x, "v")
-            R = quat_to_rot(q)
-            ra = R @ self.body_accel(u, R.T @ v)
-            ge3 = ca.vertcat(0, 0, self.spec.gravity)
-            parts = {
-                "R": quat_mul(q, quat_exp(u[0:3] * dt)),
-                "p": p + v * dt - 0.5 * dt * dt * ge3 + (0.5 * dt * dt) * ra,
-                "v": v - dt * ge3 + dt * ra,
-            }
-        return ca.vertcat(*[parts[name] for name in L.slices])
-
-
-def _error(layout: _Layout, name: str, x, xref):
-    """x ⊟ x_ref for one component: Log(R_ref^T R) for SO3, the difference for R^n."""
-    a, b = layout.get(x, name), layout.get(xref, name)
-    if layout.manifolds[name] == "SO3":
-        return quat_log(quat_mul(quat_conj(b), a))
-    return a - b
-
-
-# ---------------------------------------------------------------------------------- barriers
-
-
-def _project(vec, cylinder: bool):
-    return ca.vertcat(vec[0], vec[1], 0) if cylinder else vec
-
-
-def distance_cbf(p, v, center, velocity, d_safe, alpha: float, cylinder: bool):
-    """Eq. (19): alpha (1/d_safe - 1/d) + q^T w / d^3 (>= 0 is safe)."""
-    q = _project(p - center, cylinder)
-    w = _project(v - velocity, cylinder)
-    d = ca.sqrt(ca.dot(q, q) + EPS_DIST)
-    return alpha * (1.0 / d_safe - 1.0 / d) + ca.dot(q, w) / (d * d * d)
-
-
-def vcbf(p, v, aw, center, velocity, d_safe, alpha: float, gamma: float, cylinder: bool):
-    """Eqs. (20)-(22) as in service/factors/barrier.py: hdot + alpha h (>= 0 is safe)."""
-    q = _project(p - center, cylinder)
-    w = _project(v - velocity, cylinder)
-    a = _project(aw, cylinder)
-    d = ca.sqrt(ca.dot(q, q) + EPS_DIST)
-    n = q / d
-    s = ca.dot(n, w)
-    h = 1.0 / d_safe - 1.0 / d + gamma * s
-    hdot = s / (d * d) + gamma * (ca.dot(w, w) - s * s) / d + gamma * ca.dot(n, a)
-    return hdot + alpha * h
-
-
-def geofence_cbf(p, v, normal: np.ndarray, offset: float, margin: float, alpha: float):
-    """Fig. 3b: alpha (off - n^T p) - n^T v with n unit and off = offset/|n| - margin."""
-    nrm = float(np.linalg.norm(normal))
-    n = np.asarray(normal, float) / nrm
-    off = offset / nrm - margin
-    return alpha * (off - ca.dot(n, p)) - ca.dot(n, v)
+    def vector(self) -> ca.SX:
+        return ca.vertcat(*self.symbols) if self.symbols else ca.SX(0, 1)
 
 
 # ---------------------------------------------------------------------------------- the MPC
@@ -335,11 +210,10 @@ def ipopt_options(
 class CasadiMpc:
     """Multiple-shooting NMPC of a graphmpc Problem, built once; one IPOPT solve per tick.
 
-    Decision vector: per step k = 0..N-1 the block [u_k, x_{k+1}(, slacks_k)], x = [q, p, v] (or
-    [q, omega]); parameters: x_0, x_ref 1..N, u_ref 0..N-1, per obstacle radius, centres and
-    velocities 0..N. Constraints, per step k: dynamics x_{k+1} - f(x_k, u_k) = 0, vCBF(x_k, u_k),
-    CBF(x_{k+1}), geofence(x_{k+1}) >= 0; control bounds (when the problem has a control_bounds
-    factor, as graphmpc) are box bounds on u.
+    Decision vector: u_0..u_{N-1}, the tangent increments δ_1..δ_N per state component (X_k =
+    X̄_k ⊞ δ_k) and, with soft_barriers, one slack per hinge row. Parameters: t_0, X̄_0..X̄_N
+    (X̄_0 = x_0), the reference targets, u_ref, the context rows and the obstacle predictions.
+    Constraints: the dynamics family's rows = 0 per step, every hinge row's argument <= 0.
     """
 
     def __init__(
@@ -356,131 +230,137 @@ class CasadiMpc:
         soft_barriers: bool = False,
         ipopt: dict | None = None,
     ):
-        if isinstance(problem.model, RigidBodyAttitudeModel) and any(
-            isinstance(f, CbfFactor | VcbfFactor | GeofenceFactor) for f in problem.factors
-        ):
-            raise NotImplementedError("casadi baseline: barriers need a model with p and v")
         self.problem = problem
         self.N = N = problem.horizon.steps
         self.dt = dt = problem.horizon.dt
-        self.model = make_model(problem.model)
-        self.layout = L = _Layout(problem.state)
-        self.nx = nx = L.nx
-        self.m = m = problem.control_dim
+        self.components = comps = list(problem.state)
         self.control_names = [(name, spec.dim) for name, spec in problem.controls.items()]
+        self.m = m = problem.control_dim
         self.reference = ReferenceTrajectory(problem)
         self.obstacles = ObstacleField(problem.obstacles)
         self.dual_warm_start = dual_warm_start
-        self._dyn = _Dynamics(problem.model, L, dt)
-        self._previous: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._previous: dict | None = None
+        self.model = model = SymbolicModel(problem)
+        self.families = fams = families(problem, Builder(problem, model))
+        self.manifolds = mans = model.manifolds
+        self._build(fams, mans, comps, N, dt, m, soft_barriers)
+        self._solver(max_iter, tol, acceptable_tol, linear_solver, jit, jit_flags, ipopt)
 
-        # ---- symbols: x_0 and the reference / obstacle data are parameters
-        X0 = ca.SX.sym("x0", nx)
-        XR = [ca.SX.sym(f"xref{k}", nx) for k in range(N + 1)]
-        UR = [ca.SX.sym(f"uref{k}", m) for k in range(N)]
+    # ------------------------------------------------------------------------------ build
+    def _build(self, fams, mans, comps, N, dt, m, soft_barriers) -> None:
+        problem, model = self.problem, self.model
+        P = self._params = _Parameters()
+        T0 = P.add("t0", 1, "t0")
+        XB = [
+            {c: P.add(("xbar", k, c), mans[c].data, f"xbar{k}_{c}") for c in comps}
+            for k in range(N + 1)
+        ]
         U = [ca.SX.sym(f"u{k}", m) for k in range(N)]
-        X = [X0] + [ca.SX.sym(f"x{k}", nx) for k in range(1, N + 1)]
-        self._obstacle_names = self._barrier_obstacles()
-        OC = {n: [ca.SX.sym(f"c_{n}_{k}", 3) for k in range(N + 1)] for n in self._obstacle_names}
-        OV = {n: [ca.SX.sym(f"w_{n}_{k}", 3) for k in range(N + 1)] for n in self._obstacle_names}
-        ORAD = {n: ca.SX.sym(f"r_{n}") for n in self._obstacle_names}
+        D = [None] + [
+            {c: ca.SX.sym(f"d{k}_{c}", mans[c].dim) for c in comps} for k in range(1, N + 1)
+        ]
+        points = [model.points(XB[0])]
+        for k in range(1, N + 1):
+            points.append(
+                {c: mans[c].sym_retract(mans[c].value(XB[k][c]), D[k][c]) for c in comps}  # type: ignore[index]
+            )
+        cols = [XB[0]] + [
+            {c: mans[c].sym_data(points[k][c]) for c in comps} for k in range(1, N + 1)
+        ]
 
-        # ---- cost: the least-squares terms with graphmpc's sigmas
-        cost = 0
+        # ---- least squares: reference / terminal priors, control reference and rate
+        least_squares = 0
         ref: ReferenceFactor | None = problem.factor("reference")
         term: TerminalFactor | None = problem.factor("terminal")
+        self._ref_slots: list[tuple[int, str]] = []
         for k in range(1, N + 1):
             spec = term if (k == N and term is not None) else ref
             if spec is None:
                 continue
             for c, s in spec.sigma.items():
-                e = _error(L, c, X[k], XR[k])
-                cost += 0.5 * ca.sumsqr(e / ca.DM(sigmas(s, manifold_dim(problem.state[c]))))
+                target = P.add(("ref", k, c), mans[c].data, f"ref{k}_{c}")
+                self._ref_slots.append((k, c))
+                e = mans[c].sym_local(mans[c].value(target), points[k][c])
+                least_squares += 0.5 * ca.sumsqr(e / ca.DM(_sigmas(s, mans[c].dim)))
         cref: ControlReferenceFactor | None = problem.factor("control_reference")
+        self._has_uref = cref is not None
         if cref is not None:
-            sig = ca.DM(sigmas(cref.sigma, m))
+            sig = ca.DM(_sigmas(cref.sigma, m))
             for k in range(N):
-                cost += 0.5 * ca.sumsqr((U[k] - UR[k]) / sig)
+                uref = P.add(("uref", k), m, f"uref{k}")
+                least_squares += 0.5 * ca.sumsqr((U[k] - uref) / sig)
         rate: ControlRateFactor | None = problem.factor("control_rate")
         if rate is not None:
-            sig = ca.DM(sigmas(rate.sigma, m))
+            sig = ca.DM(_sigmas(rate.sigma, m))
             for k in range(1, N):
-                cost += 0.5 * ca.sumsqr((U[k] - U[k - 1]) / sig)
+                least_squares += 0.5 * ca.sumsqr((U[k] - U[k - 1]) / sig)
 
-        # ---- constraints, one equally sized block per step k = 0..N-1 so a shift moves blocks:
-        # dynamics x_{k+1} = f(x_k, u_k), vCBF(x_k, u_k), CBF(x_{k+1}), geofence(x_{k+1})
-        f_step = self._dyn.step
-        by_name = {o.name: o for o in problem.obstacles}
-        blocks, lbg, ubg, S = [], [], [], []
-        slack_cost = 0
-        self.g_names: list[str] = []  # per constraint row, named as graphmpc's factors
-        for k in range(N):
-            rows = [X[k + 1] - f_step(X[k], U[k])]
-            barrier_rows, barrier_sigma = [], []
-            lo, hi = [0.0] * nx, [0.0] * nx
-            self.g_names += [f"dynamics[{k}]"] * nx
-            for spec in problem.factors:
-                if isinstance(spec, CbfFactor | VcbfFactor):
-                    for name in spec.obstacles or list(by_name):
-                        cyl = by_name[name].shape == "cylinder"
-                        ds = ORAD[name] + spec.margin
-                        if isinstance(spec, CbfFactor):
-                            j = k + 1
-                            xj = X[j]
-                            g = distance_cbf(
-                                L.get(xj, "p"), L.get(xj, "v"), OC[name][j], OV[name][j], ds,
-                                spec.alpha, cyl,
-                            )  # fmt: skip
-                            self.g_names.append(f"cbf[{name}][{j}]")
-                        else:
-                            xk = X[k]
-                            aw = self._dyn.accel_world(xk, U[k])
-                            g = vcbf(
-                                L.get(xk, "p"), L.get(xk, "v"), aw, OC[name][k], OV[name][k], ds,
-                                spec.alpha, spec.gamma, cyl,
-                            )  # fmt: skip
-                            self.g_names.append(f"vcbf[{name}][{k}]")
-                        barrier_rows.append(g)
-                        barrier_sigma.append(spec.sigma)
-                        lo.append(0.0)
-                        hi.append(math.inf)
-                elif isinstance(spec, GeofenceFactor):
-                    xj = X[k + 1]
-                    for gi, hs in enumerate(problem.geofence.halfspaces()):  # type: ignore[union-attr]
-                        g = geofence_cbf(
-                            L.get(xj, "p"), L.get(xj, "v"), np.array(hs.normal, float),
-                            hs.offset, spec.margin, spec.alpha,
-                        )  # fmt: skip
-                        self.g_names.append(f"geofence[{gi}][{k + 1}]")
-                        barrier_rows.append(g)
-                        barrier_sigma.append(spec.sigma)
-                        lo.append(0.0)
-                        hi.append(math.inf)
-            if soft_barriers and barrier_rows:
-                # graphmpc's hinge 0.5 (max(-f, 0) / sigma)^2 exactly: f + s >= 0, s >= 0
-                S.append(ca.SX.sym(f"s{k}", len(barrier_rows)))
-                barrier_rows = [g + S[k][i] for i, g in enumerate(barrier_rows)]
-                slack_cost += 0.5 * ca.sumsqr(S[k] / ca.DM(barrier_sigma))
-            else:
-                S.append(ca.SX(0, 1))
-            blocks.append(ca.vertcat(*rows, *barrier_rows))
-            lbg += lo
-            ubg += hi
-        self.block_g = len(lbg) // N
-        self.ns = ns = S[0].shape[0]  # slacks per block (0 unless soft_barriers)
+        # ---- the families on the NLP's symbols
+        d = problem.position_dim
+        ctx = {}
+        if any(f.param_kind == "context" for f in fams):
+            ctx = {k: P.add(("ctx", k), 2 * max(d, 1) + 2, f"ctx{k}") for k in range(N + 1)}
+        self._obstacle_slots: list[tuple[int, int]] = []  # (family, step)
+        penalty = 0
+        g, lbg, ubg = [], [], []
+        self.g_names: list[str] = []
+        g_keys: list[tuple[object, int]] = []  # per row: (what, step), for the dual shift
+        slacks, slack_keys, slack_cost = [], [], 0
+        for i, fam in enumerate(fams):
+            if fam.kind == "control_bounds":
+                continue  # box bounds on u
+            W = np.asarray(fam.whiten)
+            row_names = ["?"] * fam.rows
+            for k in fam.steps:
+                for template, sl in fam.names:
+                    for j in range(sl.start, sl.stop):
+                        row_names[j] = template.format(k=k)
+                args: list[ca.SX] = []
+                for v in fam.variables:
+                    args.append(U[k] if v.component is None else cols[k + v.offset][v.component])
+                if fam.param_kind == "time":
+                    args.append(T0 + k * dt)
+                elif fam.param_kind == "context":
+                    args.append(ctx[k])
+                elif fam.param_kind == "obstacles":
+                    args.append(P.add(("obs", i, k), fam.params, f"obs{i}_{k}"))
+                    self._obstacle_slots.append((i, k))
+                else:
+                    args.append(ca.SX(fam.params, 1))
+                r = fam.fn.call(args)[0]
+                if fam.kind == "dynamics":
+                    g.append(r)
+                    lbg += [0.0] * fam.rows
+                    ubg += [0.0] * fam.rows
+                    self.g_names += row_names
+                    g_keys += [((i, j), k) for j in range(fam.rows)]
+                elif fam.hinge:
+                    for j in range(fam.rows):
+                        a = hinge_argument(r[j])
+                        if a is None:  # not a plain hinge: graphmpc's penalty itself
+                            penalty += 0.5 * (W[j, j] * r[j]) ** 2
+                            continue
+                        if soft_barriers:
+                            s = ca.SX.sym(f"s{i}_{j}_{k}")
+                            slacks.append(s)
+                            slack_keys.append(((i, j), k))
+                            slack_cost += 0.5 * (W[j, j] * s) ** 2
+                            a = a - s
+                        g.append(a)
+                        lbg.append(-math.inf)
+                        ubg.append(0.0)
+                        self.g_names.append(row_names[j])
+                        g_keys.append(((i, j), k))
+                else:
+                    penalty += 0.5 * ca.sumsqr(ca.mtimes(ca.DM(W), r))
 
-        # ---- decision vector, one block per step: [u_k, x_{k+1}, slacks_k]
-        w = ca.vertcat(*[ca.vertcat(U[k], X[k + 1], S[k]) for k in range(N)])
-        self.block_w = m + nx + ns
-        params = [X0] + XR[1:] + UR
-        for n in self._obstacle_names:
-            params += [ORAD[n]] + OC[n] + OV[n]
-        P = ca.vertcat(*params)
-        self.np = P.shape[0]
-
+        # ---- decision vector: [u_0..u_{N-1}, δ_1..δ_N, slacks]
+        deltas = [D[k][c] for k in range(1, N + 1) for c in comps]  # type: ignore[index]
+        w = ca.vertcat(*U, *deltas, *slacks)
+        self.n_u, self.n_delta, self.ns = N * m, sum(int(x.shape[0]) for x in deltas), len(slacks)
+        self.n_w = int(w.shape[0])
         lo_u, hi_u = np.full(m, -np.inf), np.full(m, np.inf)
-        bounds: ControlBoundsFactor | None = problem.factor("control_bounds")
-        if bounds is not None:
+        if problem.factor("control_bounds") is not None:
             i = 0
             for spec_c in problem.controls.values():
                 if spec_c.min is not None:
@@ -489,14 +369,39 @@ class CasadiMpc:
                     hi_u[i : i + spec_c.dim] = spec_c.max
                 i += spec_c.dim
         self.u_lo, self.u_hi = lo_u, hi_u
-        blk_lo = np.concatenate([lo_u, np.full(nx, -np.inf), np.zeros(ns)])
-        blk_hi = np.concatenate([hi_u, np.full(nx, np.inf), np.full(ns, np.inf)])
-        self.lbx, self.ubx = np.tile(blk_lo, N), np.tile(blk_hi, N)
-        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
+        self.lbx = np.concatenate(
+            [np.tile(lo_u, N), np.full(self.n_delta, -np.inf), np.zeros(self.ns)]
+        )
+        self.ubx = np.concatenate([np.tile(hi_u, N), np.full(self.n_delta + self.ns, np.inf)])
+        self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
+        self.n_g = len(lbg)
+        self._g_shift = _Shift(g_keys)
+        self._slack_shift = _Shift(slack_keys)
 
-        cfg = problem.solver
+        Pv = P.vector()
+        self.np = P.size
+        self._nlp = {
+            "x": w,
+            "p": Pv,
+            "f": least_squares + penalty + slack_cost,
+            "g": ca.vertcat(*g),
+        }
+        self._cost = ca.Function("cost", [w, Pv], [least_squares])
+        self._g = ca.Function("g", [w, Pv], [self._nlp["g"]])
+        state_cols = [cols[k][c] for k in range(1, N + 1) for c in comps]
+        self._states = ca.Function("states", [w, Pv], [ca.vertcat(*state_cols)])
+        # the model's discrete step, numerically: rollouts for the initial guess
+        xs = model.columns("x")
+        us, ts = ca.SX.sym("u", m), ca.SX.sym("t")
+        nxt = model.step(model.points(xs), us, ts, dt)
+        self._step_fn = ca.Function(
+            "step", [*xs.values(), us, ts], [mans[c].sym_data(nxt[c]) for c in comps]
+        )
+
+    def _solver(self, max_iter, tol, acceptable_tol, linear_solver, jit, jit_flags, ipopt) -> None:
+        cfg = self.problem.solver
         wall = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
-        opts = {"ipopt": ipopt_options(max_iter, tol, acceptable_tol, linear_solver, wall)}
+        opts: dict = {"ipopt": ipopt_options(max_iter, tol, acceptable_tol, linear_solver, wall)}
         if ipopt:
             opts["ipopt"].update(ipopt)
         opts["print_time"] = False
@@ -507,30 +412,25 @@ class CasadiMpc:
             opts["jit"] = True
             opts["compiler"] = "shell"
             opts["jit_options"] = {"flags": list(jit_flags), "verbose": False}
-        nlp = {"x": w, "p": P, "f": cost + slack_cost, "g": ca.vertcat(*blocks)}
-        self.solver = ca.nlpsol("graphmpc_baseline", "ipopt", nlp, opts)
-        self._cost = ca.Function("cost", [w, P], [cost])
-        self._g = ca.Function("g", [w, P], [nlp["g"]])
-        xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", m)
-        self._step = ca.Function("step", [xs, us], [f_step(xs, us)])
-        self.n_w, self.n_g = w.shape[0], len(lbg)
+        self.solver = ca.nlpsol("graphmpc_baseline", "ipopt", self._nlp, opts)
 
     # ------------------------------------------------------------------------------ inputs
-    def _barrier_obstacles(self) -> list[str]:
-        names: list[str] = []
-        for f in self.problem.factors:
-            if isinstance(f, CbfFactor | VcbfFactor):
-                for n in f.obstacles or [o.name for o in self.problem.obstacles]:
-                    if n not in names:
-                        names.append(n)
-        return names
-
     def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
         self.obstacles.apply(updates)
 
     def reset(self) -> None:
         """Forget the warm start: the next solve starts from a rollout of the reference."""
         self._previous = None
+
+    def step(self, x: dict[str, np.ndarray], u: np.ndarray, t: float) -> dict[str, np.ndarray]:
+        """The model's discrete step (its integrator) on numeric points."""
+        out = self._step_fn(*[self.manifolds[c].to_data(x[c]) for c in self.components], u, t)
+        if len(self.components) == 1:
+            out = [out]
+        return {
+            c: self.manifolds[c].from_data(np.asarray(o, float).ravel())
+            for c, o in zip(self.components, out, strict=True)
+        }
 
     # ------------------------------------------------------------------------------- solve
     def solve(
@@ -545,27 +445,20 @@ class CasadiMpc:
         start = time.perf_counter()
         N, dt = self.N, self.dt
         try:
-            x0_parsed = parse_state(self.problem, state)
+            x0 = parse_state(self.problem, state)
         except InputError as e:
             if e.code != "non_finite":
                 raise
             return self._failed("invalid_state", e.message, start)
-        x0 = self.layout.pack(x0_parsed)
         if reference is not None:
             ref_states = self._parse_reference(reference)
         else:
             ref_states = self.reference.window(t, dt, N + 1)
         ref_controls = self.reference.controls(ref_states, dt)
-        params = self._parameters(x0, t, ref_states, ref_controls, obstacles)
-        w0, lam_g0, lam_x0 = self._initial_guess(x0, t, ref_controls)
-        args = {
-            "x0": w0,
-            "p": params,
-            "lbx": self.lbx,
-            "ubx": self.ubx,
-            "lbg": self.lbg,
-            "ubg": self.ubg,
-        }
+        xbar, w0, lam_g0, lam_x0 = self._initial_guess(x0, t, ref_controls)
+        params = self._parameters(t, xbar, ref_states, ref_controls, obstacles)
+        args = {"x0": w0, "p": params, "lbx": self.lbx, "ubx": self.ubx}
+        args["lbg"], args["ubg"] = self.lbg, self.ubg
         if self.dual_warm_start:
             args["lam_g0"] = lam_g0
             args["lam_x0"] = lam_x0
@@ -578,94 +471,127 @@ class CasadiMpc:
         raw = str(stats.get("return_status", "unknown"))
         status = IPOPT_STATUS.get(raw, "failed")
         w = np.asarray(sol["x"], float).ravel()
-        finite = bool(np.all(np.isfinite(w)))
-        if finite and status in OK_STATUSES:
-            self._previous = (
-                t,
-                w,
-                np.asarray(sol["lam_g"], float).ravel(),
-                np.asarray(sol["lam_x"], float).ravel(),
-            )
+        if not np.all(np.isfinite(w)):
+            w, status = w0, "failed"
+        states = self._points(w, params, x0)
+        U = w[: self.n_u].reshape(N, self.m)
+        if status in OK_STATUSES:
+            self._previous = {
+                "t": t,
+                "states": states,
+                "u": U.copy(),
+                "slacks": w[self.n_u + self.n_delta :].copy(),
+                "lam_g": np.asarray(sol["lam_g"], float).ravel(),
+                "lam_x": np.asarray(sol["lam_x"], float).ravel(),
+            }
         else:
             self._previous = None
-        if not finite:
-            w = w0
-            status = "failed"
-        blocks = w.reshape(N, self.block_w)
-        controls = np.clip(blocks[:, : self.m], self.u_lo, self.u_hi)
-        xs = [x0] + [blocks[k, self.m : self.m + self.nx] for k in range(N)]
-        cost = float(sol["f"]) if math.isfinite(float(sol["f"])) else None
+        f = float(sol["f"])
         return BaselineResult(
-            controls=controls,
-            states=[self.layout.unpack(x) for x in xs],
+            controls=np.clip(U, self.u_lo, self.u_hi),
+            states=[{c: self.manifolds[c].to_wire(x[c]) for c in self.components} for x in states],
             status=status,
             iterations=int(stats.get("iter_count", 0)),
             solve_ms=(time.perf_counter() - start) * 1000.0,
             ipopt_ms=float(stats.get("t_wall_total", 0.0)) * 1000.0,
-            cost=cost,
+            cost=f if math.isfinite(f) else None,
             message=raw,
             control_names=self.control_names,
         )
 
     # --------------------------------------------------------------------------- internals
+    def _points(self, w: np.ndarray, params: np.ndarray, x0: dict) -> list[dict]:
+        """X_k = X̄_k ⊞ δ_k as numeric points, k = 0..N (evaluated by the NLP's own map)."""
+        flat = np.asarray(self._states(w, params), float).ravel()
+        out, i = [x0], 0
+        for _ in range(self.N):
+            x = {}
+            for c in self.components:
+                n = self.manifolds[c].data
+                x[c] = self.manifolds[c].from_data(flat[i : i + n])
+                i += n
+            out.append(x)
+        return out
+
     def _parse_reference(self, reference: list[dict[str, list[float]]]) -> list[dict]:
         if len(reference) != self.N + 1:
             raise InputError("invalid_request", f"reference needs {self.N + 1} states", "reference")
-        out = []
-        for k, r in enumerate(reference):
-            parsed = parse_state(self.problem, r, f"reference[{k}]")
-            out.append(
-                {
-                    c: quat_to_matrix(v) if self.problem.state[c] == "SO3" else v
-                    for c, v in parsed.items()
-                }
-            )
-        return out
+        return [parse_state(self.problem, r, f"reference[{k}]") for k, r in enumerate(reference)]
 
-    def _parameters(self, x0, t, ref_states, ref_controls, overrides) -> np.ndarray:
-        N, dt = self.N, self.dt
-        parts = [x0]
-        parts += [self.layout.pack(ref_states[k]) for k in range(1, N + 1)]
-        parts += [np.asarray(u, float) for u in ref_controls]
-        if self._obstacle_names:
+    def _parameters(self, t, xbar, ref_states, ref_controls, overrides) -> np.ndarray:
+        P = np.zeros(self._params.size)
+        sl = self._params.slices
+        P[sl["t0"]] = t
+        for k, x in enumerate(xbar):
+            for c in self.components:
+                P[sl[("xbar", k, c)]] = self.manifolds[c].to_data(x[c])
+        for k, c in self._ref_slots:
+            P[sl[("ref", k, c)]] = self.manifolds[c].to_data(ref_states[k][c])
+        if self._has_uref:
+            for k in range(self.N):
+                P[sl[("uref", k)]] = ref_controls[k]
+        if ("ctx", 0) in sl:
+            context = self.reference.context(t, self.dt, self.N + 1)
+            for k in range(self.N + 1):
+                P[sl[("ctx", k)]] = context[:, k]
+        if self._obstacle_slots:
             fld = self.obstacles
             if overrides:
                 fld = ObstacleField(self.problem.obstacles)
                 fld.tracks = {n: type(tr)(**vars(tr)) for n, tr in self.obstacles.tracks.items()}
                 fld.apply(overrides)
-            predicted = fld.predict(t, dt, N + 1)
-            for n in self._obstacle_names:
-                pos, vel = predicted[n]
-                parts += [np.array([fld.tracks[n].radius]), pos.ravel(), vel.ravel()]
-        return np.concatenate(parts)
+            predicted = fld.predict(t, self.dt, self.N + 1)
+            d = self.problem.position_dim
+            for i, k in self._obstacle_slots:
+                fam = self.families[i]
+                block = np.empty(fam.params)
+                for j, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+                    pos, vel = predicted[name]
+                    base = j * (2 * d + 1)
+                    block[base : base + d] = pos[k]
+                    block[base + d : base + 2 * d] = vel[k]
+                    block[base + 2 * d] = fld.tracks[name].radius + margin
+                P[sl[("obs", i, k)]] = block
+        return P
 
-    def _initial_guess(self, x0, t, ref_controls):
-        """Shifted previous solution (primal and duals), else a rollout of the feed-forward."""
+    def _rollout(self, x: dict, controls: list[np.ndarray], t: float) -> list[dict]:
+        out = [x]
+        for k, u in enumerate(controls):
+            out.append(self.step(out[-1], np.asarray(u, float), t + k * self.dt))
+        return out
+
+    def _initial_guess(self, x0: dict, t: float, ref_controls: list[np.ndarray]):
+        """X̄ (the linearisation points), w0, lam_g0, lam_x0: the shifted previous solution, or
+        a rollout of the feed-forward controls."""
         N, m = self.N, self.m
-        shift = None
-        if self._previous is not None and self.problem.solver.warm_start == "shift":
-            t_prev, w_prev, lg_prev, lx_prev = self._previous
-            s = round((t - t_prev) / self.dt)
+        prev, shift = self._previous, None
+        if prev is not None and self.problem.solver.warm_start == "shift":
+            s = round((t - prev["t"]) / self.dt)
             if 0 <= s < N:
                 shift = s
         if shift is None:
             us = [np.asarray(u, float) for u in ref_controls]
-            x = x0
-            w = np.empty((N, self.block_w))
-            for k in range(N):
-                x = np.asarray(self._step(x, us[k]), float).ravel()
-                w[k, :m], w[k, m : m + self.nx] = us[k], x
-            w[:, m + self.nx :] = 0.0
-            return w.ravel(), np.zeros(self.n_g), np.zeros(self.n_w)
+            xbar = self._rollout(x0, us, t)
+            w0 = np.concatenate([np.concatenate(us), np.zeros(self.n_delta + self.ns)])
+            return xbar, w0, np.zeros(self.n_g), np.zeros(self.n_w)
         src = np.minimum(np.arange(N) + shift, N - 1)
-        w = w_prev.reshape(N, self.block_w)[src].copy()
-        lg = lg_prev.reshape(N, self.block_g)[src].ravel()
-        lx = lx_prev.reshape(N, self.block_w)[src].ravel()
+        U = prev["u"][src]
+        xbar = [x0] + [prev["states"][k + shift] for k in range(1, N + 1 - shift)]
         # the shifted-in tail: hold the last control, roll the model on
         for k in range(N - shift, N):
-            x_prev = w[k - 1, m : m + self.nx] if k > 0 else x0
-            w[k, m : m + self.nx] = np.asarray(self._step(x_prev, w[k, :m]), float).ravel()
-        return w.ravel(), lg, lx
+            xbar.append(self.step(xbar[k], U[k], t + k * self.dt))
+        slacks = self._slack_shift.apply(prev["slacks"], shift)
+        w0 = np.concatenate([U.ravel(), np.zeros(self.n_delta), slacks])
+        lam_g = self._g_shift.apply(prev["lam_g"], shift)
+        lx = prev["lam_x"]
+        lam_x = np.concatenate(
+            [
+                lx[: self.n_u].reshape(N, m)[src].ravel(),
+                np.zeros(self.n_delta),
+                self._slack_shift.apply(lx[self.n_u + self.n_delta :], shift),
+            ]
+        )
+        return xbar, w0, lam_g, lam_x
 
     def _failed(self, status: str, message: str, start: float) -> BaselineResult:
         return BaselineResult(
@@ -679,56 +605,57 @@ class CasadiMpc:
         )
 
 
+class _Shift:
+    """Moves per-row values s steps earlier: row (what, k) takes old row (what, k + s), or 0."""
+
+    def __init__(self, keys: list[tuple[object, int]]):
+        self.keys = keys
+        self.index = {key: i for i, key in enumerate(keys)}
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def apply(self, old: np.ndarray, s: int) -> np.ndarray:
+        if s not in self._cache:
+            src = np.array([self.index.get((what, k + s), -1) for what, k in self.keys], dtype=int)
+            self._cache[s] = (src, src >= 0)
+        src, ok = self._cache[s]
+        out = np.zeros(len(self.keys))
+        out[ok] = old[src[ok]]
+        return out
+
+
 # ------------------------------------------------------------------------- closed-loop timing
 
 
-def closed_loop(mpc: CasadiMpc, ticks: int) -> dict[str, object]:
-    """Run `ticks` receding-horizon steps against the model's own `step` as the plant."""
-    problem = mpc.problem
-    model, dt = mpc.model, mpc.dt
-    st = {k: list(v) for k, v in problem.initial_state.items()}
-    R = quat_to_matrix(st["R"])
-    has_p = "p" in problem.state
-    pos = np.array(st["p"], float) if has_p else None
-    vel = np.array(st["v"] if has_p else st["omega"], float)
-    ms, ipopt_ms, iters, errs, statuses = [], [], [], [], {}
-    clearance = math.inf
-    obstacles = {o.name: o for o in problem.obstacles}
-    for i in range(ticks):
-        t = i * dt
-        if has_p:
-            state = {"R": matrix_to_quat(R), "p": list(pos), "v": list(vel)}
-        else:
-            state = {"R": matrix_to_quat(R), "omega": list(vel)}
+def closed_loop(mpc: CasadiMpc, ticks: int, plant_options: dict | None = None) -> dict[str, object]:
+    """Run `ticks` receding-horizon steps against the bench's plant (bench.plant: RKMK4 of the
+    model's continuous dynamics)."""
+    from bench.closed_loop import run
+
+    ipopt_ms: list[float] = []
+
+    def control(state: dict, t: float):
         res = mpc.solve(state, t)
-        ms.append(res.solve_ms)
         ipopt_ms.append(res.ipopt_ms)
-        iters.append(res.iterations)
-        statuses[res.status] = statuses.get(res.status, 0) + 1
-        if res.controls.shape[0] == 0:
-            break
-        u = res.controls[0]
-        if has_p:
-            R, pos, vel = model.step(R, pos, vel, u, dt)
-            errs.append(float(np.linalg.norm(pos - mpc.reference.kinematics(t + dt).p)))
-            for name, (c, _) in mpc.obstacles.predict(t + dt, dt, 1).items():
-                o = obstacles[name]
-                q = pos - c[0]
-                if o.shape == "cylinder":
-                    q[2] = 0.0
-                clearance = min(clearance, float(np.linalg.norm(q)) - o.radius)
-        else:
-            R, vel = model.step(R, vel, u, dt)
+        u = np.asarray(res.controls[0], float) if res.ok else None
+        return u, int(res.iterations), str(res.status)
+
+    r = run(mpc.problem, control, "casadi", ticks, plant_options=plant_options)
+    summary = r.summary(trajectory=False)
+    iters = [t.iterations for t in r.ticks]
+    statuses: dict[str, int] = {}
+    for t in r.ticks:
+        statuses[t.status] = statuses.get(t.status, 0) + 1
     return {
-        "ticks": len(ms),
-        "median_ms": float(np.median(ms)),
-        "p99_ms": float(np.percentile(ms, 99)),
+        "ticks": len(r.ticks),
+        "median_ms": summary["tick_ms"]["median"],
+        "p99_ms": summary["tick_ms"]["p99"],
         "median_ipopt_ms": float(np.median(ipopt_ms)),
         "median_iterations": float(np.median(iters)),
         "mean_iterations": float(np.mean(iters)),
         "max_iterations": int(np.max(iters)),
-        "rmse_m": float(np.sqrt(np.mean(np.square(errs)))) if errs else None,
-        "min_clearance_m": clearance if math.isfinite(clearance) else None,
+        "tracking": summary["tracking"],
+        "rmse_m": summary["tracking_rmse_m"],
+        "min_clearance_m": summary["min_clearance_m"],
         "statuses": statuses,
     }
 
@@ -741,6 +668,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=200)
     ap.add_argument("--jit", action="store_true", help="compile the NLP functions with gcc")
     ap.add_argument("--no-dual-warm-start", action="store_true")
+    ap.add_argument("--soft-barriers", action="store_true")
     ap.add_argument("--linear-solver", default="mumps")
     args = ap.parse_args(argv)
     problem = load_problem(args.problem)
@@ -750,6 +678,7 @@ def main(argv: list[str] | None = None) -> int:
         jit=args.jit,
         dual_warm_start=not args.no_dual_warm_start,
         linear_solver=args.linear_solver,
+        soft_barriers=args.soft_barriers,
     )
     build_s = time.perf_counter() - t0
     out = closed_loop(mpc, args.ticks)

@@ -1,7 +1,15 @@
-"""Closed loop over a problem's reference: a controller against the RK4 plant of its model.
+"""Closed loop over a problem's reference: a controller against the plant of its model.
 
 Every controller is timed the same way, by wall clock around its solve call, and the plant
-(service.sim.plant: RK4 of eq. (24) with drag) applies its first control for one horizon step.
+(bench.plant: RKMK4 of the problem's own continuous dynamics on the manifold, 4 substeps per
+horizon step, optional rate lag, wind and noise) applies its first control for one horizon step.
+
+Tracking error, per tick after the plant step: the position error (metres, in the position's
+dimension) against a path reference; for a setpoint, the position component's error if the
+setpoint targets it, else |x ⊟ x_ref| stacked over the setpoint's components; for attitude
+keyframes the rotation angle |Log(R_ref^T R)| (rad). Clearance: the distance to the nearest
+obstacle surface (spheres and circles by centre distance, cylinders in 3-D by their xy).
+`trajectory` holds the plant state (wire form) at t = 0 and after every tick.
 """
 
 from __future__ import annotations
@@ -12,10 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from schemas.problem import Problem
+from bench.plant import Plant, position_of
+from schemas.problem import TRANSLATION_REFERENCES, Problem, SetpointReference
+from service.manifolds import manifold
 from service.obstacles import obstacle_truth
 from service.reference import ReferenceTrajectory
-from service.sim.plant import make_plant
 from service.solver import Solver
 
 # graphmpc statuses and the baseline's (bench/casadi_baseline.py) that carry a usable control
@@ -36,12 +45,14 @@ class Run:
     tracking_errors: list[float] = field(default_factory=list)
     clearances: list[float] = field(default_factory=list)
     failures: int = 0
+    tracking: str = "position"  # what tracking_errors measure: position | setpoint | attitude
+    trajectory: list[dict] = field(default_factory=list)  # {t, state} at t = 0 and every tick
 
-    def summary(self) -> dict:
+    def summary(self, trajectory: bool = True) -> dict:
         ms = np.array([t.ms for t in self.ticks])
         it = np.array([t.iterations for t in self.ticks])
         err = np.array(self.tracking_errors)
-        return {
+        out = {
             "tick_ms": {
                 "median": float(np.median(ms)),
                 "p95": float(np.percentile(ms, 95)),
@@ -49,23 +60,63 @@ class Run:
                 "mean": float(np.mean(ms)),
             },
             "iterations": {"median": float(np.median(it))},
+            "tracking": self.tracking,
             "tracking_rmse_m": float(np.sqrt(np.mean(err**2))) if err.size else None,
             "min_clearance_m": float(min(self.clearances)) if self.clearances else None,
             "failed_ticks": self.failures,
         }
+        if trajectory:
+            out["trajectory"] = self.trajectory
+        return out
 
 
 def clearance(problem: Problem, p: np.ndarray, t: float) -> float | None:
-    """Distance from the vehicle's centre to the nearest obstacle surface (cylinders in xy)."""
+    """Distance from the vehicle's position to the nearest obstacle surface (2-D or 3-D;
+    cylinders in 3-D by their horizontal distance)."""
     best = None
     for o in problem.obstacles:
         c, _ = obstacle_truth(o, t)
         d = p - c
-        if o.shape == "cylinder":
+        if o.shape == "cylinder" and d.size == 3:
             d = d[:2]
         gap = float(np.linalg.norm(d)) - o.radius
         best = gap if best is None else min(best, gap)
     return best
+
+
+class TrackingError:
+    """The tracking error of a numeric plant state at time t (see the module docstring)."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.reference = ReferenceTrajectory(problem)
+        ref = problem.reference
+        self.d = problem.position_dim
+        self.setpoint: dict[str, np.ndarray] = {}
+        self.mans = {c: manifold(m) for c, m in problem.state.items()}
+        if ref.type in TRANSLATION_REFERENCES:
+            self.kind = "position"
+        elif isinstance(ref, SetpointReference):
+            self.setpoint = {c: self.mans[c].from_wire(v) for c, v in ref.state.items()}
+            pos = problem.position
+            self.kind = "position" if pos is not None and pos in self.setpoint else "setpoint"
+        else:
+            self.kind = "attitude"
+            self.rot = next(c for c, m in problem.state.items() if m == "SO3")
+
+    def __call__(self, x: dict[str, np.ndarray], t: float) -> float:
+        if self.kind == "position":
+            p = position_of(self.problem, x)
+            if self.setpoint:
+                target = position_of(self.problem, self.setpoint)
+            else:
+                target = self.reference.kinematics(t).p[: self.d]
+            return float(np.linalg.norm(p - target))  # type: ignore[operator]
+        if self.kind == "setpoint":
+            e = [self.mans[c].local(r, x[c]) for c, r in self.setpoint.items()]
+            return float(np.linalg.norm(np.concatenate([np.ravel(v) for v in e])))
+        Rref = self.reference.window(t, self.problem.horizon.dt, 1)[0][self.rot]
+        return float(np.linalg.norm(self.mans[self.rot].local(Rref, x[self.rot])))
 
 
 # state, t -> (first control or None, iterations, status); `run` times each call
@@ -110,16 +161,6 @@ CONTROLLERS = {
 }
 
 
-def _apply(plant: object, problem: Problem, u: np.ndarray, dt: float) -> None:
-    kind = problem.model.type
-    if kind == "quadrotor":
-        plant.step(u[:3], float(u[3]), dt)  # type: ignore[attr-defined]
-    elif kind == "universal":
-        plant.step(u[:3], u[3:6], dt)  # type: ignore[attr-defined]
-    else:
-        plant.step(u, dt)  # type: ignore[attr-defined]
-
-
 def run(
     problem: Problem,
     controller: Controller,
@@ -128,41 +169,42 @@ def run(
     progress: Callable[[], None] | None = None,
     plant_options: dict | None = None,
 ) -> Run:
-    """`plant_options` go to the plant (e.g. rate_time_constant, wind, noise_std, seed)."""
+    """`plant_options` go to bench.plant.Plant (rate_time_constant, wind, noise_std, seed,
+    substeps)."""
     dt = problem.horizon.dt
-    plant = make_plant(problem, **(plant_options or {}))
-    reference = ReferenceTrajectory(problem)
-    result = Run(name)
+    plant = Plant(problem, **(plant_options or {}))
+    error = TrackingError(problem)
+    reference = error.reference
+    result = Run(name, tracking=error.kind)
+    result.trajectory.append({"t": 0.0, "state": plant.state()})
     u_last = None
     for i in range(ticks):
         t = i * dt
+        state = plant.state()
         start = time.perf_counter()
-        u, iterations, status = controller(plant.state(), t)  # type: ignore[attr-defined]
+        u, iterations, status = controller(state, t)
         tick = Tick((time.perf_counter() - start) * 1000.0, iterations, status)
         result.ticks.append(tick)
         if u is None or tick.status not in OK:
             result.failures += 1
-            u = u_last if u_last is not None else _hover(problem)
-        _apply(plant, problem, u, dt)
+            u = u_last if u_last is not None else _feed_forward(problem, reference, t)
+        plant.step(u, dt)
         u_last = u
         t1 = t + dt
-        if "p" in problem.state:
-            p = np.asarray(plant.p)  # type: ignore[attr-defined]
-            result.tracking_errors.append(float(np.linalg.norm(p - reference.kinematics(t1).p)))
+        result.trajectory.append({"t": t1, "state": plant.state()})
+        result.tracking_errors.append(error(plant.x, t1))
+        p = plant.position()
+        if p is not None:
             gap = clearance(problem, p, t1)
             if gap is not None:
                 result.clearances.append(gap)
-        else:
-            Rref = reference.window(t1, dt, 1)[0]["R"]
-            R = np.asarray(plant.R)  # type: ignore[attr-defined]
-            cos = np.clip(0.5 * (np.trace(Rref.T @ R) - 1.0), -1.0, 1.0)
-            result.tracking_errors.append(float(np.arccos(cos)))
         if progress:
             progress()
     return result
 
 
-def _hover(problem: Problem) -> np.ndarray:
-    from service.models import make_model
-
-    return make_model(problem.model).hover_control()
+def _feed_forward(problem: Problem, reference: ReferenceTrajectory, t: float) -> np.ndarray:
+    """The reference's feed-forward control at t (hover thrust, a model's control reference):
+    what the plant gets when a controller fails before it ever gave a control."""
+    dt = problem.horizon.dt
+    return np.asarray(reference.controls(reference.window(t, dt, 2), dt)[0], dtype=float)

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from schemas.problem import Problem
-from service.manifolds import quat_to_matrix
 from service.reference import ReferenceTrajectory, flat_attitude
+from service.rotations import quat_to_matrix
 
 
 def _vee(M: np.ndarray) -> np.ndarray:

@@ -78,6 +78,8 @@ class CompiledProblem:
     reference_priors: list[dict[str, PriorSlot]]  # per step k (1..N), may be empty
     control_priors: list[PriorSlot]
     batch: Batch
+    native: gtsam.NonlinearFactorGraph  # the C++ factors alone (priors, rate), for the cost
+    native_index: dict[int, int]  # graph index -> index in `native`
     hinge_kinds: set[str] = field(default_factory=lambda: set(HINGE_KINDS))
 
     @property
@@ -103,6 +105,20 @@ class CompiledProblem:
         self.program.read(values, self.state_keys, self.control_keys)
         self.program.evaluate()
         self.batch.armed = True
+
+    def cost(self, values: gtsam.Values) -> float:
+        """0.5 Σ‖r‖²_Σ at `values`, after `prepare(values)`: the compiled families' part from the
+        kernel's rows in one pass, the C++ factors' from gtsam, no Python callback at all."""
+        total = self.native.error(values)
+        for fam, r in zip(self.program.families, self.program.residuals, strict=True):
+            w = fam.whiten @ r
+            total += 0.5 * float(np.einsum("ij,ij->", w, w))
+        return total
+
+    def replace(self, index: int, factor: gtsam.NonlinearFactor) -> None:
+        """Swap the C++ factor at graph position `index` (a prior's new target)."""
+        self.graph.replace(index, factor)
+        self.native.replace(self.native_index[index], factor)
 
 
 def _diagonal(sigma: float | list[float], n: int) -> gtsam.noiseModel.Base:
@@ -227,8 +243,17 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
             f = gtsam.BetweenFactorVector(control_keys[k - 1], control_keys[k], np.zeros(m), noise)
             add(f, f"control_rate[{k}]", "control_rate", k)
 
+    native = gtsam.NonlinearFactorGraph()
+    native_index = {}
+    compiled_at = {f.index for f in catalogue if f.family is not None}
+    for i in range(graph.size()):
+        if i not in compiled_at:
+            native_index[i] = native.size()
+            native.add(graph.at(i))
     return CompiledProblem(
         problem=problem,
+        native=native,
+        native_index=native_index,
         program=program,
         graph=graph,
         state_keys=state_keys,

@@ -46,7 +46,7 @@ class Optimizer:
         try:
             compiled.prepare(values)
             self.holds = values
-            error = graph.error(values)
+            error = compiled.cost(values)
             linear = graph.linearize(values) if linearize and math.isfinite(error) else None
         finally:
             compiled.batch.armed = False

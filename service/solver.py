@@ -100,8 +100,7 @@ class Solver:
             raise InputError("invalid_request", f"reference needs {N + 1} states", "reference")
         out = []
         for k, r in enumerate(reference):
-            parsed = parse_state(self.problem, r, f"reference[{k}]")
-            out.append({c: self.manifolds[c].from_wire(v) for c, v in parsed.items()})
+            out.append(parse_state(self.problem, r, f"reference[{k}]"))
         return out
 
     def _obstacle_margins(self) -> dict[str, float]:
@@ -150,7 +149,7 @@ class Solver:
                 buf[...] = context[:, fam.steps.start : fam.steps.stop]
 
     def _set_priors(self, x0: dict, ref_states: list[dict], ref_controls: list[np.ndarray]) -> None:
-        graph = self.compiled.graph
+        graph = self.compiled
         for c, slot in self.compiled.initial_priors.items():
             graph.replace(slot.index, slot.manifold.prior(slot.key, x0[c], slot.noise))
         for k, slots in enumerate(self.compiled.reference_priors):

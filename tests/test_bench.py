@@ -1,13 +1,66 @@
-"""`graphmpc bench`: the JSON it writes, the baselines and the sweeps (short runs, no timing)."""
+"""`graphmpc bench`: the JSON it writes, the baselines, the sweeps (short runs, no timing) and the
+generic plant (closed forms, and the eq. (24) plant it replaced)."""
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+import yaml
+
 from bench.closed_loop import dfbc_controller, run
+from bench.plant import Plant
 from schemas.load import load_problem
+from schemas.problem import Problem
+
+ROVER = {
+    "name": "rover",
+    "model": {
+        "type": "expression",
+        "position": "pose",
+        "dynamics": {"pose": "[v, 0, w]"},
+        "integrator": "rk4",
+    },
+    "state": {"pose": "SE2"},
+    "controls": {
+        "v": {"dim": 1, "min": [-1.0], "max": [1.0]},
+        "w": {"dim": 1, "min": [-1.5], "max": [1.5]},
+    },
+    "horizon": {"steps": 15, "dt": 0.1},
+    "reference": {
+        "type": "waypoints",
+        "points": [{"t": 0.0, "position": [0.0, 0.0]}, {"t": 4.0, "position": [2.0, 1.0]}],
+    },
+    "factors": [
+        {"type": "dynamics", "sigma": {"pose": 0.01}},
+        {"type": "reference", "sigma": {"pose": [0.2, 0.2, 1.0]}},
+        {"type": "control_reference", "sigma": 2.0},
+        {"type": "control_rate", "sigma": 1.0},
+        {"type": "control_bounds", "sigma": 0.01},
+        {"type": "cbf", "alpha": 1.0, "margin": 0.1, "sigma": 0.05},
+    ],
+    "obstacles": [{"name": "rock", "shape": "sphere", "center": [1.0, 0.6], "radius": 0.2}],
+    "initial_state": {"pose": [0.0, 0.0, 0.0]},
+}
+
+DOUBLE_INTEGRATOR = {
+    "name": "puck",
+    "model": {"type": "expression", "dynamics": {"p": "v", "v": "a"}, "integrator": "euler"},
+    "state": {"p": "R2", "v": "R2"},
+    "controls": {"a": {"dim": 2}},
+    "horizon": {"steps": 10, "dt": 0.1},
+    "reference": {"type": "setpoint", "state": {"p": [1.0, 0.0]}},
+    "factors": [
+        {"type": "dynamics", "sigma": {"p": 0.01, "v": 0.01}},
+        {"type": "reference", "sigma": {"p": 0.1}},
+        {"type": "control_reference", "sigma": 1.0},
+    ],
+    "initial_state": {"p": [0.0, 0.0], "v": [0.0, 0.0]},
+}
 
 
 def _bench(tmp_path, *extra: str) -> dict:
@@ -19,15 +72,43 @@ def _bench(tmp_path, *extra: str) -> dict:
     return json.loads(out.read_text())
 
 
-def test_bench_json_has_both_controllers_and_the_ratios(tmp_path) -> None:
-    data = _bench(tmp_path, "problems/circle.yaml", "--baseline", "casadi")
+def test_bench_json_has_both_controllers_the_ratios_and_trajectories(tmp_path) -> None:
+    data = _bench(tmp_path, "problems/circle.yaml", "--baseline", "casadi", "--rate-lag", "0.05")
     assert data["problem"] == "circle" and data["ticks"] == 20
+    assert data["plant"] == {"rate_time_constant": 0.05}
     for name in ("graphmpc", "casadi"):
         r = data[name]
         assert set(r["tick_ms"]) >= {"median", "p95", "p99"}
         assert r["iterations"]["median"] >= 1
         assert r["tracking_rmse_m"] >= 0.0 and r["min_clearance_m"] > 0.0
+        traj = r["trajectory"]
+        assert [s["t"] for s in traj] == pytest.approx([0.05 * i for i in range(21)])
+        assert traj[0]["state"] == load_problem("problems/circle.yaml").initial_state
+        assert all(len(s["state"]["R"]) == 4 and len(s["state"]["p"]) == 3 for s in traj)
+        assert traj[-1]["state"]["p"][1] > 1.0  # it flew along the circle
     assert data["ratios"]["median_vs_casadi_median"] > 0.0
+
+
+def test_bench_runs_an_se2_rover_against_the_baseline(tmp_path) -> None:
+    path = tmp_path / "rover.yaml"
+    path.write_text(yaml.safe_dump(ROVER))
+    data = _bench(tmp_path, str(path), "--baseline", "casadi")
+    assert data["tracking"] == "position"
+    for name in ("graphmpc", "casadi"):
+        r = data[name]
+        assert r["failed_ticks"] == 0
+        assert r["min_clearance_m"] is not None and r["tracking_rmse_m"] < 0.5
+        assert len(r["trajectory"][-1]["state"]["pose"]) == 3
+
+
+def test_wind_needs_a_velocity_state(tmp_path) -> None:
+    path = tmp_path / "rover.yaml"
+    path.write_text(yaml.safe_dump(ROVER))
+    cmd = [sys.executable, "-m", "service.cli", "bench", str(path), "--ticks", "2"]
+    res = subprocess.run(
+        [*cmd, "--no-progress", "--wind", "1", "0"], capture_output=True, text=True
+    )
+    assert res.returncode == 2 and "wind needs a model" in res.stderr
 
 
 def test_horizon_sweep_runs_each_level(tmp_path) -> None:
@@ -46,3 +127,52 @@ def test_dfbc_baseline_tracks_the_figure_eight() -> None:
     p = load_problem("problems/figure_eight.yaml")
     result = run(p, dfbc_controller(p), "dfbc", 120, plant_options={"rate_time_constant": 0.05})
     assert result.summary()["tracking_rmse_m"] < 0.2
+
+
+# -------------------------------------------------------------------------------- the plant
+
+
+def test_unicycle_at_constant_v_w_drives_a_circle_of_radius_v_over_w() -> None:
+    plant = Plant(Problem.model_validate(ROVER))
+    v, w, dt = 0.8, 0.5, 0.1
+    for _ in range(40):
+        plant.step([v, w], dt)
+    t = 40 * dt
+    r = v / w  # centre (0, r): x = r sin(wt), y = r (1 - cos(wt)), heading wt
+    expected = [r * math.sin(w * t), r * (1 - math.cos(w * t)), w * t]
+    np.testing.assert_allclose(plant.x["pose"], expected, atol=1e-12)
+    assert plant.state()["pose"] == pytest.approx(expected, abs=1e-12)
+
+
+def test_double_integrator_is_exact_under_a_held_force() -> None:
+    plant = Plant(Problem.model_validate(DOUBLE_INTEGRATOR), substeps=1)
+    a = np.array([0.3, -0.2])
+    for _ in range(25):
+        plant.step(a, 0.1)
+    t = 2.5
+    np.testing.assert_allclose(plant.x["p"], 0.5 * a * t * t, atol=1e-12)
+    np.testing.assert_allclose(plant.x["v"], a * t, atol=1e-12)
+    # wind on a force that does not read the velocity changes nothing
+    windy = Plant(Problem.model_validate(DOUBLE_INTEGRATOR), wind=[1.0, 2.0])
+    windy.step(a, 0.1)
+    np.testing.assert_allclose(windy.x["v"], a * 0.1, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"rate_time_constant": 0.05}, {"wind": [1.0, -0.5, 0.2], "rate_time_constant": 0.08}],
+)
+def test_quadrotor_plant_matches_the_eq24_plant(options: dict) -> None:
+    """The generic plant reproduces service.sim.plant's eq. (24) plant (drag, rate lag, wind)."""
+    from service.sim.plant import make_plant
+
+    p = load_problem("problems/circle.yaml")
+    new, old = Plant(p, **options), make_plant(p, **options)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        u = np.concatenate([rng.normal(0.0, 1.0, 3), [10.0 + rng.normal()]])
+        new.step(u, 0.05)
+        old.step(u[:3], u[3], 0.05)
+    a, b = new.state(), old.state()
+    for c in a:
+        np.testing.assert_allclose(a[c], b[c], atol=1e-5)

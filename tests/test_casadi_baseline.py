@@ -1,8 +1,8 @@
-"""The CasADi/IPOPT baseline solves graphmpc's problem: same dynamics, weights and barriers."""
+"""The CasADi/IPOPT baseline solves graphmpc's problem: same dynamics, weights and barriers,
+generated from the same expressions for any model (quadrotor, attitude, an SE(2) rover)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import gtsam
@@ -13,11 +13,12 @@ import yaml
 from bench.casadi_baseline import CasadiMpc, closed_loop
 from schemas.load import load_problem
 from schemas.problem import Problem
-from service.manifolds import exp_so3, matrix_to_quat, quat_to_matrix
-from service.models import make_model
+from service.compiler.program import Program
+from service.rotations import exp_so3
 from service.solver import Solver
 
-CIRCLE = Path(__file__).resolve().parents[1] / "problems" / "circle.yaml"
+ROOT = Path(__file__).resolve().parents[1]
+CIRCLE = ROOT / "problems" / "circle.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -47,11 +48,54 @@ def _every_barrier() -> Problem:
             "shape": "cylinder",
             "center": [-1.0, 1.6, 0.0],
             "radius": 0.2,
-            "velocity": [0.3, -0.2, 0.1],
+            "motion": {"type": "constant_velocity", "velocity": [0.3, -0.2, 0.1]},
         }
     )
     d["geofence"] = {"type": "box", "min": [-1.8, -3.0, 0.2], "max": [3.0, 1.9, 1.05]}
     return Problem.model_validate(d)
+
+
+def rover(generic: bool = False) -> Problem:
+    """A unicycle on SE(2) (rk4) to a setpoint past a rock; `generic` adds a speed limit
+    (inequality), a lane (barrier) and a heading preference (expression)."""
+    factors = [
+        {"type": "dynamics", "sigma": {"pose": 0.01}},
+        {"type": "reference", "sigma": {"pose": [0.3, 0.3, 1.0]}},
+        {"type": "terminal", "sigma": {"pose": [0.1, 0.1, 0.3]}},
+        {"type": "control_reference", "sigma": 2.0},
+        {"type": "control_rate", "sigma": 1.0},
+        {"type": "control_bounds", "sigma": 0.01},
+        {"type": "cbf", "alpha": 1.0, "margin": 0.1, "sigma": 0.05},
+    ]
+    if generic:
+        factors += [
+            {"type": "inequality", "name": "speed", "expr": "v", "upper": 0.6, "sigma": 0.01},
+            {"type": "barrier", "name": "lane", "h": "1.2 - pose.y", "alpha": 1.0, "sigma": 0.05},
+            {"type": "expression", "name": "heading", "residual": "pose.theta - 0.3", "sigma": 2.0},
+        ]
+    return Problem.model_validate(
+        {
+            "name": "rover",
+            "model": {
+                "type": "expression",
+                "position": "pose",
+                "dynamics": {"pose": "[v, 0, w]"},
+                "integrator": "rk4",
+            },
+            "state": {"pose": "SE2"},
+            "controls": {
+                "v": {"dim": 1, "min": [-1.0], "max": [1.0]},
+                "w": {"dim": 1, "min": [-1.5], "max": [1.5]},
+            },
+            "horizon": {"steps": 15, "dt": 0.1},
+            "reference": {"type": "setpoint", "state": {"pose": [2.0, 1.0, 0.0]}},
+            "factors": factors,
+            "obstacles": [
+                {"name": "rock", "shape": "sphere", "center": [1.0, 0.6], "radius": 0.25}
+            ],
+            "initial_state": {"pose": [0.0, 0.0, 0.0]},
+        }
+    )
 
 
 def _attitude_problem() -> Problem:
@@ -80,123 +124,110 @@ def _attitude_problem() -> Problem:
     )
 
 
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    return exp_so3(rng.normal(0.0, 1.0, 3))
+def _random_point(man: str, rng: np.random.Generator) -> np.ndarray:
+    if man == "SO3":
+        return exp_so3(rng.normal(0.0, 1.0, 3))
+    return rng.normal(0.0, 1.0, int(man[1:]) if man.startswith("R") else 3)
 
 
 # ----------------------------------------------------------------------- same discretisation
 
 
-@pytest.mark.parametrize("kind", ["quadrotor", "universal"])
-def test_step_matches_the_models_step(kind: str) -> None:
-    d = _circle_dict()
-    if kind == "universal":
-        d["model"] = {"type": "universal", "mass": 1.2}
-        d["controls"] = {
-            "omega": {"dim": 3, "min": [-3.0] * 3, "max": [3.0] * 3},
-            "acc": {"dim": 3, "min": [-20.0] * 3, "max": [20.0] * 3},
-        }
-        d["factors"][3]["sigma"] = 1.0
-        d["factors"][4]["sigma"] = 0.5
-    problem = Problem.model_validate(d)
-    mpc = CasadiMpc(problem)
-    model = make_model(problem.model)
+@pytest.mark.parametrize("which", ["circle", "attitude", "rover"])
+def test_step_is_the_programs_step(which: str, circle: Problem) -> None:
+    """The rollout / warm-start step is the compiled model's discrete step, at and away from
+    zero rotation (the Taylor branches)."""
+    problem = {"circle": circle, "attitude": _attitude_problem(), "rover": rover()}[which]
+    mpc, prog = CasadiMpc(problem), Program(problem)
     rng = np.random.default_rng(1)
-    dt = problem.horizon.dt
-    for omega_scale in (0.0, 1e-9, 2.0):  # the Exp map at, next to and away from zero
-        R = _random_rotation(rng)
-        p, v = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 2.0, 3)
-        u = rng.normal(0.0, 5.0, mpc.m)
-        u[:3] *= omega_scale
-        R1, p1, v1 = model.step(R, p, v, u, dt)
-        x = mpc.layout.pack({"R": R, "p": p, "v": v})
-        x1 = np.asarray(mpc._step(x, u)).ravel()
-        np.testing.assert_allclose(quat_to_matrix(x1[:4]), R1, atol=1e-12)
-        np.testing.assert_allclose(x1[4:7], p1, atol=1e-12)
-        np.testing.assert_allclose(x1[7:10], v1, atol=1e-12)
-    if kind == "universal":
-        out = closed_loop(mpc, 20)
-        assert out["statuses"] == {"converged": 20}
-        assert out["rmse_m"] < 0.2
-
-
-def test_attitude_step_and_slew() -> None:
-    problem = _attitude_problem()
-    mpc = CasadiMpc(problem)
-    model = make_model(problem.model)
-    rng = np.random.default_rng(2)
-    R, w, tau = _random_rotation(rng), rng.normal(0.0, 1.0, 3), rng.normal(0.0, 0.1, 3)
-    R1, w1 = model.step(R, w, tau, 0.1)
-    x1 = np.asarray(mpc._step(mpc.layout.pack({"R": R, "omega": w}), tau)).ravel()
-    np.testing.assert_allclose(quat_to_matrix(x1[:4]), R1, atol=1e-12)
-    np.testing.assert_allclose(x1[4:7], w1, atol=1e-12)
-    out = closed_loop(mpc, 25)
-    assert set(out["statuses"]) <= {"converged", "acceptable"}
-    res = mpc.solve({"R": [1.0, 0.0, 0.0, 0.0], "omega": [0.0, 0.0, 0.0]}, 0.0)
-    assert np.all(np.abs(res.controls) <= 0.05 + 1e-9)
+    for scale in (0.0, 1e-9, 2.0):
+        x = {c: _random_point(m, rng) for c, m in problem.state.items()}
+        u = rng.normal(0.0, 1.0, mpc.m) * scale
+        a, b = mpc.step(x, u, 0.3), prog.step(x, u, 0.3)
+        for c in problem.state:
+            np.testing.assert_allclose(a[c], b[c], atol=1e-12)
 
 
 # --------------------------------------------------------------- same weights, same barriers
 
 
-def test_cost_and_barriers_equal_graphmpcs_factors() -> None:
-    """On a perturbed trajectory: the NLP cost equals the graph's least-squares error, and each
-    barrier constraint f equals the graphmpc hinge max(-f, 0) of the same name."""
-    problem = _every_barrier()
+def _values(gm: Solver, X: list[dict], U: np.ndarray) -> gtsam.Values:
+    values = gtsam.Values()
+    for k, x in enumerate(X):
+        for c, key in gm.compiled.state_keys[k].items():
+            values.insert(key, gm.manifolds[c].to_gtsam(x[c]))
+    for k, key in enumerate(gm.compiled.control_keys):
+        values.insert(key, U[k])
+    return values
+
+
+@pytest.mark.parametrize("which", ["every_barrier", "rover_generic"])
+def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
+    """On a perturbed trajectory: the NLP's least-squares cost equals the graph's prior and
+    control terms, and each hinge constraint a <= 0 is the graph's hinge row max(a, 0)."""
+    problem = _every_barrier() if which == "every_barrier" else rover(generic=True)
     mpc, gm = CasadiMpc(problem), Solver(problem)
     N, dt, t = problem.horizon.steps, problem.horizon.dt, 1.6
-    ref = mpc.reference.window(t, dt, N + 1)
-    x0 = {
-        "R": matrix_to_quat(ref[0]["R"]),
-        "p": list(ref[0]["p"] + [0.05, -0.1, 0.02]),
-        "v": list(ref[0]["v"] + [0.3, 0.2, -0.1]),
-    }
-    sol = gm.solve(x0, t)  # sets graphmpc's priors and obstacle slots for this t
+    x0 = mpc.reference.window(t, dt, 1)[0] if which == "every_barrier" else None
+    state = problem.initial_state
+    if x0 is not None:
+        state = {c: gm.manifolds[c].to_wire(v) for c, v in x0.items()}
+        state["p"] = list(np.asarray(state["p"]) + [0.05, -0.1, 0.02])
+    sol = gm.solve(state, t)  # sets graphmpc's priors and parameter slots for this t
     rng = np.random.default_rng(0)
-    U = np.array([np.concatenate([c["omega"], c["thrust"]]) for c in sol.controls])
+    names = list(problem.controls)
+    U = np.array([np.concatenate([c[n] for n in names]) for c in sol.controls])
     U += rng.normal(0.0, 0.3, U.shape)
-    X = [mpc.layout.pack({c: np.asarray(v) for c, v in x0.items()})]
-    for s in sol.states[1:]:
-        q = np.asarray(s["R"]) + rng.normal(0.0, 0.05, 4)
-        X.append(
-            np.concatenate(
-                [
-                    q / np.linalg.norm(q),
-                    np.asarray(s["p"]) + rng.normal(0.0, 0.1, 3),
-                    np.asarray(s["v"]) + rng.normal(0.0, 0.3, 3),
-                ]
-            )
-        )
-    w = np.hstack([U, np.array(X[1:])]).ravel()
-    P = mpc._parameters(X[0], t, ref, mpc.reference.controls(ref, dt), None)
+    if which == "rover_generic":
+        U[:, 0] = rng.normal(0.6, 0.3, N)  # about half the steps over the speed limit
+    X = []
+    for s in sol.states:
+        x = {}
+        for c, m in gm.manifolds.items():
+            x[c] = m.retract(m.from_wire(s[c]), rng.normal(0.0, 0.1 if X else 0.0, m.dim))
+        X.append(x)
+    ref = mpc.reference.window(t, dt, N + 1)
+    P = mpc._parameters(t, X, ref, mpc.reference.controls(ref, dt), None)
+    w = np.concatenate([U.ravel(), np.zeros(mpc.n_delta + mpc.ns)])  # δ = 0: X = X̄
 
-    values = gtsam.Values()
-    keys, ukeys = gm.compiled.state_keys, gm.compiled.control_keys
-    for k, x in enumerate(X):
-        values.insert(keys[k]["R"], gtsam.Rot3(quat_to_matrix(x[:4])))
-        values.insert(keys[k]["p"], x[4:7])
-        values.insert(keys[k]["v"], x[7:10])
-    for k in range(N):
-        values.insert(ukeys[k], U[k])
-    graph = gm.compiled.graph
-    least_squares = ("reference", "terminal", "control_reference", "control_rate")
-    expected = sum(
-        graph.at(f.index).error(values) for f in gm.compiled.catalogue if f.kind in least_squares
-    )
+    values = _values(gm, X, U)
+    graph, catalogue = gm.compiled.graph, gm.compiled.catalogue
+    least_squares = {"reference", "terminal", "control_reference", "control_rate"}
+    indices = {f.index for f in catalogue if f.kind in least_squares}
+    expected = sum(graph.at(i).error(values) for i in indices)
     assert float(mpc._cost(w, P)) == pytest.approx(expected, rel=1e-9)
+    if which == "rover_generic":  # the expression factor is a penalty in the objective
+        heading = {f.index for f in catalogue if f.kind == "expression"}
+        nlp_f = ca_objective(mpc, w, P)
+        assert nlp_f == pytest.approx(expected + sum(graph.at(i).error(values) for i in heading))
 
     g = np.asarray(mpc._g(w, P)).ravel()
-    by_name = {f.name: f for f in gm.compiled.catalogue}
-    barrier_rows = [i for i, n in enumerate(mpc.g_names) if not n.startswith("dynamics")]
-    graph_barriers = [n for n, f in by_name.items() if f.kind in ("cbf", "vcbf", "geofence")]
-    assert sorted(mpc.g_names[i] for i in barrier_rows) == sorted(graph_barriers)
+    by_name = {f.name: f for f in catalogue}
+    rows = [i for i, n in enumerate(mpc.g_names) if not n.startswith("dynamics")]
+    hinges = {"cbf", "vcbf", "geofence", "inequality", "barrier"}
+    assert sorted(mpc.g_names[i] for i in rows) == sorted(
+        n for n, f in by_name.items() if f.kind in hinges
+    )
     violated = 0
-    for i in barrier_rows:
+    for i in rows:
         entry = by_name[mpc.g_names[i]]
-        hinge = graph.at(entry.index).unwhitenedError(values)[entry.row]
-        violated += g[i] < 0
-        assert max(-g[i], 0.0) == pytest.approx(hinge, abs=1e-8), mpc.g_names[i]
-    assert violated > 10  # the comparison saw active barriers too
+        hinge = graph.at(entry.index).unwhitenedError(values)[entry.rows.start]
+        violated += g[i] > 0
+        assert max(g[i], 0.0) == pytest.approx(hinge, abs=1e-8), mpc.g_names[i]
+    assert violated > 3  # the comparison saw active barriers too
+    # and the dynamics rows are the graph's dynamics factors' residuals
+    for k in range(N):
+        entry = by_name[f"dynamics[{k}]"]
+        r = np.asarray(graph.at(entry.index).unwhitenedError(values))
+        np.testing.assert_allclose(
+            g[[i for i, n in enumerate(mpc.g_names) if n == entry.name]], r, atol=1e-9
+        )
+
+
+def ca_objective(mpc: CasadiMpc, w: np.ndarray, P: np.ndarray) -> float:
+    import casadi as ca
+
+    return float(ca.Function("f", [mpc._nlp["x"], mpc._nlp["p"]], [mpc._nlp["f"]])(w, P))
 
 
 # ----------------------------------------------------------------------------- closed loop
@@ -214,33 +245,44 @@ def test_first_control_is_graphmpcs_hover_like_control(circle: Problem, mpc: Cas
     assert res.control(0)["thrust"] == [float(res.controls[0, 3])]
     assert len(res.states) == circle.horizon.steps + 1
     assert res.states[0]["p"] == circle.initial_state["p"]
-    assert all(abs(np.linalg.norm(s["R"]) - 1.0) < 1e-6 for s in res.states)
+    assert all(abs(np.linalg.norm(s["R"]) - 1.0) < 1e-9 for s in res.states)
 
 
-def test_closed_loop_tracks_and_never_enters_the_shell(circle: Problem, mpc: CasadiMpc) -> None:
-    """60 ticks (3 s) carry the vehicle past the ball that sits on the circle at t = 2.1 s."""
+def test_closed_loop_tracks_and_keeps_out_of_the_shell(circle: Problem, mpc: CasadiMpc) -> None:
+    """60 ticks (3 s) on the RK4 plant carry the vehicle past the ball on the circle."""
     mpc.reset()
-    model, dt = make_model(circle.model), circle.horizon.dt
-    ball = circle.obstacles[0]
-    shell = ball.radius + circle.factor("vcbf").margin
-    R = quat_to_matrix(circle.initial_state["R"])
-    p, v = np.array(circle.initial_state["p"]), np.array(circle.initial_state["v"])
-    closest, worst_error = math.inf, 0.0
-    for i in range(60):
-        t = i * dt
-        res = mpc.solve({"R": matrix_to_quat(R), "p": list(p), "v": list(v)}, t)
-        assert res.ok, (i, res.status, res.message)
-        lo, hi = mpc.u_lo, mpc.u_hi
-        assert np.all(res.controls >= lo - 1e-9) and np.all(res.controls <= hi + 1e-9)
-        R, p, v = model.step(R, p, v, res.controls[0], dt)
-        closest = min(closest, float(np.linalg.norm(p - np.array(ball.center))))
-        worst_error = max(
-            worst_error, float(np.linalg.norm(p - mpc.reference.kinematics(t + dt).p))
-        )
-    assert closest >= shell - 1e-3
-    assert closest < shell + 0.3  # it went around the ball, not far away from it
-    assert worst_error < 0.8
-    assert float(np.linalg.norm(p - mpc.reference.kinematics(60 * dt).p)) < 0.3
+    out = closed_loop(mpc, 60)
+    assert out["statuses"] == {"converged": 60}
+    margin = circle.factor("vcbf").margin
+    assert margin - 0.02 < out["min_clearance_m"] < margin + 0.3  # around it, not far off
+    assert out["rmse_m"] < 0.4
+
+
+def test_attitude_slew_converges_within_the_torque_limits() -> None:
+    mpc = CasadiMpc(_attitude_problem())
+    out = closed_loop(mpc, 25)
+    assert set(out["statuses"]) <= {"converged", "acceptable"}
+    assert out["tracking"] == "attitude"
+    res = mpc.solve({"R": [1.0, 0.0, 0.0, 0.0], "omega": [0.0, 0.0, 0.0]}, 0.0)
+    assert np.all(np.abs(res.controls) <= 0.05 + 1e-9)
+
+
+def test_rover_on_se2_reaches_the_setpoint_around_the_rock() -> None:
+    from bench.closed_loop import casadi_controller, run
+    from service.compiler import lie
+
+    problem = rover(generic=True)
+    mpc = CasadiMpc(problem)
+    assert lie._coefficients.__module__ == "service.compiler.lie"  # the AD-safe swap is undone
+    res = mpc.solve(problem.initial_state, 0.0)  # cold: u = 0, so every twist has w = 0
+    assert res.converged, res.message
+    assert np.all(res.controls[:, 0] <= 0.6 + 1e-6)  # the inequality is a hard constraint
+    assert all(s["pose"][1] <= 1.2 + 1e-6 for s in res.states)  # and so is the lane barrier
+    result = run(problem, casadi_controller(problem), "casadi", 60)
+    assert result.failures == 0
+    assert result.tracking == "position"
+    assert result.tracking_errors[-1] < 0.15  # at (2, 1)
+    assert min(result.clearances) > 0.0
 
 
 def test_nan_state_is_a_failed_status(circle: Problem, mpc: CasadiMpc) -> None:
@@ -250,8 +292,7 @@ def test_nan_state_is_a_failed_status(circle: Problem, mpc: CasadiMpc) -> None:
     assert res.status == "invalid_state"
     assert not res.ok
     assert res.controls.shape == (0, circle.control_dim)
-    # the controller is still usable afterwards
-    assert mpc.solve(circle.initial_state, 0.0).ok
+    assert mpc.solve(circle.initial_state, 0.0).ok  # the controller is still usable
 
 
 def test_warm_start_shift_and_reset(circle: Problem, mpc: CasadiMpc) -> None:
@@ -270,7 +311,7 @@ def test_warm_start_shift_and_reset(circle: Problem, mpc: CasadiMpc) -> None:
 def test_soft_barriers_option_matches_when_inactive(circle: Problem, mpc: CasadiMpc) -> None:
     """soft_barriers=True (graphmpc's hinge cost through slacks) = hard when nothing is active."""
     soft = CasadiMpc(circle, soft_barriers=True)
-    assert soft.ns == len([n for n in mpc.g_names[: mpc.block_g] if n.startswith("vcbf")])
+    assert soft.ns == sum(n.startswith("vcbf") for n in mpc.g_names)
     mpc.reset()
     a, b = mpc.solve(circle.initial_state, 0.0), soft.solve(circle.initial_state, 0.0)
     assert a.converged and b.converged
@@ -280,8 +321,9 @@ def test_soft_barriers_option_matches_when_inactive(circle: Problem, mpc: Casadi
 def test_reference_override_equals_the_problems_reference(circle: Problem, mpc: CasadiMpc) -> None:
     N, dt = circle.horizon.steps, circle.horizon.dt
     window = mpc.reference.window(0.5, dt, N + 1)
-    wire = [{"R": matrix_to_quat(r["R"]), "p": list(r["p"]), "v": list(r["v"])} for r in window]
-    state = {"R": wire[0]["R"], "p": wire[0]["p"], "v": wire[0]["v"]}
+    mans = mpc.manifolds
+    wire = [{c: mans[c].to_wire(v) for c, v in r.items()} for r in window]
+    state = dict(wire[0])
     mpc.reset()
     a = mpc.solve(state, 0.5)
     mpc.reset()

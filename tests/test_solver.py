@@ -201,3 +201,14 @@ def test_solve_command_prints_a_solution_with_one_control_per_step(circle) -> No
     assert res.returncode == 0, res.stderr
     sol = Solution.model_validate_json(res.stdout)
     assert sol.status == "ok" and len(sol.controls) == circle.horizon.steps
+
+
+def test_reference_override_in_wire_form_gives_the_same_plan() -> None:
+    problem = load_problem("problems/circle.yaml")
+    x0 = {c: list(v) for c, v in problem.initial_state.items()}
+    plain = Solver(problem).solve(x0, 0.0)
+    override = Solver(problem).solve(x0, 0.0, reference=plain.reference)
+    assert override.status == plain.status
+    a = np.array([x for u in plain.controls for v in u.values() for x in v])
+    b = np.array([x for u in override.controls for v in u.values() for x in v])
+    assert np.max(np.abs(a - b)) < 1e-6

@@ -21,13 +21,20 @@ def rot2(theta: ca.SX) -> ca.SX:
     return ca.vertcat(ca.horzcat(c, -s), ca.horzcat(s, c))
 
 
+def _safe(x2: ca.SX, small: ca.SX) -> ca.SX:
+    """x2 where the exact branch is taken, 1 where the series is: the branch not taken must have
+    finite derivatives too, or reverse-mode AD multiplies 0 by inf (the "double where" of AD)."""
+    return ca.if_else(small, 1.0, x2)
+
+
 def _coefficients(th2: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
     """sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3 with their Taylor series near zero."""
-    th = ca.sqrt(th2)
     small = th2 < _SMALL
+    safe = _safe(th2, small)
+    th = ca.sqrt(safe)
     a = ca.if_else(small, 1 - th2 / 6, ca.sin(th) / th)
-    b = ca.if_else(small, 0.5 - th2 / 24, 2 * ca.sin(th / 2) ** 2 / th2)  # no 1 - cos cancellation
-    c = ca.if_else(small, 1.0 / 6 - th2 / 120, (th - ca.sin(th)) / (th2 * th))
+    b = ca.if_else(small, 0.5 - th2 / 24, 2 * ca.sin(th / 2) ** 2 / safe)  # no 1 - cos cancellation
+    c = ca.if_else(small, 1.0 / 6 - th2 / 120, (th - ca.sin(th)) / (safe * th))
     return a, b, c
 
 
@@ -41,20 +48,22 @@ def log_so3(R: ca.SX) -> ca.SX:
     v = ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])
     s2 = ca.sumsqr(v) / 4  # sin(theta)^2
     c = (R[0, 0] + R[1, 1] + R[2, 2] - 1) / 2
-    th = ca.atan2(ca.sqrt(s2), c)
     # theta / (2 sin theta), with sin^2 standing in for theta^2 in the series; sin is small
     # near pi too, where the series would be wrong: only near identity (cos > 0) take it
-    scale = ca.if_else(ca.logic_and(s2 < _SMALL, c > 0), 0.5 + s2 / 12, th / (2 * ca.sqrt(s2)))
+    small = ca.logic_and(s2 < _SMALL, c > 0)
+    s = ca.sqrt(_safe(s2, small))
+    th = ca.atan2(s, c)
+    scale = ca.if_else(small, 0.5 + s2 / 12, th / (2 * s))
     return scale * v
 
 
 def _v_inverse_so3(w: ca.SX) -> ca.SX:
     th2 = ca.sumsqr(w)
-    th = ca.sqrt(th2)
+    small = th2 < _SMALL
+    safe = _safe(th2, small)
+    th = ca.sqrt(safe)
     W = ca.skew(w)
-    k = ca.if_else(
-        th2 < _SMALL, 1.0 / 12 + th2 / 720, 1 / th2 - (1 + ca.cos(th)) / (2 * th * ca.sin(th))
-    )
+    k = ca.if_else(small, 1.0 / 12 + th2 / 720, 1 / safe - (1 + ca.cos(th)) / (2 * th * ca.sin(th)))
     return ca.SX.eye(3) - 0.5 * W + k * ca.mtimes(W, W)
 
 
