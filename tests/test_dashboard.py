@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,9 +171,10 @@ def test_geometry_helpers():
     edges = box_edges(np.zeros(3), np.ones(3))
     lengths = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
     assert edges.shape == (12, 2, 3) and np.allclose(lengths, 1.0)
+    # n·p = offset with a non-unit normal: 2 z = 3 is the plane z = 1.5.
     v, f = plane_patch(np.array([0.0, 0.0, 2.0]), 3.0, np.array([5.0, 5.0, 0.0]), 2.0)
     assert (
-        np.allclose(v[:, 2], 3.0) and np.allclose(v.mean(axis=0), [5, 5, 3]) and f.shape == (2, 3)
+        np.allclose(v[:, 2], 1.5) and np.allclose(v.mean(axis=0), [5, 5, 1.5]) and f.shape == (2, 3)
     )
     p = positions([{"p": [1.0, 2.0, 3.0]}, {"T": [1, 0, 0, 0, 4.0, 5.0, 6.0]}, {"R": [1, 0, 0, 0]}])
     assert np.allclose(p, [[1, 2, 3], [4, 5, 6], [0, 0, 0]])
@@ -233,3 +235,300 @@ def test_graph_layout_puts_factors_between_their_variables():
     cbf = KindLayout([parse("vcbf[a][1]"), parse("vcbf[b][1]")], steps, "x", 2)
     nodes, _, idle, _, _ = cbf.draw(variables_xyz, across, np.array([0.0, 0.3]))
     assert nodes[0][1] != nodes[1][1] and list(idle) == [True, False]
+
+
+# ----------------------------------------------------------------------- any model, not just p
+
+# A rover on SE2 (web/scene.py draws it at z = 0) with a disc obstacle, a 2-D half-plane fence
+# and a user-named inequality on its speed; a cart-pole with no position at all.
+ROVER = """
+name: rover_test
+model: {type: expression, position: pose, dynamics: {pose: "[v, 0, w]"}, integrator: rk4}
+state: {pose: SE2}
+controls: {v: {dim: 1, min: [-0.3], max: [1.2]}, w: {dim: 1, min: [-1.5], max: [1.5]}}
+horizon: {steps: 20, dt: 0.1}
+reference: {type: waypoints, points: [{t: 0, position: [0, 0]}, {t: 10, position: [6, 0]}]}
+factors:
+  - {type: dynamics, sigma: {pose: 0.001}}
+  - {type: reference, sigma: {pose: [0.2, 0.2, 1.0]}}
+  - {type: control_bounds, sigma: 0.01}
+  - {type: cbf, alpha: 1.0, margin: 0.2, sigma: 0.01}
+  - {type: geofence, alpha: 1.0, sigma: 0.01}
+  - {type: inequality, name: speed_limit, expr: v, upper: 0.6, sigma: 0.01}
+obstacles: [{name: rock, shape: sphere, center: [3.0, 0.2], radius: 0.4}]
+geofence: {type: halfspaces, planes: [{normal: [0.0, 1.0], offset: 2.0}]}
+initial_state: {pose: [0, 0, 0.3]}
+"""
+
+CARTPOLE = """
+name: cartpole_test
+model:
+  type: expression
+  parameters: {g: 9.81, l: 0.5}
+  dynamics:
+    q: "dq"
+    dq: "[f[0], -g / l * sin(q[1]) - f[0] / l * cos(q[1])]"
+  integrator: rk4
+state: {q: R2, dq: R2}
+controls: {f: {dim: 1, min: [-5.0], max: [5.0]}}
+horizon: {steps: 20, dt: 0.05}
+reference: {type: setpoint, state: {q: [0.0, 3.14159]}}
+factors:
+  - {type: dynamics, sigma: {q: 0.001, dq: 0.001}}
+  - {type: reference, sigma: {q: [0.5, 0.2]}}
+  - {type: control_bounds, sigma: 0.01}
+  - {type: inequality, name: track_limit, expr: "q[0]", upper: 1.0, lower: -1.0, sigma: 0.01}
+  - {type: expression, name: effort, residual: "f", sigma: 10.0}
+  - {type: barrier, name: upright, h: "1 - cos(q[1])", alpha: 1.0, sigma: 0.1}
+initial_state: {q: [0, 0.1], dq: [0, 0]}
+"""
+
+
+def _problem(text: str):
+    from schemas.load import parse_problem
+
+    return parse_problem(text, "test")
+
+
+@pytest.fixture(scope="module")
+def solved():
+    """name → (problem, a Plan of its first solve): the real solver's output shapes."""
+    from service.solver import Solver
+
+    out = {}
+    for text in (ROVER, CARTPOLE):
+        problem = _problem(text)
+        sol = Solver(problem).solve(dict(problem.initial_state), 0.0)
+        plan = Plan(**sol.model_dump(), instance=problem.name, seq=1)
+        out[problem.name.removesuffix("_test")] = (problem, plan)
+    return out
+
+
+@pytest.fixture(scope="module")
+def server():
+    import viser
+
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+def test_generic_factor_names_parse_and_hinge():
+    from web.names import HINGE_KINDS, Names
+
+    assert {"inequality", "barrier"} <= HINGE_KINDS
+    f = parse("speed_limit[7]")  # names alone: a kind of its own, least squares, on x_k
+    assert (f.kind, f.group, f.step, f.hinge) == ("speed_limit", "speed_limit", 7, False)
+    assert parse("inequality[3]").hinge and parse("barrier[h][3]").group == "barrier[h]"
+    names = Names.of(_problem(CARTPOLE))
+    limit, effort, upright = (names.parse(n) for n in ("track_limit[4]", "effort[4]", "upright[4]"))
+    assert (limit.type, limit.hinge, limit.kind, limit.group) == (
+        "inequality",
+        True,
+        "track_limit",
+        "track_limit",
+    )
+    assert (effort.type, effort.hinge) == ("expression", False)
+    assert (upright.type, upright.hinge) == ("barrier", True)
+    N = 20
+    assert variables(limit, N) == [("x", 4)]
+    assert variables(effort, N) == [("u", 4)]  # reads only the control f
+    assert variables(upright, N) == [("x", 4)]  # dh/dt reads dq, not f
+    rover = Names.of(_problem(ROVER))
+    # The rover's pose moves with v, w: its CBF and geofence read u_k; speed_limit only u_k.
+    assert variables(rover.parse("cbf[rock][3]"), N) == [("x", 3), ("u", 3)]
+    assert variables(rover.parse("geofence[0][3]"), N) == [("x", 3), ("u", 3)]
+    assert variables(rover.parse("speed_limit[3]"), N) == [("u", 3)]
+    assert rover.parse("speed_limit[3]").hinge
+
+
+def test_residual_table_counts_a_named_inequality_as_one_sided():
+    from web.names import Names
+    from web.plots import heatmap_spec, totals_spec
+
+    names = Names.of(_problem(ROVER))
+    r = {f"speed_limit[{k}]": (0.4 if k == 2 else 0.0) for k in range(4)}
+    r.update({f"dynamics[{k}]": 0.1 for k in range(3)})
+    table = build(r, 3, names)
+    assert table.active == {"speed_limit": [2]} and table.hinge("speed_limit")
+    assert active_summary(table) == "speed_limit @ 2"
+    grey = heatmap_spec(table)["data"][0]["z"]
+    assert grey[table.groups.index("speed_limit")][0] == 0.0  # inactive: on the grey layer
+    assert (
+        "1 active" in totals_spec(table)["data"][0]["hovertext"][table.kinds.index("speed_limit")]
+    )
+    assert build(r, 3).active == {}  # without the problem the name says nothing
+
+
+def test_body_of_each_kind_of_state():
+    from web.geometry import Body, attitude, element_labels
+
+    se2 = Body.of({"pose": "SE2"}, "pose")
+    assert (se2.dim, se2.attitude, se2.attitude_manifold) == (2, "pose", "SE2")
+    p = positions([{"pose": [1.0, 2.0, 0.5]}, {"other": [9.0]}], se2)
+    assert np.allclose(p, [[1, 2, 0], [0, 0, 0]])  # z = 0; a step without it at the origin
+    q = attitude({"pose": [1.0, 2.0, np.pi / 2]}, se2)
+    assert np.allclose(q, [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)])  # heading as yaw
+    se3 = Body.of({"T": "SE3"}, "T")
+    assert np.allclose(positions([{"T": [1, 0, 0, 0, 4.0, 5.0, 6.0]}], se3), [[4, 5, 6]])
+    quad = Body.of({"R": "SO3", "p": "R3", "v": "R3"}, "p")
+    assert (quad.position, quad.attitude, quad.dim) == ("p", "R", 3)
+    # v is R3 too: only the named component is the position.
+    x = {"R": [1.0, 0, 0, 0], "p": [1.0, 2.0, 3.0], "v": [7.0, 8.0, 9.0]}
+    assert np.allclose(positions([x], quad), positions([x]))
+    planar = Body.of({"xy": "R2", "heading": "SO2"}, "xy")
+    assert planar.dim == 2 and planar.attitude == "heading"
+    assert np.allclose(positions([{"xy": [3.0, 4.0]}], planar), [[3, 4, 0]])
+    none = Body.of({"q": "R2", "dq": "R2"}, None)
+    assert none.dim == 0 and none.attitude is None
+    assert np.allclose(positions([{"q": [1.0, 2.0]}], none), 0.0)
+    assert element_labels("pose", "SE2", 3) == ["pose.x", "pose.y", "pose.θ"]
+    assert element_labels("q", "R2", 2) == ["q[0]", "q[1]"]
+    assert element_labels("f", None, 1) == ["f"]
+
+
+def test_wall_patch_stands_on_a_2d_half_plane():
+    from web.geometry import lift, wall_patch
+
+    v, f, foot = wall_patch(np.array([0.0, 2.0]), 4.0, np.array([1.0, 0.0]), 6.0, (0.0, 0.5))
+    assert np.allclose(v[:, 1], 2.0) and np.allclose(v[:, 0].mean(), 1.0)
+    assert sorted(set(np.round(v[:, 2], 6))) == [0.0, 0.5] and f.shape == (2, 3)
+    assert np.allclose(foot[0, :, 2], 0.0) and np.allclose(foot[0, :, 1], 2.0)
+    assert np.allclose(lift(np.array([[1.0, 2.0]])), [[1, 2, 0]])
+
+
+def test_rover_is_drawn_on_the_ground(solved, server):
+    from web.graph_view import GraphView
+    from web.names import Names
+    from web.scene import Z_FLAT, Scene
+
+    problem, plan = solved["rover"]
+    scene = Scene(server)
+    scene.set_problem(problem)
+    graph = GraphView(server, lambda kind: True)
+    graph.set_problem(scene.body, Names.of(problem))
+    scene.update(plan, None, {0})
+    graph.update(plan.states, plan.residuals)
+    pred = scene.predicted.points
+    assert scene.predicted.visible and scene.reference.visible
+    assert np.allclose(pred[:, :, 2], 0.0) and np.allclose(scene.reference.points[:, :, 2], 0.0)
+    # The path moves in x (the rover drives towards x = 6): it is drawn from the pose's x, y.
+    assert pred[-1, 1, 0] > pred[0, 0, 0] + 0.1
+    assert np.allclose(pred[0, 0, :2], plan.states[0]["pose"][:2], atol=1e-6)
+    assert abs(scene.vehicle.position[2]) < 1e-9
+    theta = plan.states[0]["pose"][2]
+    assert np.allclose(scene.vehicle.wxyz, [np.cos(theta / 2), 0, 0, np.sin(theta / 2)])
+    assert scene.chassis.visible and not scene.arms.visible
+    # The sphere is a disc in 2-D: a short cylinder on the ground at the obstacle's x, y.
+    rock = scene.obstacles["rock"]
+    assert rock.flat and not rock.round
+    assert np.allclose(rock.body.position, [3.0, 0.2, 0.5 * sum(Z_FLAT)])
+    # The fence's half-plane y <= 2 is a wall from the ground up, red while it is active.
+    (wall,) = scene.fence_planes
+    assert np.allclose(wall.vertices[:, 1], 2.0)
+    assert np.isclose(wall.vertices[:, 2].min(), Z_FLAT[0])
+    assert tuple(wall.color) == (230, 50, 50)
+    # The factor graph sits on the ground path too; speed_limit ties u_k only.
+    assert np.allclose(graph.states.points[:, 2], 0.0)
+    assert "speed_limit" in graph.layers and graph.layers["speed_limit"].hinge
+    assert "cbf" in graph.layers
+
+
+def test_no_position_model_plots_states_and_draws_no_path(solved, server):
+    from web.graph_view import ROW_Z, GraphView
+    from web.names import Names
+    from web.plots import StatePlots, horizon_series
+    from web.scene import Scene
+
+    problem, plan = solved["cartpole"]
+    assert problem.position is None
+    scene = Scene(server)
+    scene.set_problem(problem)
+    scene.update(plan, None, set())
+    assert not scene.predicted.visible and not scene.reference.visible
+    assert not scene.vehicle.visible and not scene.trail.visible
+    graph = GraphView(server, lambda kind: True)
+    graph.set_problem(scene.body, Names.of(problem))
+    graph.update(plan.states, plan.residuals)
+    xs = graph.states.points
+    assert np.allclose(xs[:, 2], ROW_Z) and np.all(np.diff(xs[:, 0]) > 0)  # a row along x
+    assert {"track_limit", "effort", "upright"} <= set(graph.layers)
+
+    series = {s.key: s for s in horizon_series(plan, problem.horizon.dt, problem.state)}
+    assert set(series) == {"x:q", "x:dq", "u:f"}
+    q = series["x:q"]
+    assert q.labels == ("q[0]", "q[1]") and q.values.shape == (2, 21)
+    assert np.allclose(q.values[:, 0], plan.states[0]["q"])
+    assert np.allclose(q.t, np.arange(21) * 0.05)
+    assert q.reference is not None and np.allclose(q.reference[1], 3.14159)
+    assert series["x:dq"].reference is None  # the reference omits dq
+    f = series["u:f"]
+    assert f.values.shape == (1, 21) and f.values[0, -1] == f.values[0, -2]  # held to t_N
+
+    with server.gui.add_folder("states") as folder:
+        pass
+    plots = StatePlots(server, folder)
+    plots.update(plan, problem.horizon.dt, problem.state)
+    assert set(plots.charts) == {"x:q", "x:dq", "u:f"}
+    chart = plots.charts["x:q"]
+    assert len(chart.data) == 1 + 2 + 2  # t, q[0], q[1] and their references
+    first = plots.charts["x:q"]
+    plots.update(plan, problem.horizon.dt, problem.state)
+    assert plots.charts["x:q"] is first  # same components: the charts are only fed new data
+    plots.clear()
+    assert plots.charts == {}
+
+
+def test_dashboard_shows_state_plots_for_models_the_scene_cannot_show(solved):
+    """The app's own path: the problem arrives, then a plan is drawn."""
+    import viser
+
+    from web.app import Dashboard
+
+    dash = Dashboard(connect="tcp/127.0.0.1:9", instance="x", port=0)
+    dash.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        dash._build_page(dash.server)
+        quad = _problem((Path(__file__).parents[1] / "problems" / "circle.yaml").read_text())
+        for problem, plan, shows in (
+            (solved["cartpole"][0], solved["cartpole"][1], True),
+            (quad, None, False),
+            (solved["rover"][0], solved["rover"][1], True),
+        ):
+            with dash._lock:
+                dash._problem, dash._problem_pending = problem, True
+            dash._render_frame()
+            assert (dash.states is not None) == shows, problem.name
+            if plan is not None:
+                dash._draw(plan, 1)
+                dash._shown = plan
+                dash._update_state_plots()
+                assert dash.states is not None and dash.states.updates >= 1
+                table = dash._table[1]
+                assert np.count_nonzero(~np.isnan(table.values)) == len(plan.residuals)
+        assert {"pose", "v", "w"} <= {k.split(":")[1] for k in dash.states.charts}
+    finally:
+        dash.server.stop()
+
+
+def test_state_plots_unwrap_a_heading_across_pi():
+    from web.plots import horizon_series
+
+    thetas = [3.0, 3.1, -3.1, -3.0]
+    states = [{"pose": [0.1 * k, 0.0, th]} for k, th in enumerate(thetas)]
+    plan = Plan(
+        status="ok",
+        t=2.0,
+        controls=[{"v": [1.0]}] * 3,
+        states=states,
+        reference=[{}] * 4,
+        cost=0.0,
+        iterations=1,
+        solve_ms=1.0,
+        residuals={},
+        instance="r",
+    )
+    (pose, v) = horizon_series(plan, 0.5, {"pose": "SE2"})
+    assert pose.labels == ("pose.x", "pose.y", "pose.θ") and pose.reference is None
+    assert np.all(np.diff(pose.values[2]) > 0) and pose.values[2, -1] > np.pi
+    assert np.allclose(pose.t, [2.0, 2.5, 3.0, 3.5]) and np.allclose(v.values, 1.0)

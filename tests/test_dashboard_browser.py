@@ -255,3 +255,45 @@ def test_dashboard_command_prints_the_real_port():
         finally:
             assert proc.stop() == 0
             taken.close()
+
+
+def test_rover_shows_its_states_and_draws_on_the_ground(live):
+    """A model the simulator does not know (a rover on SE2): web.loadgen follows the plan, the
+    scene draws the path at z = 0, and a States panel plots pose, v and w over the horizon.
+    A second page of the module's browser (Playwright's sync API allows one at a time)."""
+    from tests.browser_helpers import Console
+    from web.app import Dashboard
+    from web.loadgen import PlanFollower, StateStreamer
+
+    port = free_port()
+    with serve(str(ROOT / "problems" / "rover.yaml"), "--listen", endpoint(port)):
+        streamer = StateStreamer(endpoint(port), "rover", rate=20.0, seconds=120.0).start()
+        assert isinstance(streamer.plant, PlanFollower)
+        dash = Dashboard(connect=endpoint(port), instance="rover", port=0).start()
+        try:
+            page = live[1].context.browser.new_page(viewport={"width": 1600, "height": 1000})
+            try:
+                console = Console(page)
+                page.goto(dash.url)
+                wait_for(lambda: "problem rover" in body_text(page), 60, "the problem name")
+                wait_for(lambda: dash.states is not None, 30, "the States panel")
+                # Three timing charts and one per state component and control: pose, v, w.
+                wait_for(lambda: page.locator(".uplot").count() >= 6, 60, "the state plots")
+                assert "state pose (SE2)" in body_text(page) and "control w" in body_text(page)
+                first = wait_for(lambda: seq_shown(page), 30, "a plan")
+                wait_for(lambda: (s := seq_shown(page)) and s > first, 20, "seq to advance")
+                plan = dash._shown
+                assert np.allclose(dash.scene.predicted.points[:, :, 2], 0.0)
+                assert dash.scene.vehicle.position[2] == 0.0
+                x = [s["pose"][0] for s in plan.states]
+                assert max(x) > 0.05  # it drives: the path is drawn from the pose
+                canvas = wait_for(lambda: three_canvas(page), 30, "the three.js canvas")
+                wait_for(lambda: image_stats(canvas.screenshot())[1] > 50, 30, "a drawn scene")
+                hide_notifications(page)
+                save_screenshot(page, "rover_dashboard.png")
+                assert console.errors == []
+            finally:
+                page.close()
+        finally:
+            dash.close()
+            streamer.close()

@@ -26,7 +26,8 @@ from schemas.problem import Problem
 from web.colors import legend_html
 from web.feed import Feed
 from web.graph_view import GraphView
-from web.plots import ResidualPlots, Timing
+from web.names import Names
+from web.plots import ResidualPlots, StatePlots, Timing
 from web.residuals import ResidualTable, active_planes, active_summary, build
 from web.scene import Scene
 from web.status import Snapshot, StatusPanel
@@ -77,6 +78,9 @@ class Dashboard:
         self._problem_error = ""
         self._table: tuple[int, ResidualTable] | None = None
         self._shown: Plan | None = None  # the plan on screen (stays put while paused)
+        self._names = Names()  # what the problem says about its factor kinds
+        self.states: StatePlots | None = None  # states over the horizon, for non-quadrotor models
+        self._states_panel = None
         self._seen_version = 0
         self._frame_times: list[float] = []
         self._first_frame = 0.0
@@ -198,6 +202,7 @@ class Dashboard:
             drew = self._render_frame()
             if drew and start >= next_timing:
                 self.timing.update()
+                self._update_state_plots()
                 next_timing = start + 0.1
             self._stop.wait(max(0.0, self._scene_period - (time.monotonic() - start)))
 
@@ -211,6 +216,9 @@ class Dashboard:
             self.timing.reset()
         if reset or new_problem:
             self.scene.set_problem(problem)
+            self._names = Names.of(problem)
+            self.graph.set_problem(self.scene.body, self._names)
+            self._show_state_plots(problem)
         if reset:
             self._shown = None
         inst = self._instance
@@ -234,7 +242,7 @@ class Dashboard:
 
     def _draw(self, plan: Plan, version: int) -> None:
         assert self.server is not None
-        table = build(plan.residuals, len(plan.states) - 1)
+        table = build(plan.residuals, len(plan.states) - 1, self._names)
         planes = active_planes(table)
         setpoint = self.feed.channel(self._instance or plan.instance, "setpoint").get()[1]
         with self.server.atomic():
@@ -252,6 +260,27 @@ class Dashboard:
         if len(self._frame_times) >= 2:
             span = self._frame_times[-1] - self._frame_times[0]
             self.stats.render_hz = (len(self._frame_times) - 1) / max(span, 1e-6)
+
+    def _show_state_plots(self, problem: Problem | None) -> None:
+        """A States panel below the residuals for any model but the quadrotor presets: the
+        scene shows a quadrotor's whole state, not a cart-pole's angles or a rover's speed."""
+        want = problem is not None and (problem.preset is None or problem.position is None)
+        if want and self.states is None:
+            assert self.server is not None
+            self._states_panel = self.server.gui.add_panel()
+            tab = self._states_panel.add_tab("States", viser.Icon.CHART_LINE)
+            self._states_panel.dock_below(self._residual_panel)
+            self.states = StatePlots(self.server, tab)
+        elif not want and self.states is not None:
+            self.states.clear()
+            self._states_panel.remove()
+            self.states = self._states_panel = None
+
+    def _update_state_plots(self) -> None:
+        problem, plan = self._problem, self._shown
+        if self.states is None or problem is None or plan is None:
+            return
+        self.states.update(plan, problem.horizon.dt, problem.state)
 
     def _render_status(self, inst: str | None, plan: Plan | None) -> None:
         if inst is None:

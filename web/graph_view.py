@@ -5,7 +5,8 @@ State nodes x_k (one per step, standing for its R, p, v variables) sit on the pr
 positions; control nodes u_k sit between x_k and x_k+1, a little below, so the two kinds never
 overlap. Each factor kind gets its own lane above the state it constrains (below, for factors on
 controls only), and the groups of one kind (`vcbf[ball]`, `vcbf[post]`) sit side by side across
-the trajectory, so stacked factors stay apart.
+the trajectory, so stacked factors stay apart. A model without a position (a cart-pole) has no
+path to hang the graph on: its states are laid out in a row along x instead.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ import numpy as np
 import viser
 
 from web.colors import residual_rgb
-from web.geometry import positions
-from web.names import HINGE_KINDS, FactorName, kind_rank, parse, variables
+from web.geometry import Body, positions
+from web.names import DEFAULT, FactorName, Names, kind_rank, variables
 
 STATE_NODE = (30, 30, 30)
 CONTROL_NODE = (150, 60, 200)
@@ -28,14 +29,15 @@ NODE_SIZE = 0.04
 FACTOR_SIZE = 0.028
 ACTIVE_SIZE = 0.05  # an active one-sided constraint is drawn larger …
 IDLE_SIZE = 0.014  # … and an inactive one smaller, so the active ones stand out
+ROW_M = 4.0  # without a position: x_0..x_N in a row this long along x …
+ROW_Z = 1.0  # … at this height (above an attitude-only vehicle frame at the origin)
 
 
 class KindLayer:
     """Nodes and edges of one factor kind: toggled together from the GUI."""
 
-    def __init__(self, server: viser.ViserServer, kind: str, visible: bool):
+    def __init__(self, server: viser.ViserServer, kind: str, visible: bool, hinge: bool):
         root = f"/graph/factors/{kind}"
-        hinge = kind in HINGE_KINDS
 
         def cloud(name: str, size: float):
             return server.scene.add_point_cloud(
@@ -49,6 +51,7 @@ class KindLayer:
                 visible=False,
             )
 
+        self.hinge = hinge
         self.nodes = cloud("nodes", ACTIVE_SIZE if hinge else FACTOR_SIZE)
         self.idle = cloud("idle", IDLE_SIZE)
         self.edges = server.scene.add_line_segments(
@@ -60,6 +63,12 @@ class KindLayer:
         )
         self.visible = visible
         self._filled: dict[str, bool] = {}  # which handles hold something to show
+
+    def set_hinge(self, hinge: bool) -> None:
+        """A kind first seen before the problem said it is one-sided (`speed_limit`)."""
+        if hinge != self.hinge:
+            self.hinge = hinge
+            self.nodes.point_size = ACTIVE_SIZE if hinge else FACTOR_SIZE
 
     def show(self, visible: bool) -> None:
         self.visible = visible
@@ -125,6 +134,13 @@ class GraphView:
         self._lanes: dict[str, tuple[str, int]] = {}
         self._layout_key: tuple | None = None
         self._layout: dict[str, KindLayout] = {}
+        self.body: Body | None = None
+        self.names: Names = DEFAULT
+
+    def set_problem(self, body: Body | None, names: Names) -> None:
+        """Where the states keep the position, and what the problem says about its factors."""
+        self.body, self.names = body, names
+        self._layout_key = None
 
     def show_variables(self, visible: bool) -> None:
         self.states.visible = visible
@@ -146,7 +162,10 @@ class GraphView:
 
     def update(self, states: list, residuals: dict[str, float]) -> None:
         """states: the plan's x_0..x_N; residuals: factor name → whitened residual norm."""
-        xs = positions(states)
+        if self.body is not None and self.body.position is None:
+            xs = row(len(states))
+        else:
+            xs = positions(states, self.body)
         us = 0.5 * (xs[:-1] + xs[1:]) - np.array([0.0, 0.0, CONTROL_DROP_M])
         self.states.points = xs.astype(np.float32)
         if len(us):
@@ -156,8 +175,11 @@ class GraphView:
         layouts = self._layouts(tuple(residuals), len(xs) - 1)
         for kind, lay in layouts.items():
             layer = self.layers.get(kind)
+            hinge = bool(lay.hinge.any())
             if layer is None:
-                layer = self.layers[kind] = KindLayer(self.server, kind, self._on_new_kind(kind))
+                visible = self._on_new_kind(kind)
+                layer = self.layers[kind] = KindLayer(self.server, kind, visible, hinge)
+            layer.set_hinge(hinge)
             if layer.visible:
                 r = np.fromiter((residuals[n] for n in lay.names), float, len(lay.names))
                 layer.update(*lay.draw(nodes, across, r))
@@ -171,7 +193,7 @@ class GraphView:
         if self._layout_key != key:
             by_kind: dict[str, list[FactorName]] = {}
             for name in names:
-                f = parse(name)
+                f = self.names.parse(name)
                 by_kind.setdefault(f.kind, []).append(f)
             self._layout = {
                 kind: KindLayout(by_kind[kind], steps, *self._lane(by_kind[kind][0], steps))
@@ -211,7 +233,7 @@ class KindLayout:
         self.at = np.array([e[0] if e[0] <= steps else e[0] - steps - 1 for e in ends], dtype=int)
         self.slot = np.array([slot[f.group] for f in kept], dtype=float)
         self.lift = np.array([0.0, 0.0, LANE_M * lane * (1 if side == "x" else -1)])
-        self.hinge = np.array([f.kind in HINGE_KINDS for f in kept], dtype=bool)
+        self.hinge = np.array([f.hinge for f in kept], dtype=bool)
         self.edge_factor, self.edge_var = np.nonzero(self.mask)
         self.edge_var = self.ends[self.edge_factor, self.edge_var]
 
@@ -227,6 +249,14 @@ class KindLayout:
         edges = np.stack([nodes[self.edge_factor], variables[self.edge_var]], axis=1)
         edge_colors = np.repeat(colors[self.edge_factor][:, None, :], 2, axis=1)
         return nodes, colors, idle, edges.astype(np.float32), edge_colors
+
+
+def row(n: int) -> np.ndarray:
+    """(n, 3) places for x_0..x_N of a model without a position: a row along x."""
+    xs = np.zeros((n, 3))
+    xs[:, 0] = np.linspace(-ROW_M / 2, ROW_M / 2, n) if n > 1 else 0.0
+    xs[:, 2] = ROW_Z
+    return xs
 
 
 def _empty() -> tuple[np.ndarray, ...]:

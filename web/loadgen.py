@@ -1,6 +1,8 @@
 """Close the loop over Zenoh without PX4: a simulated plant takes each plan's first control and
 puts its next state on `graphmpc/@v1/<instance>/state` at a fixed rate, so a service publishes
-plans for the dashboard to show (and for measuring what the dashboard costs the solver).
+plans for the dashboard to show (and for measuring what the dashboard costs the solver). A model
+without a simulated plant (any `type: expression` model: a rover, a cart-pole) follows the plan
+instead: its next state is the plan's own prediction, as if the model were exact.
 
     python -m web.loadgen --connect tcp/127.0.0.1:7447 --instance circle --rate 50 --seconds 20
 """
@@ -29,6 +31,32 @@ def hover_controls(problem: Problem) -> dict[str, list[float]]:
     if model.type == "universal":
         return {"omega": [0.0, 0.0, 0.0], "acc": [0.0, 0.0, model.gravity]}
     return {"torque": [0.0, 0.0, 0.0]}
+
+
+class PlanFollower:
+    """The plant of a model the simulator does not know: moves along the plan's prediction from
+    x_0 towards x_1 by dt / horizon.dt (wire numbers; quaternions renormalised)."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.x = {c: [float(v) for v in vs] for c, vs in problem.initial_state.items()}
+
+    def step(self, plan: Plan | None, dt: float) -> None:
+        if plan is None or plan.status == "diverged" or len(plan.states) < 2:
+            return
+        f = min(dt / self.problem.horizon.dt, 1.0)
+        a, b = plan.states[0], plan.states[1]
+        for c, man in self.problem.state.items():
+            if c not in a or c not in b or c not in self.x:
+                continue
+            x = [xi + f * (bi - ai) for xi, ai, bi in zip(self.x[c], a[c], b[c], strict=False)]
+            if man in ("SO3", "SE3"):
+                n = sum(q * q for q in x[:4]) ** 0.5 or 1.0
+                x[:4] = [q / n for q in x[:4]]
+            self.x[c] = x
+
+    def state(self) -> dict[str, list[float]]:
+        return {c: list(v) for c, v in self.x.items()}
 
 
 def step_plant(plant, u: dict[str, list[float]], dt: float) -> None:
@@ -64,7 +92,10 @@ class StateStreamer:
         self._thread: threading.Thread | None = None
         self._sub = self._session.declare_subscriber(f"{PREFIX}/{instance}/plan", self._on_plan)
         self.problem = self._fetch_problem()
-        self.plant = make_plant(self.problem)
+        try:
+            self.plant = make_plant(self.problem)
+        except TypeError:  # no simulator for this model: follow the plan
+            self.plant = PlanFollower(self.problem)
 
     def _fetch_problem(self, timeout: float = 30.0) -> Problem:
         deadline = time.monotonic() + timeout
@@ -89,15 +120,18 @@ class StateStreamer:
 
     def _run(self) -> None:
         dt = 1.0 / self.rate
-        hover = hover_controls(self.problem)
+        hover = None if isinstance(self.plant, PlanFollower) else hover_controls(self.problem)
         key = f"{PREFIX}/{self.instance}/state"
         t0 = time.monotonic()
         n = 0
         while not self._stop.is_set() and time.monotonic() - t0 < self.seconds:
             with self._lock:
                 plan = self._plan
-            ok = plan is not None and plan.status != "diverged" and plan.controls
-            step_plant(self.plant, plan.controls[0] if ok else hover, dt)
+            if isinstance(self.plant, PlanFollower):
+                self.plant.step(plan, dt)
+            else:
+                ok = plan is not None and plan.status != "diverged" and plan.controls
+                step_plant(self.plant, plan.controls[0] if ok else hover, dt)
             msg = StateUpdate(state=self.plant.state(), t=n * dt, seq=n)
             self._session.put(key, msg.model_dump_json(), encoding="application/json")
             n += 1

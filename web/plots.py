@@ -1,10 +1,11 @@
-"""Residual heatmap and per-kind bar chart (plotly), and cost / solve time / iteration time series
-(uPlot). Plotly figures are heavy to send and draw, so the app redraws them at a few Hz; uPlot
-takes raw arrays and keeps up with the scene."""
+"""Residual heatmap and per-kind bar chart (plotly), cost / solve time / iteration time series
+and the states and controls over the horizon (uPlot). Plotly figures are heavy to send and draw,
+so the app redraws them at a few Hz; uPlot takes raw arrays and keeps up with the scene."""
 
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,8 @@ import viser.uplot as uplot
 
 from schemas.messages import Plan
 from web.colors import LOG_MAX, LOG_MIN, log_residual, plotly_colorscale
-from web.names import HINGE_KINDS, parse
+from web.geometry import element_labels
+from web.names import parse
 from web.residuals import ResidualTable
 
 _LAYOUT = dict(
@@ -49,7 +51,7 @@ def heatmap_spec(table: ResidualTable) -> dict[str, Any]:
     """Factor group × step, coloured by log10 residual. One-sided factors sitting at zero are a
     separate grey layer, so the active ones stand out as coloured cells at a glance."""
     values = table.values
-    hinge = np.array([parse(g).kind in HINGE_KINDS for g in table.groups], dtype=bool)[:, None]
+    hinge = np.array([table.hinge(g) for g in table.groups], dtype=bool)[:, None]
     inactive = hinge & (values == 0.0)
     shown = np.where(np.isfinite(values) & ~inactive, log_residual(values), np.nan)
     text = [
@@ -95,10 +97,10 @@ def totals_spec(table: ResidualTable) -> dict[str, Any]:
     kinds = table.kinds
     active = {k: 0 for k in kinds}
     for g, cols in table.active.items():
-        active[parse(g).kind] += len(cols)
+        active[table.kind_of.get(g, parse(g).kind)] += len(cols)
     hover = [
         f"{k}: ½Σr² = {table.totals[k]:.4g}<br>{table.counts[k]} factors"
-        + (f", {active[k]} active" if k in HINGE_KINDS else "")
+        + (f", {active[k]} active" if k in table.hinge_kinds else "")
         for k in kinds
     ]
     return dict(
@@ -189,3 +191,132 @@ class Timing:
         t = np.array(self._t)
         for key, chart in self.charts.items():
             chart.data = (t, np.array(self._y[key], dtype=float))
+
+
+# ------------------------------------------------------------------ states and controls
+
+PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
+ANGLE = {"SO2": 0, "SE2": 2}  # which wire number is a heading θ: unwrapped, so ±π is no jump
+
+
+@dataclass(frozen=True)
+class HorizonSeries:
+    """One chart: a state component's (or control's) elements over the horizon."""
+
+    key: str  # "x:pose" or "u:v"
+    title: str
+    labels: tuple[str, ...]
+    t: np.ndarray  # t_0..t_N, s
+    values: np.ndarray  # (len(labels), N + 1)
+    reference: np.ndarray | None  # the same for the reference window; None if it omits this
+
+    @property
+    def layout(self) -> tuple:
+        return (self.key, self.labels, self.reference is not None)
+
+
+def _stack(
+    rows: list[list[float] | None], n: int, manifold: str | None = None
+) -> np.ndarray | None:
+    if any(r is None or len(r) != n for r in rows):
+        return None
+    out = np.asarray(rows, dtype=float).T.reshape(n, len(rows))
+    if manifold in ANGLE and n > ANGLE[manifold]:
+        out[ANGLE[manifold]] = np.unwrap(out[ANGLE[manifold]])
+    return out
+
+
+def horizon_series(
+    plan: Plan, dt: float, manifolds: dict[str, str] | None = None
+) -> list[HorizonSeries]:
+    """Every state element over x_0..x_N (with the reference where it targets that component)
+    and every control over u_0..u_N-1, held to t_N so both share one time axis."""
+    manifolds = manifolds or {}
+    n_states = len(plan.states)
+    if n_states == 0:
+        return []
+    t = plan.t + dt * np.arange(n_states)
+    out: list[HorizonSeries] = []
+    for c, first in plan.states[0].items():
+        n, man = len(first), manifolds.get(c)
+        values = _stack([s.get(c) for s in plan.states], n, man)
+        if values is None or n == 0:
+            continue
+        ref = None
+        if len(plan.reference) == n_states:
+            ref = _stack([r.get(c) for r in plan.reference], n, man)
+        labels = tuple(element_labels(c, man, n))
+        title = f"state {c}" + (f" ({man})" if man else "")
+        out.append(HorizonSeries(f"x:{c}", title, labels, t, values, ref))
+    if plan.controls:
+        for c, first in plan.controls[0].items():
+            n = len(first)
+            rows = [u.get(c) for u in plan.controls]
+            rows = rows + rows[-1:] * (n_states - len(rows))  # zero-order hold to t_N
+            values = _stack(rows[:n_states], n)
+            if values is None or n == 0:
+                continue
+            labels = tuple(element_labels(c, None, n))
+            out.append(HorizonSeries(f"u:{c}", f"control {c}", labels, t, values, None))
+    return out
+
+
+class StatePlots:
+    """One uPlot chart per state component and per control, over the plan's horizon: what the
+    3D scene cannot show (a cart-pole's angles, a rover's speed). Made inside `container` (a
+    tab); the charts are rebuilt only when the components change."""
+
+    def __init__(self, server: viser.ViserServer, container: Any):
+        self.server = server
+        self.container = container
+        self.charts: dict[str, Any] = {}
+        self._layout: tuple | None = None
+        self.updates = 0
+
+    def update(self, plan: Plan, dt: float, manifolds: dict[str, str] | None = None) -> None:
+        series = horizon_series(plan, dt, manifolds)
+        layout = tuple(s.layout for s in series)
+        if layout != self._layout:
+            self._rebuild(series)
+            self._layout = layout
+        for s in series:
+            data = [s.t, *s.values]
+            if s.reference is not None:
+                data += list(s.reference)
+            self.charts[s.key].data = tuple(np.asarray(d, dtype=float) for d in data)
+        self.updates += 1
+
+    def _rebuild(self, series: list[HorizonSeries]) -> None:
+        self.clear()
+        with self.container:
+            for s in series:
+                lines = [
+                    uplot.Series(label=label, stroke=PALETTE[i % len(PALETTE)], width=1.5)
+                    for i, label in enumerate(s.labels)
+                ]
+                if s.reference is not None:
+                    lines += [
+                        uplot.Series(
+                            label=f"{label} ref",
+                            stroke=PALETTE[i % len(PALETTE)],
+                            width=1.0,
+                            dash=[5.0, 4.0],
+                        )
+                        for i, label in enumerate(s.labels)
+                    ]
+                data = (s.t, *s.values, *(s.reference if s.reference is not None else ()))
+                self.charts[s.key] = self.server.gui.add_uplot(
+                    data=tuple(np.asarray(d, dtype=float) for d in data),
+                    series=(uplot.Series(label="t (s)"), *lines),
+                    title=s.title,
+                    scales={"x": uplot.Scale(time=False)},
+                    axes=(uplot.Axis(), uplot.Axis(size=48)),
+                    legend=uplot.Legend(show=True),
+                    height=150,
+                )
+
+    def clear(self) -> None:
+        for chart in self.charts.values():
+            chart.remove()
+        self.charts.clear()
+        self._layout = None

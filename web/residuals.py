@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from web.names import group_rank, kind_rank, parse
+from web.names import DEFAULT, Names, group_rank, kind_rank, parse
 
 
 @dataclass
@@ -20,6 +20,11 @@ class ResidualTable:
     totals: dict[str, float]  # per kind: its share of the cost, 0.5 * sum of squared residuals
     counts: dict[str, int]  # per kind: how many factors
     active: dict[str, list[int]] = field(default_factory=dict)  # hinge group -> steps with r > 0
+    kind_of: dict[str, str] = field(default_factory=dict)  # group -> its kind
+    hinge_kinds: frozenset[str] = frozenset()  # the one-sided kinds (cbf, speed_limit, …)
+
+    def hinge(self, group: str) -> bool:
+        return self.kind_of.get(group, group) in self.hinge_kinds
 
     @property
     def kinds(self) -> list[str]:
@@ -32,12 +37,13 @@ def column(step: int | None, kind: str, steps: int) -> int:
     return max(0, min(step, steps))
 
 
-def build(residuals: dict[str, float], steps: int) -> ResidualTable:
-    parsed = [parse(n) for n in residuals]
+def build(residuals: dict[str, float], steps: int, names: Names = DEFAULT) -> ResidualTable:
+    """names: the problem's factor kinds, so a user-named inequality counts as one-sided."""
+    parsed = [names.parse(n) for n in residuals]
     groups = sorted({f.group for f in parsed}, key=group_rank)
     row = {g: i for i, g in enumerate(groups)}
     values = np.full((len(groups), steps + 1), np.nan)
-    names = [[""] * (steps + 1) for _ in groups]
+    cells = [[""] * (steps + 1) for _ in groups]
     totals: dict[str, float] = {}
     counts: dict[str, int] = {}
     active: dict[str, list[int]] = {}
@@ -46,7 +52,7 @@ def build(residuals: dict[str, float], steps: int) -> ResidualTable:
         r = float(r) if r is not None and math.isfinite(r) else math.nan
         i, j = row[f.group], column(f.step, f.kind, steps)
         values[i, j] = r
-        names[i][j] = f.name
+        cells[i][j] = f.name
         counts[f.kind] = counts.get(f.kind, 0) + 1
         if math.isfinite(r):
             totals[f.kind] = totals.get(f.kind, 0.0) + 0.5 * r * r
@@ -56,7 +62,9 @@ def build(residuals: dict[str, float], steps: int) -> ResidualTable:
             active.setdefault(f.group, []).append(j)
     for g in active:
         active[g].sort()
-    return ResidualTable(groups, steps, values, names, totals, counts, active)
+    kind_of = {f.group: f.kind for f in parsed}
+    hinge = frozenset(f.kind for f in parsed if f.hinge)
+    return ResidualTable(groups, steps, values, cells, totals, counts, active, kind_of, hinge)
 
 
 def ranges(cols: list[int]) -> str:

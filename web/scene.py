@@ -1,6 +1,10 @@
 """The 3D scene: reference and predicted trajectories, the vehicle, its trail, obstacles with their
 safety shells and predicted motion, the geofence, and the setpoint being sent.
 
+A 2-D model (a rover's SE2 pose) is drawn on the ground, z = 0, with its heading as the yaw; its
+obstacles (discs) as short cylinders and its geofence half-planes as low walls. A model without
+a position draws no path: its states are plotted over the horizon instead (web.plots.StatePlots).
+
 Every handle is made once and then only has its properties assigned, so a frame is a handful of
 small property updates that viser coalesces per client if a browser falls behind.
 """
@@ -14,7 +18,17 @@ import viser
 
 from schemas.messages import ObstaclePrediction, Plan, Setpoint
 from schemas.problem import BoxGeofence, Problem
-from web.geometry import attitude, box_edges, plane_patch, polyline, positions, quat_to_matrix
+from web.geometry import (
+    Body,
+    attitude,
+    box_edges,
+    lift,
+    plane_patch,
+    polyline,
+    positions,
+    quat_to_matrix,
+    wall_patch,
+)
 
 REFERENCE = (255, 140, 0)
 PREDICTED = (30, 110, 230)
@@ -28,6 +42,7 @@ FAILSAFE = (230, 50, 50)
 TRAIL_POINTS = 600
 HOVER_ARROW_M = 0.35  # arrow length at hover thrust
 Z_RANGE = (0.0, 3.0)  # vertical cylinders are unbounded: draw this band (or the geofence's)
+Z_FLAT = (0.0, 0.5)  # a 2-D model's discs and fence walls stand this high on the ground
 
 
 class ObstacleView:
@@ -38,11 +53,16 @@ class ObstacleView:
     ):
         root = f"/obstacles/{o.name}"
         self.shape, self.radius, self.margin = o.shape, o.radius, o.margin
+        # A 2-D obstacle is a disc whichever its shape: a short cylinder on the ground.
+        self.flat = bool(o.positions) and len(o.positions[0]) == 2
+        if self.flat:
+            z_range = Z_FLAT
         self.z_mid = 0.5 * (z_range[0] + z_range[1])
         height = z_range[1] - z_range[0]
+        self.round = o.shape == "sphere" and not self.flat
 
         def solid(name: str, r: float, **kw):
-            if o.shape == "sphere":
+            if self.round:
                 return server.scene.add_icosphere(f"{root}/{name}", r, OBSTACLE, **kw)
             return server.scene.add_cylinder(f"{root}/{name}", r, height, OBSTACLE, **kw)
 
@@ -57,13 +77,13 @@ class ObstacleView:
         self.label = server.scene.add_label(f"{root}/label", o.name, font_screen_scale=0.7)
 
     def update(self, o: ObstaclePrediction) -> None:
-        pos = np.asarray(o.positions, dtype=float)
-        if self.shape == "cylinder":
+        pos = lift(np.asarray(o.positions, dtype=float))
+        if not self.round:
             pos[:, 2] = self.z_mid
         now = pos[0]
         self.body.position = now
         self.shell.position = now
-        top = (o.radius + o.margin) if self.shape == "sphere" else self.z_mid
+        top = (o.radius + o.margin) if self.round else self.z_mid
         self.label.position = now + np.array([0.0, 0.0, top + 0.15])
         moving = bool(np.linalg.norm(pos[-1] - pos[0]) > 1e-3)
         self.track.visible = moving
@@ -97,7 +117,13 @@ class Scene:
         self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), TRAIL, thickness=0.012)
         self.vehicle = s.add_frame("/vehicle", axes_length=0.25, axes_radius=0.008)
         arms = np.array([[[-1, -1, 0], [1, 1, 0]], [[-1, 1, 0], [1, -1, 0]]]) * 0.12
-        s.add_line_segments("/vehicle/arms", arms, (40, 40, 40), thickness=0.02)
+        self.arms = s.add_line_segments("/vehicle/arms", arms, (40, 40, 40), thickness=0.02)
+        # A ground vehicle (a planar heading) gets an arrowhead chassis pointing along body x.
+        tip, back = np.array([0.22, 0.0, 0.0]), np.array([[-0.12, 0.12, 0.0], [-0.12, -0.12, 0.0]])
+        chassis = np.array([[tip, back[0]], [back[0], back[1]], [back[1], tip]])
+        self.chassis = s.add_line_segments(
+            "/vehicle/chassis", chassis, (40, 40, 40), thickness=0.025, visible=False
+        )
         self.setpoint = s.add_arrows(
             "/setpoint",
             np.zeros((1, 2, 3)),
@@ -114,6 +140,7 @@ class Scene:
         self.obstacles: dict[str, ObstacleView] = {}
         self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._problem: Problem | None = None
+        self.body: Body | None = None  # None until the problem is known: the quadrotor layout
         self._z_range = Z_RANGE
         self.following = False
         server.initial_camera.position = (3.2, -4.4, 3.4)
@@ -123,14 +150,22 @@ class Scene:
 
     def set_problem(self, problem: Problem | None) -> None:
         """Draw what the problem file fixes: the geofence (boxes as edges, half-spaces as
-        translucent patches around the reference)."""
+        translucent patches around the reference; in 2-D, walls standing on the ground)."""
         self._problem = problem
+        self.body = Body.of(problem.state, problem.position) if problem else None
+        planar = self.body is not None and self.body.attitude_manifold in ("SO2", "SE2")
+        self.arms.visible = not planar
+        self.chassis.visible = planar
         for h in self.fence_planes:
             h.remove()
         self.fence_planes = []
         fence = problem.geofence if problem else None
         self.fence.visible = fence is not None
-        z_range = (fence.min[2], fence.max[2]) if isinstance(fence, BoxGeofence) else Z_RANGE
+        flat = fence is not None and len(fence.halfspaces()[0].normal) == 2
+        if isinstance(fence, BoxGeofence) and not flat:
+            z_range = (fence.min[2], fence.max[2])
+        else:
+            z_range = Z_RANGE
         if z_range != self._z_range:
             self._z_range = z_range
             for view in self.obstacles.values():
@@ -139,11 +174,17 @@ class Scene:
         if fence is None:
             return
         if isinstance(fence, BoxGeofence):
-            self.fence.points = box_edges(np.array(fence.min), np.array(fence.max))
+            lo, hi = np.array(fence.min, float), np.array(fence.max, float)
+            if flat:  # a rectangle on the ground: its walls
+                lo, hi = np.append(lo, Z_FLAT[0]), np.append(hi, Z_FLAT[1])
+            self.fence.points = box_edges(lo, hi)
             return
         self.fence.visible = False
         for i, plane in enumerate(fence.halfspaces()):
-            v, f = plane_patch(np.array(plane.normal), plane.offset, np.zeros(3), 6.0)
+            if flat:
+                v, f, _ = wall_patch(np.array(plane.normal), plane.offset, np.zeros(2), 8.0, Z_FLAT)
+            else:
+                v, f = plane_patch(np.array(plane.normal), plane.offset, np.zeros(3), 6.0)
             self.fence_planes.append(
                 self.server.scene.add_mesh_simple(
                     f"/geofence/plane{i}",
@@ -177,16 +218,30 @@ class Scene:
     def update(
         self, plan: Plan, setpoint: Setpoint | None, active_planes: set[int] | None = None
     ) -> None:
-        pred = positions(plan.states)
-        ref = positions(plan.reference)
-        self.predicted.points = polyline(pred)
-        self.reference.points = polyline(ref)
-        q = attitude(plan.states[0])
+        body = self.body
+        pred = positions(plan.states, body)
+        ref = positions(plan.reference, body)
+        # The reference holds only the components it targets: no position, no line.
+        has_path = body is None or body.position is not None
+        has_ref = has_path and (
+            body is None or bool(plan.reference) and body.position in plan.reference[0]
+        )
+        self.predicted.visible = has_path
+        self.reference.visible = has_ref
+        if has_path:
+            self.predicted.points = polyline(pred)
+        if has_ref:
+            self.reference.points = polyline(ref)
+        q = attitude(plan.states[0], body)
         self.vehicle.wxyz = q
         self.vehicle.position = pred[0]
-        if self.following:
+        self.vehicle.visible = has_path or body is None or body.attitude is not None
+        if self.following and has_path:
             self.follow(pred[len(pred) // 2])  # the middle of the plan: x_0 and x_N both in view
-        self._update_trail(pred[0])
+        if has_path:
+            self._update_trail(pred[0])
+        else:
+            self.trail.visible = False
         self._update_setpoint(plan, setpoint, pred[0], quat_to_matrix(q))
         self._update_obstacles(plan.obstacles)
         self._update_fence(active_planes or set())
