@@ -23,6 +23,7 @@ from schemas.problem import (
     ReferenceFactor,
     TerminalFactor,
 )
+from service.compiler.families import Var
 from service.compiler.program import Program
 from service.manifolds import Manifold, manifold
 
@@ -36,7 +37,7 @@ class NamedFactor:
     """A catalogue entry: the factor's name and where it sits in the graph.
 
     Several entries may share one graph factor (every obstacle's CBF row at a step); a compiled
-    entry names its family, the step's column in the family's arrays and its rows there.
+    entry names its family, its step (the column in the stage arrays) and its stage rows.
     """
 
     name: str
@@ -109,11 +110,8 @@ class CompiledProblem:
     def cost(self, values: gtsam.Values) -> float:
         """0.5 Σ‖r‖²_Σ at `values`, after `prepare(values)`: the compiled families' part from the
         kernel's rows in one pass, the C++ factors' from gtsam, no Python callback at all."""
-        total = self.native.error(values)
-        for fam, r in zip(self.program.families, self.program.residuals, strict=True):
-            w = fam.whiten @ r
-            total += 0.5 * float(np.einsum("ij,ij->", w, w))
-        return total
+        r = self.program.residual  # already whitened
+        return self.native.error(values) + 0.5 * float(np.einsum("ij,ij->", r, r))
 
     def replace(self, index: int, factor: gtsam.NonlinearFactor) -> None:
         """Swap the C++ factor at graph position `index` (a prior's new target)."""
@@ -127,33 +125,29 @@ def _diagonal(sigma: float | list[float], n: int) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Isotropic.Sigma(n, float(sigma))
 
 
-def _callback(compiled_batch: Batch, program: Program, i: int, j: int, keys: list[int], mans):
-    """The CustomFactor callback of family i at its j-th step."""
-    fam = program.families[i]
-    err = program.residuals[i][:, j]
-    blocks = [
-        J[:, j * d : (j + 1) * d]
-        for J, d in zip(program.jacobians[i], program.dims[id(fam)], strict=True)
-    ]
-    params = program.params[i]
+def _callback(batch: Batch, program: Program, k: int, mans: dict, keys: dict):
+    """The CustomFactor callback of step k's stage (every family's rows at that step); `keys`
+    maps each of the stage's variables to its gtsam key."""
+    err, blocks = program.stage_blocks(k)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
-        if compiled_batch.armed:
+        if batch.armed:
             if H is not None:
                 for a, block in enumerate(blocks):
                     H[a] = block
             return err
-        columns = [
-            values.atVector(key)
-            if man is None
-            else man.to_data(man.from_gtsam(man.at(values, key)))
-            for key, man in zip(keys, mans, strict=True)
-        ]
-        r, J = program.single(i, columns, None if params is None else params[:, j])
+
+        def column(v) -> np.ndarray:
+            if v.component is None:
+                return values.atVector(keys[Var(None)])
+            man = mans[v.component]
+            return man.to_data(man.from_gtsam(man.at(values, keys[v])))
+
+        r, J = program.stage_at(k, column)
         if H is not None:
             for a, block in enumerate(J):
-                H[a] = block.copy()
-        return r.copy()
+                H[a] = block
+        return r
 
     return error
 
@@ -187,23 +181,26 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
         idx = add(man.prior(key, man.identity(), noise), "initial", "initial", 0)
         initial_priors[c] = PriorSlot(idx, man, key, noise)
 
-    # every compiled family: one factor per step, a catalogue entry per named row group
-    for i, fam in enumerate(program.families):
-        for j, k in enumerate(fam.steps):
-            keys, vmans = [], []
-            for v in fam.variables:
-                if v.component is None:
-                    keys.append(control_keys[k])
-                    vmans.append(None)
-                else:
-                    keys.append(state_keys[k + v.offset][v.component])
-                    vmans.append(mans[v.component])
-            cb = _callback(batch, program, i, j, keys, vmans)
-            graph.add(gtsam.CustomFactor(fam.noise, keys, cb))
-            idx = graph.size() - 1
+    # every compiled family's rows at a step in one factor (a stage): one callback per step
+    for k in range(N + 1):
+        variables = program.step_vars[k]
+        if not variables:
+            continue
+        keys = {
+            v: control_keys[k] if v.component is None else state_keys[k + v.offset][v.component]
+            for v in variables
+        }
+        cb = _callback(batch, program, k, mans, keys)
+        unit = gtsam.noiseModel.Unit.Create(program.stage_rows)
+        graph.add(gtsam.CustomFactor(unit, list(keys.values()), cb))
+        idx = graph.size() - 1
+        for i, fam in enumerate(program.families):
+            if k not in fam.steps:
+                continue
+            offset = program.offsets[i]
             for template, rows in fam.names:
-                name = template.format(k=k)
-                catalogue.append(NamedFactor(name, fam.kind, k, idx, i, j, rows))
+                stage = slice(offset + rows.start, offset + rows.stop)
+                catalogue.append(NamedFactor(template.format(k=k), fam.kind, k, idx, i, k, stage))
 
     # reference, eq. (14), and terminal
     ref: ReferenceFactor | None = problem.factor("reference")

@@ -51,6 +51,10 @@ class Manifold:
         """Many points at once (a Solution's column: this runs every tick)."""
         return [self.to_wire(x) for x in xs]
 
+    def data_to_wire(self, data: np.ndarray) -> list[list[float]]:
+        """Kernel columns (data x n) -> n wire values."""
+        return [self.to_wire(self.from_data(data[:, j])) for j in range(data.shape[1])]
+
     # point <-> kernel column
     def to_data(self, x: np.ndarray) -> np.ndarray:
         return np.ravel(x, order="F")
@@ -118,9 +122,15 @@ class Euclidean(Manifold):
         super().__init__(s)
         self.data = s.dim
 
+    def data_to_wire(self, data):
+        return data.T.tolist()
+
 
 class SO2(Manifold):
     data = 1
+
+    def data_to_wire(self, data):
+        return data.T.tolist()
 
     def to_gtsam(self, x):
         return gtsam.Rot2(float(np.ravel(x)[0]))
@@ -163,6 +173,9 @@ class SO2(Manifold):
 
 class SE2(Manifold):
     data = 3
+
+    def data_to_wire(self, data):
+        return data.T.tolist()
 
     def identity(self):
         return np.zeros(3)
@@ -229,6 +242,10 @@ class SO3(Manifold):
 
     def to_wire_many(self, xs):
         return matrices_to_quats(np.array(xs)).tolist()
+
+    def data_to_wire(self, data):
+        # column j is R ravelled column-major: rows of data.T reshape to R^T
+        return matrices_to_quats(data.T.reshape(-1, 3, 3).transpose(0, 2, 1)).tolist()
 
     def from_data(self, d):
         return np.array(d, dtype=float).reshape(3, 3, order="F")  # a copy: d may be a buffer

@@ -23,6 +23,7 @@ from schemas.problem import (
     SetpointReference,
     WaypointsReference,
 )
+from schemas.reference import TRANSLATION_REFERENCES
 from service.manifolds import manifold
 from service.rotations import exp_so3, log_so3, log_so3_n, quat_to_matrix
 
@@ -37,51 +38,52 @@ class Kinematics:
 
 
 def _translation(ref: object, t: float) -> Kinematics:
-    z3 = np.zeros(3)
+    p, v, a = _translation_n(ref, np.array([t]))
+    return Kinematics(p[0], v[0], a[0])
+
+
+def _translation_n(ref: object, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity and acceleration (n, 3) of a path at the times `ts` (ENU)."""
+    n = ts.shape[0]
+    p, v, a = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     if isinstance(ref, HoverReference):
-        return Kinematics(np.array(ref.position, float), z3, z3.copy())
-    if isinstance(ref, CircleReference):
-        sgn = -1.0 if ref.clockwise else 1.0
-        w = sgn * ref.speed / ref.radius
-        th = w * t
-        c, s = math.cos(th), math.sin(th)
-        cx, cy = ref.center
-        r = ref.radius
-        return Kinematics(
-            np.array([cx + r * c, cy + r * s, ref.height]),
-            np.array([-r * w * s, r * w * c, 0.0]),
-            np.array([-r * w * w * c, -r * w * w * s, 0.0]),
-        )
-    if isinstance(ref, FigureEightReference):
-        a, b = ref.size
+        p[:] = ref.position
+    elif isinstance(ref, CircleReference):
+        w = (-1.0 if ref.clockwise else 1.0) * ref.speed / ref.radius
+        c, s, r = np.cos(w * ts), np.sin(w * ts), ref.radius
+        p[:, 0], p[:, 1], p[:, 2] = ref.center[0] + r * c, ref.center[1] + r * s, ref.height
+        v[:, 0], v[:, 1] = -r * w * s, r * w * c
+        a[:, 0], a[:, 1] = -r * w * w * c, -r * w * w * s
+    elif isinstance(ref, FigureEightReference):
+        A, B = ref.size
         w = 2.0 * math.pi / ref.period
-        cx, cy = ref.center
-        return Kinematics(
-            np.array([cx + a * math.sin(w * t), cy + 0.5 * b * math.sin(2 * w * t), ref.height]),
-            np.array([a * w * math.cos(w * t), b * w * math.cos(2 * w * t), 0.0]),
-            np.array([-a * w * w * math.sin(w * t), -2 * b * w * w * math.sin(2 * w * t), 0.0]),
-        )
-    if isinstance(ref, LineReference):
-        p0, p1 = np.array(ref.start, float), np.array(ref.end, float)
-        length = float(np.linalg.norm(p1 - p0))
-        if length < 1e-9:
-            return Kinematics(p0, z3, z3.copy())
-        u = (p1 - p0) / length
-        s = ref.speed * t
-        if s >= length:
-            return Kinematics(p1, z3, z3.copy())
-        return Kinematics(p0 + s * u, ref.speed * u, z3.copy())
-    if isinstance(ref, WaypointsReference):
-        pts = ref.points
-        if t <= pts[0].t:
-            return Kinematics(np.array(pts[0].position, float), z3, z3.copy())
-        for a_, b_ in zip(pts, pts[1:], strict=False):
-            if t <= b_.t:
-                pa, pb = np.array(a_.position, float), np.array(b_.position, float)
-                vel = (pb - pa) / (b_.t - a_.t)
-                return Kinematics(pa + vel * (t - a_.t), vel, z3.copy())
-        return Kinematics(np.array(pts[-1].position, float), z3, z3.copy())
-    raise TypeError(f"not a translation reference: {type(ref).__name__}")
+        s1, c1, s2, c2 = np.sin(w * ts), np.cos(w * ts), np.sin(2 * w * ts), np.cos(2 * w * ts)
+        p[:, 0], p[:, 1], p[:, 2] = ref.center[0] + A * s1, ref.center[1] + 0.5 * B * s2, ref.height
+        v[:, 0], v[:, 1] = A * w * c1, B * w * c2
+        a[:, 0], a[:, 1] = -A * w * w * s1, -2 * B * w * w * s2
+    elif isinstance(ref, LineReference | WaypointsReference):
+        if isinstance(ref, LineReference):
+            p0, p1 = np.array(ref.start, float), np.array(ref.end, float)
+            length = float(np.linalg.norm(p1 - p0))
+            times = np.array([0.0, length / ref.speed])
+            points = np.stack([p0, p1])
+        else:
+            times = np.array([w.t for w in ref.points])
+            points = np.array([w.position for w in ref.points], dtype=float)
+        # piecewise linear in time, holding the ends: interpolate, and the leg's velocity
+        for i in range(3):
+            p[:, i] = np.interp(ts, times, points[:, i])
+        if times.size > 1:
+            leg = np.clip(np.searchsorted(times, ts, side="left") - 1, 0, times.size - 2)
+            if isinstance(ref, LineReference):  # moving from the start, stopped at the end
+                inside = (ts >= times[0]) & (ts < times[-1])
+            else:  # waypoints: each leg owns its end time
+                inside = (ts > times[0]) & (ts <= times[-1])
+            vel = (points[1:] - points[:-1]) / np.maximum(np.diff(times), 1e-12)[:, None]
+            v[inside] = vel[leg[inside]]
+    else:
+        raise TypeError(f"not a translation reference: {type(ref).__name__}")
+    return p, v, a
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -129,6 +131,7 @@ class ReferenceTrajectory:
         self.velocity = problem.velocity_component(problem.position) if problem.position else None
         self.targets = problem._reference_targets()
         self.flat = self.kind in ("quadrotor", "universal")
+        self._path = _padded(self.ref) if self.ref.type in TRANSLATION_REFERENCES else self.ref
         self.control_ref = (
             np.concatenate(
                 [np.array(c.reference or [0.0] * c.dim, float) for c in problem.controls.values()]
@@ -138,7 +141,7 @@ class ReferenceTrajectory:
         )
 
     def kinematics(self, t: float) -> Kinematics:
-        return _translation(_padded(self.ref), t)
+        return _translation(self._path, t)
 
     def window(self, t0: float, dt: float, count: int) -> list[dict[str, object]]:
         """`count` reference points from t0, per targeted component (numpy points)."""
@@ -148,12 +151,11 @@ class ReferenceTrajectory:
             state = self.problem.state
             pts = {c: manifold(state[c]).from_wire(v) for c, v in self.ref.state.items()}
             return [dict(pts) for _ in range(count)]
-        kins = [self.kinematics(t0 + k * dt) for k in range(count)]
-        p = np.array([k.p for k in kins])
-        v = np.array([k.v for k in kins])
+        ts = t0 + dt * np.arange(count)
+        p, v, a = _translation_n(self._path, ts)
         if self.flat:
             # drag opposes velocity: the thrust axis also has to cancel it
-            acc = np.array([k.a for k in kins]) + self.drag * v / self.mass
+            acc = a + self.drag * v / self.mass
             R = flat_attitudes(acc, self.ref.yaw, self.g)
             return [{"R": R[k], "p": p[k], "v": v[k]} for k in range(count)]
         heading = _headings(self.ref, v, t0 + dt * np.arange(count))
@@ -168,9 +170,8 @@ class ReferenceTrajectory:
         out = np.zeros((2 * d + 2, count))
         out[0] = t0 + dt * np.arange(count)
         if self.ref.type in ("hover", "line", "circle", "figure_eight", "waypoints") and self.d:
-            kins = [self.kinematics(t0 + k * dt) for k in range(count)]
-            v = np.array([k.v for k in kins])
-            out[1 : 1 + d] = np.array([k.p for k in kins])[:, :d].T
+            p, v, _ = _translation_n(self._path, out[0])
+            out[1 : 1 + d] = p[:, :d].T
             out[1 + d : 1 + 2 * d] = v[:, :d].T
             out[1 + 2 * d] = _headings(self.ref, v, out[0])
         return out

@@ -37,16 +37,20 @@ class Solver:
         self._margins = self._obstacle_margins()
         self._previous: tuple[float, gtsam.Values] | None = None
         self.factor_names = self.compiled.factor_names()
-        # per name: (family, column, rows) for compiled entries, or (None, graph index, None)
-        self._plan = [
-            (
-                name,
-                [
-                    (f.family, f.column, f.rows) if f.family is not None else (None, f.index, None)
-                    for f in fs
-                ],
-            )
-            for name, fs in self.compiled.grouped().items()
+        # the report's plan: every compiled row group's squared norm lands on its name's slot in
+        # one vectorised pass; C++ factors (priors, rate) are asked for their error one by one
+        self._names = list(self.compiled.grouped())
+        slot = {n: i for i, n in enumerate(self._names)}
+        self._row_groups: list[tuple[slice, np.ndarray, np.ndarray]] = []
+        for i, fam in enumerate(self.program.families):
+            offset = self.program.offsets[i]
+            steps = np.asarray(fam.steps)
+            for template, rows in fam.names:
+                idx = np.array([slot[template.format(k=k)] for k in fam.steps])
+                stage = slice(offset + rows.start, offset + rows.stop)
+                self._row_groups.append((stage, steps, idx))
+        self._native_entries = [
+            (slot[f.name], f.index) for f in self.compiled.catalogue if f.family is None
         ]
         self._optimizer = Optimizer(self.compiled, problem.solver)
 
@@ -223,16 +227,18 @@ class Solver:
         self, values, status, iterations, t, ref_states, predicted, start, message
     ) -> Solution:
         p = self.problem
-        keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
-        columns = {c: self._wire_column(values, [kk[c] for kk in keys], c) for c in p.state}
+        prog = self.program
+        residuals = self._residuals(values)  # after this the kernel's buffers hold `values`
+        # every number below comes from the kernel's input and output buffers, vectorised
+        columns = {
+            c: self.manifolds[c].data_to_wire(buf)
+            for c, buf in zip(p.state, prog.columns, strict=True)
+        }
         states = [{c: columns[c][k] for c in p.state} for k in range(p.horizon.steps + 1)]
-        u = np.array([values.atVector(key) for key in ukeys])
-        split, i = {}, 0
-        for name, spec in p.controls.items():
-            split[name] = u[:, i : i + spec.dim].tolist()
-            i += spec.dim
-        controls = [{name: split[name][k] for name in split} for k in range(len(ukeys))]
-        residuals = self._residuals(values)
+        split = {
+            name: prog.controls[sl].T.tolist() for name, sl in prog.model.control_slices.items()
+        }
+        controls = [{name: split[name][k] for name in split} for k in range(p.horizon.steps)]
         total = 0.5 * sum(r * r for r in residuals.values())
         overflow = [n for n, r in residuals.items() if not math.isfinite(r)]
         if overflow:
@@ -271,33 +277,21 @@ class Solver:
             message=message,
         )
 
-    def _wire_column(self, values: gtsam.Values, keys: list[int], c: str) -> list[list[float]]:
-        m = self.manifolds[c]
-        return m.to_wire_many([m.from_gtsam(m.at(values, k)) for k in keys])
-
     def _residuals(self, values: gtsam.Values) -> dict[str, float]:
-        """Whitened residual norm per named factor; compiled families read the kernel's rows."""
-        compiled = self.compiled
-        graph = compiled.graph
+        """Whitened residual norm per named factor, from the kernel's rows at `values`."""
+        graph = self.compiled.graph
         prog = self.program
-        try:
-            if self._optimizer.holds is not values:
-                compiled.prepare(values)
-            squared = [
-                np.square(f.whiten @ r) for f, r in zip(prog.families, prog.residuals, strict=True)
-            ]
-        finally:
-            compiled.batch.armed = False
-        out = {}
-        for name, entries in self._plan:
-            sq = 0.0
-            for family, where, rows in entries:
-                if family is not None:
-                    sq += float(squared[family][rows, where].sum())
-                else:
-                    sq += 2.0 * graph.at(where).error(values)
-            out[name] = math.sqrt(max(sq, 0.0))
-        return out
+        if self._optimizer.holds is not values:
+            self.compiled.prepare(values)
+            self.compiled.batch.armed = False
+            self._optimizer.holds = values
+        sq = np.zeros(len(self._names))
+        w = np.square(prog.residual)  # whitened stage rows
+        for rows, steps, idx in self._row_groups:
+            np.add.at(sq, idx, w[rows][:, steps].sum(axis=0))
+        for i, index in self._native_entries:
+            sq[i] += 2.0 * graph.at(index).error(values)
+        return dict(zip(self._names, np.sqrt(np.maximum(sq, 0.0)).tolist(), strict=True))
 
     def _at(self, values: gtsam.Values, key: int, c: str) -> object:
         return self.manifolds[c].at(values, key)

@@ -209,11 +209,13 @@ class Report:
     failures: list[str] = field(default_factory=list)
 
 
-def kind_of(compiled: CompiledProblem) -> dict[int, tuple[str, str]]:
-    """Graph index -> (kind, first name) of every factor."""
-    out: dict[int, tuple[str, str]] = {}
+def entries_of(compiled: CompiledProblem) -> dict[int, list[tuple[str, str, slice | None]]]:
+    """Graph index -> (kind, name, rows) of every catalogue entry it holds: a compiled stage
+    holds several kinds' rows (rows None: the whole factor)."""
+    out: dict[int, list[tuple[str, str, slice | None]]] = {}
     for e in compiled.catalogue:
-        out.setdefault(e.index, (e.kind, e.name))
+        rows = e.rows if e.family is not None else None
+        out.setdefault(e.index, []).append((e.kind, e.name, rows))
     return out
 
 
@@ -225,23 +227,29 @@ def check_jacobians(
     eps: float = EPS,
 ) -> None:
     """Every factor of the graph (disarmed: each evaluates its own step) against central
-    differences; results accumulate into `report`."""
+    differences, row group by row group; results accumulate into `report`."""
     assert not compiled.batch.armed
     mans = key_manifolds(compiled)
-    for index, (kind, name) in kind_of(compiled).items():
+    for index, entries in entries_of(compiled).items():
         factor = compiled.graph.at(index)
         A, b = linearized(factor, values)
         N = numeric_jacobian(factor, values, mans, eps)
-        err = mismatch(A, N)
-        report.worst[kind] = max(report.worst.get(kind, 0.0), err)
-        report.factors[kind] = report.factors.get(kind, 0) + 1
-        report.rows[kind] = report.rows.get(kind, 0) + b.shape[0]
-        if kind in HINGE_KINDS:
-            report.active_rows[kind] = report.active_rows.get(kind, 0) + int(
-                np.count_nonzero(np.abs(b) > 1e-12)
-            )
-        if err > tol:
-            report.failures.append(f"{name}: Jacobian off by {err:.2e}")
+        seen: set[tuple[str, int, int]] = set()
+        for kind, name, rows in entries:
+            sl = rows if rows is not None else slice(0, b.shape[0])
+            if (kind, sl.start, sl.stop) in seen:  # priors per component share one name
+                continue
+            seen.add((kind, sl.start, sl.stop))
+            err = mismatch(A[sl], N[sl])
+            report.worst[kind] = max(report.worst.get(kind, 0.0), err)
+            report.factors[kind] = report.factors.get(kind, 0) + 1
+            report.rows[kind] = report.rows.get(kind, 0) + (sl.stop - sl.start)
+            if kind in HINGE_KINDS:
+                report.active_rows[kind] = report.active_rows.get(kind, 0) + int(
+                    np.count_nonzero(np.abs(b[sl]) > 1e-12)
+                )
+            if err > tol:
+                report.failures.append(f"{name}: Jacobian off by {err:.2e}")
 
 
 def compiled_indices(compiled: CompiledProblem) -> list[int]:

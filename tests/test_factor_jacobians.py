@@ -386,8 +386,9 @@ def test_armed_kernel_equals_direct_evaluation(case: str) -> None:
     for seed in range(2):
         values = sample(case, seed + 10)
         for index, (A1, b1), (A2, b2) in armed_and_direct(compiled, values):
-            np.testing.assert_array_equal(A2, A1, err_msg=names[index])
-            np.testing.assert_array_equal(b2, b1, err_msg=names[index])
+            # the kernel whitens in C, the direct path in numpy: equal to rounding
+            np.testing.assert_allclose(A2, A1, rtol=1e-12, atol=1e-12, err_msg=names[index])
+            np.testing.assert_allclose(b2, b1, rtol=1e-12, atol=1e-12, err_msg=names[index])
     # the armed rows against central differences too, at the last sample
     compiled.prepare(values)
     try:
@@ -431,11 +432,11 @@ def test_jacobians_on_a_rollout(case: str, controls: str) -> None:
     assert not report.failures, f"{case}: " + "; ".join(report.failures[:10])
     for e in compiled.catalogue:
         if e.kind == "dynamics":
-            r = np.asarray(compiled.graph.at(e.index).whitenedError(values))
+            r = np.asarray(compiled.graph.at(e.index).whitenedError(values))[e.rows]
             assert np.max(np.abs(r)) < 1e-6, (e.name, r)
     for _, (A1, b1), (A2, b2) in armed_and_direct(compiled, values):
-        np.testing.assert_array_equal(A2, A1)
-        np.testing.assert_array_equal(b2, b1)
+        np.testing.assert_allclose(A2, A1, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(b2, b1, rtol=1e-12, atol=1e-12)
 
 
 def test_cases_cover_every_manifold_factor_kind_and_integrator() -> None:
@@ -510,14 +511,14 @@ def test_expression_residual_reads_the_reference_and_time() -> None:
         t = ctx[0, e.step]
         assert t == pytest.approx(T0 + e.step * dt)
         r = np.array([pose.x(), pose.y()]) - ctx[1:3, e.step] - 0.5 * t * ctx[3:5, e.step]
-        want[e.index] = r / sigma
-        got = np.asarray(compiled.graph.at(e.index).whitenedError(values))
-        np.testing.assert_allclose(got, want[e.index], rtol=1e-12, atol=1e-12)
+        want[e.index, e.rows.start, e.rows.stop] = r / sigma
+        got = np.asarray(compiled.graph.at(e.index).whitenedError(values))[e.rows]
+        np.testing.assert_allclose(got, r / sigma, rtol=1e-12, atol=1e-12)
     compiled.prepare(values)
     try:
-        for index, w in want.items():
+        for (index, a, b_), w in want.items():
             _, b = linearized(compiled.graph.at(index), values)
-            np.testing.assert_allclose(-b, w, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(-b[a:b_], w, rtol=1e-12, atol=1e-12)
     finally:
         compiled.batch.armed = False
 
@@ -538,7 +539,7 @@ def test_unicycle_euler_dynamics_is_gtsam_between() -> None:
         v, w = values.atVector(compiled.control_keys[k])
         pred = x0.retract(dt * unicycle_twist(x0, v, w))
         want = np.asarray(pred.localCoordinates(x1)) / sigma
-        got = np.asarray(compiled.graph.at(e.index).whitenedError(values))
+        got = np.asarray(compiled.graph.at(e.index).whitenedError(values))[e.rows]
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
 
 
@@ -563,7 +564,8 @@ def test_cbf_row_is_the_paper_hinge() -> None:
             q, rel = p - c, pdot - vo
             dist = math.hypot(*q)
             want.append(max(-(q @ rel / dist**3 + 2.0 * (1 / ds - 1 / dist)), 0.0) / 0.02)
-        got = np.asarray(compiled.graph.at(index).whitenedError(values))
+        rows = slice(prog.offsets[i], prog.offsets[i] + fam.rows)  # the cbf rows of the stage
+        got = np.asarray(compiled.graph.at(index).whitenedError(values))[rows]
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
         active += int(np.count_nonzero(got))
     assert active >= 2

@@ -10,6 +10,7 @@ continuous dynamics and discrete step (warm starts, the bench plant).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import time
 
@@ -29,7 +30,7 @@ from schemas.problem import (
     VcbfFactor,
 )
 from service.compiler import kernels
-from service.compiler.families import Builder, Family
+from service.compiler.families import Builder, Family, Var
 from service.compiler.model import SymbolicModel
 
 
@@ -62,22 +63,41 @@ class Program:
                 j += 1
             else:
                 self.params.append(None)
-        # per family: residual (rows x n) and one Jacobian block array per variable
-        self.residuals: list[np.ndarray] = []
-        self.jacobians: list[list[np.ndarray]] = []
-        k = 0
-        for f in self.families:
-            self.residuals.append(self.kernel.outputs[k])
-            self.jacobians.append(self.kernel.outputs[k + 1 : k + 1 + len(f.variables)])
-            k += 1 + len(f.variables)
+        # the stage arrays: whitened residual rows per step, one Jacobian array per variable
+        self.residual = self.kernel.outputs[0]
+        self.jacobian = dict(zip(self.stage_vars, self.kernel.outputs[1:], strict=True))
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
         self.dims = {}
         for f in self.families:
-            self.dims[id(f)] = [
-                model.m if v.component is None else model.manifolds[v.component].dim
-                for v in f.variables
-            ]
+            self.dims[id(f)] = [self._dim(v) for v in f.variables]
+
+    def stage_blocks(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Views of step k's whitened rows and Jacobian blocks (for its `step_vars`)."""
+        blocks = []
+        for v in self.step_vars[k]:
+            d = self._dim(v)
+            blocks.append(self.jacobian[v][:, k * d : (k + 1) * d])
+        return self.residual[:, k], blocks
+
+    def stage_at(self, k: int, column) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Step k evaluated on its own (single-step kernels): `column(var)` gives a variable's
+        kernel column. For callers outside the solver's armed loop."""
+        r = np.zeros(self.stage_rows)
+        blocks = {v: np.zeros((self.stage_rows, self._dim(v))) for v in self.step_vars[k]}
+        for i, f in enumerate(self.families):
+            if k not in f.steps:
+                continue
+            j = k - f.steps.start
+            params = self.params[i]
+            ri, Ji = self.single(
+                i, [column(v) for v in f.variables], None if params is None else params[:, j]
+            )
+            rows = slice(self.offsets[i], self.offsets[i] + f.rows)
+            r[rows] = f.whiten @ ri
+            for v, J in zip(f.variables, Ji, strict=True):
+                blocks[v][rows] = f.whiten @ J
+        return r, [blocks[v] for v in self.step_vars[k]]
 
     # ---------------------------------------------------------------- building
     def _single(self, i: int) -> str:
@@ -100,14 +120,39 @@ class Program:
                 out.append(b.generic(spec))
         return out
 
+    def _stage_layout(self) -> None:
+        """Every family's rows stacked into one per-step block ("stage"): one factor per step
+        holds them all, so gtsam calls one Python callback per step, not one per family."""
+        self.offsets, rows = [], 0
+        for f in self.families:
+            self.offsets.append(rows)
+            rows += f.rows
+        self.stage_rows = rows
+        comps = list(self.problem.state)
+        order = [Var(c, 0) for c in comps] + [Var(None)] + [Var(c, 1) for c in comps]
+        used = {v for f in self.families for v in f.variables}
+        self.stage_vars = [v for v in order if v in used]
+        # per step: the variables some family active there reads
+        self.step_vars: list[list[Var]] = []
+        for k in range(self.N + 1):
+            active = {v for f in self.families if k in f.steps for v in f.variables}
+            self.step_vars.append([v for v in self.stage_vars if v in active])
+
+    def _dim(self, v: Var) -> int:
+        return self.model.m if v.component is None else self.model.manifolds[v.component].dim
+
     def _all(self) -> ca.Function:
+        """All families at all steps, whitened, laid out as stages: R (rows x N+1) and per stage
+        variable J (rows x dim (N+1)); a family's rows are zero at steps it does not act on."""
+        self._stage_layout()
         N, model = self.N, self.model
         X = {c: ca.MX.sym(c, m.data, N + 1) for c, m in model.manifolds.items()}
         U = ca.MX.sym("u", model.m, N)
         ins = [*X.values(), U]
-        outs = []
+        R_blocks, J_blocks = [], {v: [] for v in self.stage_vars}
         for i, f in enumerate(self.families):
             n, a = len(f.steps), f.steps.start
+            after = N + 1 - a - n
             args = []
             for v in f.variables:
                 if v.component is None:
@@ -119,7 +164,18 @@ class Program:
             if f.params:
                 ins.append(P)
             args.append(P)
-            outs.extend(f.fn.map(n)(*args))
+            out = f.fn.map(n)(*args)
+            W = ca.DM(f.whiten)
+            z = functools.partial(ca.MX.zeros, f.rows)
+            R_blocks.append(ca.horzcat(z(a), ca.mtimes(W, out[0]), z(after)))
+            for v in self.stage_vars:
+                d = self._dim(v)
+                if v in f.variables:
+                    J = ca.mtimes(W, out[1 + f.variables.index(v)])
+                    J_blocks[v].append(ca.horzcat(z(a * d), J, z(after * d)))
+                else:
+                    J_blocks[v].append(z((N + 1) * d))
+        outs = [ca.vertcat(*R_blocks)] + [ca.vertcat(*J_blocks[v]) for v in self.stage_vars]
         return ca.Function(f"{self._prefix}_all", ins, outs)
 
     def _continuous(self) -> ca.Function:
