@@ -123,11 +123,14 @@ class TrackingError:
 Controller = Callable[[dict, float], tuple[np.ndarray | None, int, str]]
 
 
-def graphmpc_controller(problem: Problem) -> Controller:
+def graphmpc_controller(problem: Problem, profile: list[dict] | None = None) -> Controller:
+    """`profile`, if given, receives each tick's time per phase (Solver.timings, ms)."""
     solver = Solver(problem)
 
     def control(state: dict, t: float) -> tuple[np.ndarray | None, int, str]:
         sol = solver.solve(state, t)
+        if profile is not None:
+            profile.append(solver.timings)
         u = np.concatenate([sol.controls[0][c] for c in problem.controls]) if sol.controls else None
         return u, sol.iterations, sol.status
 

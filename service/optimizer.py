@@ -1,6 +1,7 @@
-"""Gauss-Newton with backtracking (our loop over the batched factor evaluation) and gtsam's
-Levenberg-Marquardt, in realtime (fixed iterations) or converge (tolerances) mode, with a
-deadline after which the best iterate so far is returned."""
+"""Gauss-Newton with backtracking and Levenberg-Marquardt, both over the compiled kernel (one
+native call per cost evaluation, gtsam's elimination for each step), in realtime (fixed
+iterations) or converge (tolerances) mode, with a deadline after which the best iterate so far
+is returned."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from schemas.problem import Solver as SolverSettings
 from service.graph import CompiledProblem
 
 LINE_SEARCH_STEPS = 4
+PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation time goes
+LAMBDA_EXPONENTS = (-8, 8)  # Levenberg-Marquardt damping 10^e, e an integer in this range
 
 
 class Optimizer:
@@ -34,22 +37,39 @@ class Optimizer:
         for k in compiled.control_keys:
             self._dims[k] = problem.control_dim
         self._unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self._dims.values())}
+        self.timings = dict.fromkeys(PHASES, 0.0)  # seconds in the last run, per phase
+        self._lambda = -5  # exponent: 1e-5 is gtsam's initial damping
+        self._damping: dict[int, gtsam.GaussianFactorGraph] = {}
 
     def run(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
         """(values, status, iterations, message) from `initial`; `start` is the tick's start."""
+        self.timings = dict.fromkeys(PHASES, 0.0)
         return self._optimise(initial, start)
 
-    def _evaluate(self, values: gtsam.Values, linearize: bool):
-        """Cost at `values` and, if asked, the linearised graph there, from one kernel call."""
-        compiled = self.compiled
-        graph = compiled.graph
+    def _cost(self, values: gtsam.Values) -> float:
+        """Cost at `values` from one kernel call; the kernel's buffers then hold `values`."""
+        t = time.perf_counter()
+        self.compiled.prepare(values)
+        self.compiled.batch.armed = False
+        self.holds = values
+        cost = self.compiled.cost(values)
+        self.timings["kernel"] += time.perf_counter() - t
+        return cost
+
+    def _linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
+        """The linearised graph at `values`, which the last `_cost` call must have been at."""
+        assert self.holds is values
+        t = time.perf_counter()
+        self.compiled.batch.armed = True
         try:
-            compiled.prepare(values)
-            self.holds = values
-            error = compiled.cost(values)
-            linear = graph.linearize(values) if linearize and math.isfinite(error) else None
+            return self.compiled.graph.linearize(values)
         finally:
-            compiled.batch.armed = False
+            self.compiled.batch.armed = False
+            self.timings["linearize"] += time.perf_counter() - t
+
+    def _evaluate(self, values: gtsam.Values, linearize: bool):
+        error = self._cost(values)
+        linear = self._linearize(values) if linearize and math.isfinite(error) else None
         return error, linear
 
     def _optimise(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
@@ -82,13 +102,15 @@ class Optimizer:
             # make it worse than where it started; halve the step until the cost decreases
             for _ in range(LINE_SEARCH_STEPS):
                 trial = values.retract(delta)
-                error, linear = self._evaluate(trial, linearize=more)
+                error = self._cost(trial)
                 if math.isfinite(error) and error <= previous:
                     break
                 delta.scaleInPlace(0.5)
             values = trial
             if not math.isfinite(error):
                 return best_values, "diverged", iterations, "cost became non-finite"
+            if more:  # only the accepted step is linearised
+                linear = self._linearize(values)
             if error <= best_error:
                 best_values, best_error = values, error
             if not realtime and self._converged(previous, error):
@@ -97,6 +119,7 @@ class Optimizer:
         return best_values, status, iterations, ""
 
     def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
+        t = time.perf_counter()
         try:
             return linear.optimize(self._ordering)
         except RuntimeError:
@@ -108,6 +131,8 @@ class Optimizer:
                     gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self._unit[dim])
                 )
             return damped.optimize(self._ordering)
+        finally:
+            self.timings["elimination"] += time.perf_counter() - t
 
     def _converged(self, previous: float, error: float) -> bool:
         cfg = self.cfg
@@ -117,35 +142,57 @@ class Optimizer:
         )
 
     def _levenberg_marquardt(self, initial: gtsam.Values, start: float):
-        # gtsam's LM keeps its damping between iterations and evaluates factors itself, so the
-        # callbacks take their direct (unbatched) path here
+        """Levenberg-Marquardt on the same kernel as Gauss-Newton: a rejected step costs one
+        kernel call and raises the damping; the damping carries over from tick to tick."""
         cfg = self.cfg
         realtime = cfg.mode == "realtime"
         budget = cfg.iterations if realtime else cfg.max_iterations
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(budget)
-        params.setOrdering(self._ordering)
-        lm = gtsam.LevenbergMarquardtOptimizer(self.compiled.graph, initial, params)
-        error = lm.error()
+        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
+        values = initial
+        error, linear = self._evaluate(values, linearize=True)
         if not math.isfinite(error):
             return initial, "diverged", 0, "cost is not finite at the initial guess"
-        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
-        values, status, iterations = initial, ("ok" if realtime else "max_iterations"), 0
+        status, iterations = ("ok" if realtime else "max_iterations"), 0
+        lam, (lo, hi) = self._lambda, LAMBDA_EXPONENTS
         while iterations < budget:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break
-            try:
-                lm.iterate()
-            except RuntimeError as e:
-                return values, "diverged", iterations, f"linear solve failed: {e}"
             iterations += 1
-            previous, error = error, lm.error()
-            if not math.isfinite(error):
-                return values, "diverged", iterations, "cost became non-finite"
-            # values() is a view into the optimizer, which dies with this call
-            values = gtsam.Values(lm.values())
+            t = time.perf_counter()
+            try:
+                delta = self._damped(linear, lam).optimize(self._ordering)
+            except RuntimeError:
+                lam = min(lam + 1, hi)
+                continue
+            finally:
+                self.timings["elimination"] += time.perf_counter() - t
+            trial = values.retract(delta)
+            trial_error = self._cost(trial)
+            if not (math.isfinite(trial_error) and trial_error <= error):
+                if lam >= hi:
+                    break
+                lam += 1
+                continue
+            previous, error, values = error, trial_error, trial
+            lam = max(lam - 1, lo)
             if not realtime and self._converged(previous, error):
                 status = "converged"
                 break
+            if iterations < budget:
+                linear = self._linearize(values)
+        self._lambda = lam
         return values, status, iterations, ""
+
+    def _damped(self, linear: gtsam.GaussianFactorGraph, exponent: int):
+        """linear + 10^exponent ‖δ‖²: one prior per variable, built once per damping value."""
+        prior = self._damping.get(exponent)
+        if prior is None:
+            prior = gtsam.GaussianFactorGraph()
+            root = math.sqrt(10.0**exponent)
+            for key, dim in self._dims.items():
+                prior.add(key, root * np.eye(dim), np.zeros(dim), self._unit[dim])
+            self._damping[exponent] = prior
+        damped = linear.clone()
+        damped.push_back(prior)
+        return damped

@@ -53,6 +53,7 @@ class Solver:
             (slot[f.name], f.index) for f in self.compiled.catalogue if f.family is None
         ]
         self._optimizer = Optimizer(self.compiled, problem.solver)
+        self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
 
     # ----------------------------------------------------------------------------- inputs
     def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
@@ -95,7 +96,15 @@ class Solver:
             self._previous = (t, values)
         else:
             self._previous = None
-        return self._report(values, status, iterations, t, ref_states, predicted, start, message)
+        report = time.perf_counter()
+        sol = self._report(values, status, iterations, t, ref_states, predicted, start, message)
+        end = time.perf_counter()
+        # per phase, ms: what `graphmpc bench --profile` prints
+        phases = {k: v * 1e3 for k, v in self._optimizer.timings.items()}
+        phases["report"] = (end - report) * 1e3
+        phases["other"] = (end - start) * 1e3 - sum(phases.values())
+        self.timings = phases
+        return sol
 
     # ------------------------------------------------------------------------ internals
     def _parse_reference(self, reference: list[dict[str, list[float]]]) -> list[dict]:

@@ -197,9 +197,13 @@ def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
     expected = sum(graph.at(i).error(values) for i in indices)
     assert float(mpc._cost(w, P)) == pytest.approx(expected, rel=1e-9)
     if which == "rover_generic":  # the expression factor is a penalty in the objective
-        heading = {f.index for f in catalogue if f.kind == "expression"}
+        penalty = 0.0
+        for f in catalogue:  # its rows of the step's stage (whitened there)
+            if f.kind == "expression":
+                r = np.asarray(graph.at(f.index).whitenedError(values))[f.rows]
+                penalty += 0.5 * float(r @ r)
         nlp_f = ca_objective(mpc, w, P)
-        assert nlp_f == pytest.approx(expected + sum(graph.at(i).error(values) for i in heading))
+        assert nlp_f == pytest.approx(expected + penalty)
 
     g = np.asarray(mpc._g(w, P)).ravel()
     by_name = {f.name: f for f in catalogue}
@@ -208,17 +212,26 @@ def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
     assert sorted(mpc.g_names[i] for i in rows) == sorted(
         n for n, f in by_name.items() if f.kind in hinges
     )
+    prog = gm.compiled.program
+
+    def raw(entry) -> np.ndarray:
+        """The entry's family rows at its step, unwhitened (a stage holds them whitened)."""
+        fam, offset = prog.families[entry.family], prog.offsets[entry.family]
+        w = np.asarray(graph.at(entry.index).whitenedError(values))[offset : offset + fam.rows]
+        return np.linalg.solve(fam.whiten, w), offset
+
     violated = 0
     for i in rows:
         entry = by_name[mpc.g_names[i]]
-        hinge = graph.at(entry.index).unwhitenedError(values)[entry.rows.start]
+        r, offset = raw(entry)
+        hinge = r[entry.rows.start - offset]
         violated += g[i] > 0
         assert max(g[i], 0.0) == pytest.approx(hinge, abs=1e-8), mpc.g_names[i]
     assert violated > 3  # the comparison saw active barriers too
     # and the dynamics rows are the graph's dynamics factors' residuals
     for k in range(N):
         entry = by_name[f"dynamics[{k}]"]
-        r = np.asarray(graph.at(entry.index).unwhitenedError(values))
+        r, _ = raw(entry)
         np.testing.assert_allclose(
             g[[i for i, n in enumerate(mpc.g_names) if n == entry.name]], r, atol=1e-9
         )

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+import numpy as np
+
 HELP = "closed-loop benchmark: tick time (median, p95, p99), tracking RMSE, clearance"
 
 # The plant (bench/plant.py) integrates the problem's own continuous dynamics (RKMK4 on the
@@ -46,6 +48,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
     p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="print the median of each phase of a graphmpc tick (kernel, linearize, ...)",
+    )
 
 
 def _one(problem, args, label: str) -> dict:
@@ -64,9 +71,17 @@ def _one(problem, args, label: str) -> dict:
         plant["wind"] = list(args.wind)
     if plant:
         out["plant"] = plant
+    profile: list[dict] = []
     for name in names:
-        ctrl = CONTROLLERS[name](problem)
+        if name == "graphmpc" and args.profile:
+            ctrl = CONTROLLERS[name](problem, profile)
+        else:
+            ctrl = CONTROLLERS[name](problem)
         out[name] = run(problem, ctrl, name, args.ticks, bar.update, plant).summary()
+    if profile:
+        out["graphmpc"]["profile_ms"] = {
+            k: float(np.median([p[k] for p in profile])) for k in profile[0]
+        }
     out["tracking"] = out["graphmpc"]["tracking"]
     bar.close()
     if "casadi" in out:
@@ -100,6 +115,9 @@ def _print(result: dict, label: str = "") -> None:
     unit = {"attitude": "rad, rotation angle", "setpoint": "|x ⊟ x_ref|"}
     kind = result.get("tracking", "position")
     print(f"  rmse: {kind} error ({unit.get(kind, 'm')})")
+    if "profile_ms" in result.get("graphmpc", {}):
+        parts = ", ".join(f"{k} {v:.3f}" for k, v in result["graphmpc"]["profile_ms"].items())
+        print(f"  graphmpc median per phase, ms: {parts}")
     if "ratios" in result:
         q = result["ratios"]
         print(
