@@ -1,12 +1,12 @@
 """Problem -> CompiledProblem: the factor graph is built once; per solve only values change.
 
 Variables: one gtsam variable per state component per step (its manifold's gtsam type) and one
-Vector per control step holding the controls stacked in the file's order. Factors that carry
-per-solve data (x_0 prior, reference and control-reference targets) are gtsam C++ priors replaced
-in place each solve; every compiled family (dynamics, barriers, bounds, user expressions) is one
-CustomFactor per step whose callback hands out the rows the program's kernel computed for all
-steps at once, and whose per-solve data (obstacle predictions, times) sit in the kernel's
-parameter buffers, so the graph's structure never changes.
+Vector per control step holding the controls stacked in the file's order. Every compiled family
+(priors on x_0, the reference and the control reference, dynamics, barriers, bounds, user
+expressions) contributes its rows at a step to that step's one CustomFactor (a *stage*), whose
+callback hands out the rows the program's kernel computed for all steps at once; per-solve data
+(x_0, reference targets, obstacle predictions, times) sit in the kernel's parameter buffers, so
+the graph's structure never changes. The control rate, constant, is gtsam's own C++ factor.
 """
 
 from __future__ import annotations
@@ -18,10 +18,7 @@ import numpy as np
 
 from schemas.problem import (
     ControlRateFactor,
-    ControlReferenceFactor,
     Problem,
-    ReferenceFactor,
-    TerminalFactor,
 )
 from service.compiler.families import Var
 from service.compiler.program import Program
@@ -46,17 +43,8 @@ class NamedFactor:
     index: int  # position in the NonlinearFactorGraph
     family: int | None = None
     column: int = 0
-    rows: slice = field(default_factory=lambda: slice(0, 0))
-
-
-@dataclass
-class PriorSlot:
-    """A replaceable C++ prior: rebuilt with a new target each solve."""
-
-    index: int
-    manifold: Manifold
-    key: int
-    noise: gtsam.noiseModel.Base
+    rows: slice = field(default_factory=lambda: slice(0, 0))  # its rows in the graph factor
+    block: slice = field(default_factory=lambda: slice(0, 0))  # its family's rows there
 
 
 class Batch:
@@ -75,12 +63,9 @@ class CompiledProblem:
     state_keys: list[dict[str, int]]  # per step: component -> key
     control_keys: list[int]
     catalogue: list[NamedFactor]
-    initial_priors: dict[str, PriorSlot]
-    reference_priors: list[dict[str, PriorSlot]]  # per step k (1..N), may be empty
-    control_priors: list[PriorSlot]
     batch: Batch
-    native: gtsam.NonlinearFactorGraph  # the C++ factors alone (priors, rate), for the cost
-    native_index: dict[int, int]  # graph index -> index in `native`
+    native: gtsam.NonlinearFactorGraph  # the C++ factors alone (control rate), for the cost
+    delta_keys: list[int]  # every key, component by component then the controls: a step's order
     hinge_kinds: set[str] = field(default_factory=lambda: set(HINGE_KINDS))
 
     @property
@@ -107,16 +92,29 @@ class CompiledProblem:
         self.program.evaluate()
         self.batch.armed = True
 
+    def snapshot(self) -> tuple[list[np.ndarray], np.ndarray]:
+        """Copies of the kernel's input columns (the point they were last filled at)."""
+        return [c.copy() for c in self.program.columns], self.program.controls.copy()
+
+    def prepare_step(self, base: tuple[list[np.ndarray], np.ndarray], delta) -> None:
+        """As `prepare(values.retract(delta))` for the `values` of `base = snapshot()`, with the
+        columns retracted in numpy instead of read back out of gtsam, one key at a time."""
+        prog = self.program
+        flat = delta.vector(self.delta_keys)
+        at = 0
+        for man, col, buf in zip(self.manifolds.values(), base[0], prog.columns, strict=True):
+            n = man.dim * len(self.state_keys)
+            man.retract_data(col, flat[at : at + n].reshape(-1, man.dim), buf)
+            at += n
+        np.add(base[1], flat[at:].reshape(-1, base[1].shape[0]).T, out=prog.controls)
+        prog.evaluate()
+        self.batch.armed = True
+
     def cost(self, values: gtsam.Values) -> float:
         """0.5 Σ‖r‖²_Σ at `values`, after `prepare(values)`: the compiled families' part from the
         kernel's rows in one pass, the C++ factors' from gtsam, no Python callback at all."""
         r = self.program.residual  # already whitened
         return self.native.error(values) + 0.5 * float(np.einsum("ij,ij->", r, r))
-
-    def replace(self, index: int, factor: gtsam.NonlinearFactor) -> None:
-        """Swap the C++ factor at graph position `index` (a prior's new target)."""
-        self.graph.replace(index, factor)
-        self.native.replace(self.native_index[index], factor)
 
 
 def _diagonal(sigma: float | list[float], n: int) -> gtsam.noiseModel.Base:
@@ -128,22 +126,19 @@ def _diagonal(sigma: float | list[float], n: int) -> gtsam.noiseModel.Base:
 def _callback(batch: Batch, program: Program, k: int, mans: dict, keys: dict):
     """The CustomFactor callback of step k's stage (every family's rows at that step); `keys`
     maps each of the stage's variables to its gtsam key."""
-    err, blocks = program.stage_blocks(k)
 
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
         if batch.armed:
-            if H is not None:
-                for a, block in enumerate(blocks):
-                    H[a] = block
-            return err
+            r, J = program.stage_blocks(k)
+        else:
 
-        def column(v) -> np.ndarray:
-            if v.component is None:
-                return values.atVector(keys[Var(None)])
-            man = mans[v.component]
-            return man.to_data(man.from_gtsam(man.at(values, keys[v])))
+            def column(v) -> np.ndarray:
+                if v.component is None:
+                    return values.atVector(keys[Var(None)])
+                man = mans[v.component]
+                return man.to_data(man.from_gtsam(man.at(values, keys[v])))
 
-        r, J = program.stage_at(k, column)
+            r, J = program.stage_at(k, column)
         if H is not None:
             for a, block in enumerate(J):
                 H[a] = block
@@ -159,27 +154,12 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
     catalogue: list[NamedFactor] = []
     batch = Batch()
 
-    def add(factor, name: str, kind: str, step: int) -> int:
-        graph.add(factor)
-        idx = graph.size() - 1
-        catalogue.append(NamedFactor(name, kind, step, idx))
-        return idx
-
     comps = list(problem.state)
     mans = {c: manifold(m) for c, m in problem.state.items()}
     sym = {c: _SYMBOLS[i] for i, c in enumerate(comps)}
     state_keys = [{c: gtsam.symbol(sym[c], k) for c in comps} for k in range(N + 1)]
     control_keys = [gtsam.symbol("u", k) for k in range(N)]
     m = problem.control_dim
-
-    # x_0 prior (P_0 of eq. 8)
-    initial_priors = {}
-    for c in comps:
-        man = mans[c]
-        noise = gtsam.noiseModel.Isotropic.Sigma(man.dim, problem.solver.initial_sigma)
-        key = state_keys[0][c]
-        idx = add(man.prior(key, man.identity(), noise), "initial", "initial", 0)
-        initial_priors[c] = PriorSlot(idx, man, key, noise)
 
     # every compiled family's rows at a step in one factor (a stage): one callback per step
     for k in range(N + 1):
@@ -191,73 +171,40 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
             for v in variables
         }
         cb = _callback(batch, program, k, mans, keys)
-        unit = gtsam.noiseModel.Unit.Create(program.stage_rows)
+        stage = program.step_rows[k]  # this factor's rows of the stage layout
+        unit = gtsam.noiseModel.Unit.Create(stage.stop - stage.start)
         graph.add(gtsam.CustomFactor(unit, list(keys.values()), cb))
         idx = graph.size() - 1
         for i, fam in enumerate(program.families):
             if k not in fam.steps:
                 continue
-            offset = program.offsets[i]
+            at = program.offsets[i] - stage.start  # the family's first row in this factor
+            block = slice(at, at + fam.rows)
             for template, rows in fam.names:
-                stage = slice(offset + rows.start, offset + rows.stop)
-                catalogue.append(NamedFactor(template.format(k=k), fam.kind, k, idx, i, k, stage))
+                here = slice(at + rows.start, at + rows.stop)
+                entry = NamedFactor(template.format(k=k), fam.kind, k, idx, i, k, here, block)
+                catalogue.append(entry)
 
-    # reference, eq. (14), and terminal
-    ref: ReferenceFactor | None = problem.factor("reference")
-    term: TerminalFactor | None = problem.factor("terminal")
-    reference_priors: list[dict[str, PriorSlot]] = [{} for _ in range(N + 1)]
-    for k in range(1, N + 1):
-        spec = term if (k == N and term is not None) else ref
-        if spec is None:
-            continue
-        name = "terminal" if (k == N and term is not None) else f"reference[{k}]"
-        kind = "terminal" if name == "terminal" else "reference"
-        for c, s in spec.sigma.items():
-            man = mans[c]
-            noise = _diagonal(s, man.dim)
-            key = state_keys[k][c]
-            idx = add(man.prior(key, man.identity(), noise), name, kind, k)
-            reference_priors[k][c] = PriorSlot(idx, man, key, noise)
-
-    # control reference and rate (13): gtsam's own C++ factors
-    control_priors: list[PriorSlot] = []
-    cref: ControlReferenceFactor | None = problem.factor("control_reference")
-    vector = manifold(f"R{m}")
-    if cref is not None:
-        noise = _diagonal(cref.sigma, m)
-        for k in range(N):
-            idx = add(
-                gtsam.PriorFactorVector(control_keys[k], np.zeros(m), noise),
-                f"control_reference[{k}]",
-                "control_reference",
-                k,
-            )
-            control_priors.append(PriorSlot(idx, vector, control_keys[k], noise))
+    # control rate, eq. (13): gtsam's own C++ factor, constant from tick to tick
+    native = gtsam.NonlinearFactorGraph()
     rate: ControlRateFactor | None = problem.factor("control_rate")
     if rate is not None:
         noise = _diagonal(rate.sigma, m)
         for k in range(1, N):
             f = gtsam.BetweenFactorVector(control_keys[k - 1], control_keys[k], np.zeros(m), noise)
-            add(f, f"control_rate[{k}]", "control_rate", k)
+            graph.add(f)
+            native.add(f)
+            catalogue.append(NamedFactor(f"control_rate[{k}]", "control_rate", k, graph.size() - 1))
 
-    native = gtsam.NonlinearFactorGraph()
-    native_index = {}
-    compiled_at = {f.index for f in catalogue if f.family is not None}
-    for i in range(graph.size()):
-        if i not in compiled_at:
-            native_index[i] = native.size()
-            native.add(graph.at(i))
+    delta_keys = [k[c] for c in comps for k in state_keys] + list(control_keys)
     return CompiledProblem(
         problem=problem,
         native=native,
-        native_index=native_index,
+        delta_keys=delta_keys,
         program=program,
         graph=graph,
         state_keys=state_keys,
         control_keys=control_keys,
         catalogue=catalogue,
-        initial_priors=initial_priors,
-        reference_priors=reference_priors,
-        control_priors=control_priors,
         batch=batch,
     )

@@ -23,7 +23,14 @@ import numpy as np
 from schemas.manifolds import ManifoldSpec, spec
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
-from service.rotations import exp_so3, log_so3, matrices_to_quats, matrix_to_quat, quat_to_matrix
+from service.rotations import (
+    exp_so3,
+    exp_so3_n,
+    log_so3,
+    matrices_to_quats,
+    matrix_to_quat,
+    quat_to_matrix,
+)
 
 
 class Manifold:
@@ -87,6 +94,12 @@ class Manifold:
     def retract(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
         return np.asarray(x, dtype=float) + delta
 
+    def retract_data(self, data: np.ndarray, delta: np.ndarray, out: np.ndarray) -> None:
+        """Columns (data x n) ⊞ tangents (n x dim) into `out`: a Gauss-Newton step without a
+        round trip through gtsam's Values."""
+        for j in range(data.shape[1]):
+            out[:, j] = self.to_data(self.retract(self.from_data(data[:, j]), delta[j]))
+
     def local(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.asarray(b, dtype=float) - a
 
@@ -124,6 +137,9 @@ class Euclidean(Manifold):
 
     def data_to_wire(self, data):
         return data.T.tolist()
+
+    def retract_data(self, data, delta, out):
+        np.add(data, delta.T, out=out)
 
 
 class SO2(Manifold):
@@ -242,6 +258,10 @@ class SO3(Manifold):
 
     def to_wire_many(self, xs):
         return matrices_to_quats(np.array(xs)).tolist()
+
+    def retract_data(self, data, delta, out):
+        R = data.T.reshape(-1, 3, 3).transpose(0, 2, 1)
+        out[...] = (R @ exp_so3_n(delta)).transpose(0, 2, 1).reshape(-1, 9).T
 
     def data_to_wire(self, data):
         # column j is R ravelled column-major: rows of data.T reshape to R^T

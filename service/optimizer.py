@@ -56,6 +56,17 @@ class Optimizer:
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 
+    def _cost_step(self, values: gtsam.Values, base, delta) -> tuple[gtsam.Values, float]:
+        """values ⊞ delta and its cost, the kernel's columns retracted from `base` in numpy."""
+        t = time.perf_counter()
+        trial = values.retract(delta)
+        self.compiled.prepare_step(base, delta)
+        self.compiled.batch.armed = False
+        self.holds = trial
+        cost = self.compiled.cost(trial)
+        self.timings["kernel"] += time.perf_counter() - t
+        return trial, cost
+
     def _linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
         """The linearised graph at `values`, which the last `_cost` call must have been at."""
         assert self.holds is values
@@ -100,9 +111,9 @@ class Optimizer:
             more = iterations < budget
             # backtracking: a hinge that switches on inside the full Gauss-Newton step can
             # make it worse than where it started; halve the step until the cost decreases
+            base = self.compiled.snapshot()
             for _ in range(LINE_SEARCH_STEPS):
-                trial = values.retract(delta)
-                error = self._cost(trial)
+                trial, error = self._cost_step(values, base, delta)
                 if math.isfinite(error) and error <= previous:
                     break
                 delta.scaleInPlace(0.5)
@@ -121,7 +132,7 @@ class Optimizer:
     def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
         t = time.perf_counter()
         try:
-            return linear.optimize(self._ordering)
+            return self._eliminate(linear)
         except RuntimeError:
             # a nearly singular system (e.g. a state far outside what the weights expect):
             # take one damped step, as Levenberg-Marquardt would, instead of giving up
@@ -130,9 +141,14 @@ class Optimizer:
                 damped.add(
                     gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self._unit[dim])
                 )
-            return damped.optimize(self._ordering)
+            return self._eliminate(damped)
         finally:
             self.timings["elimination"] += time.perf_counter() - t
+
+    def _eliminate(self, linear: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
+        # sequential elimination along the fixed COLAMD ordering: ~7 % faster here than the
+        # multifrontal default (a chain has nothing for the Bayes tree's cliques to gain)
+        return linear.eliminateSequential(self._ordering).optimize()
 
     def _converged(self, previous: float, error: float) -> bool:
         cfg = self.cfg
@@ -161,14 +177,15 @@ class Optimizer:
             iterations += 1
             t = time.perf_counter()
             try:
-                delta = self._damped(linear, lam).optimize(self._ordering)
+                delta = self._eliminate(self._damped(linear, lam))
             except RuntimeError:
                 lam = min(lam + 1, hi)
                 continue
             finally:
                 self.timings["elimination"] += time.perf_counter() - t
-            trial = values.retract(delta)
-            trial_error = self._cost(trial)
+            if self.holds is not values:  # a rejected trial overwrote the kernel's columns
+                self._cost(values)
+            trial, trial_error = self._cost_step(values, self.compiled.snapshot(), delta)
             if not (math.isfinite(trial_error) and trial_error <= error):
                 if lam >= hi:
                     break

@@ -29,6 +29,20 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (math.sin(th) / th) * W + ((1.0 - math.cos(th)) / th2) * (W @ W)
 
 
+def exp_so3_n(w: np.ndarray) -> np.ndarray:
+    """exp_so3 for a stack of rotation vectors (n, 3) -> (n, 3, 3)."""
+    th2 = np.einsum("ni,ni->n", w, w)
+    small = th2 < _EPS
+    safe = np.where(small, 1.0, th2)
+    th = np.sqrt(safe)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / safe)
+    W = np.zeros((w.shape[0], 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * W + b[:, None, None] * (W @ W)
+
+
 def log_so3(R: np.ndarray) -> np.ndarray:
     # gtsam's Rot3.Logmap handles the angle-near-pi branch robustly; reuse it there.
     c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)

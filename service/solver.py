@@ -89,7 +89,7 @@ class Solver:
         predicted = self._predict_obstacles(t, obstacles)
         self._set_parameters(t)
 
-        self._set_priors(x0, ref_states, ref_controls)
+        self._set_targets(x0, ref_states, ref_controls)
         initial = self._initial_values(x0, t, ref_states, ref_controls)
         values, status, iterations, message = self._optimizer.run(initial, start)
         if status != "diverged":
@@ -161,19 +161,23 @@ class Solver:
                     context = self.reference.context(t, dt, p.horizon.steps + 1)
                 buf[...] = context[:, fam.steps.start : fam.steps.stop]
 
-    def _set_priors(self, x0: dict, ref_states: list[dict], ref_controls: list[np.ndarray]) -> None:
-        graph = self.compiled
-        for c, slot in self.compiled.initial_priors.items():
-            graph.replace(slot.index, slot.manifold.prior(slot.key, x0[c], slot.noise))
-        for k, slots in enumerate(self.compiled.reference_priors):
-            for c, slot in slots.items():
-                graph.replace(
-                    slot.index, slot.manifold.prior(slot.key, ref_states[k][c], slot.noise)
-                )
-        for k, slot in enumerate(self.compiled.control_priors):
-            graph.replace(
-                slot.index, gtsam.PriorFactorVector(slot.key, ref_controls[k], slot.noise)
-            )
+    def _set_targets(self, x0: dict, ref_states: list[dict], ref_controls: list) -> None:
+        """x_0, the reference and the control reference into the prior families' parameters."""
+        prog = self.program
+        for fam, buf in zip(prog.families, prog.params, strict=True):
+            if fam.param_kind == "controls":
+                buf[...] = np.asarray(ref_controls, dtype=float).T
+            elif fam.param_kind == "targets":
+                at = 0
+                for c in fam.targets:
+                    m = self.manifolds[c]
+                    if fam.kind == "initial":
+                        buf[at : at + m.data, 0] = m.to_data(x0[c])
+                    else:
+                        buf[at : at + m.data] = np.array(
+                            [m.to_data(ref_states[k][c]) for k in fam.steps]
+                        ).T
+                    at += m.data
 
     def _initial_values(
         self, x0: dict, t: float, ref_states: list, ref_controls: list

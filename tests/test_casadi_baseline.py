@@ -193,8 +193,15 @@ def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
     values = _values(gm, X, U)
     graph, catalogue = gm.compiled.graph, gm.compiled.catalogue
     least_squares = {"reference", "terminal", "control_reference", "control_rate"}
-    indices = {f.index for f in catalogue if f.kind in least_squares}
-    expected = sum(graph.at(i).error(values) for i in indices)
+    expected = 0.0
+    for f in catalogue:  # compiled rows sit in their step's stage; the control rate is C++
+        if f.kind not in least_squares:
+            continue
+        if f.family is None:
+            expected += graph.at(f.index).error(values)
+        else:
+            r = np.asarray(graph.at(f.index).whitenedError(values))[f.rows]
+            expected += 0.5 * float(r @ r)
     assert float(mpc._cost(w, P)) == pytest.approx(expected, rel=1e-9)
     if which == "rover_generic":  # the expression factor is a penalty in the objective
         penalty = 0.0
@@ -216,9 +223,9 @@ def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
 
     def raw(entry) -> np.ndarray:
         """The entry's family rows at its step, unwhitened (a stage holds them whitened)."""
-        fam, offset = prog.families[entry.family], prog.offsets[entry.family]
-        w = np.asarray(graph.at(entry.index).whitenedError(values))[offset : offset + fam.rows]
-        return np.linalg.solve(fam.whiten, w), offset
+        fam = prog.families[entry.family]
+        w = np.asarray(graph.at(entry.index).whitenedError(values))[entry.block]
+        return np.linalg.solve(fam.whiten, w), entry.block.start
 
     violated = 0
     for i in rows:

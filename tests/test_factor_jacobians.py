@@ -336,6 +336,19 @@ SCALES = {
 }
 
 
+def set_targets(s: Solver, values: gtsam.Values) -> None:
+    """The prior families' targets as a solve at T0 sets them: x_0 (here slightly off the
+    sampled x_0, so its prior's rows are not all zero), the reference and its controls."""
+    p = s.problem
+    dt, N = p.horizon.dt, p.horizon.steps
+    ref_states = s.reference.window(T0, dt, N + 1)
+    x0 = {
+        c: s.manifolds[c].retract(x, np.full(s.manifolds[c].dim, 1e-3))
+        for c, x in s._state_at(values, 0).items()
+    }
+    s._set_targets(x0, ref_states, s.reference.controls(ref_states, dt))
+
+
 @functools.cache
 def solver(case: str) -> Solver:
     return Solver(Problem.model_validate(CASES[case]()))
@@ -349,6 +362,7 @@ def sample(case: str, seed: int) -> gtsam.Values:
     rng = np.random.default_rng(seed)
     values = random_values(compiled, rng, SCALES.get(case, 1.0))
     s._set_parameters(T0)
+    set_targets(s, values)
     s._predict_obstacles(T0, None)
     if seed % SAMPLES:
         place_obstacles_near(compiled, values, rng)
@@ -425,6 +439,7 @@ def test_jacobians_on_a_rollout(case: str, controls: str) -> None:
         for c, key in compiled.state_keys[k].items():
             values.update(key, compiled.manifolds[c].to_gtsam(state[c]))
     s._set_parameters(T0)
+    set_targets(s, values)
     s._predict_obstacles(T0, None)
     place_obstacles_near(compiled, values, rng)
     report = Report()
@@ -553,7 +568,8 @@ def test_cbf_row_is_the_paper_hinge() -> None:
     values = sample("unicycle_rk4", 1)
     active = 0
     for j, k in enumerate(fam.steps):
-        index = next(e.index for e in compiled.catalogue if e.family == i and e.step == k)
+        entry = next(e for e in compiled.catalogue if e.family == i and e.step == k)
+        index = entry.index
         pose = values.atPose2(compiled.state_keys[k]["pose"])
         v, w = values.atVector(compiled.control_keys[k])
         p = np.array([pose.x(), pose.y()])
@@ -564,8 +580,7 @@ def test_cbf_row_is_the_paper_hinge() -> None:
             q, rel = p - c, pdot - vo
             dist = math.hypot(*q)
             want.append(max(-(q @ rel / dist**3 + 2.0 * (1 / ds - 1 / dist)), 0.0) / 0.02)
-        rows = slice(prog.offsets[i], prog.offsets[i] + fam.rows)  # the cbf rows of the stage
-        got = np.asarray(compiled.graph.at(index).whitenedError(values))[rows]
+        got = np.asarray(compiled.graph.at(index).whitenedError(values))[entry.block]
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
         active += int(np.count_nonzero(got))
     assert active >= 2

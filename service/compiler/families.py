@@ -52,7 +52,10 @@ class Family:
     whiten: np.ndarray  # rows x rows: whitened residual = whiten @ r
     names: list[tuple[str, slice]]  # per step: "{name}[k]" templates and their rows
     params: int = 0
-    param_kind: str = ""  # what the solver writes into the parameters: "", "time", "obstacles"
+    # what the solver writes into the parameters: "", "time", "obstacles", "context",
+    # "targets" (the columns of `targets`' reference points), "controls" (u_ref)
+    param_kind: str = ""
+    targets: list[str] = field(default_factory=list)
     obstacles: list[str] = field(default_factory=list)  # obstacle families: rows' obstacles
     margins: list[float] = field(default_factory=list)
     hinge: bool = False
@@ -144,6 +147,47 @@ class Builder:
         )
 
     # ------------------------------------------------------------------ families
+    def prior(self, kind: str, sigma: dict, steps: range, name: str) -> Family:
+        """x_k ⊟ target_k per weighted component (eq. 14, P of eq. 4, P_0 of eq. 8): Log of
+        target⁻¹ x, gtsam's prior error; the targets are per-step parameters (their columns)."""
+        m = self.model
+        cols, u, t = self._step_symbols()
+        comps = list(sigma)
+        targets = {c: ca.SX.sym(f"ref_{c}", m.manifolds[c].data) for c in comps}
+        pts, ref = m.points(cols[0]), m.points(targets)
+        r = ca.vertcat(*[m.manifolds[c].sym_local(ref[c], pts[c]) for c in comps])
+        sig = np.concatenate([_sigmas(sigma[c], m.manifolds[c].dim) for c in comps])
+        params = ca.vertcat(*targets.values())
+        return self._family(
+            kind,
+            r,
+            cols,
+            u,
+            params,
+            steps,
+            gtsam.noiseModel.Diagonal.Sigmas(sig),
+            [(name, slice(0, r.shape[0]))],
+            param_kind="targets",
+            targets=comps,
+        )
+
+    def control_reference(self, sigma: float | list[float]) -> Family:
+        """u_k - u_k^ref, the targets per-step parameters."""
+        cols, u, t = self._step_symbols()
+        target = ca.SX.sym("u_ref", self.model.m)
+        noise = gtsam.noiseModel.Diagonal.Sigmas(_sigmas(sigma, self.model.m))
+        return self._family(
+            "control_reference",
+            u - target,
+            cols,
+            u,
+            target,
+            range(0, self.N),
+            noise,
+            [("control_reference[{k}]", slice(0, self.model.m))],
+            param_kind="controls",
+        )
+
     def dynamics(self, spec: DynamicsFactor) -> Family:
         cols, u, t = self._step_symbols((0, 1))
         m = self.model

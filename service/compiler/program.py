@@ -40,7 +40,11 @@ class Program:
         self.problem = problem
         self.N = problem.horizon.steps
         self.model = model = SymbolicModel(problem)
-        self.families = self._families(Builder(problem, model))
+        # ordered by step range so that the families acting at a step are adjacent rows of
+        # the stage layout: x_0 only, 0..N-1, 1..N-1, 1..N, N only
+        self.families = sorted(
+            self._families(Builder(problem, model)), key=lambda f: (f.steps.start, f.steps.stop)
+        )
         tag = hashlib.sha256(problem.model_dump_json().encode()).hexdigest()[:10]
         self._prefix = f"gm{tag}"
         functions = [self._all(), self._continuous(), self._discrete()]
@@ -73,12 +77,14 @@ class Program:
             self.dims[id(f)] = [self._dim(v) for v in f.variables]
 
     def stage_blocks(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Views of step k's whitened rows and Jacobian blocks (for its `step_vars`)."""
+        """Step k's whitened rows and Jacobian blocks (its `step_vars`), views into the
+        kernel's arrays."""
+        rows = self.step_rows[k]
         blocks = []
         for v in self.step_vars[k]:
             d = self._dim(v)
-            blocks.append(self.jacobian[v][:, k * d : (k + 1) * d])
-        return self.residual[:, k], blocks
+            blocks.append(self.jacobian[v][rows, k * d : (k + 1) * d])
+        return self.residual[rows, k], blocks
 
     def stage_at(self, k: int, column) -> tuple[np.ndarray, list[np.ndarray]]:
         """Step k evaluated on its own (single-step kernels): `column(var)` gives a variable's
@@ -97,14 +103,33 @@ class Program:
             r[rows] = f.whiten @ ri
             for v, J in zip(f.variables, Ji, strict=True):
                 blocks[v][rows] = f.whiten @ J
-        return r, [blocks[v] for v in self.step_vars[k]]
+        rows = self.step_rows[k]
+        return r[rows], [blocks[v][rows] for v in self.step_vars[k]]
 
     # ---------------------------------------------------------------- building
     def _single(self, i: int) -> str:
         return f"{self._prefix}_f{i}_{self.families[i].kind}"
 
     def _families(self, b: Builder) -> list[Family]:
-        out = []
+        p, N = self.problem, self.N
+        out = [
+            b.prior(
+                "initial",
+                {c: p.solver.initial_sigma for c in p.state},
+                range(0, 1),
+                "initial",
+            )
+        ]
+        ref, term = p.factor("reference"), p.factor("terminal")
+        if ref is not None:
+            last = N - 1 if term is not None else N
+            if last >= 1:
+                out.append(b.prior("reference", ref.sigma, range(1, last + 1), "reference[{k}]"))
+        if term is not None:
+            out.append(b.prior("terminal", term.sigma, range(N, N + 1), "terminal"))
+        cref = p.factor("control_reference")
+        if cref is not None:
+            out.append(b.control_reference(cref.sigma))
         for spec in self.problem.factors:
             if isinstance(spec, DynamicsFactor):
                 out.append(b.dynamics(spec))
@@ -132,11 +157,17 @@ class Program:
         order = [Var(c, 0) for c in comps] + [Var(None)] + [Var(c, 1) for c in comps]
         used = {v for f in self.families for v in f.variables}
         self.stage_vars = [v for v in order if v in used]
-        # per step: the variables some family active there reads
+        # per step: the variables some family active there reads, and the rows it has (a
+        # family's rows are zero at steps it does not act on: they are left out of the factor)
         self.step_vars: list[list[Var]] = []
+        self.step_rows: list[slice] = []
         for k in range(self.N + 1):
-            active = {v for f in self.families if k in f.steps for v in f.variables}
-            self.step_vars.append([v for v in self.stage_vars if v in active])
+            active = [i for i, f in enumerate(self.families) if k in f.steps]
+            used_k = {v for i in active for v in self.families[i].variables}
+            self.step_vars.append([v for v in self.stage_vars if v in used_k])
+            lo = min((self.offsets[i] for i in active), default=0)
+            hi = max((self.offsets[i] + self.families[i].rows for i in active), default=0)
+            self.step_rows.append(slice(lo, hi))  # zero rows between active families stay
 
     def _dim(self, v: Var) -> int:
         return self.model.m if v.component is None else self.model.manifolds[v.component].dim
