@@ -32,10 +32,14 @@ test: $(STAMP) system lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --json bench.json
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --profile --json bench.json
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep horizon=10,20,40,80
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16
 	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
+	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220
+	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --ticks 120
 	$(PY) -m bench.scenarios
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 1
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 4
