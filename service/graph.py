@@ -127,9 +127,11 @@ def _callback(batch: Batch, program: Program, k: int, mans: dict, keys: dict):
     """The CustomFactor callback of step k's stage (every family's rows at that step); `keys`
     maps each of the stage's variables to its gtsam key."""
 
+    armed_rows, armed_blocks = program.stage_blocks(k)
+
     def error(_, values: gtsam.Values, H: list | None) -> np.ndarray:
         if batch.armed:
-            r, J = program.stage_blocks(k)
+            r, J = armed_rows, armed_blocks
         else:
 
             def column(v) -> np.ndarray:

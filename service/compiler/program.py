@@ -70,6 +70,7 @@ class Program:
         # the stage arrays: whitened residual rows per step, one Jacobian array per variable
         self.residual = self.kernel.outputs[0]
         self.jacobian = dict(zip(self.stage_vars, self.kernel.outputs[1:], strict=True))
+        self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
         self.dims = {}
@@ -77,14 +78,17 @@ class Program:
             self.dims[id(f)] = [self._dim(v) for v in f.variables]
 
     def stage_blocks(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Step k's whitened rows and Jacobian blocks (its `step_vars`), views into the
-        kernel's arrays."""
-        rows = self.step_rows[k]
-        blocks = []
-        for v in self.step_vars[k]:
-            d = self._dim(v)
-            blocks.append(self.jacobian[v][rows, k * d : (k + 1) * d])
-        return self.residual[rows, k], blocks
+        """Step k's whitened rows and Jacobian blocks (its `step_vars`): views into the
+        kernel's arrays, made once (the arrays are filled in place, never replaced)."""
+        views = self._views.get(k)
+        if views is None:
+            rows = self.step_rows[k]
+            blocks = []
+            for v in self.step_vars[k]:
+                d = self._dim(v)
+                blocks.append(self.jacobian[v][rows, k * d : (k + 1) * d])
+            views = self._views[k] = (self.residual[rows, k], blocks)
+        return views
 
     def stage_at(self, k: int, column) -> tuple[np.ndarray, list[np.ndarray]]:
         """Step k evaluated on its own (single-step kernels): `column(var)` gives a variable's
