@@ -52,21 +52,13 @@ import numpy as np
 
 from schemas.messages import ObstacleUpdate
 from schemas.problem import (
-    BarrierFactor,
-    CbfFactor,
-    ControlBoundsFactor,
     ControlRateFactor,
     ControlReferenceFactor,
-    DynamicsFactor,
-    ExpressionFactor,
-    GeofenceFactor,
-    InequalityFactor,
     Problem,
     ReferenceFactor,
     TerminalFactor,
-    VcbfFactor,
 )
-from service.compiler.families import Builder, Family
+from service.compiler.families import Builder
 from service.compiler.model import SymbolicModel
 from service.errors import InputError
 from service.obstacles import ObstacleField
@@ -118,25 +110,6 @@ class BaselineResult:
 
 
 # ------------------------------------------------------------------------------- helpers
-
-
-def families(problem: Problem, builder: Builder) -> list[Family]:
-    """The problem's compiled families, in factor order (as service.compiler.program does)."""
-    out = []
-    for spec in problem.factors:
-        if isinstance(spec, DynamicsFactor):
-            out.append(builder.dynamics(spec))
-        elif isinstance(spec, ControlBoundsFactor):
-            out.append(builder.control_bounds(spec))
-        elif isinstance(spec, CbfFactor | VcbfFactor):
-            fam = builder.obstacles(spec)
-            if fam is not None:
-                out.append(fam)
-        elif isinstance(spec, GeofenceFactor):
-            out.append(builder.geofence(spec))
-        elif isinstance(spec, ExpressionFactor | InequalityFactor | BarrierFactor):
-            out.append(builder.generic(spec))
-    return out
 
 
 def hinge_argument(e: ca.SX) -> ca.SX | None:
@@ -241,7 +214,7 @@ class CasadiMpc:
         self.dual_warm_start = dual_warm_start
         self._previous: dict | None = None
         self.model = model = SymbolicModel(problem)
-        self.families = fams = families(problem, Builder(problem, model))
+        self.families = fams = Builder(problem, model).from_factors()
         self.manifolds = mans = model.manifolds
         self._build(fams, mans, comps, N, dt, m, soft_barriers)
         self._solver(max_iter, tol, acceptable_tol, linear_solver, jit, jit_flags, ipopt)

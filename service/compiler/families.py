@@ -147,6 +147,42 @@ class Builder:
         )
 
     # ------------------------------------------------------------------ families
+    def priors(self) -> list[Family]:
+        """x_0 (P_0 of eq. 8), the reference (eq. 14) and terminal (P of eq. 4) priors and the
+        control reference: families whose targets the solver writes each tick."""
+        p, N = self.problem, self.N
+        out = [
+            self.prior("initial", {c: p.solver.initial_sigma for c in p.state}, range(1), "initial")
+        ]
+        ref, term = p.factor("reference"), p.factor("terminal")
+        last = N - 1 if term is not None else N
+        if ref is not None and last >= 1:
+            out.append(self.prior("reference", ref.sigma, range(1, last + 1), "reference[{k}]"))
+        if term is not None:
+            out.append(self.prior("terminal", term.sigma, range(N, N + 1), "terminal"))
+        cref = p.factor("control_reference")
+        if cref is not None:
+            out.append(self.control_reference(cref.sigma))
+        return out
+
+    def from_factors(self) -> list[Family]:
+        """The families of the file's other factors, in the file's order."""
+        out = []
+        for spec in self.problem.factors:
+            if isinstance(spec, DynamicsFactor):
+                out.append(self.dynamics(spec))
+            elif isinstance(spec, ControlBoundsFactor):
+                out.append(self.control_bounds(spec))
+            elif isinstance(spec, CbfFactor | VcbfFactor):
+                fam = self.obstacles(spec)
+                if fam is not None:
+                    out.append(fam)
+            elif isinstance(spec, GeofenceFactor):
+                out.append(self.geofence(spec))
+            elif isinstance(spec, ExpressionFactor | InequalityFactor | BarrierFactor):
+                out.append(self.generic(spec))
+        return out
+
     def prior(self, kind: str, sigma: dict, steps: range, name: str) -> Family:
         """x_k ⊟ target_k per weighted component (eq. 14, P of eq. 4, P_0 of eq. 8): Log of
         target⁻¹ x, gtsam's prior error; the targets are per-step parameters (their columns)."""

@@ -18,17 +18,7 @@ import casadi as ca
 import gtsam
 import numpy as np
 
-from schemas.problem import (
-    BarrierFactor,
-    CbfFactor,
-    ControlBoundsFactor,
-    DynamicsFactor,
-    ExpressionFactor,
-    GeofenceFactor,
-    InequalityFactor,
-    Problem,
-    VcbfFactor,
-)
+from schemas.problem import Problem
 from service.compiler import kernels
 from service.compiler.families import Builder, Family, Var
 from service.compiler.model import SymbolicModel
@@ -115,39 +105,7 @@ class Program:
         return f"{self._prefix}_f{i}_{self.families[i].kind}"
 
     def _families(self, b: Builder) -> list[Family]:
-        p, N = self.problem, self.N
-        out = [
-            b.prior(
-                "initial",
-                {c: p.solver.initial_sigma for c in p.state},
-                range(0, 1),
-                "initial",
-            )
-        ]
-        ref, term = p.factor("reference"), p.factor("terminal")
-        if ref is not None:
-            last = N - 1 if term is not None else N
-            if last >= 1:
-                out.append(b.prior("reference", ref.sigma, range(1, last + 1), "reference[{k}]"))
-        if term is not None:
-            out.append(b.prior("terminal", term.sigma, range(N, N + 1), "terminal"))
-        cref = p.factor("control_reference")
-        if cref is not None:
-            out.append(b.control_reference(cref.sigma))
-        for spec in self.problem.factors:
-            if isinstance(spec, DynamicsFactor):
-                out.append(b.dynamics(spec))
-            elif isinstance(spec, ControlBoundsFactor):
-                out.append(b.control_bounds(spec))
-            elif isinstance(spec, CbfFactor | VcbfFactor):
-                fam = b.obstacles(spec)
-                if fam is not None:
-                    out.append(fam)
-            elif isinstance(spec, GeofenceFactor):
-                out.append(b.geofence(spec))
-            elif isinstance(spec, ExpressionFactor | InequalityFactor | BarrierFactor):
-                out.append(b.generic(spec))
-        return out
+        return b.priors() + b.from_factors()
 
     def _stage_layout(self) -> None:
         """Every family's rows stacked into one per-step block ("stage"): one factor per step
