@@ -147,8 +147,9 @@ class Plant:
         out = {}
         for c, v in xi.items():
             th = s * k[c]
-            b = bracket(self.problem.state[c], th, v)
-            out[c] = v if b is None else v + 0.5 * b + bracket(self.problem.state[c], th, b) / 12.0
+            m = self.manifolds[c]
+            b = m.bracket(th, v)
+            out[c] = v if b is None else v + 0.5 * b + m.bracket(th, b) / 12.0
         return out
 
     def step(self, u: Sequence[float] | np.ndarray, dt: float) -> None:
@@ -214,16 +215,3 @@ def position_of(problem: Problem, x: dict[str, np.ndarray]) -> np.ndarray | None
     if man == "SE3":
         return p[:3, 3].copy()
     return p.copy()
-
-
-def bracket(man: str, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """The Lie bracket [a, b] of two tangent vectors (None where the group is abelian)."""
-    if man == "SO3":
-        return np.cross(a, b)
-    if man == "SE2":  # [vx, vy, w]
-        return np.array([-a[2] * b[1] + b[2] * a[1], a[2] * b[0] - b[2] * a[0], 0.0])
-    if man == "SE3":  # [w, v]
-        return np.concatenate(
-            [np.cross(a[:3], b[:3]), np.cross(a[:3], b[3:]) - np.cross(b[:3], a[3:])]
-        )
-    return None

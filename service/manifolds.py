@@ -94,6 +94,11 @@ class Manifold:
     def retract(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
         return np.asarray(x, dtype=float) + delta
 
+    def bracket(self, a, b, stack=np.array):
+        """The Lie bracket [a, b] of two tangent vectors, numpy or CasADi alike (`stack` builds
+        the vector: np.array or a vertcat); None where the group is abelian (R<n>, SO2)."""
+        return None
+
     def retract_data(self, data: np.ndarray, delta: np.ndarray, out: np.ndarray) -> None:
         """Columns (data x n) ⊞ tangents (n x dim) into `out`: a Gauss-Newton step without a
         round trip through gtsam's Values."""
@@ -190,6 +195,9 @@ class SO2(Manifold):
 class SE2(Manifold):
     data = 3
 
+    def bracket(self, a, b, stack=np.array):  # [vx, vy, w]
+        return stack([-a[2] * b[1] + b[2] * a[1], a[2] * b[0] - b[2] * a[0], 0.0 * a[0]])
+
     def data_to_wire(self, data):
         return data.T.tolist()
 
@@ -249,6 +257,9 @@ class SE2(Manifold):
 
 class SO3(Manifold):
     data = 9
+
+    def bracket(self, a, b, stack=np.array):
+        return stack(_cross(a, b))
 
     def from_wire(self, w):
         return quat_to_matrix(w)
@@ -314,6 +325,11 @@ class SO3(Manifold):
 
 class SE3(Manifold):
     data = 12
+
+    def bracket(self, a, b, stack=np.array):  # [w, v]
+        w = _cross(a[0:3], b[0:3])
+        v = [x - y for x, y in zip(_cross(a[0:3], b[3:6]), _cross(b[0:3], a[3:6]), strict=True)]
+        return stack(w + v)
 
     def from_wire(self, w):
         X = np.eye(4)
@@ -391,6 +407,10 @@ _TYPES: dict[str, type[Manifold]] = {"SO2": SO2, "SE2": SE2, "SO3": SO3, "SE3": 
 def manifold(name: str) -> Manifold:
     """The registry: the manifold type for a name in the problem file (`R3`, `SE2`, ...)."""
     return _TYPES.get(name, Euclidean)(spec(name))
+
+
+def _cross(a, b) -> list:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def _wrap(a: float) -> float:

@@ -78,11 +78,22 @@ class SymbolicModel:
             for c, w in self.pairs.items():
                 move[c] = move[c] + 0.5 * dt * dt * k1[w]
             return self._retract(points, move, 1.0)
-        k2 = self.f(self._retract(points, k1, dt / 2), u, t + dt / 2)
-        k3 = self.f(self._retract(points, k2, dt / 2), u, t + dt / 2)
-        k4 = self.f(self._retract(points, k3, dt), u, t + dt)
+        # Runge-Kutta-Munthe-Kaas: each stage's velocity is pulled back to x's tangent space
+        # by dexp⁻¹ (to the bracket's second order, enough for order 4), as bench/plant.py does
+        k2 = self._dexpinv(k1, dt / 2, self.f(self._retract(points, k1, dt / 2), u, t + dt / 2))
+        k3 = self._dexpinv(k2, dt / 2, self.f(self._retract(points, k2, dt / 2), u, t + dt / 2))
+        k4 = self._dexpinv(k3, dt, self.f(self._retract(points, k3, dt), u, t + dt))
         mean = {c: (k1[c] + 2 * k2[c] + 2 * k3[c] + k4[c]) / 6 for c in points}
         return self._retract(points, mean, dt)
+
+    def _dexpinv(self, k: dict, s: float, xi: dict) -> dict:
+        """dexp⁻¹(s k, ξ) = ξ + [s k, ξ]/2 + [s k, [s k, ξ]]/12 per component."""
+        out = {}
+        for c, v in xi.items():
+            m, th = self.manifolds[c], s * k[c]
+            b = m.bracket(th, v, stack=_vertcat)
+            out[c] = v if b is None else v + 0.5 * b + m.bracket(th, b, stack=_vertcat) / 12
+        return out
 
     def residual(self, p0: dict, u: ca.SX, p1: dict, t: ca.SX, dt: float) -> ca.SX:
         """The dynamics factor's rows, component by component in state order."""
@@ -132,3 +143,7 @@ class SymbolicModel:
             if ca.depends_on(h, d):
                 out = out + ca.mtimes(ca.mtimes(ca.jacobian(h, d), self.chart_jacobian(c, d)), f[c])
         return out
+
+
+def _vertcat(items: list) -> ca.SX:
+    return ca.vertcat(*items)
