@@ -66,6 +66,7 @@ class CompiledProblem:
     batch: Batch
     native: gtsam.NonlinearFactorGraph  # the C++ factors alone (control rate), for the cost
     delta_keys: list[int]  # every key, component by component then the controls: a step's order
+    identity: gtsam.Values  # every variable at its identity (values_from retracts from here)
     hinge_kinds: set[str] = field(default_factory=lambda: set(HINGE_KINDS))
 
     @property
@@ -91,6 +92,18 @@ class CompiledProblem:
         self.program.read(values, self.state_keys, self.control_keys)
         self.program.evaluate()
         self.batch.armed = True
+
+    def values_from(self, columns: list[np.ndarray], controls: np.ndarray) -> gtsam.Values:
+        """gtsam Values from kernel columns (per component, data x N+1) and controls (m x N):
+        identity ⊞ Log(X) in one C++ `retract` instead of a typed `insert` per key (a Rot3
+        insert alone costs ~9 µs through the Python wrapper)."""
+        vv = gtsam.VectorValues()
+        for man, col, c in zip(self.manifolds.values(), columns, self.manifolds, strict=True):
+            for key, xi in zip((k[c] for k in self.state_keys), man.coordinates(col), strict=True):
+                vv.insert(key, xi)
+        for j, key in enumerate(self.control_keys):
+            vv.insert(key, controls[:, j])
+        return self.identity.retract(vv)
 
     def snapshot(self) -> tuple[list[np.ndarray], np.ndarray]:
         """Copies of the kernel's input columns (the point they were last filled at)."""
@@ -199,7 +212,14 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
             catalogue.append(NamedFactor(f"control_rate[{k}]", "control_rate", k, graph.size() - 1))
 
     delta_keys = [k[c] for c in comps for k in state_keys] + list(control_keys)
+    identity = gtsam.Values()
+    for keys in state_keys:
+        for c, key in keys.items():
+            identity.insert(key, mans[c].to_gtsam(mans[c].identity()))
+    for key in control_keys:
+        identity.insert(key, np.zeros(m))
     return CompiledProblem(
+        identity=identity,
         problem=problem,
         native=native,
         delta_keys=delta_keys,

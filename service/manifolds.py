@@ -27,6 +27,7 @@ from service.rotations import (
     exp_so3,
     exp_so3_n,
     log_so3,
+    log_so3_n,
     matrices_to_quats,
     matrix_to_quat,
     quat_to_matrix,
@@ -94,6 +95,12 @@ class Manifold:
     def retract(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
         return np.asarray(x, dtype=float) + delta
 
+    def coordinates(self, data: np.ndarray) -> np.ndarray:
+        """Columns (data x n) -> (n x dim) tangent coordinates at the identity: Log(X), so that
+        identity ⊞ Log(X) = X builds a Values in one gtsam call (`retract`)."""
+        e = self.identity()
+        return np.array([self.local(e, self.from_data(data[:, j])) for j in range(data.shape[1])])
+
     def bracket(self, a, b, stack=np.array):
         """The Lie bracket [a, b] of two tangent vectors, numpy or CasADi alike (`stack` builds
         the vector: np.array or a vertcat); None where the group is abelian (R<n>, SO2)."""
@@ -143,8 +150,14 @@ class Euclidean(Manifold):
     def data_to_wire(self, data):
         return data.T.tolist()
 
+    def to_wire_many(self, xs):
+        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
+
     def retract_data(self, data, delta, out):
         np.add(data, delta.T, out=out)
+
+    def coordinates(self, data):
+        return data.T.copy()
 
 
 class SO2(Manifold):
@@ -269,6 +282,9 @@ class SO3(Manifold):
 
     def to_wire_many(self, xs):
         return matrices_to_quats(np.array(xs)).tolist()
+
+    def coordinates(self, data):
+        return log_so3_n(data.T.reshape(-1, 3, 3).transpose(0, 2, 1))
 
     def retract_data(self, data, delta, out):
         R = data.T.reshape(-1, 3, 3).transpose(0, 2, 1)

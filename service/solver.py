@@ -35,7 +35,7 @@ class Solver:
         self.reference = ReferenceTrajectory(problem)
         self.obstacles = ObstacleField(problem.obstacles)
         self._margins = self._obstacle_margins()
-        self._previous: tuple[float, gtsam.Values] | None = None
+        self._previous: tuple[float, dict, np.ndarray] | None = None  # t, columns, controls
         self.factor_names = self.compiled.factor_names()
         # the report's plan: every compiled row group's squared norm lands on its name's slot in
         # one vectorised pass; C++ factors (priors, rate) are asked for their error one by one
@@ -92,12 +92,14 @@ class Solver:
         self._set_targets(x0, ref_states, ref_controls)
         initial = self._initial_values(x0, t, ref_states, ref_controls)
         values, status, iterations, message = self._optimizer.run(initial, start)
-        if status != "diverged":
-            self._previous = (t, values)
-        else:
-            self._previous = None
         report = time.perf_counter()
         sol = self._report(values, status, iterations, t, ref_states, predicted, start, message)
+        # the report left the kernel's columns at the solution: the next tick's warm start
+        prog = self.program
+        self._previous = None
+        if sol.status != "diverged":
+            cols = {c: col.copy() for c, col in zip(self.problem.state, prog.columns, strict=True)}
+            self._previous = (t, cols, prog.controls.copy())
         end = time.perf_counter()
         # per phase, ms: what `graphmpc bench --profile` prints
         phases = {k: v * 1e3 for k, v in self._optimizer.timings.items()}
@@ -182,45 +184,40 @@ class Solver:
     def _initial_values(
         self, x0: dict, t: float, ref_states: list, ref_controls: list
     ) -> gtsam.Values:
+        """The shifted previous solution (the tail rolled on under the reference's feed-forward
+        control), or a cold rollout from x0; built as kernel columns, then Values in one go."""
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
-        keys, ukeys = self.compiled.state_keys, self.compiled.control_keys
-        values = gtsam.Values()
-        shift = None
+        mans = self.manifolds
+        cols = {c: np.empty((m.data, N + 1)) for c, m in mans.items()}
+        U = np.empty((p.control_dim, N))
+        s = None
         if self._previous is not None and p.solver.warm_start == "shift":
-            t_prev, prev = self._previous
+            t_prev = self._previous[0]
             s = round((t - t_prev) / dt)
-            if 0 <= s <= N:
-                shift = (s, prev)
-        if shift is not None:
-            s, prev = shift
-            for k in range(N + 1 - s):
-                for c, key in keys[k].items():
-                    values.insert(key, self._at(prev, keys[k + s][c], c))
-            for k in range(N - s):
-                values.insert(ukeys[k], prev.atVector(ukeys[k + s]))
-            # the s steps beyond the old horizon: hold the reference's feed-forward control
-            # and roll the model on, so the tail starts dynamically consistent
-            for k in range(N - s, N):
-                values.insert(ukeys[k], np.asarray(ref_controls[k], float))
+            if not 0 <= s <= N:
+                s = None
+        if s is not None:
+            _, prev_cols, prev_U = self._previous
+            for c in cols:
+                cols[c][:, : N + 1 - s] = prev_cols[c][:, s:]
+            U[:, : N - s] = prev_U[:, s:]
             if s > 0:
-                tail = self._rollout(
-                    self._state_at(values, N - s), ref_controls[N - s :], t + (N - s) * dt
-                )
+                U[:, N - s :] = np.asarray(ref_controls[N - s :], dtype=float).T
+                start = {c: m.from_data(cols[c][:, N - s]) for c, m in mans.items()}
+                tail = self._rollout(start, ref_controls[N - s :], t + (N - s) * dt)
                 for j, st in enumerate(tail[1:], start=N - s + 1):
-                    for c, key in keys[j].items():
-                        values.insert(key, self.manifolds[c].to_gtsam(st[c]))
+                    for c, m in mans.items():
+                        cols[c][:, j] = m.to_data(st[c])
         else:
-            # cold start: roll the model out from x0 under the reference's feed-forward controls
             states = self._rollout(x0, ref_controls, t)
-            for k in range(N + 1):
-                for c, key in keys[k].items():
-                    values.insert(key, self.manifolds[c].to_gtsam(states[k][c]))
-            for k in range(N):
-                values.insert(ukeys[k], np.asarray(ref_controls[k], float))
-        for c, key in keys[0].items():
-            values.update(key, self.manifolds[c].to_gtsam(x0[c]))
-        return values
+            for k, st in enumerate(states):
+                for c, m in mans.items():
+                    cols[c][:, k] = m.to_data(st[c])
+            U[...] = np.asarray(ref_controls, dtype=float).reshape(N, -1).T
+        for c, m in mans.items():
+            cols[c][:, 0] = m.to_data(x0[c])
+        return self.compiled.values_from(list(cols.values()), U)
 
     def _state_at(self, values: gtsam.Values, k: int) -> dict:
         out = {}
