@@ -93,6 +93,14 @@ class CompiledProblem:
         self.program.evaluate()
         self.batch.armed = True
 
+    def prepare_columns(self, columns: list[np.ndarray], controls: np.ndarray) -> None:
+        """As `prepare` at the point these kernel columns and controls describe."""
+        for buf, col in zip(self.program.columns, columns, strict=True):
+            buf[...] = col
+        self.program.controls[...] = controls
+        self.program.evaluate()
+        self.batch.armed = True
+
     def values_from(self, columns: list[np.ndarray], controls: np.ndarray) -> gtsam.Values:
         """gtsam Values from kernel columns (per component, data x N+1) and controls (m x N):
         identity ⊞ Log(X) in one C++ `retract` instead of a typed `insert` per key (a Rot3

@@ -38,18 +38,28 @@ class Optimizer:
             self._dims[k] = problem.control_dim
         self._unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self._dims.values())}
         self.timings = dict.fromkeys(PHASES, 0.0)  # seconds in the last run, per phase
+        self._initial_columns: tuple | None = None
         self._lambda = -5  # exponent: 1e-5 is gtsam's initial damping
         self._damping: dict[int, gtsam.GaussianFactorGraph] = {}
 
-    def run(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
-        """(values, status, iterations, message) from `initial`; `start` is the tick's start."""
+    def run(
+        self, initial: gtsam.Values, start: float, columns: tuple | None = None
+    ) -> tuple[gtsam.Values, str, int, str]:
+        """(values, status, iterations, message) from `initial`; `start` is the tick's start.
+        `columns`, the kernel columns and controls `initial` was built from, spare reading them
+        back out of it."""
         self.timings = dict.fromkeys(PHASES, 0.0)
+        self._initial_columns = columns
         return self._optimise(initial, start)
 
     def _cost(self, values: gtsam.Values) -> float:
         """Cost at `values` from one kernel call; the kernel's buffers then hold `values`."""
         t = time.perf_counter()
-        self.compiled.prepare(values)
+        if self._initial_columns is not None:  # the columns `values` was built from
+            self.compiled.prepare_columns(*self._initial_columns)
+            self._initial_columns = None
+        else:
+            self.compiled.prepare(values)
         self.compiled.batch.armed = False
         self.holds = values
         cost = self.compiled.cost(values)

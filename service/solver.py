@@ -90,8 +90,8 @@ class Solver:
         self._set_parameters(t)
 
         self._set_targets(x0, ref_states, ref_controls)
-        initial = self._initial_values(x0, t, ref_states, ref_controls)
-        values, status, iterations, message = self._optimizer.run(initial, start)
+        initial, columns = self._initial_values(x0, t, ref_states, ref_controls)
+        values, status, iterations, message = self._optimizer.run(initial, start, columns)
         report = time.perf_counter()
         sol = self._report(values, status, iterations, t, ref_states, predicted, start, message)
         # the report left the kernel's columns at the solution: the next tick's warm start
@@ -183,9 +183,10 @@ class Solver:
 
     def _initial_values(
         self, x0: dict, t: float, ref_states: list, ref_controls: list
-    ) -> gtsam.Values:
+    ) -> tuple[gtsam.Values, tuple[list[np.ndarray], np.ndarray]]:
         """The shifted previous solution (the tail rolled on under the reference's feed-forward
-        control), or a cold rollout from x0; built as kernel columns, then Values in one go."""
+        control), or a cold rollout from x0; built as kernel columns, then Values in one go.
+        Returns the Values and the columns and controls they came from."""
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
         mans = self.manifolds
@@ -217,7 +218,8 @@ class Solver:
             U[...] = np.asarray(ref_controls, dtype=float).reshape(N, -1).T
         for c, m in mans.items():
             cols[c][:, 0] = m.to_data(x0[c])
-        return self.compiled.values_from(list(cols.values()), U)
+        columns = list(cols.values())
+        return self.compiled.values_from(columns, U), (columns, U)
 
     def _state_at(self, values: gtsam.Values, k: int) -> dict:
         out = {}

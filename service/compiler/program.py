@@ -10,7 +10,6 @@ continuous dynamics and discrete step (warm starts, the bench plant).
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import time
 
@@ -49,11 +48,12 @@ class Program:
         comps = list(problem.state)
         self.columns = self.kernel.inputs[: len(comps)]  # per component: data x (N+1)
         self.controls = self.kernel.inputs[len(comps)]  # m x N
+        # per family: its parameters at its own steps, a view into the kernel's (N+1)-wide input
         self.params: list[np.ndarray | None] = []
         j = len(comps) + 1
         for f in self.families:
             if f.params:
-                self.params.append(self.kernel.inputs[j])
+                self.params.append(self.kernel.inputs[j][:, f.steps.start : f.steps.stop])
                 j += 1
             else:
                 self.params.append(None)
@@ -134,42 +134,53 @@ class Program:
     def _dim(self, v: Var) -> int:
         return self.model.m if v.component is None else self.model.manifolds[v.component].dim
 
+    def _stage_function(self) -> ca.Function:
+        """Every family at one step, whitened, in the stage layout; `mask` switches off (to
+        exact zeros, whatever the inputs) the families that do not act at the step."""
+        model, fams = self.model, self.families
+        cols = {0: model.columns("x0_"), 1: model.columns("x1_")}
+        u = ca.SX.sym("u", model.m)
+        params = [ca.SX.sym(f"p{i}", f.params) for i, f in enumerate(fams)]
+        mask = ca.SX.sym("mask", len(fams))
+        R, J = [], {v: [] for v in self.stage_vars}
+        for i, f in enumerate(fams):
+            args = [u if v.component is None else cols[v.offset][v.component] for v in f.variables]
+            out = f.fn(*args, params[i])
+            W = ca.DM(f.whiten)
+            on = mask[i] > 0
+
+            def masked(x: ca.SX, on: ca.SX = on) -> ca.SX:
+                return ca.if_else(on, x, ca.SX.zeros(x.shape))
+
+            R.append(masked(ca.mtimes(W, out[0])))
+            for v in self.stage_vars:
+                if v in f.variables:
+                    J[v].append(masked(ca.mtimes(W, out[1 + f.variables.index(v)])))
+                else:
+                    J[v].append(ca.SX.zeros(f.rows, self._dim(v)))
+        ins = [*cols[0].values(), *cols[1].values(), u]
+        ins += [p for p, f in zip(params, fams, strict=True) if f.params] + [mask]
+        outs = [ca.vertcat(*R)] + [ca.vertcat(*J[v]) for v in self.stage_vars]
+        return ca.Function(f"{self._prefix}_stage", ins, outs)
+
     def _all(self) -> ca.Function:
-        """All families at all steps, whitened, laid out as stages: R (rows x N+1) and per stage
-        variable J (rows x dim (N+1)); a family's rows are zero at steps it does not act on."""
+        """All families at all steps in the stage layout: R (rows x N+1) and per stage variable
+        J (rows x dim (N+1)), one stage function mapped over the steps (no concatenation: the
+        map writes each step's block in place); a family's rows are zero where it does not act."""
         self._stage_layout()
         N, model = self.N, self.model
+        stage = self._stage_function()
         X = {c: ca.MX.sym(c, m.data, N + 1) for c, m in model.manifolds.items()}
         U = ca.MX.sym("u", model.m, N)
-        ins = [*X.values(), U]
-        R_blocks, J_blocks = [], {v: [] for v in self.stage_vars}
+        P = [ca.MX.sym(f"p{i}", f.params, N + 1) for i, f in enumerate(self.families) if f.params]
+        mask = np.zeros((len(self.families), N + 1))
         for i, f in enumerate(self.families):
-            n, a = len(f.steps), f.steps.start
-            after = N + 1 - a - n
-            args = []
-            for v in f.variables:
-                if v.component is None:
-                    args.append(U[:, a : a + n])
-                else:
-                    lo = a + v.offset
-                    args.append(X[v.component][:, lo : lo + n])
-            P = ca.MX.sym(f"p{i}", f.params, n)
-            if f.params:
-                ins.append(P)
-            args.append(P)
-            out = f.fn.map(n)(*args)
-            W = ca.DM(f.whiten)
-            z = functools.partial(ca.MX.zeros, f.rows)
-            R_blocks.append(ca.horzcat(z(a), ca.mtimes(W, out[0]), z(after)))
-            for v in self.stage_vars:
-                d = self._dim(v)
-                if v in f.variables:
-                    J = ca.mtimes(W, out[1 + f.variables.index(v)])
-                    J_blocks[v].append(ca.horzcat(z(a * d), J, z(after * d)))
-                else:
-                    J_blocks[v].append(z((N + 1) * d))
-        outs = [ca.vertcat(*R_blocks)] + [ca.vertcat(*J_blocks[v]) for v in self.stage_vars]
-        return ca.Function(f"{self._prefix}_all", ins, outs)
+            mask[i, f.steps.start : f.steps.stop] = 1.0
+        # x_{k+1} and u_k at the last step do not exist: any finite stand-in, masked out
+        nxt = [ca.horzcat(x[:, 1:], x[:, N:]) for x in X.values()]
+        Up = ca.horzcat(U, ca.MX.zeros(model.m, 1))
+        outs = stage.map(N + 1)(*X.values(), *nxt, Up, *P, ca.DM(mask))
+        return ca.Function(f"{self._prefix}_all", [*X.values(), U, *P], outs)
 
     def _continuous(self) -> ca.Function:
         model = self.model
