@@ -67,7 +67,6 @@ class CompiledProblem:
     native: gtsam.NonlinearFactorGraph  # the C++ factors alone (control rate), for the cost
     delta_keys: list[int]  # every key, component by component then the controls: a step's order
     identity: gtsam.Values  # every variable at its identity (values_from retracts from here)
-    hinge_kinds: set[str] = field(default_factory=lambda: set(HINGE_KINDS))
 
     @property
     def steps(self) -> int:

@@ -305,9 +305,6 @@ class Solver:
             sq[i] += 2.0 * graph.at(index).error(values)
         return dict(zip(self._names, np.sqrt(np.maximum(sq, 0.0)).tolist(), strict=True))
 
-    def _at(self, values: gtsam.Values, key: int, c: str) -> object:
-        return self.manifolds[c].at(values, key)
-
     def _invalid(self, t: float, start: float, message: str) -> Solution:
         return Solution(
             status="invalid_state",
