@@ -326,19 +326,22 @@ class Builder:
                 mask[2] = 0.0  # a vertical cylinder: distances in the horizontal plane
             q = (p - c) * ca.DM(mask)
             w = (pdot - vo) * ca.DM(mask)
-            dist = ca.fmax(ca.norm_2(q), 1e-6)
-            if isinstance(spec, CbfFactor):
-                h = 1 / ds - 1 / dist
-                hdot = ca.dot(q, w) / dist**3
-            else:
-                # h(q, w) = 1/d_s - 1/|q| + gamma n^T w; along the relative motion q' = w and
-                # w' = p'' (by AD along the dynamics; the obstacle's acceleration is not known)
-                qs, ws, acs = ca.SX.sym("q", d), ca.SX.sym("w", d), ca.SX.sym("a", d)
-                ns = ca.fmax(ca.norm_2(qs), 1e-6)
-                hs = 1 / ds - 1 / ns + spec.gamma * ca.dot(qs / ns, ws)
-                hdot_s = ca.mtimes(ca.jacobian(hs, qs), ws) + ca.mtimes(ca.jacobian(hs, ws), acs)
+            # h(q, w) = 1/d_s - 1/|q| (eq. 19), + gamma n^T w for the vCBF (eqs. 20-22); dh/dt
+            # by AD along the relative motion q' = w, w' = p'' (p'' by AD along the dynamics;
+            # the obstacle's own acceleration is not predicted)
+            qs, ws = ca.SX.sym("q", d), ca.SX.sym("w", d)
+            ns = ca.fmax(ca.norm_2(qs), 1e-6)
+            hs = 1 / ds - 1 / ns
+            if isinstance(spec, VcbfFactor):
+                hs = hs + spec.gamma * ca.dot(qs / ns, ws)
+            hdot_s = ca.mtimes(ca.jacobian(hs, qs), ws)
+            subs_from, subs_to = [qs, ws], [q, w]
+            if isinstance(spec, VcbfFactor):
+                acs = ca.SX.sym("a", d)
+                hdot_s = hdot_s + ca.mtimes(ca.jacobian(hs, ws), acs)
                 acc = m.time_derivative(pdot, cols[0], u, t) * ca.DM(mask)
-                h, hdot = ca.substitute([hs, hdot_s], [qs, ws, acs], [q, w, acc])
+                subs_from, subs_to = [qs, ws, acs], [q, w, acc]
+            h, hdot = ca.substitute([hs, hdot_s], subs_from, subs_to)
             rows.append(ca.fmax(-(hdot + spec.alpha * h), 0))
         r = ca.vertcat(*rows)
         uses_u = ca.depends_on(r, u)
