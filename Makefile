@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint format schema clean system dashboard
+.PHONY: run test bench lint format schema clean system dashboard report
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -43,6 +43,9 @@ bench: $(STAMP)
 	$(PY) -m bench.scenarios
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 1
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 4
+
+report: $(STAMP)
+	$(VENV)/bin/graphmpc report --out docs
 
 dashboard: $(STAMP)
 	$(VENV)/bin/graphmpc dashboard --connect tcp/127.0.0.1:7447 --port 8080

@@ -10,7 +10,18 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("check", "solve", "schema", "bench", "serve", "router", "sim", "run", "dashboard")
+COMMANDS = (
+    "check",
+    "solve",
+    "schema",
+    "bench",
+    "serve",
+    "router",
+    "sim",
+    "run",
+    "dashboard",
+    "report",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
