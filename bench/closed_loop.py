@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.plant import Plant, position_of
+from schemas.messages import USABLE_STATUSES
 from schemas.problem import TRANSLATION_REFERENCES, Problem, SetpointReference
 from service.manifolds import manifold
 from service.obstacles import obstacle_truth
@@ -28,7 +29,7 @@ from service.reference import ReferenceTrajectory
 from service.solver import Solver
 
 # graphmpc statuses and the baseline's (bench/casadi_baseline.py) that carry a usable control
-OK = ("ok", "converged", "max_iterations", "deadline", "acceptable")
+OK = (*USABLE_STATUSES, "acceptable")  # a constraint_violation plan is flown, as the bridge does
 
 
 @dataclass

@@ -46,44 +46,47 @@ class ReferenceFactor(Strict):
     """Eq. (14): x_k ⊟ x_k^ref per component, k = 1..N (k = N too unless a terminal factor)."""
 
     type: Literal["reference"]
-    sigma: dict[str, SigmaSpec]
+    sigma: dict[str, SigmaSpec] = Field(
+        description="per state component the reference targets: one sigma or one per tangent "
+        "row (SO3: rad, R3: m or m/s)"
+    )
 
 
 class TerminalFactor(Strict):
     """x_N ⊟ x_N^ref with its own sigmas (the P of eq. 4)."""
 
     type: Literal["terminal"]
-    sigma: dict[str, SigmaSpec]
+    sigma: dict[str, SigmaSpec] = Field(description="per state component, as the reference's")
 
 
 class ControlReferenceFactor(Strict):
     """u_k - u_k^ref (hover thrust, zero rates / the reference's feed-forward)."""
 
     type: Literal["control_reference"]
-    sigma: SigmaSpec
+    sigma: SigmaSpec = Field(description="one, or one per control element in the file's order")
 
 
 class ControlRateFactor(Strict):
     """Eq. (13): u_k - u_{k-1}."""
 
     type: Literal["control_rate"]
-    sigma: SigmaSpec
+    sigma: SigmaSpec = Field(description="one, or one per control element (per step change)")
 
 
 class ControlBoundsFactor(Strict):
     """Eq. (12): hinge on the controls' min/max."""
 
     type: Literal["control_bounds"]
-    sigma: Sigma
+    sigma: Sigma = Field(description="of the hinge row, in the control's unit: small = stiff")
 
 
 class CbfFactor(Strict):
     """Eq. (19): distance CBF, max(-(dh + alpha h), 0) with h = 1/d_safe - 1/d."""
 
     type: Literal["cbf"]
-    alpha: float = Field(gt=0.0)
+    alpha: float = Field(gt=0.0, description="1/s, class-K gain: smaller keeps more distance")
     margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
-    sigma: Sigma
+    sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
 
 
@@ -91,20 +94,24 @@ class VcbfFactor(Strict):
     """Eqs. (20)-(22): velocity-extended CBF with the obstacle's velocity."""
 
     type: Literal["vcbf"]
-    alpha: float = Field(gt=0.0)
-    gamma: float = Field(ge=0.0)
-    margin: float = Field(0.0, ge=0.0)
-    sigma: Sigma
-    obstacles: list[str] | None = None
+    alpha: float = Field(gt=0.0, description="1/s, class-K gain")
+    gamma: float = Field(ge=0.0, description="s, weight of the relative velocity in h")
+    margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
+    sigma: Sigma = Field(description="of each obstacle's hinge row")
+    obstacles: list[str] | None = Field(None, description="names; default all obstacles")
 
 
 class GeofenceFactor(Strict):
     """Fig. 3b: a CBF per half-space of the problem's geofence."""
 
     type: Literal["geofence"]
-    alpha: float = Field(gt=0.0)
-    margin: float = Field(0.0, ge=0.0)
-    sigma: Sigma
+    alpha: float = Field(gt=0.0, description="1/s, class-K gain")
+    margin: float = Field(
+        0.0,
+        ge=0.0,
+        description="m kept inside each plane: safe where normal . p <= offset - margin |normal|",
+    )
+    sigma: Sigma = Field(description="of each half-space's hinge row")
 
 
 Steps = (
@@ -121,9 +128,9 @@ class ExpressionFactor(Strict):
     """A user residual r(x_k, u_k) weighted by sigma: r / sigma enters the cost squared."""
 
     type: Literal["expression"]
-    name: Name
-    residual: Expr
-    sigma: SigmaSpec
+    name: Name = Field(description="the residual's name in Solution.residuals")
+    residual: Expr = Field(description="expression: a scalar or a vector of rows")
+    sigma: SigmaSpec = Field(description="one, or one per row")
     steps: Steps = Field("all", description=STEPS_HELP)
 
 
@@ -131,11 +138,11 @@ class InequalityFactor(Strict):
     """A hinge: max(expr - upper, 0) and/or max(lower - expr, 0), element-wise."""
 
     type: Literal["inequality"]
-    name: Name
-    expr: Expr
-    upper: float | list[float] | None = None
-    lower: float | list[float] | None = None
-    sigma: SigmaSpec
+    name: Name = Field(description="the row's name in Solution.residuals")
+    expr: Expr = Field(description="expression: a scalar or a vector")
+    upper: float | list[float] | None = Field(None, description="expr <= upper (per row)")
+    lower: float | list[float] | None = Field(None, description="expr >= lower (per row)")
+    sigma: SigmaSpec = Field(description="one, or one per row, in the expression's unit")
     steps: Steps = Field("all", description=STEPS_HELP)
 
     @model_validator(mode="after")
@@ -153,10 +160,10 @@ class BarrierFactor(Strict):
     along the model's dynamics."""
 
     type: Literal["barrier"]
-    name: Name
-    h: Expr
-    alpha: float = Field(gt=0.0)
-    sigma: Sigma
+    name: Name = Field(description="the row's name in Solution.residuals")
+    h: Expr = Field(description="scalar expression of the state, safe where h >= 0")
+    alpha: float = Field(gt=0.0, description="1/s, class-K gain")
+    sigma: Sigma = Field(description="of the hinge row")
 
 
 Factor = Annotated[

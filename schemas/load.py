@@ -24,17 +24,25 @@ def field_path(loc: tuple[Any, ...], data: Any) -> str:
     """`('factors', 4, 'vcbf', 'alpha')` -> `factors[4].alpha`.
 
     pydantic puts the tag of a discriminated union into `loc`; it is dropped where the input at
-    that point is a mapping whose `type` is that tag, so the path names fields the user wrote.
+    that point is a mapping whose `type` is that tag, so the path names fields the user wrote
+    (`reference: {type: waypoints, waypoints: [...]}` gives `reference.points: Field required`
+    and `reference.waypoints: Extra inputs are not permitted`).
     """
     out = ""
     node = data
+    tag_dropped = False
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
             node = node[part] if isinstance(node, list) and 0 <= part < len(node) else None
+            tag_dropped = False
             continue
-        if isinstance(node, dict) and part not in node and node.get("type") == part:
+        # the union's tag comes right after the field holding the mapping, once (a field may
+        # have the tag's name too: `reference: {type: waypoints, waypoints: ...}`)
+        if isinstance(node, dict) and node.get("type") == part and not tag_dropped:
+            tag_dropped = True
             continue
+        tag_dropped = False
         if part in ("function-after", "function-before", "function-wrap"):
             continue
         out += f".{part}" if out else str(part)

@@ -22,8 +22,14 @@ SolveStatus = Literal[
     "deadline",  # deadline_ms passed: the best iterate so far
     "diverged",  # cost became non-finite or the linear solve failed
     "invalid_state",  # x0 had NaN/inf
+    # a hinge row (control_bounds, cbf, vcbf, geofence, inequality, barrier) is violated beyond
+    # solver.violation_tolerance; `message` names the worst rows. The controls are still the
+    # best iterate (soft constraints): the MAVSDK bridge flies them and counts the solve.
+    "constraint_violation",
 ]
 OK_STATUSES = ("converged", "ok", "max_iterations", "deadline")
+# statuses whose controls may be flown: the OK ones and a plan that bends a soft constraint
+USABLE_STATUSES = (*OK_STATUSES, "constraint_violation")
 
 
 class Message(BaseModel):
@@ -119,7 +125,8 @@ class SolveReply(Solution):
 
 
 class Plan(SolveReply):
-    """Published on graphmpc/@v1/<instance>/plan after each StateUpdate."""
+    """Published on graphmpc/@v1/<instance>/plan after every solve: a StateUpdate's (its seq)
+    and a solve query's (seq 0, published after the reply)."""
 
     seq: int = 0
 
@@ -186,3 +193,6 @@ class Status(Message):
     solve_ms: float = 0.0
     tracking_error_m: float | None = None
     clearance_m: float | None = None
+    constraint_violations: int = Field(
+        0, ge=0, description="flown plans whose status was constraint_violation, since the start"
+    )

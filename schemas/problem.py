@@ -132,7 +132,7 @@ def manifold_ambient(manifold: str) -> int:
 
 
 class ControlSpec(Strict):
-    dim: int = Field(ge=1, le=12)
+    dim: int = Field(ge=1, le=12, description="number of elements")
     min: list[float] | None = Field(None, description="lower bound per element")
     max: list[float] | None = Field(None, description="upper bound per element")
     reference: list[float] | None = Field(
@@ -161,7 +161,9 @@ class Horizon(Strict):
 
 
 class Solver(Strict):
-    type: Literal["gauss_newton", "levenberg_marquardt"] = "gauss_newton"
+    type: Literal["gauss_newton", "levenberg_marquardt"] = Field(
+        "gauss_newton", description="the optimiser"
+    )
     mode: Literal["converge", "realtime"] = Field(
         "realtime",
         description="realtime: exactly `iterations` per tick (as acados' RTI); converge: iterate "
@@ -169,31 +171,45 @@ class Solver(Strict):
     )
     iterations: int = Field(2, ge=1, le=100, description="per tick in realtime mode")
     max_iterations: int = Field(20, ge=1, le=1000, description="cap in converge mode")
-    relative_tolerance: float = Field(1e-4, ge=0.0)
-    absolute_tolerance: float = Field(1e-6, ge=0.0)
+    relative_tolerance: float = Field(1e-4, ge=0.0, description="converge mode: cost decrease")
+    absolute_tolerance: float = Field(1e-6, ge=0.0, description="converge mode: cost change")
     deadline_ms: float | None = Field(
         None, gt=0.0, description="return the best iterate so far with status deadline"
     )
-    warm_start: Literal["shift", "none"] = "shift"
+    warm_start: Literal["shift", "none"] = Field(
+        "shift", description="shift: start from the previous solution moved on by one tick"
+    )
     initial_sigma: float = Field(1e-4, gt=0.0, description="prior on x_0 (P_0 of eq. 8)")
     rate_hz: float | None = Field(
         None, gt=0.0, le=1000.0, description="receding-horizon tick rate; default 1/horizon.dt"
+    )
+    violation_tolerance: float = Field(
+        1e-3,
+        ge=0.0,
+        description="largest violation of a hinge row (control_bounds, cbf, vcbf, geofence, "
+        "inequality, barrier), unwhitened, in the constraint's own units, that still counts as "
+        "satisfied; beyond it the status is constraint_violation",
     )
 
 
 class Problem(Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9_\-]+$", description="also the default instance name")
-    description: str = ""
-    model: Model
+    description: str = Field("", description="free text")
+    model: Model = Field(description="expression, quadrotor, universal or rigid_body_attitude")
     state: dict[Name, str] = Field(description=f"component name -> manifold: {manifolds.NAMES}")
-    controls: dict[Name, ControlSpec]
-    horizon: Horizon
-    reference: Reference
-    factors: list[Factor] = Field(min_length=1)
-    obstacles: list[Obstacle] = Field(default_factory=list)
-    geofence: Geofence | None = None
-    initial_state: dict[str, list[float]]
-    solver: Solver = Field(default_factory=Solver)
+    controls: dict[Name, ControlSpec] = Field(description="control name -> ControlSpec")
+    horizon: Horizon = Field(description="N steps of dt seconds")
+    reference: Reference = Field(
+        description="hover, line, circle, figure_eight, waypoints, setpoint or attitude"
+    )
+    factors: list[Factor] = Field(min_length=1, description="the cost: residuals and hinges")
+    obstacles: list[Obstacle] = Field(default_factory=list, description="spheres, cylinders")
+    geofence: Geofence | None = Field(None, description="box or half-spaces")
+    initial_state: dict[str, list[float]] = Field(
+        description="component -> wire value (SO3: quaternion w, x, y, z), used by `solve` and "
+        "the simulator"
+    )
+    solver: Solver = Field(default_factory=Solver, description="defaults if omitted")
 
     @field_validator("state")
     @classmethod
@@ -447,7 +463,10 @@ class Problem(Strict):
             if isinstance(f, CbfFactor | VcbfFactor):
                 for name in f.obstacles or []:
                     if name not in names:
-                        raise ValueError(f"{where}.obstacles: unknown obstacle {name!r}")
+                        known = ", ".join(o.name for o in self.obstacles) or "none"
+                        raise ValueError(
+                            f"{where}.obstacles: unknown obstacle {name!r} (known: {known})"
+                        )
             if isinstance(f, ControlBoundsFactor):
                 if all(c.min is None and c.max is None for c in self.controls.values()):
                     raise ValueError(f"{where}: control_bounds needs controls with min or max")

@@ -16,52 +16,60 @@ from schemas.common import Quat, Strict, Vec2or3, finite
 
 class HoverReference(Strict):
     type: Literal["hover"]
-    position: Vec2or3
-    yaw: float = 0.0
+    position: Vec2or3 = Field(description="m, the point to hold (2 or 3 numbers)")
+    yaw: float = Field(0.0, description="rad, heading held")
 
 
 class LineReference(Strict):
     """From start to end at constant speed, then hold at end."""
 
     type: Literal["line"]
-    start: Vec2or3
-    end: Vec2or3
+    start: Vec2or3 = Field(description="m, where the line starts at t = 0")
+    end: Vec2or3 = Field(description="m, where it ends (then held)")
     speed: float = Field(gt=0.0, description="m/s")
-    yaw: float = 0.0
+    yaw: float = Field(0.0, description="rad, heading of the multirotor presets")
 
 
 class CircleReference(Strict):
     type: Literal["circle"]
     radius: float = Field(gt=0.0, description="m")
     speed: float = Field(gt=0.0, description="m/s along the circle")
-    height: float = Field(1.0, description="m")
-    center: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.0, 0.0]
-    clockwise: bool = False
-    yaw: float = 0.0
+    height: float = Field(1.0, description="m, z of the circle (ignored for a 2-D position)")
+    center: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        [0.0, 0.0], description="m, x and y of the centre; the path starts at center + [radius, 0]"
+    )
+    clockwise: bool = Field(False, description="seen from above; default counter-clockwise")
+    yaw: float = Field(0.0, description="rad, heading of the multirotor presets")
 
 
 class FigureEightReference(Strict):
     """Lemniscate of Gerono: x = a sin(wt), y = (b/2) sin(2wt); period in seconds."""
 
     type: Literal["figure_eight"]
-    size: Annotated[list[float], Field(min_length=2, max_length=2)] = [2.0, 2.0]
+    size: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        [2.0, 2.0], description="m, [a, b]: half-width in x and full height in y"
+    )
     period: float = Field(gt=0.0, description="s for one full figure eight")
-    height: float = 1.0
-    center: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.0, 0.0]
-    yaw: float = 0.0
+    height: float = Field(1.0, description="m, z of the path (ignored for a 2-D position)")
+    center: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        [0.0, 0.0], description="m, x and y of the crossing point"
+    )
+    yaw: float = Field(0.0, description="rad, heading of the multirotor presets")
 
 
 class Waypoint(Strict):
-    t: float = Field(ge=0.0, description="s")
-    position: Vec2or3
+    t: float = Field(ge=0.0, description="s, strictly increasing along the list")
+    position: Vec2or3 = Field(description="m, in the position's dimension (2 or 3 numbers)")
 
 
 class WaypointsReference(Strict):
     """Piecewise-linear in time through timed waypoints; holds the last one."""
 
     type: Literal["waypoints"]
-    points: list[Waypoint] = Field(min_length=1)
-    yaw: float = 0.0
+    points: list[Waypoint] = Field(
+        min_length=1, description="timed waypoints: [{t, position}, ...], t increasing"
+    )
+    yaw: float = Field(0.0, description="rad, heading of the multirotor presets")
 
     @field_validator("points")
     @classmethod
@@ -76,12 +84,14 @@ class SetpointReference(Strict):
     and terminal factors weight are needed)."""
 
     type: Literal["setpoint"]
-    state: dict[str, list[float]]
+    state: dict[str, list[float]] = Field(
+        description="component -> wire value (SO3 a quaternion w, x, y, z; R<n> n numbers)"
+    )
 
 
 class AttitudeKeyframe(Strict):
-    t: float = Field(ge=0.0)
-    q: Quat
+    t: float = Field(ge=0.0, description="s, strictly increasing along the list")
+    q: Quat = Field(description="unit quaternion w, x, y, z (body to world)")
 
     @field_validator("q")
     @classmethod
@@ -96,7 +106,9 @@ class AttitudeReference(Strict):
     """Slerp between timed orientations (constant body rate between keyframes)."""
 
     type: Literal["attitude"]
-    keyframes: list[AttitudeKeyframe] = Field(min_length=1)
+    keyframes: list[AttitudeKeyframe] = Field(
+        min_length=1, description="timed orientations: [{t, q}, ...], t increasing"
+    )
 
     @field_validator("keyframes")
     @classmethod

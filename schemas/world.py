@@ -16,7 +16,7 @@ class StaticMotion(Strict):
 
 class ConstantVelocityMotion(Strict):
     type: Literal["constant_velocity"]
-    velocity: Vec2or3
+    velocity: Vec2or3 = Field(description="m/s, in the position's dimension")
 
 
 class EllipticalMotion(Strict):
@@ -41,13 +41,21 @@ Motion = Annotated[
 
 
 class Obstacle(Strict):
-    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+    name: str = Field(
+        pattern=r"^[A-Za-z_][A-Za-z0-9_\-]*$",
+        description="unique; cbf/vcbf `obstacles:` and ObstacleUpdate messages name it",
+    )
     shape: Literal["sphere", "cylinder"] = Field(
         description="cylinder: vertical and unbounded in z, distance measured in the xy-plane"
     )
-    center: Vec2or3
-    radius: float = Field(gt=0.0)
-    motion: Motion = Field(default_factory=lambda: StaticMotion(type="static"))
+    center: Vec2or3 = Field(
+        description="m, at t = 0 (a cylinder's z is ignored); the centre of an elliptical motion"
+    )
+    radius: float = Field(gt=0.0, description="m; the CBF's safe distance adds its margin")
+    motion: Motion = Field(
+        default_factory=lambda: StaticMotion(type="static"),
+        description="static (default), constant_velocity or elliptical",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -70,8 +78,8 @@ class Obstacle(Strict):
 class HalfSpace(Strict):
     """The safe side is normal . p <= offset."""
 
-    normal: Vec2or3
-    offset: float
+    normal: Vec2or3 = Field(description="points out of the allowed region (any length)")
+    offset: float = Field(description="safe where normal . p <= offset (m times |normal|)")
 
     @field_validator("normal")
     @classmethod
@@ -83,8 +91,8 @@ class HalfSpace(Strict):
 
 class BoxGeofence(Strict):
     type: Literal["box"]
-    min: Vec2or3
-    max: Vec2or3
+    min: Vec2or3 = Field(description="m, lower corner")
+    max: Vec2or3 = Field(description="m, upper corner")
 
     @model_validator(mode="after")
     def _ordered(self) -> BoxGeofence:
@@ -106,7 +114,7 @@ class BoxGeofence(Strict):
 
 class HalfSpaceGeofence(Strict):
     type: Literal["halfspaces"]
-    planes: list[HalfSpace] = Field(min_length=1)
+    planes: list[HalfSpace] = Field(min_length=1, description="[{normal, offset}, ...]")
 
     def halfspaces(self) -> list[HalfSpace]:
         return list(self.planes)

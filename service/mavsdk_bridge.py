@@ -7,7 +7,10 @@ thrust normalised 0..1 through the model's hover thrust.
 Safety: MAVSDK re-sends the last setpoint at 20 Hz for as long as it lives, so PX4's own
 offboard-loss failsafe never fires while this process runs. The bridge therefore watches itself:
 telemetry older than `telemetry_timeout_s`, `max_failures` failed or late solves in a row, or
-the bridge/service stopping trigger the configured failsafe:
+the bridge/service stopping trigger the configured failsafe. A `constraint_violation` plan (a soft
+constraint bent beyond `solver.violation_tolerance`) is still the solver's best control: the
+bridge flies it like an ok one and counts it in `Status.constraint_violations`; it does not
+count towards the failsafe:
 
     hover  a level-attitude, hover-thrust offboard setpoint (the vehicle's attitude loop flies it)
     hold   PX4 Hold (AUTO.LOITER): the vehicle's position controller holds where it is
@@ -35,7 +38,7 @@ from typing import Any
 import numpy as np
 import pydantic
 
-from schemas.messages import OK_STATUSES, Plan, Setpoint, Solution, SolveRequest, Status
+from schemas.messages import USABLE_STATUSES, Plan, Setpoint, Solution, SolveRequest, Status
 from schemas.problem import Problem, QuadrotorModel, UniversalModel
 from service.frames import flu_to_frd, quat_to_yaw_ned, state_from_ned
 
@@ -86,6 +89,7 @@ class BridgeStats:
     ticks: int = 0
     solves_ok: int = 0
     failures: int = 0  # failed or late solves, total
+    constraint_violations: int = 0  # flown plans whose status was constraint_violation
     setpoints_sent: int = 0
     history: collections.deque[TickRecord] = field(
         default_factory=lambda: collections.deque(maxlen=20000)
@@ -352,6 +356,7 @@ class _Bridge:
             solve_ms=kw.get("solve_ms", self.status.solve_ms),
             tracking_error_m=kw.get("tracking_error_m", self.status.tracking_error_m),
             clearance_m=kw.get("clearance_m", self.status.clearance_m),
+            constraint_violations=self.stats.constraint_violations,
         )
         if changed or force or now - self._status_published >= 0.2:
             self._status_published = now
@@ -599,7 +604,7 @@ class _Bridge:
         except Exception as e:  # noqa: BLE001 - any solver exception is a failed solve
             await self._bad(f"solve raised {type(e).__name__}: {e}", now)
             return
-        if sol.status not in OK_STATUSES:
+        if sol.status not in USABLE_STATUSES:
             await self._bad(f"solve status {sol.status}: {sol.message}".rstrip(": "), now, sol)
             return
         try:
@@ -611,6 +616,8 @@ class _Bridge:
             return  # the watchdog fired while we solved
         self._bad_in_row = 0
         self.stats.solves_ok += 1
+        if sol.status == "constraint_violation":
+            self.stats.constraint_violations += 1
         self._last_solution, self._last_solution_wall = sol, now
         await self._send(rate, thrust, t, "plan")
         self._record(t, now, state, sol, mode_state)

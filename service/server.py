@@ -4,7 +4,8 @@ Key expressions (all payloads JSON, encoding application/json; docs/zenoh.md has
 
     graphmpc/@v1/<instance>/solve      queryable   SolveRequest -> SolveReply
     graphmpc/@v1/<instance>/state      subscriber  StateUpdate; each one solved, newest wins
-    graphmpc/@v1/<instance>/plan       publisher   Plan (the solve of a StateUpdate)
+    graphmpc/@v1/<instance>/plan       publisher   Plan: every solve, of a StateUpdate (its seq)
+                                                   or of a solve query (seq 0, after the reply)
     graphmpc/@v1/<instance>/obstacles  subscriber  ObstacleUpdates, applied at the next solve
     graphmpc/@v1/<instance>/problem    queryable   empty -> ProblemInfo; ProblemSwap -> swap
     graphmpc/@v1/<instance>/error      publisher   ErrorReply for a bad put on state/obstacles
@@ -163,6 +164,12 @@ class _Wiring:
                 query.reply(key(self.inst.name, SOLVE), encode(reply), encoding=JSON)
             except Exception as e:
                 log.debug("reply failed: %s", e)
+        # the query is finalised (the client has its answer): now the dashboard's copy, as a
+        # Plan with seq 0 (state puts carry the sender's seq)
+        try:
+            self.service.publish(self.inst.name, PLAN, reply_from(reply, self.inst.name, cls=Plan))
+        except Exception as e:  # noqa: BLE001 - a failed publish must not hurt the service
+            log.debug("plan publish failed: %s", e)
 
     def _answer_problem(self, query: zenoh.Query) -> None:
         with query:

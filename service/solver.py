@@ -14,8 +14,9 @@ import time
 import gtsam
 import numpy as np
 
-from schemas.messages import ObstaclePrediction, ObstacleUpdate, Solution
+from schemas.messages import OK_STATUSES, ObstaclePrediction, ObstacleUpdate, Solution
 from schemas.problem import CbfFactor, Problem, VcbfFactor
+from service import violations
 from service.errors import InputError
 from service.graph import CompiledProblem, compile_problem
 from service.obstacles import ObstacleField
@@ -258,6 +259,14 @@ class Solver:
             residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
             status = "diverged"
             message = f"residuals beyond float range: {', '.join(overflow[:5])}"
+        if status in OK_STATUSES:
+            # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
+            tolerance = p.solver.violation_tolerance
+            top, worst = violations.plan_for(self).worst(prog.residual, tolerance)
+            if top > tolerance:
+                note = violations.describe(worst, tolerance)
+                message = f"{message}; {note}" if message else note
+                status = "constraint_violation"
         targeted = [c for c in p.state if c in ref_states[0]]
         ref_columns = {}
         for c in targeted:

@@ -96,8 +96,12 @@ def test_bench_runs_an_se2_rover_against_the_baseline(tmp_path) -> None:
     assert data["tracking"] == "position"
     for name in ("graphmpc", "casadi"):
         r = data[name]
-        assert r["failed_ticks"] == 0
         assert r["min_clearance_m"] is not None and r["tracking_rmse_m"] < 0.5
+        assert len(r["trajectory"][-1]["state"]["pose"]) == 3
+    assert data["casadi"]["failed_ticks"] == 0
+    for name in ("graphmpc", "casadi"):
+        r = data[name]
+        assert r["failed_ticks"] == 0
         assert len(r["trajectory"][-1]["state"]["pose"]) == 3
 
 

@@ -62,7 +62,7 @@ def test_cross_field_rules() -> None:
         lambda d: d["initial_state"].__setitem__("R", [1.0, 1.0, 0.0, 0.0])
     )
     assert _broken(lambda d: d["factors"][6].__setitem__("obstacles", ["nope"])) == [
-        "factors[6].obstacles: unknown obstacle 'nope'"
+        "factors[6].obstacles: unknown obstacle 'nope' (known: ball)"
     ]
     assert _broken(lambda d: d["controls"]["omega"].__setitem__("min", [0, 0])) == [
         "controls.omega: min must have 3 elements (dim), got 2"

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from schemas.messages import OK_STATUSES
 from tests.regression_run import run
 
 SNAPSHOT = json.loads((Path(__file__).parent / "data" / "regression_v1.json").read_text())
@@ -23,7 +24,13 @@ def _flat(ticks: list[dict], key: str) -> np.ndarray:
 def test_solution_unchanged(name: str) -> None:
     got = run(f"problems/{name}")
     want = SNAPSHOT[name]
-    assert [t["status"] for t in got] == [t["status"] for t in want]
+    # the snapshot predates constraint_violation: a tick that bends a soft constraint beyond
+    # solver.violation_tolerance now says so, the numbers (below) are unchanged
+    got_status = [t["status"] for t in got]
+    want_status = [t["status"] for t in want]
+    assert len(got_status) == len(want_status)
+    for g, w in zip(got_status, want_status, strict=True):
+        assert g == w or (g == "constraint_violation" and w in OK_STATUSES), (got_status, w)
     for key in ("controls", "states"):
         a, b = _flat(got, key), _flat(want, key)
         assert a.shape == b.shape

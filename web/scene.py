@@ -31,6 +31,7 @@ from web.geometry import (
 )
 
 REFERENCE = (255, 140, 0)
+PATH = (250, 200, 140)
 PREDICTED = (30, 110, 230)
 TRAIL = (120, 120, 120)
 OBSTACLE = (200, 40, 40)
@@ -111,6 +112,10 @@ class Scene:
         self.reference = s.add_line_segments(
             "/reference", np.zeros((1, 2, 3)), REFERENCE, thickness=0.02
         )
+        # the whole reference path, drawn from the problem as soon as it is known
+        self.path = s.add_line_segments(
+            "/reference_path", np.zeros((1, 2, 3)), PATH, thickness=0.01, visible=False
+        )
         self.predicted = s.add_line_segments(
             "/predicted", np.zeros((1, 2, 3)), PREDICTED, thickness=0.03
         )
@@ -171,6 +176,7 @@ class Scene:
             for view in self.obstacles.values():
                 view.remove()
             self.obstacles.clear()  # redrawn at the next plan with the new height
+        self._draw_problem_world(problem)
         if fence is None:
             return
         if isinstance(fence, BoxGeofence):
@@ -197,6 +203,31 @@ class Scene:
                     receive_shadow=False,
                 )
             )
+
+    def _draw_problem_world(self, problem: Problem | None) -> None:
+        """Before any plan: the reference path over its duration and every obstacle where the
+        file puts it at t = 0 (each plan then moves them to the service's prediction)."""
+        from service.lint import reference_path, safety_radii
+
+        path = reference_path(problem) if problem is not None else []
+        self.path.visible = len(path) >= 2
+        if self.path.visible:
+            self.path.points = polyline(lift(np.array([p for _, p in path])))
+        if problem is None:
+            return
+        radii = safety_radii(problem)
+        self._update_obstacles(
+            [
+                ObstaclePrediction(
+                    name=o.name,
+                    shape=o.shape,
+                    radius=o.radius,
+                    margin=radii.get(o.name, o.radius) - o.radius,
+                    positions=[list(o.center)],
+                )
+                for o in problem.obstacles
+            ]
+        )
 
     def follow(self, p: np.ndarray) -> None:
         """Keep every browser's camera on p at the distance and angle its user chose: a

@@ -44,7 +44,11 @@ def markdown(s: Snapshot) -> str:
     lines = [f"**instance** `{s.instance}` · **problem** `{s.problem or '…'}`"]
     p = s.plan
     if p is None:
-        lines.append("waiting for the first plan…")
+        lines.append(
+            "waiting for the first plan… (the scene shows the problem; plans come from every "
+            "solve of the instance: `graphmpc run`, a state stream, a solve query, or "
+            "`python -m web.loadgen`)"
+        )
     else:
         state = "**PAUSED** · " if s.paused else ""
         lines.append(

@@ -28,7 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sweep",
         metavar="NAME=V1,V2,..",
-        help="repeat over horizon=10,20,40 or obstacles=0,1,4,16",
+        help="repeat over horizon=10,20,40 (steps N) or obstacles=0,1,4,16 (spheres beside the "
+        "path)",
     )
     p.add_argument(
         "--rate-lag",
@@ -61,8 +62,7 @@ def _one(problem, args, label: str) -> dict:
     from bench.closed_loop import CONTROLLERS, run
 
     names = ["graphmpc"] + list(dict.fromkeys(args.baseline or []))
-    total = args.ticks * len(names)
-    bar = tqdm(total=total, desc=label, file=sys.stderr, disable=args.no_progress, leave=False)
+    bar = tqdm(total=args.ticks, file=sys.stderr, disable=args.no_progress, leave=False)
     out: dict = {"problem": problem.name, "ticks": args.ticks}
     plant = {}
     if args.rate_lag:
@@ -73,6 +73,8 @@ def _one(problem, args, label: str) -> dict:
         out["plant"] = plant
     profile: list[dict] = []
     for name in names:
+        bar.reset(total=args.ticks)  # one bar of --ticks per controller
+        bar.set_description(f"{label} {name}")
         if name == "graphmpc" and args.profile:
             ctrl = CONTROLLERS[name](problem, profile)
         else:
@@ -93,6 +95,26 @@ def _one(problem, args, label: str) -> dict:
     return out
 
 
+def _num(x: float | None) -> str:
+    return "-" if x is None or x != x else f"{x:.3f}"
+
+
+def _print_zenoh(result: dict) -> None:
+    """The round-trip result as key: value lines (nested mappings indented), not raw JSON."""
+
+    def walk(d: dict, indent: str) -> None:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                print(f"{indent}{k}:")
+                walk(v, indent + "  ")
+            elif isinstance(v, list):
+                print(f"{indent}{k}: {len(v)} values")
+            else:
+                print(f"{indent}{k}: {f'{v:.3f}' if isinstance(v, float) else v}")
+
+    walk(result, "  ")
+
+
 def _print(result: dict, label: str = "") -> None:
     head = f"{result['problem']}{' ' + label if label else ''}, {result['ticks']} ticks"
     print(head)
@@ -105,12 +127,11 @@ def _print(result: dict, label: str = "") -> None:
             continue
         r = result[name]
         t = r["tick_ms"]
-        rmse = r["tracking_rmse_m"]
-        clear = r["min_clearance_m"]
+        rmse = _num(r["tracking_rmse_m"])
+        clear = _num(r["min_clearance_m"])  # "-": no obstacles
         print(
             f"  {name:<10} {t['median']:>10.3f} {t['p95']:>8.3f} {t['p99']:>8.3f} "
-            f"{r['iterations']['median']:>6.0f} {rmse if rmse is not None else float('nan'):>8.3f} "
-            f"{clear if clear is not None else float('nan'):>8.3f} {r['failed_ticks']:>6}"
+            f"{r['iterations']['median']:>6.0f} {rmse:>8} {clear:>8} {r['failed_ticks']:>6}"
         )
     unit = {"attitude": "rad, rotation angle", "setpoint": "|x ⊟ x_ref|"}
     kind = result.get("tracking", "position")
@@ -138,7 +159,8 @@ def main(args: argparse.Namespace) -> int:
         from bench.zenoh_roundtrip import run as zenoh_run
 
         result = zenoh_run(args.file, args.ticks, args.clients)
-        print(json.dumps(result, indent=2))
+        print(f"{problem.name}: Zenoh round trip, {args.ticks} ticks, {args.clients} clients")
+        _print_zenoh(result)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(result, f, indent=2)

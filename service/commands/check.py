@@ -1,7 +1,10 @@
 """graphmpc check FILE...: validate and compile problem files, one line per error, exit 2 on any.
 
 A valid file is also compiled into its native kernel (cached by content hash), and the line says
-how long that took and how large the kernel is.
+how long that took and how large the kernel is. A valid file is also linted (service/lint.py):
+an initial state or reference path outside the geofence or inside an obstacle's safety radius, or
+a control reference outside its bounds, is a `FILE: warning: field: ...` line on stderr; the exit
+code stays 0 unless `--strict`, which makes any warning exit 2.
 """
 
 from __future__ import annotations
@@ -9,7 +12,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = "validate and compile problem files (exit 0, or 2 with one line per error)"
+HELP = (
+    "validate, lint and compile problem files (exit 0, or 2 with one line per error; "
+    "warnings on stderr)"
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,12 +23,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-compile", action="store_true", help="validate only; do not build the kernels"
     )
+    p.add_argument("--strict", action="store_true", help="exit 2 when there is any warning")
 
 
 def main(args: argparse.Namespace) -> int:
     from schemas.load import ProblemError, load_problem
+    from service.lint import lint
 
-    failed = False
+    failed = warned = False
     for path in args.files:
         try:
             problem = load_problem(path)
@@ -30,7 +38,13 @@ def main(args: argparse.Namespace) -> int:
             failed = True
             print(e, file=sys.stderr)
             continue
+        warnings = lint(problem)
+        for w in warnings:
+            print(f"{path}: warning: {w}", file=sys.stderr)
+        warned = warned or bool(warnings)
         line = f"{path}: ok ({problem.name}, model {problem.model.type})"
+        if warnings:
+            line += f", {len(warnings)} warning{'s' if len(warnings) > 1 else ''}"
         if not args.no_compile:
             from service.compiler.program import Program
 
@@ -48,4 +62,4 @@ def main(args: argparse.Namespace) -> int:
                 f"{program.compile_seconds:.2f} s ({lib.backend} kernel, {size}{cached})"
             )
         print(line)
-    return 2 if failed else 0
+    return 2 if failed or (warned and args.strict) else 0

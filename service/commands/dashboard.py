@@ -61,6 +61,9 @@ def main(args: argparse.Namespace) -> int:
         return 2
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # a shell that starts background jobs without job control ignores SIGINT in them (`cmd &` in
+    # a script): Ctrl-C / kill -INT still stop the dashboard
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         # Scripts and tests read the URL from this line: the port is the one actually bound.
         print(f"graphmpc dashboard: {dash.url} (zenoh {args.connect})", flush=True)

@@ -14,7 +14,12 @@ HELP = "demo: simulated PX4-like vehicle + service + MAVSDK bridge + dashboard, 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", nargs="?", default="problems/circle.yaml", help="problem YAML")
+    p.add_argument(
+        "file",
+        nargs="?",
+        default="problems/circle.yaml",
+        help="problem YAML (default problems/circle.yaml)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="land and stop after S seconds")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the Viser page")
     p.add_argument("--dashboard-port", type=int, default=8080, help="Viser port (0: any free)")

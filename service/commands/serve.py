@@ -31,7 +31,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help="zenoh endpoint to connect to (a router or peer), repeatable",
     )
-    p.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
+    p.add_argument(
+        "--mode",
+        choices=("peer", "client", "router"),
+        default="peer",
+        help="Zenoh session mode (default peer)",
+    )
     p.add_argument(
         "--config", metavar="ZENOH.json5", help="zenoh config file; the flags above override it"
     )
@@ -42,7 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="solve queries queued per instance before replying busy (default 16)",
     )
-    p.add_argument("--log", default="info", choices=("debug", "info", "warning", "error"))
+    p.add_argument(
+        "--log",
+        default="info",
+        choices=("debug", "info", "warning", "error"),
+        help="log level (default info)",
+    )
     bridge = p.add_argument_group("MAVSDK bridge (service/mavsdk_bridge.py)")
     bridge.add_argument(
         "--mavsdk",
@@ -57,7 +67,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="HZ",
         help="bridge tick rate (default: the problem's solver rate)",
     )
-    bridge.add_argument("--failsafe", choices=("hover", "hold", "land"), default="hover")
+    bridge.add_argument(
+        "--failsafe",
+        choices=("hover", "hold", "land"),
+        default="hover",
+        help="what the watchdog commands on stale telemetry or failed solves (default hover)",
+    )
     bridge.add_argument(
         "--telemetry-timeout",
         type=float,

@@ -1,0 +1,478 @@
+"""docs/problem.md, the problem-file reference, generated from the pydantic models.
+
+    .venv/bin/python -m schemas.docgen          # rewrite docs/problem.md
+    .venv/bin/python -m schemas.docgen --check  # exit 1 when it is stale (tests do this too)
+
+Every block of the file gets its fields (type, default, constraint, description, from the
+models) and a short example, which tests/test_problem_doc.py validates against its model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import annotated_types as at
+from pydantic import BaseModel
+from pydantic.fields import FieldInfo
+from pydantic_core import PydanticUndefined
+
+from schemas import factors as fa
+from schemas import model as mo
+from schemas import problem as pr
+from schemas import reference as re_
+from schemas import world as wo
+
+NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"
+OUT = Path(__file__).resolve().parent.parent / "docs" / "problem.md"
+
+# (section title, anchor text, model, example of the block as YAML text, one-line intro)
+Block = tuple[str, type[BaseModel], str, str]
+
+TOP: Block = (
+    "The file",
+    pr.Problem,
+    "",
+    "One mapping; unknown keys are errors everywhere. Units are SI (m, s, rad, N, kg); every "
+    "weight is a standard deviation (`sigma`). A full file is in the README and in `problems/`.",
+)
+
+SECTIONS: list[tuple[str, str, list[Block]]] = [
+    (
+        "model",
+        "`model:` is an expression model (any robot) or a preset that expands to one.",
+        [
+            (
+                "model: expression",
+                mo.ExpressionModel,
+                "model:\n  type: expression\n  position: pose\n  parameters: {L: 0.3}\n"
+                '  dynamics: {pose: "[v, 0, w]"}\n  integrator: rk4',
+                "",
+            ),
+            (
+                "model: quadrotor",
+                mo.QuadrotorModel,
+                "model: {type: quadrotor, mass: 1.0, drag: [0.3, 0.3, 0.2], hover_thrust: 0.5}",
+                "Needs `state: {R: SO3, p: R3, v: R3}` and "
+                "`controls: {omega: dim 3, thrust: dim 1}`.",
+            ),
+            (
+                "model: universal",
+                mo.UniversalModel,
+                "model: {type: universal, gravity: 9.81}",
+                "Needs `state: {R: SO3, p: R3, v: R3}` and `controls: {omega: dim 3, acc: dim 3}`.",
+            ),
+            (
+                "model: rigid_body_attitude",
+                mo.RigidBodyAttitudeModel,
+                "model: {type: rigid_body_attitude, inertia: [0.02, 0.02, 0.04]}",
+                "Needs `state: {R: SO3, omega: R3}` and `controls: {torque: dim 3}`.",
+            ),
+        ],
+    ),
+    (
+        "state, controls, horizon",
+        "`state:` maps each component name to its manifold (`R<n>`, `SO2`, `SE2`, `SO3`, `SE3`); "
+        "`controls:` maps each control name to a ControlSpec.",
+        [
+            (
+                "controls.<name>",
+                pr.ControlSpec,
+                "controls:\n  omega: {dim: 3, min: [-3, -3, -3], max: [3, 3, 3]}\n"
+                "  thrust: {dim: 1, min: [0.0], max: [25.0], reference: [9.81]}",
+                "",
+            ),
+            ("horizon", pr.Horizon, "horizon: {steps: 20, dt: 0.05}", ""),
+        ],
+    ),
+    (
+        "reference",
+        "`reference:` is one of these, chosen by `type`. Path references (hover, line, circle, "
+        "figure_eight, waypoints) give positions in the position's dimension (2 or 3 numbers).",
+        [
+            (
+                "reference: hover",
+                re_.HoverReference,
+                "reference: {type: hover, position: [0, 0, 1]}",
+                "",
+            ),
+            (
+                "reference: line",
+                re_.LineReference,
+                "reference: {type: line, start: [-3, 0, 1], end: [3, 0, 1], speed: 1.0}",
+                "",
+            ),
+            (
+                "reference: circle",
+                re_.CircleReference,
+                "reference: {type: circle, radius: 2.0, speed: 1.5, height: 1.0}",
+                "",
+            ),
+            (
+                "reference: figure_eight",
+                re_.FigureEightReference,
+                "reference: {type: figure_eight, size: [3.0, 2.0], period: 12.0, height: 1.2}",
+                "",
+            ),
+            (
+                "reference: waypoints",
+                re_.WaypointsReference,
+                "reference:\n  type: waypoints\n  points:\n"
+                "    - {t: 0.0, position: [0.0, 0.0, 1.0]}\n"
+                "    - {t: 5.0, position: [4.0, 0.0, 1.5]}",
+                "",
+            ),
+            (
+                "reference.points[]",
+                re_.Waypoint,
+                "points:\n  - {t: 0.0, position: [0.0, 0.0]}",
+                "",
+            ),
+            (
+                "reference: setpoint",
+                re_.SetpointReference,
+                "reference: {type: setpoint, state: {x: [0.0], theta: [0.0]}}",
+                "",
+            ),
+            (
+                "reference: attitude",
+                re_.AttitudeReference,
+                "reference:\n  type: attitude\n  keyframes:\n    - {t: 0.0, q: [1, 0, 0, 0]}\n"
+                "    - {t: 4.0, q: [0.0872, 0, 0.9962, 0]}",
+                "",
+            ),
+            (
+                "reference.keyframes[]",
+                re_.AttitudeKeyframe,
+                "keyframes:\n  - {t: 0.0, q: [1, 0, 0, 0]}",
+                "",
+            ),
+        ],
+    ),
+    (
+        "factors",
+        "`factors:` is a list; each entry is one of these, chosen by `type`. Exactly one "
+        "`dynamics`; at most one of reference, terminal, control_rate, control_bounds, geofence. "
+        "Hinge factors (control_bounds, cbf, vcbf, geofence, inequality, barrier) are zero where "
+        "their constraint holds; a solve that violates one beyond `solver.violation_tolerance` "
+        "has status `constraint_violation`.",
+        [
+            (
+                "factors: dynamics",
+                fa.DynamicsFactor,
+                "- {type: dynamics, sigma_acc: 0.1, sigma_omega: 0.1}",
+                "",
+            ),
+            (
+                "factors: reference",
+                fa.ReferenceFactor,
+                "- {type: reference, sigma: {R: 0.5, p: 0.1, v: 0.5}}",
+                "",
+            ),
+            (
+                "factors: terminal",
+                fa.TerminalFactor,
+                "- {type: terminal, sigma: {R: 0.3, p: 0.05, v: 0.3}}",
+                "",
+            ),
+            (
+                "factors: control_reference",
+                fa.ControlReferenceFactor,
+                "- {type: control_reference, sigma: [1.0, 1.0, 1.0, 2.0]}",
+                "",
+            ),
+            (
+                "factors: control_rate",
+                fa.ControlRateFactor,
+                "- {type: control_rate, sigma: [0.5, 0.5, 0.5, 1.0]}",
+                "",
+            ),
+            (
+                "factors: control_bounds",
+                fa.ControlBoundsFactor,
+                "- {type: control_bounds, sigma: 0.01}",
+                "",
+            ),
+            (
+                "factors: cbf",
+                fa.CbfFactor,
+                "- {type: cbf, alpha: 0.6, margin: 0.2, sigma: 0.05, obstacles: [pillar]}",
+                "`d_safe` is the obstacle's radius plus `margin`; `obstacles:` lists obstacle "
+                "names (default: all).",
+            ),
+            (
+                "factors: vcbf",
+                fa.VcbfFactor,
+                "- {type: vcbf, alpha: 2.0, gamma: 0.3, margin: 0.2, sigma: 0.05}",
+                "As cbf, with `gamma` weighting the relative velocity (eqs. 20-22); `obstacles:` "
+                "lists obstacle names (default: all).",
+            ),
+            (
+                "factors: geofence",
+                fa.GeofenceFactor,
+                "- {type: geofence, alpha: 2.0, margin: 0.2, sigma: 0.005}",
+                "One CBF row per half-space of the problem's `geofence:` (needed); the safe side "
+                "of each is `normal . p <= offset - margin * |normal|`.",
+            ),
+            (
+                "factors: expression",
+                fa.ExpressionFactor,
+                '- {type: expression, name: upright, residual: "theta", sigma: 0.1,'
+                " steps: terminal}",
+                "",
+            ),
+            (
+                "factors: inequality",
+                fa.InequalityFactor,
+                '- {type: inequality, name: speed, expr: "norm(v)", upper: 3.0, sigma: 0.01}',
+                "",
+            ),
+            (
+                "factors: barrier",
+                fa.BarrierFactor,
+                '- {type: barrier, name: floor, h: "p[2] - 0.2", alpha: 2.0, sigma: 0.01}',
+                "",
+            ),
+        ],
+    ),
+    (
+        "obstacles",
+        "`obstacles:` is a list; centres and velocities have the position's dimension (2-D: "
+        "discs). `velocity: [...]` is shorthand for `motion: {type: constant_velocity, "
+        "velocity: [...]}`. Within the horizon the solver predicts each obstacle at constant "
+        "velocity.",
+        [
+            (
+                "obstacles[]",
+                wo.Obstacle,
+                "obstacles:\n"
+                "  - {name: ball, shape: sphere, center: [0.0, 2.0, 1.0], radius: 0.3}\n"
+                "  - {name: pole, shape: cylinder, center: [2.0, 0.0, 0.0], radius: 0.2,"
+                " velocity: [0.0, 0.5, 0.0]}",
+                "",
+            ),
+            ("motion: static", wo.StaticMotion, "motion: {type: static}", ""),
+            (
+                "motion: constant_velocity",
+                wo.ConstantVelocityMotion,
+                "motion: {type: constant_velocity, velocity: [0.0, 0.5, 0.0]}",
+                "",
+            ),
+            (
+                "motion: elliptical",
+                wo.EllipticalMotion,
+                "motion: {type: elliptical, semi_axes: [1.5, 1.0], speed: 2.4, phase: 0.0}",
+                "",
+            ),
+        ],
+    ),
+    (
+        "geofence",
+        "`geofence:` (optional; the `geofence` factor enforces it). **The safe side of every "
+        "half-space is `normal . p <= offset`**: a normal points out of the allowed region. "
+        "`graphmpc check` warns when the initial state or the reference path is outside.",
+        [
+            (
+                "geofence: box",
+                wo.BoxGeofence,
+                "geofence: {type: box, min: [-5.0, -4.0, 0.2], max: [5.0, 4.0, 3.0]}",
+                "Expands to two half-spaces per axis: `max[i]` then `min[i]`.",
+            ),
+            (
+                "geofence: halfspaces",
+                wo.HalfSpaceGeofence,
+                "geofence:\n  type: halfspaces\n  planes:\n"
+                "    - {normal: [0, 0, 1], offset: 3.0}    # z <= 3\n"
+                "    - {normal: [0, 0, -1], offset: -0.2}  # z >= 0.2",
+                "",
+            ),
+            (
+                "geofence.planes[]",
+                wo.HalfSpace,
+                "planes:\n  - {normal: [1, 0, 0], offset: 4.0}   # x <= 4",
+                "",
+            ),
+        ],
+    ),
+    (
+        "solver",
+        "`solver:` (optional; every field has a default).",
+        [
+            (
+                "solver",
+                pr.Solver,
+                "solver: {type: gauss_newton, mode: realtime, iterations: 2}",
+                "",
+            ),
+        ],
+    ),
+]
+
+
+def blocks() -> list[Block]:
+    """Every documented block, the file itself first."""
+    return [TOP] + [b for _, _, bs in SECTIONS for b in bs]
+
+
+# ----------------------------------------------------------------------------- rendering
+def type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is typing.Annotated:
+        flat = [
+            x for m in args[1:] for x in ([m, *m.metadata] if isinstance(m, FieldInfo) else [m])
+        ]
+        if args[0] is str and any(getattr(m, "pattern", None) == NAME_PATTERN for m in flat):
+            return "name"  # schemas.common.Name: an identifier
+        inner = type_name(args[0])
+        meta = [m for a in args[1:] for m in _metadata(a)]
+        return f"{inner} ({', '.join(meta)})" if meta else inner
+    if origin is Literal:
+        return " \\| ".join(f"`{a}`" for a in args)
+    if origin in (Union, types.UnionType):
+        parts = [a for a in args if a is not type(None)]
+        out = " or ".join(type_name(a) for a in parts)
+        return out + (" or null" if len(parts) < len(args) else "")
+    if origin is list:
+        return f"list of {type_name(args[0])}" if args else "list"
+    if origin is dict:
+        return f"mapping {type_name(args[0])} → {type_name(args[1])}"
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return tp.__name__
+    return {float: "number", int: "integer", str: "string", bool: "boolean"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
+def _metadata(m: Any) -> list[str]:
+    if isinstance(m, FieldInfo):
+        return [x for a in m.metadata for x in _metadata(a)]
+    names = {
+        at.Gt: (">", "gt"),
+        at.Ge: ("≥", "ge"),
+        at.Lt: ("<", "lt"),
+        at.Le: ("≤", "le"),
+        at.MinLen: ("length ≥", "min_length"),
+        at.MaxLen: ("length ≤", "max_length"),
+    }
+    for cls, (sym, attr) in names.items():
+        if isinstance(m, cls):
+            return [f"{sym} {getattr(m, attr)}"]
+    pattern = getattr(m, "pattern", None)
+    if pattern:
+        return [f"pattern `{pattern}`"]
+    return []
+
+
+def _constraint(f: FieldInfo) -> str:
+    parts = [x for m in f.metadata for x in _metadata(m)]
+    return ", ".join(parts)
+
+
+def _description(f: FieldInfo, tp: Any) -> str:
+    if f.description:
+        return f.description
+    for a in typing.get_args(tp)[1:] if typing.get_origin(tp) is typing.Annotated else ():
+        if isinstance(a, FieldInfo) and a.description:
+            return a.description
+    return ""
+
+
+def _default(f: FieldInfo) -> str:
+    if f.default_factory is not None:
+        try:
+            value = f.default_factory()  # type: ignore[call-arg]
+        except TypeError:
+            return "(computed)"
+        if isinstance(value, BaseModel):
+            return "every field's default"
+        return f"`{value}`"
+    if f.default is PydanticUndefined:
+        return "**required**"
+    if f.default is None:
+        return "`null`"
+    if isinstance(f.default, bool):
+        return f"`{str(f.default).lower()}`"
+    return f"`{f.default}`"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ") if "\\|" not in text else text
+
+
+def render_block(title: str, model: type[BaseModel], example: str, intro: str) -> list[str]:
+    out = [f"### `{title}`", ""]
+    doc = (model.__doc__ or "").strip()
+    if doc and not doc.startswith(("The YAML problem", "Usage docs")):
+        out += [" ".join(doc.split()), ""]
+    if intro:
+        out += [intro, ""]
+    out += ["| field | type | default | constraint | description |", "|---|---|---|---|---|"]
+    hints = typing.get_type_hints(model, include_extras=True)
+    for name, f in model.model_fields.items():
+        tp = hints.get(name, f.annotation)
+        out.append(
+            f"| `{name}` | {_cell(type_name(tp))} | {_default(f)} | {_cell(_constraint(f))} | "
+            f"{_cell(_description(f, tp))} |"
+        )
+    if example:
+        out += ["", "```yaml", example, "```"]
+    return out + [""]
+
+
+def render() -> str:
+    lines = [
+        "# The problem file",
+        "",
+        "<!-- generated by `python -m schemas.docgen` from the pydantic models in schemas/; "
+        "do not edit by hand (tests/test_problem_doc.py fails when it is stale) -->",
+        "",
+        "A graphmpc problem is one YAML file, validated by the pydantic models in "
+        "[`schemas/`](../schemas/) (JSON Schema: "
+        "[`schemas/json/problem.schema.json`](../schemas/json/problem.schema.json)). "
+        "`graphmpc check FILE` names every error by field (`reference.points: Field required`) "
+        "and warns about a file that validates but cannot be flown as written (initial state or "
+        "path outside the geofence or inside an obstacle's safety radius, a control reference "
+        "outside its bounds); `--strict` makes warnings fail. The expression language of "
+        "`expression` models and factors is described in the README.",
+        "",
+        "Contents: " + ", ".join(f"[{s}](#{_anchor(s)})" for s, _, _ in SECTIONS) + ".",
+        "",
+    ]
+    title, model, example, intro = TOP
+    lines += ["## " + title, "", intro, ""]
+    lines += render_block("(top level)", model, example, "")[2:]
+    for section, intro, bs in SECTIONS:
+        lines += [f"## {section}", "", intro, ""]
+        for b in bs:
+            lines += render_block(*b)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _anchor(title: str) -> str:
+    return "".join(c for c in title.lower().replace(" ", "-") if c.isalnum() or c in "-_")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m schemas.docgen", description=__doc__)
+    ap.add_argument("--check", action="store_true", help="exit 1 if docs/problem.md is stale")
+    args = ap.parse_args(argv)
+    text = render()
+    current = OUT.read_text() if OUT.exists() else None
+    if args.check:
+        if current != text:
+            print(f"{OUT} is stale: run python -m schemas.docgen", file=sys.stderr)
+            return 1
+        return 0
+    if current != text:
+        OUT.write_text(text)
+        print(f"wrote {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
