@@ -137,6 +137,22 @@ def test_non_finite_control_triggers_land():
         assert veh.wait_for(lambda s: s["mode"] == "LAND", 1.0)
 
 
+def test_a_constraint_violation_plan_is_flown_and_counted_not_a_failure():
+    def wrap(solve):
+        def bent(req: SolveRequest) -> Solution:
+            sol = solve(req)
+            if req.t > 1.0:  # as if a soft constraint were bent: the control is still the best
+                return sol.model_construct(**{**dict(sol), "status": "constraint_violation"})
+            return sol
+
+        return bent
+
+    with flying(wrap) as (veh, handle, _):
+        assert handle.wait_for(lambda s: s.constraint_violations >= 10, 15), handle.status
+        assert handle.status.state == "offboard", handle.status
+        assert veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 1.0)
+
+
 def test_slow_solver_misses_deadlines_then_failsafe():
     def wrap(solve):
         def slow(req: SolveRequest) -> Solution:

@@ -127,14 +127,6 @@ def test_the_shipped_circle_starts_ok() -> None:
     assert Solver(problem).solve(problem.initial_state, 0.0).status == "ok"
 
 
-def test_the_bridge_flies_a_constraint_violation_plan_and_counts_it() -> None:
-    src = (ROOT / "service/mavsdk_bridge.py").read_text()
-    assert "USABLE_STATUSES" in src and "constraint_violations += 1" in src
-    from schemas.messages import Status
-
-    assert Status(instance="x", t=0.0, state="offboard").constraint_violations == 0
-
-
 # -------------------------------------------- finding 4: solve queries reach the dashboard
 def test_a_solve_query_is_published_as_a_plan() -> None:
     from clients import Client
