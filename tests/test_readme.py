@@ -116,3 +116,22 @@ def test_a_command_without_the_setup_line_is_what_the_issue_saw() -> None:
     if res.returncode == 0:
         pytest.skip("graphmpc is installed outside .venv on this machine")
     assert res.returncode == 127
+
+
+def test_the_readme_reference_examples_validate() -> None:
+    """Each `reference:` line of the README's one-of-each block, in a problem whose state fits."""
+    import yaml
+
+    from schemas.problem import Problem
+
+    text = (ROOT / "README.md").read_text()
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("reference: {type:")]
+    kinds = set()
+    for line in lines:
+        ref = yaml.safe_load(line.split("#")[0])["reference"]
+        host = {"setpoint": "cartpole", "attitude": "attitude"}.get(ref["type"], "circle")
+        data = yaml.safe_load((ROOT / f"problems/{host}.yaml").read_text())
+        data["reference"] = ref
+        Problem.model_validate(data)
+        kinds.add(ref["type"])
+    assert kinds == {"hover", "line", "circle", "figure_eight", "waypoints", "setpoint", "attitude"}
