@@ -74,9 +74,7 @@ class WaypointsReference(Strict):
     @field_validator("points")
     @classmethod
     def _increasing(cls, pts: list[Waypoint]) -> list[Waypoint]:
-        if any(b.t <= a.t for a, b in zip(pts, pts[1:], strict=False)):
-            raise ValueError("waypoint times must increase strictly")
-        return pts
+        return _strictly_increasing(pts, "waypoint")
 
 
 class SetpointReference(Strict):
@@ -113,9 +111,7 @@ class AttitudeReference(Strict):
     @field_validator("keyframes")
     @classmethod
     def _increasing(cls, kf: list[AttitudeKeyframe]) -> list[AttitudeKeyframe]:
-        if any(b.t <= a.t for a, b in zip(kf, kf[1:], strict=False)):
-            raise ValueError("keyframe times must increase strictly")
-        return kf
+        return _strictly_increasing(kf, "keyframe")
 
 
 Reference = Annotated[
@@ -129,3 +125,9 @@ Reference = Annotated[
     Field(discriminator="type"),
 ]
 TRANSLATION_REFERENCES = ("hover", "line", "circle", "figure_eight", "waypoints")
+
+
+def _strictly_increasing(items: list, what: str) -> list:
+    if any(b.t <= a.t for a, b in zip(items, items[1:], strict=False)):
+        raise ValueError(f"{what} times must increase strictly")
+    return items
