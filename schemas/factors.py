@@ -182,3 +182,5 @@ Factor = Annotated[
     Field(discriminator="type"),
 ]
 GENERIC_KINDS = ("expression", "inequality", "barrier")
+# the one-sided kinds: each row is a hinge max(g, 0), zero where its constraint holds
+HINGE_KINDS = frozenset({"control_bounds", "cbf", "vcbf", "geofence", "inequality", "barrier"})

@@ -26,7 +26,6 @@ from service.manifolds import Manifold, manifold
 
 # one symbol character per state component; controls use 'u'
 _SYMBOLS = "abcdefghijklmnopqrstvwxyz"
-HINGE_KINDS = {"cbf", "vcbf", "geofence", "control_bounds", "inequality", "barrier"}
 
 
 @dataclass

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-HINGE_KINDS = ("control_bounds", "cbf", "vcbf", "geofence", "inequality", "barrier")
+from schemas.factors import HINGE_KINDS
 
 
 class HingePlan:

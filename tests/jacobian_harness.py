@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from service.graph import HINGE_KINDS, CompiledProblem
+from schemas.factors import HINGE_KINDS
+from service.graph import CompiledProblem
 from service.manifolds import Manifold, manifold
 
 MANIFOLDS = ("R1", "R3", "SO2", "SE2", "SO3", "SE3")

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
+from schemas.factors import HINGE_KINDS
 from schemas.problem import Problem
-from service.graph import HINGE_KINDS
 from service.manifolds import manifold
 from service.solver import Solver
 from tests.jacobian_harness import (

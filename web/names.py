@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
+from schemas.factors import HINGE_KINDS
+
 if TYPE_CHECKING:
     from schemas.problem import Problem
 
 # One-sided (max(·, 0)) factors: a zero residual means the constraint is inactive, so "active" is
 # simply residual > 0. The others are least-squares terms that are never exactly zero.
-HINGE_KINDS = frozenset({"cbf", "vcbf", "geofence", "control_bounds", "barrier", "inequality"})
 GENERIC_KINDS = ("expression", "inequality", "barrier")  # named by the user: `NAME[k]`
 
 # Heatmap rows and legend entries appear in this order; unknown kinds follow alphabetically.
