@@ -15,7 +15,7 @@ import gtsam
 import numpy as np
 
 from schemas.messages import OK_STATUSES, ObstaclePrediction, ObstacleUpdate, Solution
-from schemas.problem import CbfFactor, Problem, VcbfFactor
+from schemas.problem import Problem
 from service import violations
 from service.errors import InputError
 from service.graph import CompiledProblem, compile_problem
@@ -39,7 +39,7 @@ class Solver:
         self._previous: tuple[float, dict, np.ndarray] | None = None  # t, columns, controls
         self.factor_names = self.compiled.factor_names()
         # the report's plan: every compiled row group's squared norm lands on its name's slot in
-        # one vectorised pass; C++ factors (priors, rate) are asked for their error one by one
+        # one vectorised pass; the C++ factors (control rate) are asked for their error one by one
         self._names = list(self.compiled.grouped())
         slot = {n: i for i, n in enumerate(self._names)}
         self._row_groups: list[tuple[slice, np.ndarray, np.ndarray]] = []
@@ -53,6 +53,7 @@ class Solver:
         self._native_entries = [
             (slot[f.name], f.index) for f in self.compiled.catalogue if f.family is None
         ]
+        self._hinges = violations.HingePlan(self.program)
         self._optimizer = Optimizer(self.compiled, problem.solver)
         self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
 
@@ -120,11 +121,11 @@ class Solver:
         return out
 
     def _obstacle_margins(self) -> dict[str, float]:
+        """Per obstacle, the largest margin any of its CBF families keeps."""
         out: dict[str, float] = {}
-        for f in self.problem.factors:
-            if isinstance(f, CbfFactor | VcbfFactor):
-                for name in f.obstacles or [o.name for o in self.problem.obstacles]:
-                    out[name] = max(out.get(name, 0.0), f.margin)
+        for fam in self.program.families:
+            for name, margin in zip(fam.obstacles, fam.margins, strict=True):
+                out[name] = max(out.get(name, 0.0), margin)
         return out
 
     def _predict_obstacles(self, t: float, overrides: list[ObstacleUpdate] | None) -> dict:
@@ -262,7 +263,7 @@ class Solver:
         if status in OK_STATUSES:
             # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
             tolerance = p.solver.violation_tolerance
-            top, worst = violations.plan_for(self).worst(prog.residual, tolerance)
+            top, worst = self._hinges.worst(prog.residual, tolerance)
             if top > tolerance:
                 note = violations.describe(worst, tolerance)
                 message = f"{message}; {note}" if message else note

@@ -9,17 +9,20 @@ worst row exceeds `solver.violation_tolerance` has status `constraint_violation`
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from schemas.factors import HINGE_KINDS
 
+if TYPE_CHECKING:
+    from service.compiler.program import Program
+
 
 class HingePlan:
     """Per hinge family of a Program: its stage rows, steps and the sigmas that unwhiten them."""
 
-    def __init__(self, program: Any):
+    def __init__(self, program: Program):
         self.program = program
         self.entries: list[tuple[slice, np.ndarray, np.ndarray, list[tuple[str, slice]]]] = []
         for i, fam in enumerate(program.families):
@@ -52,15 +55,6 @@ class HingePlan:
                     over.append((float(per_step[j]), template.format(k=int(steps[j]))))
         over.sort(key=lambda e: -e[0])
         return top, [(n, v) for v, n in over[:limit]]
-
-
-def plan_for(solver: Any) -> HingePlan:
-    """The solver's plan, built once on first use."""
-    plan = getattr(solver, "_hinge_plan", None)
-    if plan is None or plan.program is not solver.program:
-        plan = HingePlan(solver.program)
-        solver._hinge_plan = plan
-    return plan
 
 
 def describe(worst: list[tuple[str, float]], tolerance: float) -> str:

@@ -104,9 +104,8 @@ def test_violation_is_measured_unwhitened_in_the_constraints_units() -> None:
     problem = Problem.model_validate(_circle(_wrong_fence))
     solver = Solver(problem)
     solver.solve(problem.initial_state, 0.0)
-    from service import violations
 
-    top, worst = violations.plan_for(solver).worst(solver.program.residual, 1e-3)
+    top, worst = solver._hinges.worst(solver.program.residual, 1e-3)
     omega = np.array([u["omega"] for u in solver.solve(problem.initial_state, 0.0).controls])
     excess = float(np.max(np.abs(omega)) - 3.0)
     name, value = next((n, v) for n, v in worst if n.startswith("control_bounds"))

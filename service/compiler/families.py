@@ -43,13 +43,13 @@ class Var:
 
 @dataclass
 class Family:
-    kind: str  # dynamics, cbf, vcbf, geofence, control_bounds, expression, inequality, barrier
+    kind: str  # initial, reference, terminal, control_reference, dynamics, control_bounds,
+    # cbf, vcbf, geofence, expression, inequality, barrier
     steps: range
     variables: list[Var]
     rows: int
     fn: ca.Function  # (columns..., params) -> (r, J_1, ..., J_m)
-    noise: gtsam.noiseModel.Base
-    whiten: np.ndarray  # rows x rows: whitened residual = whiten @ r
+    whiten: np.ndarray  # rows x rows, the noise model's sqrt information: whitened = whiten @ r
     names: list[tuple[str, slice]]  # per step: "{name}[k]" templates and their rows
     params: int = 0
     # what the solver writes into the parameters: "", "time", "obstacles", "context",
@@ -139,7 +139,6 @@ class Builder:
             variables=variables,
             rows=r.shape[0],
             fn=fn,
-            noise=noise,
             whiten=_whitening(noise),
             names=names,
             params=params.shape[0],

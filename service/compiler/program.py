@@ -63,9 +63,6 @@ class Program:
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
-        self.dims = {}
-        for f in self.families:
-            self.dims[id(f)] = [self._dim(v) for v in f.variables]
 
     def stage_blocks(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
         """Step k's whitened rows and Jacobian blocks (its `step_vars`): views into the
