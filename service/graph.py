@@ -33,7 +33,8 @@ class NamedFactor:
     """A catalogue entry: the factor's name and where it sits in the graph.
 
     Several entries may share one graph factor (every obstacle's CBF row at a step); a compiled
-    entry names its family, its step (the column in the stage arrays) and its stage rows.
+    entry names its family and its rows in the step's factor (its step is its column in the
+    kernel's stage arrays).
     """
 
     name: str
@@ -41,7 +42,6 @@ class NamedFactor:
     step: int
     index: int  # position in the NonlinearFactorGraph
     family: int | None = None
-    column: int = 0
     rows: slice = field(default_factory=lambda: slice(0, 0))  # its rows in the graph factor
     block: slice = field(default_factory=lambda: slice(0, 0))  # its family's rows there
 
@@ -203,7 +203,7 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
             block = slice(at, at + fam.rows)
             for template, rows in fam.names:
                 here = slice(at + rows.start, at + rows.stop)
-                entry = NamedFactor(template.format(k=k), fam.kind, k, idx, i, k, here, block)
+                entry = NamedFactor(template.format(k=k), fam.kind, k, idx, i, here, block)
                 catalogue.append(entry)
 
     # control rate, eq. (13): gtsam's own C++ factor, constant from tick to tick
