@@ -207,26 +207,24 @@ class Program:
 
     def continuous(self, x: dict[str, np.ndarray], u: np.ndarray, t: float) -> dict:
         """Tangent velocity of every component at numeric point x (the plant's right side)."""
-        k = self.f_kernel
-        for i, (c, m) in enumerate(zip(self._components, self._mans, strict=True)):
-            k.inputs[i][:, 0] = m.to_data(x[c])
-        k.inputs[-2][:, 0] = u
-        k.inputs[-1][0, 0] = t
-        k()
-        return {c: k.outputs[i][:, 0].copy() for i, c in enumerate(self._components)}
+        out = self._at_point(self.f_kernel, x, u, t)
+        return {c: col.copy() for c, col in zip(self._components, out, strict=True)}
 
     def step(self, x: dict[str, np.ndarray], u: np.ndarray, t: float) -> dict:
         """x_{k+1} = the model's discrete step (its integrator) from numeric point x."""
-        k = self.step_kernel
-        for i, (c, m) in enumerate(zip(self._components, self._mans, strict=True)):
-            k.inputs[i][:, 0] = m.to_data(x[c])
+        out = self._at_point(self.step_kernel, x, u, t)
+        return {
+            c: m.from_data(col) for c, m, col in zip(self._components, self._mans, out, strict=True)
+        }
+
+    def _at_point(self, k: kernels.Kernel, x: dict, u: np.ndarray, t: float) -> list:
+        """One call of a (columns..., u, t) kernel at numeric point x: its outputs' columns."""
+        for buf, c, m in zip(k.inputs, self._components, self._mans, strict=False):
+            buf[:, 0] = m.to_data(x[c])
         k.inputs[-2][:, 0] = u
         k.inputs[-1][0, 0] = t
         k()
-        return {
-            c: m.from_data(k.outputs[i][:, 0])
-            for i, (c, m) in enumerate(zip(self._components, self._mans, strict=True))
-        }
+        return [o[:, 0] for o in k.outputs]
 
     def single(self, i: int, columns: list[np.ndarray], params: np.ndarray | None):
         """Family i at one step, from its variables' columns: (residual, Jacobian blocks)."""
