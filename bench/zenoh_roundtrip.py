@@ -51,8 +51,8 @@ def _worker(ep: str, k: str, state: dict, dt: float, n: int, start, out, spin_ms
     """
     import zenoh
 
-    from service.server_config import open_session, zenoh_config
-    from service.server_keys import JSON
+    from schemas.keys import JSON
+    from schemas.session import open_session, zenoh_config
 
     session = open_session(zenoh_config(mode="client", connect=[ep]))
     rtt, inner, errors, size = [], [], 0, 0
@@ -93,7 +93,7 @@ def _echo(ep: str, size: int, spin_ms: float, ready, stop) -> None:
     import queue
     import threading
 
-    from service.server_config import open_session, zenoh_config
+    from schemas.session import open_session, zenoh_config
 
     session = open_session(zenoh_config(mode="peer", listen=[ep]))
     payload = b"x" * size
@@ -171,8 +171,8 @@ def run(problem_path: str | Path, n: int = 300, clients: int = 1) -> dict[str, A
     "reply_bytes"} with median/p99/mean for each *_ms; with one client also "floor_ms": the
     overhead of a bare Zenoh echo with the same reply size and busy time (see _echo).
     """
+    from schemas.keys import SOLVE, key
     from schemas.load import load_problem
-    from service.server_keys import SOLVE, key
 
     problem_path = Path(problem_path)
     problem = load_problem(problem_path)

@@ -27,19 +27,7 @@ from typing import Any, TypeVar
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from schemas.messages import (
-    ErrorReply,
-    ObstacleUpdate,
-    ObstacleUpdates,
-    Plan,
-    ProblemInfo,
-    ProblemSwap,
-    SolveReply,
-    SolveRequest,
-    StateUpdate,
-)
-from service.server_config import DEFAULT_ENDPOINT, Mode, open_session, zenoh_config
-from service.server_keys import (
+from schemas.keys import (
     ALIVE,
     ERROR,
     JSON,
@@ -52,6 +40,18 @@ from service.server_keys import (
     instance_of,
     key,
 )
+from schemas.messages import (
+    ErrorReply,
+    ObstacleUpdate,
+    ObstacleUpdates,
+    Plan,
+    ProblemInfo,
+    ProblemSwap,
+    SolveReply,
+    SolveRequest,
+    StateUpdate,
+)
+from schemas.session import DEFAULT_ENDPOINT, Mode, open_session, zenoh_config
 
 __all__ = [
     "Client",

@@ -102,6 +102,15 @@ class ObstaclePrediction(Message):
     positions: list[Position] = Field(description="predicted centre at x_0..x_N")
 
 
+class ConstraintReport(Message):
+    """A hard constraint's state after a solve (augmented Lagrangian, docs/constraints.md)."""
+
+    name: str = Field(description="the named factor, as in residuals: vcbf[ball][7]")
+    kind: str = Field(description="factor kind: control_bounds, cbf, vcbf, geofence, ...")
+    violation: float = Field(ge=0.0, description="largest violation over its rows, own units")
+    multiplier: float = Field(ge=0.0, description="largest multiplier magnitude over its rows")
+
+
 class Solution(Message):
     """What one receding-horizon solve produced."""
 
@@ -117,6 +126,9 @@ class Solution(Message):
     residuals: dict[str, float] = Field(
         description="whitened residual norm per named factor, e.g. dynamics[3], vcbf[ball][7]"
     )
+    constraints: list[ConstraintReport] = Field(
+        default_factory=list, description="every hard constraint (hard: true), in factor order"
+    )
     message: str = ""
 
 
@@ -129,6 +141,11 @@ class Plan(SolveReply):
     and a solve query's (seq 0, published after the reply)."""
 
     seq: int = 0
+    catalogue_id: str = Field(
+        "",
+        description="ProblemInfo.catalogue_id of the problem that produced it: a client "
+        "re-reads ProblemInfo when it changes (a swap)",
+    )
 
 
 ErrorCode = Literal[
@@ -151,6 +168,25 @@ class ErrorReply(Message):
     path: str | None = Field(None, description="dotted path to the offending field, e.g. state.p")
 
 
+class VariableRef(Message):
+    """One variable of the factor graph: a state component (x_step) or a control (u_step)."""
+
+    component: str = Field(description="state component or control name")
+    step: int = Field(ge=0)
+
+
+class FactorInfo(Message):
+    """One named factor of the compiled graph: what a client needs to draw the graph."""
+
+    name: str = Field(description="as in Solution.residuals: dynamics[3], vcbf[ball][7]")
+    kind: str = Field(description="factor kind: initial, dynamics, reference, cbf, ...")
+    step: int = Field(ge=0, description="the horizon step it belongs to")
+    variables: list[VariableRef] = Field(description="the variables it connects")
+    hinge: bool = Field(description="an inequality: its residual is zero when satisfied")
+    hard: bool = Field(False, description="enforced by the augmented Lagrangian (hard: true)")
+    rows: tuple[int, int] = Field(description="[start, stop) of its rows in its step's residual")
+
+
 class ProblemInfo(Message):
     """Reply to an empty query on graphmpc/@v1/<instance>/problem."""
 
@@ -162,6 +198,10 @@ class ProblemInfo(Message):
     steps: int
     dt: float
     factors: list[str] = Field(description="every named factor of the compiled graph")
+    catalogue: list[FactorInfo] = Field(
+        default_factory=list, description="every named factor with what it connects"
+    )
+    catalogue_id: str = Field("", description="hash of the catalogue; Plan carries the same")
 
 
 class ProblemSwap(Message):

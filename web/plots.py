@@ -34,7 +34,7 @@ _AXIS = dict(automargin=True, ticks="", zeroline=False, showline=False, gridcolo
 class Figure:
     """A plotly figure as the plain dict plotly.js reads. viser's plotly handle only calls
     to_json() on what it is given; skipping plotly's Python-side validation makes a redraw
-    ~0.3 ms instead of ~15 ms. tests/test_dashboard.py checks the specs against go.Figure."""
+    ~0.3 ms instead of ~15 ms. tests/unit/test_dashboard.py checks the specs against go.Figure."""
 
     def __init__(self, spec: dict[str, Any]):
         self.spec = spec

@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from service.server_config import DEFAULT_ENDPOINT, ConfigError, open_session, zenoh_config
+    from schemas.session import DEFAULT_ENDPOINT, ConfigError, open_session, zenoh_config
 
     listen = args.listen
     if listen is None and args.config is None:

@@ -118,9 +118,9 @@ def main(args: argparse.Namespace) -> int:
 
     from schemas.load import ProblemError, parse_problem
     from schemas.problem import QuadrotorModel
+    from schemas.session import DEFAULT_ENDPOINT
     from service.mavsdk_bridge import start_bridge
     from service.server import Service
-    from service.server_config import DEFAULT_ENDPOINT
     from service.sim.vehicle import SIM_LABEL, SimVehicle
 
     # Warnings (failsafes) go to stderr; the status line owns stdout.

@@ -116,8 +116,8 @@ def _instances(args: argparse.Namespace) -> list[tuple[str, object, str]]:
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log.upper(), format="%(asctime)s %(name)s: %(message)s")
     from schemas.load import ProblemError
+    from schemas.session import DEFAULT_ENDPOINT, ConfigError
     from service.server import DEFAULT_QUEUE, Service
-    from service.server_config import DEFAULT_ENDPOINT, ConfigError
 
     if args.queue is not None and args.queue < 1:
         print("graphmpc serve: --queue must be >= 1", file=sys.stderr)

@@ -1,5 +1,6 @@
 """The dashboard's pure parts: factor names, residual tables, colours, the drop-frames mailbox,
-the status text and the geometry helpers. The browser test is tests/test_dashboard_browser.py."""
+the status text and the geometry helpers.
+The browser test is tests/system/test_dashboard_browser.py."""
 
 from __future__ import annotations
 
@@ -489,7 +490,7 @@ def test_dashboard_shows_state_plots_for_models_the_scene_cannot_show(solved):
     dash.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         dash._build_page(dash.server)
-        quad = _problem((Path(__file__).parents[1] / "problems" / "circle.yaml").read_text())
+        quad = _problem((Path(__file__).parents[2] / "problems" / "circle.yaml").read_text())
         for problem, plan, shows in (
             (solved["cartpole"][0], solved["cartpole"][1], True),
             (quad, None, False),

@@ -15,7 +15,7 @@ from service.mavsdk_bridge import start_bridge
 from service.reference import ReferenceTrajectory
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
-from tests.mavsdk_helpers import free_udp_port
+from tests.system.mavsdk_helpers import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
 

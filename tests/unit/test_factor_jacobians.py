@@ -16,7 +16,7 @@ from schemas.factors import HINGE_KINDS
 from schemas.problem import Problem
 from service.manifolds import manifold
 from service.solver import Solver
-from tests.jacobian_harness import (
+from tests.unit.jacobian_harness import (
     MANIFOLDS,
     Report,
     armed_and_direct,

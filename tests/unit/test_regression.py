@@ -1,6 +1,6 @@
 """Every shipped problem's closed-loop solution is what the hand-written factor layer gave
 before the factor compiler replaced it (tests/data/regression_v1.json, recorded with
-tests/regression_run.py on the old code)."""
+tests/unit/regression_run.py on the old code)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from schemas.messages import OK_STATUSES
-from tests.regression_run import run
+from tests.unit.regression_run import run
 
-SNAPSHOT = json.loads((Path(__file__).parent / "data" / "regression_v1.json").read_text())
+SNAPSHOT = json.loads((Path(__file__).parents[1] / "data" / "regression_v1.json").read_text())
 
 
 def _flat(ticks: list[dict], key: str) -> np.ndarray:

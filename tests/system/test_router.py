@@ -8,7 +8,7 @@ import pytest
 
 from clients import Client, UnknownInstanceError
 from schemas.load import load_problem
-from tests.zenoh_helpers import CIRCLE, endpoint, free_port, router, serve
+from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, router, serve
 
 pytestmark = pytest.mark.timeout(240)
 

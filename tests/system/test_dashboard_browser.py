@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.browser_helpers import (
+from tests.system.browser_helpers import (
     ROOT,
     body_text,
     chromium_page,
@@ -32,7 +32,7 @@ from tests.browser_helpers import (
     uplot_pixels,
     wait_for,
 )
-from tests.zenoh_helpers import CIRCLE, Proc, endpoint, free_port, serve
+from tests.system.zenoh_helpers import CIRCLE, Proc, endpoint, free_port, serve
 from web.feed import client_config
 
 pytestmark = pytest.mark.timeout(240)
@@ -261,7 +261,7 @@ def test_rover_shows_its_states_and_draws_on_the_ground(live):
     """A model the simulator does not know (a rover on SE2): web.loadgen follows the plan, the
     scene draws the path at z = 0, and a States panel plots pose, v and w over the horizon.
     A second page of the module's browser (Playwright's sync API allows one at a time)."""
-    from tests.browser_helpers import Console
+    from tests.system.browser_helpers import Console
     from web.app import Dashboard
     from web.loadgen import PlanFollower, StateStreamer
 

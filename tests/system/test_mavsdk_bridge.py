@@ -14,7 +14,7 @@ from schemas.messages import Plan
 from service.mavsdk_bridge import attitude_rate_setpoint, start_bridge, thrust_to_normalised
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
-from tests.mavsdk_helpers import free_udp_port
+from tests.system.mavsdk_helpers import free_udp_port
 
 pytestmark = pytest.mark.timeout(90)
 PROBLEM = load_problem("problems/circle.yaml")

@@ -13,11 +13,11 @@ import types
 import pytest
 
 from clients import Client
+from schemas.keys import key
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, Status
-from service.server_config import ConfigError, open_session, zenoh_config
-from service.server_keys import key
-from tests.zenoh_helpers import CIRCLE, ROOT, endpoint, free_port, graphmpc_command, serve
+from schemas.session import ConfigError, open_session, zenoh_config
+from tests.system.zenoh_helpers import CIRCLE, ROOT, endpoint, free_port, graphmpc_command, serve
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -11,7 +11,7 @@ import pytest
 
 from service.compiler import lie
 from service.manifolds import manifold
-from tests.jacobian_harness import (
+from tests.unit.jacobian_harness import (
     MANIFOLDS,
     gtsam_local,
     gtsam_retract,

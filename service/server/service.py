@@ -41,21 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel
 
-from schemas.load import ProblemError
-from schemas.messages import (
-    ErrorReply,
-    ObstacleUpdates,
-    Plan,
-    ProblemSwap,
-    SolveRequest,
-    StateUpdate,
-)
-from schemas.problem import Problem
-from service.errors import InputError
-from service.server_codec import decode, encode, error_reply
-from service.server_config import DEFAULT_ENDPOINT, Mode, open_session, zenoh_config
-from service.server_instance import Instance, reply_from
-from service.server_keys import (
+from schemas.keys import (
     ALIVE,
     ERROR,
     JSON,
@@ -69,7 +55,21 @@ from service.server_keys import (
     key,
     valid_instance_name,
 )
-from service.server_workers import Mailbox, QueryQueue
+from schemas.load import ProblemError
+from schemas.messages import (
+    ErrorReply,
+    ObstacleUpdates,
+    Plan,
+    ProblemSwap,
+    SolveRequest,
+    StateUpdate,
+)
+from schemas.problem import Problem
+from schemas.session import DEFAULT_ENDPOINT, Mode, open_session, zenoh_config
+from service.errors import InputError
+from service.server.codec import decode, encode, error_reply
+from service.server.instance import Instance, reply_from
+from service.server.workers import Mailbox, QueryQueue
 
 if TYPE_CHECKING:
     import zenoh
@@ -215,7 +215,7 @@ class _Wiring:
         # Only the token is undeclared one by one (clients see the instance go first). The
         # queryables go with the session: in zenoh 1.10 a router keeps routing queries to a
         # wildcard queryable undeclared on its own while another node declares the same key,
-        # and every later query waits for its timeout (tests/test_router.py guards this).
+        # and every later query waits for its timeout (tests/system/test_router.py guards this).
         if self.token is not None:
             try:
                 self.token.undeclare()

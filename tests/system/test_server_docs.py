@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from tests.zenoh_helpers import CIRCLE, ROOT, endpoint, free_port, serve
+from tests.system.zenoh_helpers import CIRCLE, ROOT, endpoint, free_port, serve
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -16,7 +16,7 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, Plan, SolveReply
-from tests.zenoh_helpers import CIRCLE, ROOT, endpoint, free_port, serve
+from tests.system.zenoh_helpers import CIRCLE, ROOT, endpoint
 
 MANIFEST = ROOT / "clients" / "rust" / "Cargo.toml"
 X0 = load_problem(CIRCLE).initial_state
@@ -45,10 +45,8 @@ def binary() -> Path:
 
 
 @pytest.fixture(scope="module")
-def port():
-    p = free_port()
-    with serve(str(CIRCLE), "--listen", endpoint(p), "--log", "warning"):
-        yield p
+def port(circle_port):
+    return circle_port
 
 
 def run(binary: Path, port: int, *args: str, stdin: str | None = None):

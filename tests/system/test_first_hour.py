@@ -18,7 +18,7 @@ from schemas.problem import Problem
 from service.lint import lint
 from service.solver import Solver
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(120)
 
 
@@ -129,7 +129,7 @@ def test_the_shipped_circle_starts_ok() -> None:
 # -------------------------------------------- finding 4: solve queries reach the dashboard
 def test_a_solve_query_is_published_as_a_plan() -> None:
     from clients import Client
-    from tests.zenoh_helpers import CIRCLE, endpoint, free_port, serve
+    from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, serve
 
     port = free_port()
     x0 = {"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, 0]}

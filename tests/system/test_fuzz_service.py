@@ -18,10 +18,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from clients import Client
+from schemas.keys import JSON, key
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, ProblemInfo, SolveReply
-from service.server_keys import JSON, key
-from tests.zenoh_helpers import CIRCLE, endpoint, free_port, same_solution, serve
+from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, same_solution, serve
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from schemas.load import load_problem
 from service.sim.autopilot import px4_custom_mode, px4_mode_name
 from service.sim.vehicle import SimVehicle
-from tests.mavsdk_helpers import first, free_udp_port, mavsdk_system, wait_until
+from tests.system.mavsdk_helpers import first, free_udp_port, mavsdk_system, wait_until
 
 pytestmark = pytest.mark.timeout(90)
 PROBLEM = load_problem("problems/circle.yaml")
@@ -30,7 +30,7 @@ def test_px4_custom_mode_encoding():
     assert px4_mode_name(4, 99) is None
 
 
-def test_telemetry_arrives_in_ned():
+def test_telemetry_arrives_in_ned(simulator):
     from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
     async def run(port: int) -> None:
@@ -56,9 +56,8 @@ def test_telemetry_arrives_in_ned():
             pos = await first(tel.subscribe_position())
             assert pos.relative_altitude_m == pytest.approx(0.0, abs=0.01)
 
-    port = free_udp_port()
-    with make_vehicle(port):
-        asyncio.run(run(port))
+    _, port = simulator
+    asyncio.run(run(port))
 
 
 def test_offboard_rejected_without_setpoints():

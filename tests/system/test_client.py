@@ -18,8 +18,8 @@ from clients import (
 )
 from schemas.load import load_problem
 from schemas.messages import ErrorReply
-from service.server_config import ConfigError
-from tests.zenoh_helpers import CIRCLE, endpoint, free_port
+from schemas.session import ConfigError
+from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -17,7 +17,7 @@ from service.compiler.program import Program
 from service.rotations import exp_so3
 from service.solver import Solver
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CIRCLE = ROOT / "problems" / "circle.yaml"
 
 

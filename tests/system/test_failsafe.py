@@ -17,7 +17,7 @@ from schemas.messages import Solution, SolveRequest, Status
 from service.mavsdk_bridge import BridgeHandle, start_bridge
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
-from tests.mavsdk_helpers import free_udp_port
+from tests.system.mavsdk_helpers import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
 PROBLEM = load_problem("problems/circle.yaml")

@@ -10,11 +10,11 @@ import pytest
 import zenoh
 
 from clients import Client, GraphmpcError
+from schemas.keys import JSON, key
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, SolveRequest
-from service.server_config import open_session, zenoh_config
-from service.server_keys import JSON, key
-from tests.zenoh_helpers import CIRCLE, endpoint, free_port, same_solution, serve
+from schemas.session import open_session, zenoh_config
+from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, same_solution
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -24,10 +24,8 @@ YAML = CIRCLE.read_text()
 
 
 @pytest.fixture(scope="module")
-def port():
-    p = free_port()
-    with serve(str(CIRCLE), "--listen", endpoint(p), "--log", "warning"):
-        yield p
+def port(circle_port):
+    return circle_port
 
 
 @pytest.fixture(scope="module")
