@@ -23,10 +23,10 @@ import zenoh
 from schemas.load import ProblemError, parse_problem
 from schemas.messages import Plan, ProblemInfo
 from schemas.problem import Problem
+from web.catalogue import Catalogue
 from web.colors import legend_html
 from web.feed import Feed
 from web.graph_view import GraphView
-from web.names import Names
 from web.plots import ResidualPlots, StatePlots, Timing
 from web.residuals import ResidualTable, active_planes, active_summary, build
 from web.scene import Scene
@@ -78,7 +78,7 @@ class Dashboard:
         self._problem_error = ""
         self._table: tuple[int, ResidualTable] | None = None
         self._shown: Plan | None = None  # the plan on screen (stays put while paused)
-        self._names = Names()  # what the problem says about its factor kinds
+        self._catalogue = Catalogue()  # what each factor connects: ProblemInfo.catalogue
         self.states: StatePlots | None = None  # states over the horizon, for non-quadrotor models
         self._states_panel = None
         self._seen_version = 0
@@ -210,14 +210,14 @@ class Dashboard:
         with self._lock:
             reset, self._reset_pending = self._reset_pending, False
             new_problem, self._problem_pending = self._problem_pending, False
-            problem = self._problem
+            problem, info = self._problem, self._problem_info
         if reset:
             self.scene.reset_trail()
             self.timing.reset()
         if reset or new_problem:
             self.scene.set_problem(problem)
-            self._names = Names.of(problem)
-            self.graph.set_problem(self.scene.body, self._names)
+            self._catalogue = Catalogue.of(info)
+            self.graph.set_problem(self.scene.body, self._catalogue)
             self._show_state_plots(problem)
         if reset:
             self._shown = None
@@ -242,7 +242,7 @@ class Dashboard:
 
     def _draw(self, plan: Plan, version: int) -> None:
         assert self.server is not None
-        table = build(plan.residuals, len(plan.states) - 1, self._names)
+        table = build(plan.residuals, len(plan.states) - 1, self._catalogue, plan.constraints)
         planes = active_planes(table)
         setpoint = self.feed.channel(self._instance or plan.instance, "setpoint").get()[1]
         with self.server.atomic():
@@ -306,7 +306,7 @@ class Dashboard:
                 dropped=self.stats.skipped,
                 paused=self._paused,
                 active=active_summary(table) if table else "none",
-                error=self.feed.error or plan_ch.error or self._problem_error,
+                error=self.feed.error or plan_ch.error or self._problem_error or _unknown(table),
             )
         )
 
@@ -322,8 +322,8 @@ class Dashboard:
             self.stats.plot_updates += 1
 
     def _problem_loop(self) -> None:
-        """Ask the service for its problem (geofence, model constants, name) until it answers,
-        and again when the plans' factor names stop matching it (the problem was swapped)."""
+        """Ask the service for its problem (catalogue, geofence, model constants, name) until it
+        answers, and again when a plan says another problem is in force (a swap)."""
         fetched = 0.0
         while not self._stop.wait(0.5):
             inst = self._instance
@@ -332,8 +332,7 @@ class Dashboard:
             info = self._problem_info
             if info is not None:
                 plan = self.feed.channel(inst, "plan").get()[1]
-                stale = plan is not None and not set(plan.residuals) <= set(info.factors)
-                if not stale or time.monotonic() - fetched < 5.0:
+                if not stale(plan, info) or time.monotonic() - fetched < 2.0:
                     continue
             fetched = time.monotonic()
             got = self.feed.problem(inst, timeout=2.0)
@@ -351,3 +350,20 @@ class Dashboard:
                     continue
                 self._problem_info, self._problem = got, problem
                 self._problem_pending = True
+
+
+def stale(plan: Plan | None, info: ProblemInfo) -> bool:
+    """Whether a plan comes from another problem than `info`: its catalogue_id differs. A plan
+    without one (a publisher that does not tag its plans) is stale when it reports a factor
+    the catalogue does not hold."""
+    if plan is None:
+        return False
+    if plan.catalogue_id:
+        return plan.catalogue_id != info.catalogue_id
+    return not set(plan.residuals) <= set(info.factors)
+
+
+def _unknown(table: ResidualTable | None) -> str:
+    if table is None or not table.unknown:
+        return ""
+    return f"{table.unknown} residuals not in the catalogue, not drawn (fetching the problem)"

@@ -66,6 +66,6 @@ def legend_html(title: str = "whitened residual (log scale)") -> str:
         f'<div style="display:flex;justify-content:space-between">{ticks}</div>'
         f'<div><span style="display:inline-block;width:10px;height:10px;background:{grey};'
         f'border-radius:50%"></span> one-sided, inactive (0) &nbsp; '
-        f"● state x<sub>k</sub> &nbsp; ◆ control u<sub>k</sub></div>"
+        f"● state x<sub>k</sub> &nbsp; ◆ control u<sub>k</sub> &nbsp; ✦ hard constraint</div>"
         f"</div>"
     )

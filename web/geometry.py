@@ -3,17 +3,18 @@
 Which state component is the position, and which the orientation, comes from the problem
 (`Body.of`): an R3/R2 vector, or the translation of an SE3/SE2 pose; a 2-D position is drawn at
 z = 0 and an SE2/SO2 heading as a yaw. Before the problem is known the scene guesses the
-quadrotor layout (`p`, `R`, or any 7-number pose).
+quadrotor layout (`p`, `R`, or any 7-number pose). Quaternion arithmetic is service.rotations'
+(one rotation module for the solver, the simulator and the page).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from schemas.messages import Components
+from service.rotations import exp_so3, matrix_to_quat, quat_normalize
 
 # What each wire number of a component means, for plot legends.
 ELEMENT_LABELS = {
@@ -98,7 +99,8 @@ def positions(steps: list[Components], body: Body | None = None) -> np.ndarray:
 
 
 def yaw_quaternion(theta: float) -> np.ndarray:
-    return np.array([math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2)])
+    """A heading θ as the unit quaternion [w, x, y, z] of a yaw about z (w >= 0)."""
+    return np.asarray(matrix_to_quat(exp_so3(np.array([0.0, 0.0, float(theta)]))))
 
 
 def attitude(state: Components, body: Body | None = None) -> np.ndarray:
@@ -121,20 +123,10 @@ def attitude(state: Components, body: Body | None = None) -> np.ndarray:
         q = state.get("R")
         if q is None:
             q = next((v[:4] for v in state.values() if len(v) in (4, 7)), [1.0, 0.0, 0.0, 0.0])
-    q = np.asarray(q[:4], dtype=float)
-    n = np.linalg.norm(q)
-    return q / n if n > 1e-9 else np.array([1.0, 0.0, 0.0, 0.0])
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    try:
+        return quat_normalize(q[:4])
+    except ValueError:  # a zero or non-finite quaternion is no rotation: draw the identity
+        return np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def polyline(points: np.ndarray) -> np.ndarray:

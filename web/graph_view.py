@@ -7,6 +7,10 @@ overlap. Each factor kind gets its own lane above the state it constrains (below
 controls only), and the groups of one kind (`vcbf[ball]`, `vcbf[post]`) sit side by side across
 the trajectory, so stacked factors stay apart. A model without a position (a cart-pole) has no
 path to hang the graph on: its states are laid out in a row along x instead.
+
+Which variables a factor connects comes from the service's catalogue (web.catalogue). Hard
+constraints (augmented Lagrangian) are a layer of their own per kind, `hard vcbf`, drawn as
+sparkles, so they are told apart from the soft penalties of the same kind at a glance.
 """
 
 from __future__ import annotations
@@ -16,9 +20,9 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
+from web.catalogue import Catalogue, Factor, kind_rank
 from web.colors import residual_rgb
 from web.geometry import Body, positions
-from web.names import DEFAULT, FactorName, Names, kind_rank, variables
 
 STATE_NODE = (30, 30, 30)
 CONTROL_NODE = (150, 60, 200)
@@ -36,8 +40,11 @@ ROW_Z = 1.0  # … at this height (above an attitude-only vehicle frame at the o
 class KindLayer:
     """Nodes and edges of one factor kind: toggled together from the GUI."""
 
-    def __init__(self, server: viser.ViserServer, kind: str, visible: bool, hinge: bool):
-        root = f"/graph/factors/{kind}"
+    def __init__(
+        self, server: viser.ViserServer, kind: str, visible: bool, hinge: bool, hard: bool = False
+    ):
+        root = f"/graph/factors/{kind.replace(' ', '_')}"
+        shape = "sparkle" if hard else "square"
 
         def cloud(name: str, size: float):
             return server.scene.add_point_cloud(
@@ -45,13 +52,13 @@ class KindLayer:
                 np.zeros((1, 3), dtype=np.float32),
                 (0, 0, 0),
                 point_size=size,
-                point_shape="square",
+                point_shape=shape,
                 precision="float32",
                 point_shading="flat",
                 visible=False,
             )
 
-        self.hinge = hinge
+        self.hinge, self.hard = hinge, hard
         self.nodes = cloud("nodes", ACTIVE_SIZE if hinge else FACTOR_SIZE)
         self.idle = cloud("idle", IDLE_SIZE)
         self.edges = server.scene.add_line_segments(
@@ -135,11 +142,11 @@ class GraphView:
         self._layout_key: tuple | None = None
         self._layout: dict[str, KindLayout] = {}
         self.body: Body | None = None
-        self.names: Names = DEFAULT
+        self.catalogue = Catalogue()
 
-    def set_problem(self, body: Body | None, names: Names) -> None:
-        """Where the states keep the position, and what the problem says about its factors."""
-        self.body, self.names = body, names
+    def set_problem(self, body: Body | None, catalogue: Catalogue) -> None:
+        """Where the states keep the position, and what each factor connects."""
+        self.body, self.catalogue = body, catalogue
         self._layout_key = None
 
     def show_variables(self, visible: bool) -> None:
@@ -150,14 +157,14 @@ class GraphView:
         if kind in self.layers:
             self.layers[kind].show(visible)
 
-    def _lane(self, f: FactorName, steps: int) -> tuple[str, int]:
+    def _lane(self, layer: str, f: Factor) -> tuple[str, int]:
         """Above the states for factors on a state, below the controls for factors on controls
-        only; one lane per kind, stable for the dashboard's lifetime."""
-        lane = self._lanes.get(f.kind)
+        only; one lane per layer, stable for the dashboard's lifetime."""
+        lane = self._lanes.get(layer)
         if lane is None:
-            side = "x" if any(v[0] == "x" for v in variables(f, steps)) else "u"
+            side = "x" if any(t == "x" for t, _ in f.variables) else "u"
             used = sum(1 for s, _ in self._lanes.values() if s == side)
-            lane = self._lanes[f.kind] = (side, used + 1)
+            lane = self._lanes[layer] = (side, used + 1)
         return lane
 
     def update(self, states: list, residuals: dict[str, float]) -> None:
@@ -178,7 +185,8 @@ class GraphView:
             hinge = bool(lay.hinge.any())
             if layer is None:
                 visible = self._on_new_kind(kind)
-                layer = self.layers[kind] = KindLayer(self.server, kind, visible, hinge)
+                layer = KindLayer(self.server, kind, visible, hinge, lay.hard)
+                self.layers[kind] = layer
             layer.set_hinge(hinge)
             if layer.visible:
                 r = np.fromiter((residuals[n] for n in lay.names), float, len(lay.names))
@@ -188,26 +196,33 @@ class GraphView:
 
     def _layouts(self, names: tuple[str, ...], steps: int) -> dict[str, KindLayout]:
         """Where each factor attaches, worked out once per catalogue (it only changes when the
-        problem is swapped), so a frame is a few vectorised numpy operations per kind."""
-        key = (names, steps)
+        problem is swapped), so a frame is a few vectorised numpy operations per layer. A name
+        the catalogue does not hold is not drawn."""
+        key = (names, steps, self.catalogue.id, len(self.catalogue))
         if self._layout_key != key:
-            by_kind: dict[str, list[FactorName]] = {}
+            by_layer: dict[str, list[Factor]] = {}
             for name in names:
-                f = self.names.parse(name)
-                by_kind.setdefault(f.kind, []).append(f)
+                f = self.catalogue.get(name)
+                if f is not None:
+                    by_layer.setdefault(layer_of(f), []).append(f)
             self._layout = {
-                kind: KindLayout(by_kind[kind], steps, *self._lane(by_kind[kind][0], steps))
-                for kind in sorted(by_kind, key=kind_rank)
+                layer: KindLayout(by_layer[layer], steps, *self._lane(layer, by_layer[layer][0]))
+                for layer in sorted(by_layer, key=lambda k: kind_rank(by_layer[k][0].kind))
             }
             self._layout_key = key
         return self._layout
+
+
+def layer_of(f: Factor) -> str:
+    """The graph layer (and GUI toggle) a factor is drawn in: its kind, `hard <kind>` if hard."""
+    return f"hard {f.kind}" if f.hard else f.kind
 
 
 class KindLayout:
     """Index arrays placing one kind's factors: which variables each connects, its lane, its
     sideways slot. Variables are rows of [x_0..x_N, u_0..u_N-1]."""
 
-    def __init__(self, factors: list[FactorName], steps: int, side: str, lane: int):
+    def __init__(self, factors: list[Factor], steps: int, side: str, lane: int):
         groups = sorted({f.group for f in factors})
         slot = {g: i - (len(groups) - 1) / 2 for i, g in enumerate(groups)}
         ends: list[list[int]] = []
@@ -215,7 +230,7 @@ class KindLayout:
         for i, f in enumerate(factors):
             rows = [
                 k if t == "x" else steps + 1 + k
-                for t, k in variables(f, steps)
+                for t, k in f.variables
                 if 0 <= k < (steps + 1 if t == "x" else steps)
             ]
             if rows:
@@ -234,6 +249,7 @@ class KindLayout:
         self.slot = np.array([slot[f.group] for f in kept], dtype=float)
         self.lift = np.array([0.0, 0.0, LANE_M * lane * (1 if side == "x" else -1)])
         self.hinge = np.array([f.hinge for f in kept], dtype=bool)
+        self.hard = any(f.hard for f in kept)
         self.edge_factor, self.edge_var = np.nonzero(self.mask)
         self.edge_var = self.ends[self.edge_factor, self.edge_var]
 

@@ -16,7 +16,6 @@ import viser.uplot as uplot
 from schemas.messages import Plan
 from web.colors import LOG_MAX, LOG_MIN, log_residual, plotly_colorscale
 from web.geometry import element_labels
-from web.names import parse
 from web.residuals import ResidualTable
 
 _LAYOUT = dict(
@@ -47,19 +46,61 @@ def _title(text: str) -> dict[str, Any]:
     return dict(text=text, x=0.01, font=dict(size=11))
 
 
+HARD_MARK = " (hard)"  # after a hard-constraint group's row label
+
+
+def row_labels(table: ResidualTable) -> list[str]:
+    """The heatmap's row labels: the groups, hard constraints marked."""
+    return [g + HARD_MARK if table.hard(g) else g for g in table.groups]
+
+
+def _cell_text(table: ResidualTable, name: str, value: float) -> str:
+    if not name:
+        return ""
+    text = f"{name}: {value:.3g}"
+    c = table.constraints.get(name)
+    if c is not None:
+        text += f" · hard: violation {c.violation:.3g}, λ {c.multiplier:.3g}"
+    return text
+
+
+def violated_spec(table: ResidualTable, labels: list[str]) -> dict[str, Any]:
+    """A cross on every hard constraint the solve left violated (Solution.constraints)."""
+    xs, ys, text = [], [], []
+    for i, row in enumerate(table.names):
+        for j, name in enumerate(row):
+            c = table.constraints.get(name) if name else None
+            if c is not None and c.violation > 0.0:
+                xs.append(j)
+                ys.append(labels[i])
+                text.append(f"{name} violated by {c.violation:.3g} (λ {c.multiplier:.3g})")
+    return dict(
+        type="scatter",
+        mode="markers",
+        x=xs,
+        y=ys,
+        text=text,
+        marker=dict(symbol="x-thin", size=7, color="black", line=dict(width=1.5)),
+        hovertemplate="%{text}<extra></extra>",
+        showlegend=False,
+    )
+
+
 def heatmap_spec(table: ResidualTable) -> dict[str, Any]:
     """Factor group × step, coloured by log10 residual. One-sided factors sitting at zero are a
-    separate grey layer, so the active ones stand out as coloured cells at a glance."""
+    separate grey layer, so the active ones stand out as coloured cells at a glance; hard
+    constraints are labelled so and a violated one is crossed out."""
     values = table.values
     hinge = np.array([table.hinge(g) for g in table.groups], dtype=bool)[:, None]
     inactive = hinge & (values == 0.0)
     shown = np.where(np.isfinite(values) & ~inactive, log_residual(values), np.nan)
     text = [
-        [f"{n}: {v:.3g}" if n else "" for n, v in zip(row, vals, strict=True)]
+        [_cell_text(table, n, v) for n, v in zip(row, vals, strict=True)]
         for row, vals in zip(table.names, values, strict=True)
     ]
     steps = list(range(table.steps + 1))
-    common = dict(type="heatmap", x=steps, y=table.groups, text=text, xgap=1, ygap=1)
+    labels = row_labels(table)
+    common = dict(type="heatmap", x=steps, y=labels, text=text, xgap=1, ygap=1)
     return dict(
         data=[
             dict(
@@ -83,6 +124,7 @@ def heatmap_spec(table: ResidualTable) -> dict[str, Any]:
                     tickvals=list(range(int(LOG_MIN), int(LOG_MAX) + 1)),
                 ),
             ),
+            violated_spec(table, labels),
         ],
         layout=dict(
             _LAYOUT,
@@ -97,7 +139,7 @@ def totals_spec(table: ResidualTable) -> dict[str, Any]:
     kinds = table.kinds
     active = {k: 0 for k in kinds}
     for g, cols in table.active.items():
-        active[table.kind_of.get(g, parse(g).kind)] += len(cols)
+        active[table.kind_of.get(g, g)] += len(cols)
     hover = [
         f"{k}: ½Σr² = {table.totals[k]:.4g}<br>{table.counts[k]} factors"
         + (f", {active[k]} active" if k in table.hinge_kinds else "")

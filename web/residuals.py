@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from web.names import DEFAULT, Names, group_rank, kind_rank, parse
+from schemas.messages import ConstraintReport
+from web.catalogue import Catalogue, kind_rank
 
 
 @dataclass
@@ -22,37 +23,48 @@ class ResidualTable:
     active: dict[str, list[int]] = field(default_factory=dict)  # hinge group -> steps with r > 0
     kind_of: dict[str, str] = field(default_factory=dict)  # group -> its kind
     hinge_kinds: frozenset[str] = frozenset()  # the one-sided kinds (cbf, speed_limit, …)
+    hard_groups: frozenset[str] = frozenset()  # groups enforced as hard constraints
+    constraints: dict[str, ConstraintReport] = field(default_factory=dict)  # by factor name
+    unknown: int = 0  # residuals whose name the catalogue does not hold (not drawn)
+    planes: dict[str, int] = field(default_factory=dict)  # geofence group -> plane index
 
     def hinge(self, group: str) -> bool:
         return self.kind_of.get(group, group) in self.hinge_kinds
+
+    def hard(self, group: str) -> bool:
+        return group in self.hard_groups
+
+    def rank(self, group: str) -> tuple[int, str, str]:
+        return (*kind_rank(self.kind_of.get(group, group)), group)
 
     @property
     def kinds(self) -> list[str]:
         return sorted(self.totals, key=kind_rank)
 
 
-def column(step: int | None, kind: str, steps: int) -> int:
-    if step is None:
-        return steps if kind == "terminal" else 0
-    return max(0, min(step, steps))
-
-
-def build(residuals: dict[str, float], steps: int, names: Names = DEFAULT) -> ResidualTable:
-    """names: the problem's factor kinds, so a user-named inequality counts as one-sided."""
-    parsed = [names.parse(n) for n in residuals]
-    groups = sorted({f.group for f in parsed}, key=group_rank)
+def build(
+    residuals: dict[str, float],
+    steps: int,
+    catalogue: Catalogue,
+    constraints: list[ConstraintReport] | None = None,
+) -> ResidualTable:
+    """Each residual in its catalogue entry's row (group) and column (step); names the catalogue
+    does not hold (a plan of a problem swapped in since) are counted, not placed."""
+    known = [(n, f) for n in residuals if (f := catalogue.get(n)) is not None]
+    kind_of = {f.group: f.kind for _, f in known}
+    groups = sorted(kind_of, key=lambda g: (*kind_rank(kind_of[g]), g))
     row = {g: i for i, g in enumerate(groups)}
     values = np.full((len(groups), steps + 1), np.nan)
     cells = [[""] * (steps + 1) for _ in groups]
     totals: dict[str, float] = {}
     counts: dict[str, int] = {}
     active: dict[str, list[int]] = {}
-    for f in parsed:
-        r = residuals[f.name]
+    for name, f in known:
+        r = residuals[name]
         r = float(r) if r is not None and math.isfinite(r) else math.nan
-        i, j = row[f.group], column(f.step, f.kind, steps)
+        i, j = row[f.group], max(0, min(f.step, steps))
         values[i, j] = r
-        cells[i][j] = f.name
+        cells[i][j] = name
         counts[f.kind] = counts.get(f.kind, 0) + 1
         if math.isfinite(r):
             totals[f.kind] = totals.get(f.kind, 0.0) + 0.5 * r * r
@@ -62,9 +74,21 @@ def build(residuals: dict[str, float], steps: int, names: Names = DEFAULT) -> Re
             active.setdefault(f.group, []).append(j)
     for g in active:
         active[g].sort()
-    kind_of = {f.group: f.kind for f in parsed}
-    hinge = frozenset(f.kind for f in parsed if f.hinge)
-    return ResidualTable(groups, steps, values, cells, totals, counts, active, kind_of, hinge)
+    return ResidualTable(
+        groups,
+        steps,
+        values,
+        cells,
+        totals,
+        counts,
+        active,
+        kind_of,
+        frozenset(f.kind for _, f in known if f.hinge),
+        frozenset(f.group for _, f in known if f.hard),
+        {c.name: c for c in constraints or ()},
+        len(residuals) - len(known),
+        {g: i for g, i in catalogue.plane_of.items() if g in row},
+    )
 
 
 def ranges(cols: list[int]) -> str:
@@ -90,15 +114,10 @@ def active_summary(table: ResidualTable) -> str:
         return "none"
     return "; ".join(
         f"{g} @ {ranges(cols)}"
-        for g, cols in sorted(table.active.items(), key=lambda kv: group_rank(kv[0]))
+        for g, cols in sorted(table.active.items(), key=lambda kv: table.rank(kv[0]))
     )
 
 
 def active_planes(table: ResidualTable) -> set[int]:
-    """Indices of geofence planes whose CBF is active at some step (groups `geofence[i]`)."""
-    out = set()
-    for g in table.active:
-        f = parse(g)  # `geofence[2]` parses with the plane index in the step slot
-        if f.kind == "geofence" and f.step is not None:
-            out.add(f.step)
-    return out
+    """Indices of geofence planes whose CBF is active at some step."""
+    return {table.planes[g] for g in table.active if g in table.planes}

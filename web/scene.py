@@ -18,6 +18,7 @@ import viser
 
 from schemas.messages import ObstaclePrediction, Plan, Setpoint
 from schemas.problem import BoxGeofence, Problem
+from service.rotations import quat_to_matrix
 from web.geometry import (
     Body,
     attitude,
@@ -26,7 +27,6 @@ from web.geometry import (
     plane_patch,
     polyline,
     positions,
-    quat_to_matrix,
     wall_patch,
 )
 

@@ -80,9 +80,27 @@ def markdown(s: Snapshot) -> str:
             f"{sp.yaw_rate_deg_s:.0f} °/s · thrust {sp.thrust:.2f}"
         )
     lines.append(f"active constraints: {s.active}")
+    if p is not None and p.constraints:
+        lines.append(hard_line(p))
     if s.error:
         lines.append(f"⚠ {s.error}")
     return "  \n".join(lines)
+
+
+def hard_line(p: Plan) -> str:
+    """The hard constraints (Solution.constraints): how many, how many violated, the worst."""
+    violated = [c for c in p.constraints if c.violation > 0.0]
+    line = f"hard constraints {len(p.constraints)} · violated {len(violated)}"
+    if violated:
+        w = max(violated, key=lambda c: c.violation)
+        line += f" · worst {w.name} by {w.violation:.3g} (λ {w.multiplier:.3g})"
+    else:
+        lam = max(p.constraints, key=lambda c: c.multiplier)
+        if lam.multiplier > 0.0:
+            line += f" · largest λ {lam.multiplier:.3g} ({lam.name})"
+        else:
+            line += " · none active"
+    return line
 
 
 class StatusPanel:

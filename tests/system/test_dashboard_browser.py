@@ -70,6 +70,10 @@ def test_status_updates_live(live):
     assert later > first
     assert re.search(r"solver (ok|converged|max_iterations|deadline)", body_text(page))
     assert re.search(r"plans \d+\.\d Hz", body_text(page))
+    # The graph and the table are drawn from the service's catalogue, the one the plans name.
+    wait_for(lambda: dash._catalogue.id, 30, "the catalogue")
+    assert dash._catalogue.id == dash._problem_info.catalogue_id == dash._shown.catalogue_id
+    assert dash._table[1].unknown == 0
 
 
 def test_plots_exist_and_change(live):
@@ -237,6 +241,36 @@ def test_no_console_errors_and_screenshot(live):
     assert console.errors == []
 
 
+def test_a_swap_is_seen_through_the_plans_catalogue_id(live):
+    """A swap changes ProblemInfo.catalogue_id; the plans carry the new id and the dashboard
+    refetches the problem (here the obstacle moves: the graph is the same, the scene is not)."""
+    from clients import Client
+
+    dash, page, _, connect = live
+    wait_for(lambda: dash._catalogue.id, 30, "the catalogue")
+    original = CIRCLE.read_text()
+    moved = original.replace("center: [0.0, 2.0, 1.0]", "center: [0.0, 2.6, 1.0]")
+    assert moved != original
+    old_id = dash._catalogue.id
+    with Client(connect) as client:
+        try:
+            # a new problem compiles a new native kernel: seconds on a busy machine
+            new = client.swap_problem("circle", moved, timeout=120.0)
+            assert new.catalogue_id != old_id
+            wait_for(lambda: dash._catalogue.id == new.catalogue_id, 30, "the new catalogue")
+            assert dash._problem.obstacles[0].center[1] == 2.6
+            wait_for(
+                lambda: (p := dash._shown) is not None and p.catalogue_id == new.catalogue_id,
+                30,
+                "a plan of the new problem on screen",
+            )
+            assert dash._table[1].unknown == 0
+        finally:
+            back = client.swap_problem("circle", original, timeout=120.0)
+    assert back.catalogue_id == old_id  # the same YAML is the same problem
+    wait_for(lambda: dash._catalogue.id == old_id, 30, "the original catalogue again")
+
+
 def test_dashboard_command_prints_the_real_port():
     need_browser()
     zport = free_port()
@@ -257,16 +291,25 @@ def test_dashboard_command_prints_the_real_port():
             taken.close()
 
 
-def test_rover_shows_its_states_and_draws_on_the_ground(live):
+def test_rover_shows_its_states_and_draws_on_the_ground(live, tmp_path):
     """A model the simulator does not know (a rover on SE2): web.loadgen follows the plan, the
     scene draws the path at z = 0, and a States panel plots pose, v and w over the horizon.
-    A second page of the module's browser (Playwright's sync API allows one at a time)."""
+    Its CBF is made a hard constraint: the heatmap labels its rows so and the 3D graph draws
+    it in a layer of its own. A second page of the module's browser (Playwright's sync API
+    allows one at a time)."""
     from tests.system.browser_helpers import Console
     from web.app import Dashboard
     from web.loadgen import PlanFollower, StateStreamer
 
     port = free_port()
-    with serve(str(ROOT / "problems" / "rover.yaml"), "--listen", endpoint(port)):
+    text = (ROOT / "problems" / "rover.yaml").read_text()
+    hard = text.replace(
+        "{type: cbf, alpha: 2.0, margin: 0.15, sigma: 0.02}",
+        "{type: cbf, alpha: 2.0, margin: 0.15, sigma: 0.02, hard: true}",
+    )
+    assert hard != text
+    (tmp_path / "rover.yaml").write_text(hard)
+    with serve(str(tmp_path / "rover.yaml"), "--listen", endpoint(port)):
         streamer = StateStreamer(endpoint(port), "rover", rate=20.0, seconds=120.0).start()
         assert isinstance(streamer.plant, PlanFollower)
         dash = Dashboard(connect=endpoint(port), instance="rover", port=0).start()
@@ -287,6 +330,20 @@ def test_rover_shows_its_states_and_draws_on_the_ground(live):
                 assert dash.scene.vehicle.position[2] == 0.0
                 x = [s["pose"][0] for s in plan.states]
                 assert max(x) > 0.05  # it drives: the path is drawn from the pose
+                assert plan.constraints and all(c.kind == "cbf" for c in plan.constraints)
+                wait_for(lambda: "hard cbf" in dash.graph.layers, 30, "the hard CBF layer")
+                assert dash.graph.layers["hard cbf"].hard and "cbf" not in dash.graph.layers
+                assert "hard constraints" in body_text(page)
+                wait_for(
+                    lambda: page.locator(".js-plotly-plot").count() >= 2, PLOTLY_TIMEOUT, "plotly"
+                )
+                labels = (
+                    "() => JSON.stringify("
+                    "document.querySelectorAll('.js-plotly-plot')[0].data[1].y)"
+                )
+                wait_for(
+                    lambda: '"cbf[rock] (hard)"' in page.evaluate(labels), 30, "hard rows labelled"
+                )
                 canvas = wait_for(lambda: three_canvas(page), 30, "the three.js canvas")
                 wait_for(lambda: image_stats(canvas.screenshot())[1] > 50, 30, "a drawn scene")
                 hide_notifications(page)

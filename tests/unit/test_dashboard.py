@@ -1,5 +1,5 @@
-"""The dashboard's pure parts: factor names, residual tables, colours, the drop-frames mailbox,
-the status text and the geometry helpers.
+"""The dashboard's pure parts: the factor catalogue, residual tables, colours, the drop-frames
+mailbox, the status text and the geometry helpers.
 The browser test is tests/system/test_dashboard_browser.py."""
 
 from __future__ import annotations
@@ -12,36 +12,86 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from schemas.messages import Plan, Status
+from schemas.messages import ConstraintReport, FactorInfo, Plan, ProblemInfo, Status, VariableRef
+from web.catalogue import Catalogue, Factor
 from web.colors import INACTIVE, LOG_MAX, LOG_MIN, residual_rgb
 from web.feed import Channel, instance_of
 from web.geometry import box_edges, plane_patch, polyline, positions
-from web.names import parse, variables
 from web.residuals import active_planes, active_summary, build, ranges
 from web.status import Snapshot, markdown
 
 
-def test_parse_names_of_the_catalogue():
-    f = parse("vcbf[ball][7]")
-    assert (f.kind, f.group, f.step, f.hinge) == ("vcbf", "vcbf[ball]", 7, True)
-    g = parse("geofence[2][7]")
-    assert (g.kind, g.group, g.step) == ("geofence", "geofence[2]", 7)
-    assert parse("terminal").step is None
-    assert (parse("dynamics[3]").group, parse("dynamics[3]").hinge) == ("dynamics", False)
-    odd = parse("weird name")
-    assert odd.kind == "weird name" and odd.step is None
+def _info(
+    name: str,
+    kind: str,
+    step: int,
+    variables: list[tuple[str, int]],
+    group: str = "",
+    hinge: bool = False,
+    hard: bool = False,
+) -> FactorInfo:
+    """A catalogue entry as a service sends it."""
+    refs = [VariableRef(component=c, step=k) for c, k in variables]
+    g = group or kind
+    return FactorInfo(
+        name=name,
+        kind=kind,
+        group=g,
+        step=step,
+        variables=refs,
+        hinge=hinge,
+        hard=hard,
+        rows=(0, 1),
+    )
 
 
-def test_variables_follow_the_factor_structure():
-    N = 20
-    assert variables(parse("dynamics[3]"), N) == [("x", 3), ("u", 3), ("x", 4)]
-    assert variables(parse("control_rate[5]"), N) == [("u", 4), ("u", 5)]
-    assert variables(parse("vcbf[ball][7]"), N) == [("x", 7), ("u", 7)]
-    assert variables(parse("vcbf[ball][20]"), N) == [("x", 20)]  # no u_N
-    assert variables(parse("cbf[ball][7]"), N) == [("x", 7)]
-    assert variables(parse("terminal"), N) == [("x", 20)]
-    assert variables(parse("initial"), N) == [("x", 0)]
-    assert variables(parse("control_bounds[4]"), N) == [("u", 4)]
+def _problem_info(entries: list[FactorInfo], cid: str = "c1", steps: int = 4) -> ProblemInfo:
+    return ProblemInfo(
+        instance="t",
+        name="t",
+        yaml="",
+        state={"R": "SO3", "p": "R3", "v": "R3"},
+        controls={"omega": 3, "thrust": 1},
+        steps=steps,
+        dt=0.05,
+        factors=[e.name for e in entries],
+        catalogue=entries,
+        catalogue_id=cid,
+    )
+
+
+def _xu(k: int, controls: bool = True) -> list[tuple[str, int]]:
+    return [("R", k), ("p", k), ("v", k)] + ([("thrust", k)] if controls else [])
+
+
+def test_catalogue_collapses_components_onto_state_and_control_nodes():
+    dyn = _info("dynamics[3]", "dynamics", 3, _xu(3) + _xu(4, False) + [("omega", 3)])
+    f = Factor.of(dyn, {"omega": 3, "thrust": 1})
+    assert f.variables == (("x", 3), ("u", 3), ("x", 4)) and f.group == "dynamics"
+    rate = _info("control_rate[5]", "control_rate", 5, [("omega", 4), ("thrust", 4), ("omega", 5)])
+    assert Factor.of(rate, {"omega", "thrust"}).variables == (("u", 4), ("u", 5))
+    cat = Catalogue.of(_problem_info([dyn, rate]))
+    assert cat.id == "c1" and len(cat) == 2 and cat.get("terminal") is None
+    assert cat.knows(["dynamics[3]"]) and not cat.knows(["dynamics[3]", "x[0]"])
+    assert len(Catalogue.of(None)) == 0
+
+
+def test_variables_come_from_the_service_catalogue():
+    """The real circle problem's catalogue, as its Instance serves it."""
+    from schemas.load import parse_problem
+    from service.server.instance import Instance
+
+    text = (Path(__file__).parents[2] / "problems" / "circle.yaml").read_text()
+    info = Instance("circle", parse_problem(text, "circle"), text).info()
+    cat = Catalogue.of(info)
+    N = info.steps
+    assert set(cat.get("dynamics[3]").variables) == {("x", 3), ("u", 3), ("x", 4)}
+    assert cat.get("control_rate[5]").variables == (("u", 4), ("u", 5))
+    assert set(cat.get("vcbf[ball][7]").variables) == {("x", 7), ("u", 7)}
+    assert cat.get("terminal").variables == (("x", N),)
+    assert cat.get("initial").variables == (("x", 0),)
+    assert cat.get("control_bounds[4]").variables == (("u", 4),)
+    assert cat.get("vcbf[ball][7]").hinge and not cat.get("dynamics[3]").hinge
 
 
 def residuals_fixture() -> dict[str, float]:
@@ -54,9 +104,23 @@ def residuals_fixture() -> dict[str, float]:
     return r
 
 
+def catalogue_fixture() -> Catalogue:
+    """The entries residuals_fixture's names have; geofence planes 0..3 (1 and 2 never bite)."""
+    e = [_info(f"dynamics[{k}]", "dynamics", k, _xu(k) + _xu(k + 1, False)) for k in range(4)]
+    e += [_info(f"reference[{k}]", "reference", k, _xu(k, False)) for k in range(1, 5)]
+    e.append(_info("terminal", "terminal", 4, _xu(4, False)))
+    for k in range(5):
+        e.append(_info(f"vcbf[ball][{k}]", "vcbf", k, _xu(k), "vcbf[ball]", hinge=True))
+        for j in range(4):
+            e.append(
+                _info(f"geofence[{j}][{k}]", "geofence", k, _xu(k, False), f"geofence[{j}]", True)
+            )
+    return Catalogue.of(_problem_info(e))
+
+
 def test_residual_table_places_every_factor_once():
     r = residuals_fixture()
-    t = build(r, steps=4)
+    t = build(r, 4, catalogue_fixture())
     assert t.groups[:3] == ["dynamics", "reference", "terminal"]
     assert t.groups.index("vcbf[ball]") < t.groups.index("geofence[0]")
     i = t.groups.index("terminal")
@@ -68,7 +132,11 @@ def test_residual_table_places_every_factor_once():
     assert t.active == {"vcbf[ball]": [1, 2, 4], "geofence[3]": [0]}
     assert active_planes(t) == {3}
     assert active_summary(t) == "vcbf[ball] @ 1–2, 4; geofence[3] @ 0"
-    assert active_summary(build({"dynamics[0]": 1.0}, 1)) == "none"
+    assert active_summary(build({"dynamics[0]": 1.0}, 1, catalogue_fixture())) == "none"
+    # A name the catalogue does not hold (a plan from a problem swapped in since) is counted.
+    odd = build({"dynamics[0]": 1.0, "track[2]": 0.5}, 4, catalogue_fixture())
+    assert odd.unknown == 1 and odd.groups == ["dynamics"]
+    assert build(r, 4, Catalogue()).unknown == len(r)
 
 
 def test_ranges():
@@ -204,14 +272,15 @@ def test_plot_specs_are_valid_plotly_and_json():
 
     from web.plots import Figure, heatmap_spec, totals_spec
 
-    table = build(residuals_fixture(), steps=4)
+    table = build(residuals_fixture(), 4, catalogue_fixture())
     for spec in (heatmap_spec(table), totals_spec(table)):
         go.Figure(spec)  # plotly's own validation: raises on a misspelt property
         data = json.loads(Figure(spec).to_json())
         assert "NaN" not in Figure(spec).to_json()
         assert data["data"]
     heat = json.loads(Figure(heatmap_spec(table)).to_json())
-    grey, colour = heat["data"]
+    grey, colour, crosses = heat["data"]
+    assert crosses["x"] == []  # no hard constraints here
     row = table.groups.index("vcbf[ball]")
     # Inactive hinge cells are on the grey layer only; active ones on the colour layer only.
     assert grey["z"][row][0] == 0.0 and colour["z"][row][0] is None
@@ -227,13 +296,24 @@ def test_graph_layout_puts_factors_between_their_variables():
     us = 0.5 * (xs[:-1] + xs[1:])
     variables_xyz = np.vstack([xs, us])
     across = np.tile([0.0, 1.0, 0.0], (4, 1))
-    dyn = KindLayout([parse(f"dynamics[{k}]") for k in range(3)], steps, "x", 1)
+    dyn = KindLayout(
+        [
+            Factor(f"dynamics[{k}]", "dynamics", "dynamics", k, (("x", k), ("u", k), ("x", k + 1)))
+            for k in range(3)
+        ],
+        steps,
+        "x",
+        1,
+    )
     nodes, colors, idle, edges, edge_colors = dyn.draw(variables_xyz, across, np.ones(3))
     expected = (xs[:-1] + us + xs[1:]) / 3 + [0, 0, LANE_M]
     assert np.allclose(nodes, expected)
     assert edges.shape == (9, 2, 3) and edge_colors.shape == (9, 2, 3) and not idle.any()
     # Two obstacles' barriers at one step sit side by side, not on top of each other.
-    cbf = KindLayout([parse("vcbf[a][1]"), parse("vcbf[b][1]")], steps, "x", 2)
+    vcbf = [
+        Factor(f"vcbf[{o}][1]", "vcbf", f"vcbf[{o}]", 1, (("x", 1), ("u", 1)), True) for o in "ab"
+    ]
+    cbf = KindLayout(vcbf, steps, "x", 2)
     nodes, _, idle, _, _ = cbf.draw(variables_xyz, across, np.array([0.0, 0.3]))
     assert nodes[0][1] != nodes[1][1] and list(idle) == [True, False]
 
@@ -293,15 +373,18 @@ def _problem(text: str):
 
 @pytest.fixture(scope="module")
 def solved():
-    """name → (problem, a Plan of its first solve): the real solver's output shapes."""
-    from service.solver import Solver
+    """name → (problem, a Plan of its first solve, the ProblemInfo its Instance serves): the
+    real solver's and the real catalogue's output shapes."""
+    from schemas.messages import SolveRequest
+    from service.server.instance import Instance
 
     out = {}
     for text in (ROVER, CARTPOLE):
         problem = _problem(text)
-        sol = Solver(problem).solve(dict(problem.initial_state), 0.0)
-        plan = Plan(**sol.model_dump(), instance=problem.name, seq=1)
-        out[problem.name.removesuffix("_test")] = (problem, plan)
+        inst = Instance(problem.name, problem, text)
+        reply = inst.solve(SolveRequest(state=dict(problem.initial_state), t=0.0))
+        plan = Plan.model_validate(inst.plan(reply, seq=1).model_dump())
+        out[problem.name.removesuffix("_test")] = (problem, plan, inst.info())
     return out
 
 
@@ -314,51 +397,101 @@ def server():
     s.stop()
 
 
-def test_generic_factor_names_parse_and_hinge():
-    from web.names import HINGE_KINDS, Names
-
-    assert {"inequality", "barrier"} <= HINGE_KINDS
-    f = parse("speed_limit[7]")  # names alone: a kind of its own, least squares, on x_k
-    assert (f.kind, f.group, f.step, f.hinge) == ("speed_limit", "speed_limit", 7, False)
-    assert parse("inequality[3]").hinge and parse("barrier[h][3]").group == "barrier[h]"
-    names = Names.of(_problem(CARTPOLE))
-    limit, effort, upright = (names.parse(n) for n in ("track_limit[4]", "effort[4]", "upright[4]"))
-    assert (limit.type, limit.hinge, limit.kind, limit.group) == (
-        "inequality",
-        True,
-        "track_limit",
-        "track_limit",
-    )
-    assert (effort.type, effort.hinge) == ("expression", False)
-    assert (upright.type, upright.hinge) == ("barrier", True)
-    N = 20
-    assert variables(limit, N) == [("x", 4)]
-    assert variables(effort, N) == [("u", 4)]  # reads only the control f
-    assert variables(upright, N) == [("x", 4)]  # dh/dt reads dq, not f
-    rover = Names.of(_problem(ROVER))
-    # The rover's pose moves with v, w: its CBF and geofence read u_k; speed_limit only u_k.
-    assert variables(rover.parse("cbf[rock][3]"), N) == [("x", 3), ("u", 3)]
-    assert variables(rover.parse("geofence[0][3]"), N) == [("x", 3), ("u", 3)]
-    assert variables(rover.parse("speed_limit[3]"), N) == [("u", 3)]
-    assert rover.parse("speed_limit[3]").hinge
+def test_generic_factors_hinge_and_connect_what_they_read(solved):
+    """A user-named factor is a kind of its own; the catalogue says it is one-sided and which
+    variables its expression reads (no name convention could)."""
+    cart = Catalogue.of(solved["cartpole"][2])
+    limit, effort, upright = (cart.get(n) for n in ("track_limit[4]", "effort[4]", "upright[4]"))
+    assert (limit.kind, limit.group, limit.hinge) == ("inequality", "track_limit", True)
+    assert (effort.hinge, upright.hinge) == (False, True)
+    assert limit.variables == (("x", 4),)
+    assert effort.variables == (("u", 4),)  # reads only the control f
+    assert upright.variables == (("x", 4),)  # dh/dt reads dq, not f
+    rover = Catalogue.of(solved["rover"][2])
+    # The rover's pose moves with v: its CBF and geofence read u_k; speed_limit only u_k.
+    assert set(rover.get("cbf[rock][3]").variables) == {("x", 3), ("u", 3)}
+    assert set(rover.get("geofence[0][3]").variables) == {("x", 3), ("u", 3)}
+    assert rover.get("speed_limit[3]").variables == (("u", 3),)
+    assert rover.get("speed_limit[3]").hinge and rover.plane_of == {"geofence[0]": 0}
 
 
-def test_residual_table_counts_a_named_inequality_as_one_sided():
-    from web.names import Names
+def test_residual_table_counts_a_named_inequality_as_one_sided(solved):
     from web.plots import heatmap_spec, totals_spec
 
-    names = Names.of(_problem(ROVER))
+    cat = Catalogue.of(solved["rover"][2])
     r = {f"speed_limit[{k}]": (0.4 if k == 2 else 0.0) for k in range(4)}
     r.update({f"dynamics[{k}]": 0.1 for k in range(3)})
-    table = build(r, 3, names)
+    table = build(r, 3, cat)
     assert table.active == {"speed_limit": [2]} and table.hinge("speed_limit")
+    assert table.kind_of["speed_limit"] == "inequality"
     assert active_summary(table) == "speed_limit @ 2"
     grey = heatmap_spec(table)["data"][0]["z"]
     assert grey[table.groups.index("speed_limit")][0] == 0.0  # inactive: on the grey layer
-    assert (
-        "1 active" in totals_spec(table)["data"][0]["hovertext"][table.kinds.index("speed_limit")]
-    )
-    assert build(r, 3).active == {}  # without the problem the name says nothing
+    hover = totals_spec(table)["data"][0]["hovertext"][table.kinds.index("inequality")]
+    assert "1 active" in hover
+
+
+def test_hard_constraints_are_marked_in_table_heatmap_status_and_graph(server):
+    from web.graph_view import GraphView
+    from web.plots import heatmap_spec
+
+    soft = [
+        _info(f"vcbf[ball][{k}]", "vcbf", k, _xu(k), "vcbf[ball]", hinge=True) for k in range(3)
+    ]
+    hard = [
+        _info(f"cbf[post][{k}]", "cbf", k, _xu(k, False), "cbf[post]", hinge=True, hard=True)
+        for k in range(3)
+    ]
+    cat = Catalogue.of(_problem_info(soft + hard, steps=2))
+    reports = [
+        ConstraintReport(name="cbf[post][0]", kind="cbf", violation=0.0, multiplier=0.0),
+        ConstraintReport(name="cbf[post][1]", kind="cbf", violation=0.03, multiplier=2.5),
+        ConstraintReport(name="cbf[post][2]", kind="cbf", violation=0.0, multiplier=1.0),
+    ]
+    r = {e.name: 0.1 for e in soft + hard}
+    table = build(r, 2, cat, reports)
+    assert table.hard("cbf[post]") and not table.hard("vcbf[ball]")
+    spec = heatmap_spec(table)
+    labels = spec["data"][1]["y"]
+    assert "cbf[post] (hard)" in labels and "vcbf[ball]" in labels
+    cross = spec["data"][2]
+    assert (cross["x"], cross["y"]) == ([1], ["cbf[post] (hard)"])  # only the violated one
+    row = labels.index("cbf[post] (hard)")
+    assert "violation 0.03, λ 2.5" in spec["data"][1]["text"][row][1]
+    plan = _plan()
+    plan.constraints = reports
+    text = markdown(Snapshot("t", "t", plan, None, None, 1.0, 1.0, 0, False, "none"))
+    assert "hard constraints 3 · violated 1 · worst cbf[post][1] by 0.03 (λ 2.5)" in text
+    plan.constraints = [reports[0], reports[2]]
+    text = markdown(Snapshot("t", "t", plan, None, None, 1.0, 1.0, 0, False, "none"))
+    assert "hard constraints 2 · violated 0 · largest λ 1 (cbf[post][2])" in text
+    plan.constraints = [reports[0]]
+    text = markdown(Snapshot("t", "t", plan, None, None, 1.0, 1.0, 0, False, "none"))
+    assert "hard constraints 1 · violated 0 · none active" in text
+    # In the 3D graph the hard ones are a layer (and toggle) of their own, drawn as sparkles.
+    states = [{"R": [1.0, 0, 0, 0], "p": [float(k), 0.0, 1.0], "v": [0.0] * 3} for k in range(3)]
+    graph = GraphView(server, lambda kind: True)
+    graph.set_problem(None, cat)
+    graph.update(states, r)
+    assert set(graph.layers) == {"vcbf", "hard cbf"}
+    assert graph.layers["hard cbf"].hard and graph.layers["hard cbf"].nodes.point_shape == "sparkle"
+
+
+def test_a_plan_is_stale_when_its_catalogue_id_differs():
+    from web.app import stale
+
+    info = _problem_info([_info("dynamics[0]", "dynamics", 0, _xu(0))], cid="abc")
+    plan = _plan()
+    assert not stale(None, info)
+    plan.catalogue_id = "abc"
+    assert not stale(plan, info)
+    plan.catalogue_id = "def"
+    assert stale(plan, info)
+    # an untagged plan (a publisher without the id) is judged by its factor names
+    plan.catalogue_id = ""
+    assert not stale(plan, info)
+    plan.residuals = {"dynamics[0]": 0.1, "speed_limit[3]": 0.0}
+    assert stale(plan, info)
 
 
 def test_body_of_each_kind_of_state():
@@ -400,14 +533,13 @@ def test_wall_patch_stands_on_a_2d_half_plane():
 
 def test_rover_is_drawn_on_the_ground(solved, server):
     from web.graph_view import GraphView
-    from web.names import Names
     from web.scene import Z_FLAT, Scene
 
-    problem, plan = solved["rover"]
+    problem, plan, info = solved["rover"]
     scene = Scene(server)
     scene.set_problem(problem)
     graph = GraphView(server, lambda kind: True)
-    graph.set_problem(scene.body, Names.of(problem))
+    graph.set_problem(scene.body, Catalogue.of(info))
     scene.update(plan, None, {0})
     graph.update(plan.states, plan.residuals)
     pred = scene.predicted.points
@@ -431,17 +563,16 @@ def test_rover_is_drawn_on_the_ground(solved, server):
     assert tuple(wall.color) == (230, 50, 50)
     # The factor graph sits on the ground path too; speed_limit ties u_k only.
     assert np.allclose(graph.states.points[:, 2], 0.0)
-    assert "speed_limit" in graph.layers and graph.layers["speed_limit"].hinge
+    assert "inequality" in graph.layers and graph.layers["inequality"].hinge
     assert "cbf" in graph.layers
 
 
 def test_no_position_model_plots_states_and_draws_no_path(solved, server):
     from web.graph_view import ROW_Z, GraphView
-    from web.names import Names
     from web.plots import StatePlots, horizon_series
     from web.scene import Scene
 
-    problem, plan = solved["cartpole"]
+    problem, plan, info = solved["cartpole"]
     assert problem.position is None
     scene = Scene(server)
     scene.set_problem(problem)
@@ -449,11 +580,11 @@ def test_no_position_model_plots_states_and_draws_no_path(solved, server):
     assert not scene.predicted.visible and not scene.reference.visible
     assert not scene.vehicle.visible and not scene.trail.visible
     graph = GraphView(server, lambda kind: True)
-    graph.set_problem(scene.body, Names.of(problem))
+    graph.set_problem(scene.body, Catalogue.of(info))
     graph.update(plan.states, plan.residuals)
     xs = graph.states.points
     assert np.allclose(xs[:, 2], ROW_Z) and np.all(np.diff(xs[:, 0]) > 0)  # a row along x
-    assert {"track_limit", "effort", "upright"} <= set(graph.layers)
+    assert {"inequality", "expression", "barrier"} <= set(graph.layers)
 
     series = {s.key: s for s in horizon_series(plan, problem.horizon.dt, problem.state)}
     assert set(series) == {"x:q", "x:dq", "u:f"}
@@ -491,13 +622,14 @@ def test_dashboard_shows_state_plots_for_models_the_scene_cannot_show(solved):
     try:
         dash._build_page(dash.server)
         quad = _problem((Path(__file__).parents[2] / "problems" / "circle.yaml").read_text())
-        for problem, plan, shows in (
-            (solved["cartpole"][0], solved["cartpole"][1], True),
-            (quad, None, False),
-            (solved["rover"][0], solved["rover"][1], True),
+        for (problem, plan, info), shows in (
+            (solved["cartpole"], True),
+            ((quad, None, None), False),
+            (solved["rover"], True),
         ):
             with dash._lock:
-                dash._problem, dash._problem_pending = problem, True
+                dash._problem, dash._problem_info = problem, info
+                dash._problem_pending = True
             dash._render_frame()
             assert (dash.states is not None) == shows, problem.name
             if plan is not None:
@@ -507,6 +639,7 @@ def test_dashboard_shows_state_plots_for_models_the_scene_cannot_show(solved):
                 assert dash.states is not None and dash.states.updates >= 1
                 table = dash._table[1]
                 assert np.count_nonzero(~np.isnan(table.values)) == len(plan.residuals)
+                assert table.unknown == 0 and dash._catalogue.id == plan.catalogue_id != ""
         assert {"pose", "v", "w"} <= {k.split(":")[1] for k in dash.states.charts}
     finally:
         dash.server.stop()

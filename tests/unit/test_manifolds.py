@@ -299,3 +299,22 @@ def test_se3_log_near_pi_inverts_exp(angle: float) -> None:
 
 def _hat(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def test_the_package_is_the_registry_with_one_module_per_group() -> None:
+    """service.manifolds is a package (base, planar, spatial); every name others import from it
+    still resolves, and the registry hands out each group's own type."""
+    from service import manifolds
+    from service.manifolds import planar, spatial
+
+    assert isinstance(manifolds.manifold("SO2"), planar.SO2)
+    assert isinstance(manifolds.manifold("SE2"), planar.SE2)
+    assert isinstance(manifolds.manifold("SO3"), spatial.SO3)
+    assert isinstance(manifolds.manifold("SE3"), spatial.SE3)
+    r4 = manifold("R4")
+    assert isinstance(r4, manifolds.Euclidean) and isinstance(r4, manifolds.Manifold)
+    assert (r4.dim, r4.data) == (4, 4)
+    assert manifold("SE3") is manifold("SE3")  # one instance per name
+    # the group's wire form goes through the one rotation module: a quaternion round trip
+    q = [0.5, 0.5, -0.5, 0.5]
+    np.testing.assert_allclose(manifold("SO3").to_wire(manifold("SO3").from_wire(q)), q)

@@ -1,0 +1,148 @@
+"""The manifold base type (the Euclidean R<n> implementation) and the helpers the groups share.
+
+Every group's ⊞ is gtsam's retraction X ⊞ δ = X Exp(δ), ⊟ is Log(X⁻¹ Y); the symbolic `chart`
+is X (I + δ^), first order in δ, exact for the right-perturbation Jacobian at δ = 0.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import gtsam
+import numpy as np
+
+from schemas.manifolds import ManifoldSpec
+from service.compiler.expressions import GroupValue
+
+
+class Manifold:
+    """Base: a manifold type; subclasses fill in the group-specific parts."""
+
+    def __init__(self, s: ManifoldSpec):
+        self.spec = s
+        self.name = s.name
+        self.dim = s.dim
+        self.wire = s.wire
+
+    data: int  # numbers in the kernel's column for one point
+
+    def __repr__(self) -> str:
+        return f"<manifold {self.name}>"
+
+    # wire <-> point (the wire form is validated by schemas.manifolds.ManifoldSpec.check_wire)
+    def from_wire(self, w) -> np.ndarray:
+        return np.asarray(w, dtype=float).copy()
+
+    def to_wire(self, x: np.ndarray) -> list[float]:
+        return [float(v) for v in np.ravel(x)]
+
+    def to_wire_many(self, xs: list[np.ndarray]) -> list[list[float]]:
+        """Many points at once (a Solution's column: this runs every tick)."""
+        return [self.to_wire(x) for x in xs]
+
+    def data_to_wire(self, data: np.ndarray) -> list[list[float]]:
+        """Kernel columns (data x n) -> n wire values."""
+        return [self.to_wire(self.from_data(data[:, j])) for j in range(data.shape[1])]
+
+    # point <-> kernel column
+    def to_data(self, x: np.ndarray) -> np.ndarray:
+        return np.ravel(x, order="F")
+
+    def from_data(self, d: np.ndarray) -> np.ndarray:
+        return np.asarray(d, dtype=float).copy()
+
+    def identity(self) -> np.ndarray:
+        return np.zeros(self.dim)
+
+    # gtsam
+    def to_gtsam(self, x: np.ndarray) -> object:
+        return np.asarray(x, dtype=float)
+
+    def at(self, values: gtsam.Values, key: int) -> object:
+        return values.atVector(key)
+
+    def from_gtsam(self, value: object) -> np.ndarray:
+        return np.asarray(value, dtype=float)
+
+    def prior(self, key: int, x: np.ndarray, noise) -> gtsam.NonlinearFactor:
+        return gtsam.PriorFactorVector(key, np.asarray(x, dtype=float), noise)
+
+    def read(self, values: gtsam.Values, keys: list[int], out: np.ndarray) -> None:
+        """Write every key's point into the columns of `out` (data x len(keys))."""
+        for j, key in enumerate(keys):
+            out[:, j] = values.atVector(key)
+
+    # numeric geometry
+    def retract(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        return np.asarray(x, dtype=float) + delta
+
+    def coordinates(self, data: np.ndarray) -> np.ndarray:
+        """Columns (data x n) -> (n x dim) tangent coordinates at the identity: Log(X), so that
+        identity ⊞ Log(X) = X builds a Values in one gtsam call (`retract`)."""
+        e = self.identity()
+        return np.array([self.local(e, self.from_data(data[:, j])) for j in range(data.shape[1])])
+
+    def bracket(self, a, b, stack=np.array):
+        """The Lie bracket [a, b] of two tangent vectors, numpy or CasADi alike (`stack` builds
+        the vector: np.array or a vertcat); None where the group is abelian (R<n>, SO2)."""
+        return None
+
+    def retract_data(self, data: np.ndarray, delta: np.ndarray, out: np.ndarray) -> None:
+        """Columns (data x n) ⊞ tangents (n x dim) into `out`: a Gauss-Newton step without a
+        round trip through gtsam's Values."""
+        for j in range(data.shape[1]):
+            out[:, j] = self.to_data(self.retract(self.from_data(data[:, j]), delta[j]))
+
+    def local(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.asarray(b, dtype=float) - a
+
+    # symbolic
+    def value(self, d: ca.SX) -> ca.SX | GroupValue:
+        """The expression language's value of a point given its kernel column `d`."""
+        return d
+
+    def chart(self, d: ca.SX, delta: ca.SX) -> ca.SX | GroupValue:
+        """X ⊞ δ to first order in δ (exact for the Jacobian at δ = 0)."""
+        return d + delta
+
+    def sym_retract(self, x: ca.SX | GroupValue, delta: ca.SX) -> ca.SX | GroupValue:
+        return x + delta
+
+    def sym_local(self, a: ca.SX | GroupValue, b: ca.SX | GroupValue) -> ca.SX:
+        return b - a
+
+    def sym_data(self, x: ca.SX | GroupValue) -> ca.SX:
+        return x
+
+    def sym_translation(self, x: ca.SX | GroupValue) -> ca.SX:
+        """The point's translation (a position component: R2/R3 itself, a pose's t)."""
+        return x
+
+    def sym_translation_rate(self, x: ca.SX | GroupValue, xi: ca.SX) -> ca.SX:
+        """d/dt of the translation in the world frame, given the tangent velocity xi."""
+        return xi
+
+
+class Euclidean(Manifold):
+    def __init__(self, s: ManifoldSpec):
+        super().__init__(s)
+        self.data = s.dim
+
+    def data_to_wire(self, data):
+        return data.T.tolist()
+
+    def to_wire_many(self, xs):
+        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
+
+    def retract_data(self, data, delta, out):
+        np.add(data, delta.T, out=out)
+
+    def coordinates(self, data):
+        return data.T.copy()
+
+
+def _cross(a, b) -> list:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _wrap(a: float) -> float:
+    return float(np.arctan2(np.sin(a), np.cos(a)))

@@ -1,0 +1,169 @@
+"""The spatial groups: SO3 (wire: unit quaternion [w, x, y, z]) and SE3 (wire: [qw, qx, qy, qz,
+x, y, z], tangent [ω, v]). Quaternion and matrix conversions are service.rotations'."""
+
+from __future__ import annotations
+
+import casadi as ca
+import gtsam
+import numpy as np
+
+from service.compiler import lie
+from service.compiler.expressions import GroupValue
+from service.manifolds.base import Manifold, _cross
+from service.rotations import (
+    exp_so3,
+    exp_so3_n,
+    log_so3,
+    log_so3_n,
+    matrices_to_quats,
+    matrix_to_quat,
+    quat_to_matrix,
+)
+
+
+class SO3(Manifold):
+    data = 9
+
+    def bracket(self, a, b, stack=np.array):
+        return stack(_cross(a, b))
+
+    def from_wire(self, w):
+        return quat_to_matrix(w)
+
+    def to_wire(self, x):
+        return matrix_to_quat(x)
+
+    def to_wire_many(self, xs):
+        return matrices_to_quats(np.array(xs)).tolist()
+
+    def coordinates(self, data):
+        return log_so3_n(data.T.reshape(-1, 3, 3).transpose(0, 2, 1))
+
+    def retract_data(self, data, delta, out):
+        R = data.T.reshape(-1, 3, 3).transpose(0, 2, 1)
+        out[...] = (R @ exp_so3_n(delta)).transpose(0, 2, 1).reshape(-1, 9).T
+
+    def data_to_wire(self, data):
+        # column j is R ravelled column-major: rows of data.T reshape to R^T
+        return matrices_to_quats(data.T.reshape(-1, 3, 3).transpose(0, 2, 1)).tolist()
+
+    def from_data(self, d):
+        return np.array(d, dtype=float).reshape(3, 3, order="F")  # a copy: d may be a buffer
+
+    def identity(self):
+        return np.eye(3)
+
+    def to_gtsam(self, x):
+        return gtsam.Rot3(np.asarray(x, dtype=float))
+
+    def at(self, values, key):
+        return values.atRot3(key)
+
+    def from_gtsam(self, value):
+        return value.matrix()
+
+    def prior(self, key, x, noise):
+        return gtsam.PriorFactorRot3(key, self.to_gtsam(x), noise)
+
+    def read(self, values, keys, out):
+        for j, key in enumerate(keys):
+            out[:, j] = values.atRot3(key).matrix().ravel(order="F")
+
+    def retract(self, x, delta):
+        return x @ exp_so3(np.asarray(delta, dtype=float))
+
+    def local(self, a, b):
+        return log_so3(a.T @ b)
+
+    def value(self, d):
+        return GroupValue("SO3", R=ca.reshape(d, 3, 3))
+
+    def chart(self, d, delta):
+        R = ca.reshape(d, 3, 3)
+        return GroupValue("SO3", R=R + ca.mtimes(R, ca.skew(delta)))
+
+    def sym_retract(self, x, delta):
+        return GroupValue("SO3", R=ca.mtimes(x.R, lie.exp_so3(delta)))
+
+    def sym_local(self, a, b):
+        return lie.log_so3(ca.mtimes(a.R.T, b.R))
+
+    def sym_data(self, x):
+        return ca.reshape(x.R, 9, 1)
+
+
+class SE3(Manifold):
+    data = 12
+
+    def bracket(self, a, b, stack=np.array):  # [w, v]
+        w = _cross(a[0:3], b[0:3])
+        v = [x - y for x, y in zip(_cross(a[0:3], b[3:6]), _cross(b[0:3], a[3:6]), strict=True)]
+        return stack(w + v)
+
+    def from_wire(self, w):
+        X = np.eye(4)
+        X[:3, :3] = quat_to_matrix(w[:4])
+        X[:3, 3] = w[4:7]
+        return X
+
+    def to_wire(self, x):
+        return matrix_to_quat(x[:3, :3]) + [float(v) for v in x[:3, 3]]
+
+    def to_data(self, x):
+        return np.concatenate([x[:3, :3].ravel(order="F"), x[:3, 3]])
+
+    def from_data(self, d):
+        X = np.eye(4)
+        X[:3, :3] = np.asarray(d[:9], dtype=float).reshape(3, 3, order="F")
+        X[:3, 3] = d[9:12]
+        return X
+
+    def identity(self):
+        return np.eye(4)
+
+    def to_gtsam(self, x):
+        return gtsam.Pose3(np.asarray(x, dtype=float))
+
+    def at(self, values, key):
+        return values.atPose3(key)
+
+    def from_gtsam(self, value):
+        return value.matrix()
+
+    def prior(self, key, x, noise):
+        return gtsam.PriorFactorPose3(key, self.to_gtsam(x), noise)
+
+    def read(self, values, keys, out):
+        for j, key in enumerate(keys):
+            out[:, j] = self.to_data(values.atPose3(key).matrix())
+
+    def retract(self, x, delta):
+        return self.to_gtsam(x).retract(np.asarray(delta, dtype=float)).matrix()
+
+    def local(self, a, b):
+        return np.asarray(self.to_gtsam(a).localCoordinates(self.to_gtsam(b)))
+
+    def value(self, d):
+        return GroupValue("SE3", R=ca.reshape(d[0:9], 3, 3), t=d[9:12])
+
+    def chart(self, d, delta):
+        R = ca.reshape(d[0:9], 3, 3)
+        return GroupValue(
+            "SE3", R=R + ca.mtimes(R, ca.skew(delta[0:3])), t=d[9:12] + ca.mtimes(R, delta[3:6])
+        )
+
+    def sym_retract(self, x, delta):
+        dR, dt = lie.exp_se3(delta)
+        return GroupValue("SE3", R=ca.mtimes(x.R, dR), t=x.t + ca.mtimes(x.R, dt))
+
+    def sym_local(self, a, b):
+        return lie.log_se3(ca.mtimes(a.R.T, b.R), ca.mtimes(a.R.T, b.t - a.t))
+
+    def sym_data(self, x):
+        return ca.vertcat(ca.reshape(x.R, 9, 1), x.t)
+
+    def sym_translation(self, x):
+        return x.t
+
+    def sym_translation_rate(self, x, xi):
+        return ca.mtimes(x.R, xi[3:6])
