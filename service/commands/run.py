@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from service.commands.serve import add_late_solve_arguments
+
 HELP = "demo: simulated PX4-like vehicle + service + MAVSDK bridge + dashboard, flies FILE"
 
 
@@ -28,6 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="ENDPOINT",
         help="Zenoh endpoint of the service (default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="mutual TLS + role access control with `graphmpc certs DIR` (docs/security.md); "
+        "the endpoint becomes tls/127.0.0.1:7447",
     )
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default: problem's)")
     p.add_argument(
@@ -50,6 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="failsafe after K failed or late solves in a row (default 3)",
     )
+    add_late_solve_arguments(p)
     p.add_argument(
         "--gcs",
         action="append",
@@ -119,7 +128,7 @@ def main(args: argparse.Namespace) -> int:
     from schemas.load import ProblemError, parse_problem
     from schemas.problem import QuadrotorModel
     from schemas.session import DEFAULT_ENDPOINT
-    from service.mavsdk_bridge import start_bridge
+    from service.bridge import start_bridge
     from service.server import Service
     from service.sim.vehicle import SIM_LABEL, SimVehicle
 
@@ -142,14 +151,16 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     name = problem.name
     port = _free_udp_port()
-    listen = args.listen or DEFAULT_ENDPOINT
+    listen = args.listen or (
+        DEFAULT_ENDPOINT.replace("tcp/", "tls/", 1) if args.secure else DEFAULT_ENDPOINT
+    )
     vehicle = service = handle = dash = None
     code = 0
     try:
         if not args.no_dashboard:
             # First, while this process has no threads yet (it forks); it retries until the
             # service is up.
-            dash = _start_dashboard(listen, name, args.dashboard_port)
+            dash = _start_dashboard(listen, name, args.dashboard_port, args.secure)
         vehicle = SimVehicle.from_problem(
             problem,
             target=f"127.0.0.1:{port}",
@@ -159,14 +170,14 @@ def main(args: argparse.Namespace) -> int:
             noise_std=args.noise,
         ).start()
         try:
-            service = Service([(name, problem, text)], listen=[listen]).start()
+            service = Service([(name, problem, text)], listen=[listen], secure=args.secure).start()
         except Exception as e:  # noqa: BLE001 - zenoh reports a taken port as a generic error
             print(f"graphmpc run: cannot serve on {listen}: {e} (try --listen)", file=sys.stderr)
             return 2
         inst = service.instances[name]
         print(f"graphmpc run: {SIM_LABEL} on udp {port}; service {name} on {listen}", flush=True)
         handle = start_bridge(
-            inst.solve,
+            inst.claim("bridge"),  # network solves get their own solver, network state refused
             problem,
             name,
             f"udpin://127.0.0.1:{port}",
@@ -177,6 +188,8 @@ def main(args: argparse.Namespace) -> int:
             takeoff_altitude=float(problem.initial_state["p"][2]),
             telemetry_timeout_s=args.telemetry_timeout,
             max_failures=args.max_failures,
+            plan_max_age_s=args.plan_max_age,
+            divergence_m=args.divergence,
         )
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()
@@ -224,7 +237,7 @@ def _die_with_parent() -> None:
         pass  # not Linux: the child then outlives a killed parent, as any daemon would
 
 
-def _start_dashboard(connect: str, instance: str, port: int):  # -> subprocess.Popen | None
+def _start_dashboard(connect: str, instance: str, port: int, secure: str | None = None):
     """The dashboard in its own process: its rendering must not share a GIL with the solver
     (the bridge's solves have a deadline of one control period)."""
     import subprocess
@@ -234,6 +247,8 @@ def _start_dashboard(connect: str, instance: str, port: int):  # -> subprocess.P
         sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])",
         "dashboard", "--connect", connect, "--instance", instance, "--port", str(port),
     ]  # fmt: skip
+    if secure:
+        cmd += ["--secure", secure]
     try:
         proc = subprocess.Popen(
             cmd,

@@ -11,7 +11,7 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.messages import Setpoint, SolveRequest, Status
-from service.mavsdk_bridge import start_bridge
+from service.bridge import start_bridge
 from service.reference import ReferenceTrajectory
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
@@ -78,7 +78,9 @@ def test_circle_closed_loop_through_mavsdk():
     rmse = math.sqrt(float(np.mean(np.square(errors))))
     print(
         f"closed loop: rmse {rmse:.3f} m, min clearance {min(clearances):.3f} m, "
-        f"setpoints {msg_rate:.1f}/s ({new_rate:.1f}/s distinct)"
+        f"setpoints {msg_rate:.1f}/s ({new_rate:.1f}/s distinct), "
+        f"max divergence from the plan {handle.stats.max_divergence_m:.3f} m, "
+        f"deadline misses {handle.stats.deadline_misses}, playback {handle.stats.playback_ticks}"
     )
     assert len(errors) > 0.8 * (FLIGHT_S - 1.0) / 0.05
     assert rmse < RMSE_BOUND_M
@@ -97,3 +99,12 @@ def test_circle_closed_loop_through_mavsdk():
     assert {"offboard", "stopped"} <= {m.state for m in statuses}
     assert handle.status.state == "stopped" and handle.status.failsafe == "hold"
     assert end_mode == "HOLD"
+    # The divergence watch measured something and stayed inside its 1 m default.
+    assert 0.0 < handle.stats.max_divergence_m < 1.0
+    # Never a control outside the problem's bounds (soft bounds can be bent: it is clipped).
+    lim = math.degrees(3.0) + 1e-6
+    thrust_max = 25.0 / (problem.model.mass * problem.model.gravity) * problem.model.hover_thrust
+    for m in setpoints:
+        rates = (m.roll_rate_deg_s, m.pitch_rate_deg_s, m.yaw_rate_deg_s)
+        assert all(abs(r) <= lim for r in rates) and m.thrust <= thrust_max + 1e-9, m
+    assert handle.status.projected == sum(m.projected for m in setpoints)

@@ -14,7 +14,7 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.messages import Solution, SolveRequest, Status
-from service.mavsdk_bridge import BridgeHandle, start_bridge
+from service.bridge import BridgeHandle, start_bridge
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
 from tests.system.mavsdk_helpers import free_udp_port
@@ -31,6 +31,7 @@ def flying(
     *,
     failsafe: str = "hold",
     com_of_loss_t: float = 1.0,
+    **bridge_kw: object,
 ) -> Iterator[tuple[SimVehicle, BridgeHandle, list[Status]]]:
     """The vehicle flying the circle in OFFBOARD through the bridge; both stopped after."""
     solver = Solver(PROBLEM)
@@ -52,6 +53,7 @@ def flying(
         failsafe=failsafe,
         telemetry_timeout_s=TELEMETRY_TIMEOUT_S,
         publish=lambda suffix, msg: statuses.append(msg) if suffix == "status" else None,
+        **bridge_kw,  # type: ignore[arg-type]
     )
     try:
         assert handle.wait_for(lambda s: s.state in ("offboard", "failsafe"), 30), handle.status
@@ -186,6 +188,39 @@ def test_isolated_failures_do_not_trigger_failsafe():
         assert handle.status.state != "failsafe", handle.status
         assert handle.stats.failures >= 5
         assert veh.snapshot()["mode"] == "OFFBOARD"
+
+
+def test_late_solves_play_back_then_level_then_recover():
+    """Solves late for 0.6 s (K raised so no failsafe): the previous plan is played back, then,
+    once it is older than plan_max_age_s, the vehicle gets a level attitude instead of rates;
+    when solves come back in time, fresh plans fly again."""
+    window = {"on": False}
+
+    def wrap(solve):
+        def sometimes_slow(req: SolveRequest) -> Solution:
+            if window["on"]:
+                time.sleep(0.12)  # over the 50 ms deadline
+            return solve(req)
+
+        return sometimes_slow
+
+    with flying(wrap, max_failures=100, plan_max_age_s=0.2) as (veh, handle, _):
+        time.sleep(1.0)
+        assert veh.snapshot()["setpoint_kind"] == "rates"
+        before = handle.stats.playback_ticks, handle.stats.attitude_ticks
+        window["on"] = True
+        leveled = veh.wait_for(lambda s: s["setpoint_kind"] == "attitude", 1.0)
+        time.sleep(0.3)
+        window["on"] = False
+        assert leveled, handle.stats
+        s = handle.stats
+        assert s.playback_ticks > before[0] and s.attitude_ticks > before[1], s
+        assert veh.wait_for(lambda s: s["setpoint_kind"] == "rates", 2.0)
+        assert handle.wait_for(lambda s: s.state == "offboard" and s.reason == "", 2.0)
+        snap = veh.snapshot()
+        assert snap["mode"] == "OFFBOARD" and not snap["on_ground"]
+        assert handle.status.playback_ticks > before[0]  # published in the Status too
+        print(f"late solves: playback {s.playback_ticks}, attitude {s.attitude_ticks} ticks")
 
 
 def _serve(port: int, zport: int, log) -> subprocess.Popen:  # noqa: ANN001 - a file

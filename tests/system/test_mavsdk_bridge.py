@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from schemas.load import load_problem
 from schemas.messages import Plan
-from service.mavsdk_bridge import attitude_rate_setpoint, start_bridge, thrust_to_normalised
+from service.bridge import attitude_rate_setpoint, start_bridge, thrust_to_normalised
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
 from tests.system.mavsdk_helpers import free_udp_port

@@ -1,0 +1,49 @@
+"""MAVSDK bridge: PX4 telemetry -> solver state, first control -> offboard attitude-rate setpoint.
+
+This is the only place where PX4's frames meet the solver's: telemetry arrives NED/FRD and is
+converted to ENU/FLU (service.frames); the control goes back as FRD body rates in deg/s with the
+thrust normalised 0..1 through the model's hover thrust, clipped into the control bounds.
+
+One concern per module:
+
+    setpoint.py   the edge math: control -> setpoint, bounds projection, the level attitude
+    machine.py    the failsafe/late-solve policy, pure (no asyncio, MAVSDK or sockets)
+    records.py    telemetry, tick records, counters
+    loop.py       the asyncio I/O loop feeding the machine and sending what it decides
+    subscribe.py  MAVSDK telemetry subscriptions
+    guard.py      a thread outside the loop: levels the vehicle if the loop stalls
+    worker.py     the solve thread; MAVSDK log routing
+    handle.py     start_bridge and BridgeHandle
+
+Safety (docs/px4.md): MAVSDK re-sends the last setpoint at 20 Hz for as long as it lives, so
+PX4's own offboard-loss failsafe never fires while this process runs; the bridge watches itself.
+"""
+
+from service.bridge.handle import BridgeHandle, start_bridge
+from service.bridge.machine import FAILSAFES, Machine, Policy
+from service.bridge.records import BridgeStats, Telemetry, TickRecord
+from service.bridge.setpoint import (
+    Edge,
+    attitude_rate_setpoint,
+    project_control,
+    px4_refusal,
+    thrust_to_normalised,
+)
+from service.bridge.worker import route_mavsdk_logs
+
+__all__ = [
+    "FAILSAFES",
+    "BridgeHandle",
+    "BridgeStats",
+    "Edge",
+    "Machine",
+    "Policy",
+    "Telemetry",
+    "TickRecord",
+    "attitude_rate_setpoint",
+    "project_control",
+    "px4_refusal",
+    "route_mavsdk_logs",
+    "start_bridge",
+    "thrust_to_normalised",
+]

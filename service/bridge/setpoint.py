@@ -1,0 +1,139 @@
+"""The setpoint math at the PX4 edge: solver control (FLU, newtons) -> MAVSDK setpoint (FRD,
+deg/s, thrust 0..1), the control bounds projection, and the level hover attitude.
+
+Pure functions and one frozen dataclass: no asyncio, no MAVSDK. This is the only place where the
+solver's controls meet PX4's units (frames in service.frames).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from schemas.problem import Problem, QuadrotorModel, UniversalModel
+from service.frames import flu_to_frd
+
+# A component outside its bound by more than this counts as projected (solver round-off does not).
+PROJECTION_EPS = 1e-9
+
+
+def thrust_to_normalised(thrust_n: float, mass: float, gravity: float, hover: float) -> float:
+    """PX4's 0..1 thrust for a thrust in newtons, through the hover thrust (clipped)."""
+    if not math.isfinite(thrust_n):
+        raise ValueError("thrust is not finite")
+    return float(min(1.0, max(0.0, thrust_n / (mass * gravity) * hover)))
+
+
+def attitude_rate_setpoint(
+    u: Mapping[str, Sequence[float]], mass: float, gravity: float, hover: float
+) -> tuple[list[float], float]:
+    """A solver control -> (FRD body rates in deg/s, normalised thrust), as AttitudeRate takes.
+
+    u is {"omega": FLU rad/s, "thrust": [N]} (quadrotor) or {"omega", "acc": body specific
+    force} (universal: only its body-z part is thrust). ValueError if anything is not finite.
+    """
+    omega = [float(x) for x in u["omega"]]
+    if "thrust" in u:
+        thrust_n = float(u["thrust"][0])
+    else:
+        thrust_n = mass * float(u["acc"][2])
+    if len(omega) != 3 or not all(math.isfinite(x) for x in (*omega, thrust_n)):
+        raise ValueError("control is not finite")
+    rates_frd_deg = [math.degrees(x) for x in flu_to_frd(omega)]
+    return rates_frd_deg, thrust_to_normalised(thrust_n, mass, gravity, hover)
+
+
+Bounds = dict[str, tuple[list[float] | None, list[float] | None]]
+
+
+def project_control(
+    u: Mapping[str, Sequence[float]], bounds: Bounds
+) -> tuple[dict[str, list[float]], bool]:
+    """u clipped into the problem's control bounds, and whether any component had to move.
+
+    A non-finite component is left as it is (the caller rejects it: clipping NaN would hide a
+    failed solve behind a plausible control).
+    """
+    out: dict[str, list[float]] = {}
+    moved = False
+    for name, values in u.items():
+        lo, hi = bounds.get(name, (None, None))
+        row = [float(x) for x in values]
+        for i, x in enumerate(row):
+            if not math.isfinite(x):
+                continue
+            if lo is not None and i < len(lo) and x < lo[i]:
+                moved |= lo[i] - x > PROJECTION_EPS
+                row[i] = float(lo[i])
+            elif hi is not None and i < len(hi) and x > hi[i]:
+                moved |= x - hi[i] > PROJECTION_EPS
+                row[i] = float(hi[i])
+        out[name] = row
+    return out, moved
+
+
+@dataclass(frozen=True)
+class RateSetpoint:
+    """An offboard attitude-rate setpoint: FRD body rates, deg/s, and thrust 0..1."""
+
+    rates_deg: tuple[float, float, float]
+    thrust: float
+    source: str = "plan"  # plan | playback
+    projected: bool = False  # the control was outside its bounds and was clipped
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """An offboard attitude setpoint: roll/pitch/yaw in deg (NED/FRD), thrust 0..1."""
+
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+    thrust: float
+    source: str = "attitude_hold"  # attitude_hold | failsafe
+
+
+@dataclass(frozen=True)
+class Edge:
+    """The vehicle constants the setpoint conversion needs."""
+
+    mass: float
+    gravity: float
+    hover: float  # PX4's normalised hover thrust (MPC_THR_HOVER)
+    bounds: Bounds = field(default_factory=dict)
+
+    def rates(self, u: Mapping[str, Sequence[float]], source: str = "plan") -> RateSetpoint:
+        """Control -> rate setpoint, projected into the bounds; ValueError if not finite."""
+        clipped, moved = project_control(u, self.bounds)
+        rates, thrust = attitude_rate_setpoint(clipped, self.mass, self.gravity, self.hover)
+        return RateSetpoint((rates[0], rates[1], rates[2]), thrust, source, moved)
+
+    def level(self, yaw_deg: float, source: str = "attitude_hold") -> AttitudeSetpoint:
+        """Level attitude at hover thrust, keeping the heading: the safe setpoint."""
+        yaw = yaw_deg if math.isfinite(yaw_deg) else 0.0
+        return AttitudeSetpoint(0.0, 0.0, yaw, self.hover, source)
+
+
+def edge_from_problem(problem: Problem, hover_thrust: float | None = None) -> Edge:
+    """The Edge of a problem's model and controls (hover_thrust overrides the model's)."""
+    model = problem.model
+    hover = hover_thrust or getattr(model, "hover_thrust", None) or 0.5
+    bounds: Bounds = {
+        name: (None if c.min is None else list(c.min), None if c.max is None else list(c.max))
+        for name, c in problem.controls.items()
+    }
+    return Edge(float(model.mass), float(model.gravity), float(hover), bounds)
+
+
+def px4_refusal(problem: Problem) -> str | None:
+    """Why the bridge cannot fly `problem`, or None: PX4's offboard setpoints are body rates and
+    collective thrust, which only the multirotor presets' controls map onto."""
+    model = problem.model
+    if isinstance(model, QuadrotorModel | UniversalModel):
+        return None
+    return (
+        f"the MAVSDK bridge maps body rates and thrust to PX4 offboard setpoints, which only the "
+        f"quadrotor and universal presets have; model {model.type!r} "
+        f"(controls {', '.join(problem.controls)}) cannot be flown through PX4"
+    )
