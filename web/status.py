@@ -75,16 +75,26 @@ def markdown(s: Snapshot) -> str:
             lines.append(" · ".join(extra))
     sp = s.setpoint
     if sp is not None:
-        lines.append(
-            f"setpoint ({sp.source}) rates {sp.roll_rate_deg_s:.0f}/{sp.pitch_rate_deg_s:.0f}/"
-            f"{sp.yaw_rate_deg_s:.0f} °/s · thrust {sp.thrust:.2f}"
-        )
+        lines.append(f"setpoint ({sp.source}) {setpoint_text(sp)}")
     lines.append(f"active constraints: {s.active}")
     if p is not None and p.constraints:
         lines.append(hard_line(p))
     if s.error:
         lines.append(f"⚠ {s.error}")
     return "  \n".join(lines)
+
+
+def setpoint_text(sp: Setpoint) -> str:
+    """What was sent: body rates, or the attitude the bridge holds when its plan is too old."""
+    if sp.kind == "attitude":
+        angles = (sp.roll_deg or 0.0, sp.pitch_deg or 0.0, sp.yaw_deg or 0.0)
+        body = "attitude {:.0f}/{:.0f}/{:.0f} °".format(*angles)
+    else:
+        body = (
+            f"rates {sp.roll_rate_deg_s:.0f}/{sp.pitch_rate_deg_s:.0f}/{sp.yaw_rate_deg_s:.0f} °/s"
+        )
+    clipped = " · clipped to bounds" if sp.projected else ""
+    return f"{body} · thrust {sp.thrust:.2f}{clipped}"
 
 
 def hard_line(p: Plan) -> str:

@@ -12,13 +12,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from schemas.messages import ConstraintReport, FactorInfo, Plan, ProblemInfo, Status, VariableRef
+from schemas.messages import (
+    ConstraintReport,
+    FactorInfo,
+    Plan,
+    ProblemInfo,
+    Setpoint,
+    Status,
+    VariableRef,
+)
 from web.catalogue import Catalogue, Factor
 from web.colors import INACTIVE, LOG_MAX, LOG_MIN, residual_rgb
 from web.feed import Channel, instance_of
 from web.geometry import box_edges, plane_patch, polyline, positions
 from web.residuals import active_planes, active_summary, build, ranges
-from web.status import Snapshot, markdown
+from web.status import Snapshot, markdown, setpoint_text
 
 
 def _info(
@@ -232,6 +240,25 @@ def test_status_text_names_each_fact():
     ):
         assert needle in text, needle
     assert "No instance" in markdown(Snapshot(None, None, None, None, None, 0, 0, 0, False, ""))
+
+
+def test_status_text_shows_what_the_bridge_sent():
+    rates = Setpoint(t=0.0, roll_rate_deg_s=12, pitch_rate_deg_s=-3, yaw_rate_deg_s=0, thrust=0.5)
+    assert setpoint_text(rates) == "rates 12/-3/0 °/s · thrust 0.50"
+    level = Setpoint(
+        t=0.0,
+        roll_rate_deg_s=0,
+        pitch_rate_deg_s=0,
+        yaw_rate_deg_s=0,
+        thrust=0.45,
+        source="attitude_hold",
+        kind="attitude",
+        roll_deg=0.0,
+        pitch_deg=0.0,
+        yaw_deg=90.0,
+        projected=True,
+    )
+    assert setpoint_text(level) == "attitude 0/0/90 ° · thrust 0.45 · clipped to bounds"
 
 
 def test_geometry_helpers():
