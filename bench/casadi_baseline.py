@@ -19,8 +19,10 @@ What differs, on purpose (this is the textbook NMPC transcription):
     parameter, not the eq. (11) / P_0 priors; control bounds are IPOPT box bounds (when the
     problem has a control_bounds factor), not the eq. (12) hinge;
   * every hinge family row max(a, 0) (cbf, vcbf, geofence, inequality, barrier) is the hard
-    inequality a <= 0 where graphmpc penalises (max(a, 0) / sigma)^2; `a` is read off the
-    family's own expression graph (its top node is fmax(a, 0));
+    inequality a <= 0 where graphmpc penalises (max(a, 0) / sigma)^2 (or, `hard: true`, enforces
+    it by augmented Lagrangian); `a` is read off the family's own expression graph (its top node
+    is fmax(a, 0): the families are built without their multiplier parameters); a `hard: true`
+    expression factor is the equality r = 0;
   * states live on their manifolds through tangent increments: X_k = X̄_k ⊞ δ_k with X̄_k, the
     linearisation point, a parameter (the shifted previous solution or the cold-start rollout)
     and δ_k the decision variable, via each manifold's exact `sym_retract`. Any group works
@@ -214,7 +216,7 @@ class CasadiMpc:
         self.dual_warm_start = dual_warm_start
         self._previous: dict | None = None
         self.model = model = SymbolicModel(problem)
-        self.families = fams = Builder(problem, model).from_factors()
+        self.families = fams = Builder(problem, model, augment=False).from_factors()
         self.manifolds = mans = model.manifolds
         self._build(fams, mans, comps, N, dt, m, soft_barriers)
         self._solver(max_iter, tol, acceptable_tol, linear_solver, jit, jit_flags, ipopt)
@@ -301,7 +303,7 @@ class CasadiMpc:
                 else:
                     args.append(ca.SX(fam.params, 1))
                 r = fam.fn.call(args)[0]
-                if fam.kind == "dynamics":
+                if fam.kind == "dynamics" or (fam.hard and fam.equality):
                     g.append(r)
                     lbg += [0.0] * fam.rows
                     ubg += [0.0] * fam.rows
@@ -313,7 +315,7 @@ class CasadiMpc:
                         if a is None:  # not a plain hinge: graphmpc's penalty itself
                             penalty += 0.5 * (W[j, j] * r[j]) ** 2
                             continue
-                        if soft_barriers:
+                        if soft_barriers and not fam.hard:
                             s = ca.SX.sym(f"s{i}_{j}_{k}")
                             slacks.append(s)
                             slack_keys.append(((i, j), k))

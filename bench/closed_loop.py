@@ -10,6 +10,12 @@ setpoint targets it, else |x ⊟ x_ref| stacked over the setpoint's components; 
 keyframes the rotation angle |Log(R_ref^T R)| (rad). Clearance: the distance to the nearest
 obstacle surface (spheres and circles by centre distance, cylinders in 3-D by their xy).
 `trajectory` holds the plant state (wire form) at t = 0 and after every tick.
+
+Constraint figures (graphmpc's controllers): per tick the largest barrier violation (cbf, vcbf,
+geofence, barrier, inequality, in the CBF condition's units) at each barrier family's first step,
+the one the flown control shapes, read off the Solution (a hard factor's ConstraintReport, a
+soft one's residual times its sigma), and the largest control-bound violation over the whole
+plan. `hardened` makes a problem's barriers and bounds `hard: true` (docs/constraints.md).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.plant import Plant, position_of
-from schemas.messages import USABLE_STATUSES
+from schemas.messages import USABLE_STATUSES, Solution
 from schemas.problem import TRANSLATION_REFERENCES, Problem, SetpointReference
 from service.manifolds import manifold
 from service.obstacles import obstacle_truth
@@ -30,6 +36,25 @@ from service.solver import Solver
 
 # graphmpc statuses and the baseline's (bench/casadi_baseline.py) that carry a usable control
 OK = (*USABLE_STATUSES, "acceptable")  # a constraint_violation plan is flown, as the bridge does
+BARRIER_KINDS = ("cbf", "vcbf", "geofence", "barrier", "inequality")
+
+
+def hardened(problem: Problem, barrier_sigma: float | None = None) -> Problem:
+    """The problem with every barrier (BARRIER_KINDS) and the control bounds `hard: true`;
+    `barrier_sigma`, if given, replaces every barrier's sigma (hard: its initial penalty)."""
+    return with_barrier_sigma(problem, barrier_sigma, hard=True)
+
+
+def with_barrier_sigma(problem: Problem, sigma: float | None, hard: bool = False) -> Problem:
+    """The problem with every barrier's sigma replaced (None: kept), `hard` on barriers and
+    bounds if asked."""
+    data = problem.model_dump(mode="json", exclude_unset=True)
+    for f in data["factors"]:
+        if f["type"] in BARRIER_KINDS and sigma is not None:
+            f["sigma"] = sigma
+        if hard and f["type"] in (*BARRIER_KINDS, "control_bounds"):
+            f["hard"] = True
+    return Problem.model_validate(data)
 
 
 @dataclass
@@ -37,6 +62,8 @@ class Tick:
     ms: float
     iterations: int
     status: str
+    barrier_violation: float | None = None  # largest at a barrier family's first step
+    bound_violation: float | None = None  # largest control-bound violation of the plan
 
 
 @dataclass
@@ -53,6 +80,8 @@ class Run:
         ms = np.array([t.ms for t in self.ticks])
         it = np.array([t.iterations for t in self.ticks])
         err = np.array(self.tracking_errors)
+        barrier = [t.barrier_violation for t in self.ticks if t.barrier_violation is not None]
+        bound = [t.bound_violation for t in self.ticks if t.bound_violation is not None]
         out = {
             "tick_ms": {
                 "median": float(np.median(ms)),
@@ -65,6 +94,11 @@ class Run:
             "tracking_rmse_m": float(np.sqrt(np.mean(err**2))) if err.size else None,
             "min_clearance_m": float(min(self.clearances)) if self.clearances else None,
             "failed_ticks": self.failures,
+            "max_first_step_barrier_violation": max(barrier) if barrier else None,
+            "max_control_bound_violation": max(bound) if bound else None,
+            "constraint_violation_ticks": sum(
+                t.status == "constraint_violation" for t in self.ticks
+            ),
         }
         if trajectory:
             out["trajectory"] = self.trajectory
@@ -120,22 +154,67 @@ class TrackingError:
         return float(np.linalg.norm(self.mans[self.rot].local(Rref, x[self.rot])))
 
 
-# state, t -> (first control or None, iterations, status); `run` times each call
-Controller = Callable[[dict, float], tuple[np.ndarray | None, int, str]]
+# state, t -> (first control or None, iterations, status[, constraint figures]); `run` times
+# each call; the optional fourth element, called after the timing, gives {"barrier": float,
+# "bounds": float} (see the top)
+Controller = Callable[[dict, float], tuple]
+
+
+class ConstraintFigures:
+    """A Solution's barrier violation at each barrier family's first step and its plan's
+    control-bound violation (module docstring), for one compiled problem."""
+
+    def __init__(self, solver: Solver):
+        problem = solver.problem
+        self.first: dict[str, float] = {}  # soft: first-step name -> its sigma
+        self.first_hard: set[str] = set()
+        for fam in solver.program.families:
+            if fam.kind not in BARRIER_KINDS:
+                continue
+            sigma = 1.0 / np.diag(np.asarray(fam.whiten, dtype=float))
+            for template, sl in fam.names:
+                name = template.format(k=fam.steps.start)
+                if fam.hard:
+                    self.first_hard.add(name)
+                else:
+                    self.first[name] = float(np.max(sigma[sl]))
+        self.bounds = [
+            (name, np.array(c.min if c.min else [-np.inf] * c.dim, float),
+             np.array(c.max if c.max else [np.inf] * c.dim, float))
+            for name, c in problem.controls.items()
+        ]  # fmt: skip
+
+    def __call__(self, sol: Solution) -> dict:
+        barrier = max((sol.residuals.get(n, 0.0) * s for n, s in self.first.items()), default=0.0)
+        for c in sol.constraints:
+            if c.name in self.first_hard:
+                barrier = max(barrier, c.violation)
+        bounds = 0.0
+        for u in sol.controls:
+            for name, lo, hi in self.bounds:
+                x = np.asarray(u[name], float)
+                bounds = max(bounds, float(np.max(np.maximum(x - hi, lo - x), initial=0.0)))
+        return {"barrier": barrier, "bounds": bounds}
 
 
 def graphmpc_controller(problem: Problem, profile: list[dict] | None = None) -> Controller:
     """`profile`, if given, receives each tick's time per phase (Solver.timings, ms)."""
     solver = Solver(problem)
+    figures = ConstraintFigures(solver)
 
-    def control(state: dict, t: float) -> tuple[np.ndarray | None, int, str]:
+    def control(state: dict, t: float) -> tuple:
         sol = solver.solve(state, t)
         if profile is not None:
             profile.append(solver.timings)
         u = np.concatenate([sol.controls[0][c] for c in problem.controls]) if sol.controls else None
-        return u, sol.iterations, sol.status
+        return u, sol.iterations, sol.status, lambda: figures(sol)  # read after the timing
 
     return control
+
+
+def graphmpc_hard_controller(problem: Problem, profile: list[dict] | None = None) -> Controller:
+    """graphmpc on `hardened(problem)`: every barrier and the control bounds hard."""
+    return graphmpc_controller(hardened(problem), profile)
 
 
 def casadi_controller(problem: Problem) -> Controller:
@@ -160,9 +239,59 @@ def dfbc_controller(problem: Problem) -> Controller:
 
 CONTROLLERS = {
     "graphmpc": graphmpc_controller,
+    "graphmpc-hard": graphmpc_hard_controller,
     "casadi": casadi_controller,
     "dfbc": dfbc_controller,
 }
+
+
+class Loop:
+    """One closed loop, advanced a tick at a time (so that several can run interleaved)."""
+
+    def __init__(
+        self,
+        problem: Problem,
+        controller: Controller,
+        name: str,
+        plant_options: dict | None = None,
+    ):
+        self.problem, self.controller = problem, controller
+        self.plant = Plant(problem, **(plant_options or {}))
+        self.error = TrackingError(problem)
+        self.result = Run(name, tracking=self.error.kind)
+        self.result.trajectory.append({"t": 0.0, "state": self.plant.state()})
+        self.u_last: np.ndarray | None = None
+
+    def tick(self, i: int) -> None:
+        problem, plant, result = self.problem, self.plant, self.result
+        dt = problem.horizon.dt
+        t = i * dt
+        state = plant.state()
+        start = time.perf_counter()
+        out = self.controller(state, t)
+        ms = (time.perf_counter() - start) * 1000.0
+        u, iterations, status = out[:3]
+        tick = Tick(ms, iterations, status)
+        if len(out) > 3:
+            figures = out[3]()
+            tick.barrier_violation = figures["barrier"]
+            tick.bound_violation = figures["bounds"]
+        result.ticks.append(tick)
+        if u is None or tick.status not in OK:
+            result.failures += 1
+            u = self.u_last if self.u_last is not None else _feed_forward(
+                problem, self.error.reference, t
+            )  # fmt: skip
+        plant.step(u, dt)
+        self.u_last = u
+        t1 = t + dt
+        result.trajectory.append({"t": t1, "state": plant.state()})
+        result.tracking_errors.append(self.error(plant.x, t1))
+        p = plant.position()
+        if p is not None:
+            gap = clearance(problem, p, t1)
+            if gap is not None:
+                result.clearances.append(gap)
 
 
 def run(
@@ -175,36 +304,21 @@ def run(
 ) -> Run:
     """`plant_options` go to bench.plant.Plant (rate_time_constant, wind, noise_std, seed,
     substeps)."""
-    dt = problem.horizon.dt
-    plant = Plant(problem, **(plant_options or {}))
-    error = TrackingError(problem)
-    reference = error.reference
-    result = Run(name, tracking=error.kind)
-    result.trajectory.append({"t": 0.0, "state": plant.state()})
-    u_last = None
+    loop = Loop(problem, controller, name, plant_options)
     for i in range(ticks):
-        t = i * dt
-        state = plant.state()
-        start = time.perf_counter()
-        u, iterations, status = controller(state, t)
-        tick = Tick((time.perf_counter() - start) * 1000.0, iterations, status)
-        result.ticks.append(tick)
-        if u is None or tick.status not in OK:
-            result.failures += 1
-            u = u_last if u_last is not None else _feed_forward(problem, reference, t)
-        plant.step(u, dt)
-        u_last = u
-        t1 = t + dt
-        result.trajectory.append({"t": t1, "state": plant.state()})
-        result.tracking_errors.append(error(plant.x, t1))
-        p = plant.position()
-        if p is not None:
-            gap = clearance(problem, p, t1)
-            if gap is not None:
-                result.clearances.append(gap)
+        loop.tick(i)
         if progress:
             progress()
-    return result
+    return loop.result
+
+
+def run_interleaved(loops: list[Loop], ticks: int) -> list[Run]:
+    """Several closed loops, tick i of each in turn: their tick times are measured under the
+    same machine load, so their ratios mean something on a shared machine."""
+    for i in range(ticks):
+        for loop in loops:
+            loop.tick(i)
+    return [loop.result for loop in loops]
 
 
 def _feed_forward(problem: Problem, reference: ReferenceTrajectory, t: float) -> np.ndarray:

@@ -78,6 +78,11 @@ class ControlBoundsFactor(Strict):
 
     type: Literal["control_bounds"]
     sigma: Sigma = Field(description="of the hinge row, in the control's unit: small = stiff")
+    hard: bool = Field(
+        False,
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty",
+    )
 
 
 class CbfFactor(Strict):
@@ -88,6 +93,11 @@ class CbfFactor(Strict):
     margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
     sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
+    hard: bool = Field(
+        False,
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty",
+    )
 
 
 class VcbfFactor(Strict):
@@ -99,6 +109,11 @@ class VcbfFactor(Strict):
     margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
     sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
+    hard: bool = Field(
+        False,
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty",
+    )
 
 
 class GeofenceFactor(Strict):
@@ -112,6 +127,11 @@ class GeofenceFactor(Strict):
         description="m kept inside each plane: safe where normal . p <= offset - margin |normal|",
     )
     sigma: Sigma = Field(description="of each half-space's hinge row")
+    hard: bool = Field(
+        False,
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty",
+    )
 
 
 Steps = (
@@ -132,6 +152,11 @@ class ExpressionFactor(Strict):
     residual: Expr = Field(description="expression: a scalar or a vector of rows")
     sigma: SigmaSpec = Field(description="one, or one per row")
     steps: Steps = Field("all", description=STEPS_HELP)
+    hard: bool = Field(
+        False,
+        description="enforce residual = 0 to solver.constraint_tolerance by augmented "
+        "Lagrangian instead of penalising (docs/constraints.md); sigma sets the initial penalty",
+    )
 
 
 class InequalityFactor(Strict):
@@ -144,6 +169,11 @@ class InequalityFactor(Strict):
     lower: float | list[float] | None = Field(None, description="expr >= lower (per row)")
     sigma: SigmaSpec = Field(description="one, or one per row, in the expression's unit")
     steps: Steps = Field("all", description=STEPS_HELP)
+    hard: bool = Field(
+        False,
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty",
+    )
 
     @model_validator(mode="after")
     def _a_bound(self) -> InequalityFactor:
@@ -164,6 +194,11 @@ class BarrierFactor(Strict):
     h: Expr = Field(description="scalar expression of the state, safe where h >= 0")
     alpha: float = Field(gt=0.0, description="1/s, class-K gain")
     sigma: Sigma = Field(description="of the hinge row")
+    hard: bool = Field(
+        False,
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty",
+    )
 
 
 Factor = Annotated[
@@ -182,5 +217,9 @@ Factor = Annotated[
     Field(discriminator="type"),
 ]
 GENERIC_KINDS = ("expression", "inequality", "barrier")
+# the kinds that may be `hard: true` (augmented Lagrangian, service/augmented_lagrangian.py)
+HARD_KINDS = frozenset(
+    {"control_bounds", "cbf", "vcbf", "geofence", "expression", "inequality", "barrier"}
+)
 # the one-sided kinds: each row is a hinge max(g, 0), zero where its constraint holds
 HINGE_KINDS = frozenset({"control_bounds", "cbf", "vcbf", "geofence", "inequality", "barrier"})

@@ -190,6 +190,37 @@ class Solver(Strict):
         "inequality, barrier), unwhitened, in the constraint's own units, that still counts as "
         "satisfied; beyond it the status is constraint_violation",
     )
+    # augmented Lagrangian of the `hard: true` factors (docs/constraints.md)
+    constraint_tolerance: float = Field(
+        1e-3,
+        gt=0.0,
+        description="hard factors: largest violation, in the constraint's own units (as "
+        "violation_tolerance), that counts as met; beyond it after the iteration budget the "
+        "status is constraint_violation",
+    )
+    constraint_iterations: int = Field(
+        20,
+        ge=0,
+        le=100,
+        description="hard factors, realtime mode: Gauss-Newton iterations a tick may add to "
+        "`iterations` while a hard factor is beyond constraint_tolerance",
+    )
+    penalty_growth: float = Field(
+        10.0,
+        ge=1.0,
+        le=1e3,
+        description="hard factors: a row's penalty rho is multiplied by this when its violation "
+        "did not shrink below penalty_shrink of the last one (1: fixed penalty)",
+    )
+    penalty_shrink: float = Field(
+        0.25, gt=0.0, lt=1.0, description="hard factors: the violation decrease that keeps rho"
+    )
+    max_penalty_ratio: float = Field(
+        1e6,
+        ge=1.0,
+        le=1e12,
+        description="hard factors: cap on rho / rho_0, rho_0 = 1 / sigma^2 the factor's own",
+    )
 
 
 class Problem(Strict):

@@ -44,6 +44,7 @@ class NamedFactor:
     family: int | None = None
     rows: slice = field(default_factory=lambda: slice(0, 0))  # its rows in the graph factor
     block: slice = field(default_factory=lambda: slice(0, 0))  # its family's rows there
+    hard: bool = False  # hard: true, enforced by augmented Lagrangian (its family's `hard`)
 
 
 class Batch:
@@ -203,7 +204,8 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
             block = slice(at, at + fam.rows)
             for template, rows in fam.names:
                 here = slice(at + rows.start, at + rows.stop)
-                entry = NamedFactor(template.format(k=k), fam.kind, k, idx, i, here, block)
+                name = template.format(k=k)
+                entry = NamedFactor(name, fam.kind, k, idx, i, here, block, fam.hard)
                 catalogue.append(entry)
 
     # control rate, eq. (13): gtsam's own C++ factor, constant from tick to tick

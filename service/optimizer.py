@@ -12,6 +12,7 @@ import gtsam
 import numpy as np
 
 from schemas.problem import Solver as SolverSettings
+from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem
 
 LINE_SEARCH_STEPS = 4
@@ -23,9 +24,19 @@ class Optimizer:
     """Runs one compiled graph's optimisation; `holds` is the Values the batch rows were last
     evaluated at, so a report at those values need not evaluate them again."""
 
-    def __init__(self, compiled: CompiledProblem, cfg: SolverSettings):
+    def __init__(
+        self,
+        compiled: CompiledProblem,
+        cfg: SolverSettings,
+        multipliers: Multipliers | None = None,
+    ):
         self.compiled = compiled
         self.cfg = cfg
+        # hard factors: their multipliers and penalties are updated after an accepted step that
+        # another iteration follows (converge mode: every one; realtime: the extra iterations
+        # only), and the kernel re-evaluated so the linearisation sees them; the update after a
+        # tick's last iteration is the report's, for the next tick
+        self.multipliers = multipliers if multipliers else None
         problem = compiled.problem
         self.holds: gtsam.Values | None = None
         # the graph's structure never changes, so one fill-reducing ordering serves every solve
@@ -77,6 +88,26 @@ class Optimizer:
         self.timings["kernel"] += time.perf_counter() - t
         return trial, cost
 
+    def _refresh(self, values: gtsam.Values) -> float:
+        """Cost at `values`, whose columns the kernel holds, after its parameters changed."""
+        t = time.perf_counter()
+        self.compiled.program.evaluate()
+        self.holds = values
+        cost = self.compiled.cost(values)
+        self.timings["kernel"] += time.perf_counter() - t
+        return cost
+
+    def _constraints_met(self) -> bool:
+        """Hard factors within tolerance at the kernel's point (always, without any)."""
+        al = self.multipliers
+        return al is None or al.measure(self.compiled.program.residual) <= al.tolerance
+
+    def _update_multipliers(self, values: gtsam.Values) -> float:
+        """λ and ρ updated at `values` (the kernel's point); the cost there under the new ones."""
+        assert self.multipliers is not None and self.holds is values
+        self.multipliers.update(self.compiled.program.residual)
+        return self._refresh(values)
+
     def _linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
         """The linearised graph at `values`, which the last `_cost` call must have been at."""
         assert self.holds is values
@@ -107,7 +138,10 @@ class Optimizer:
         best_values, best_error = values, error
         status = "ok" if realtime else "max_iterations"
         iterations = 0
-        while iterations < budget:
+        # realtime mode: up to constraint_iterations more while a hard factor is beyond its
+        # tolerance (a tick far from every constraint costs what soft mode's does)
+        extra = cfg.constraint_iterations if self.multipliers is not None and realtime else 0
+        while iterations < budget + extra:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break
@@ -118,7 +152,6 @@ class Optimizer:
                 return best_values, "diverged", iterations, f"linear solve failed: {first}"
             iterations += 1
             previous = error
-            more = iterations < budget
             # backtracking: a hinge that switches on inside the full Gauss-Newton step can
             # make it worse than where it started; halve the step until the cost decreases
             base = self.compiled.snapshot()
@@ -130,13 +163,24 @@ class Optimizer:
             values = trial
             if not math.isfinite(error):
                 return best_values, "diverged", iterations, "cost became non-finite"
-            if more:  # only the accepted step is linearised
-                linear = self._linearize(values)
             if error <= best_error:
                 best_values, best_error = values, error
-            if not realtime and self._converged(previous, error):
+            if not realtime and self._converged(previous, error) and self._constraints_met():
                 status = "converged"
                 break
+            more = iterations < budget
+            if not more and iterations < budget + extra:
+                more = not self._constraints_met()
+            if not more:
+                break
+            # hard factors: realtime mode's base iterations keep the tick's multipliers (their
+            # update is the report's) and each extra one updates them; converge mode every one
+            update = not realtime or iterations >= budget
+            if self.multipliers is not None and error <= previous and update:
+                # the Lagrangian changes: the best so far is judged under the new one
+                error = self._update_multipliers(values)
+                best_values, best_error = values, error
+            linear = self._linearize(values)  # only the accepted step is linearised
         return best_values, status, iterations, ""
 
     def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
@@ -180,7 +224,9 @@ class Optimizer:
             return initial, "diverged", 0, "cost is not finite at the initial guess"
         status, iterations = ("ok" if realtime else "max_iterations"), 0
         lam, (lo, hi) = self._lambda, LAMBDA_EXPONENTS
-        while iterations < budget:
+        extra = cfg.constraint_iterations if self.multipliers is not None and realtime else 0
+        limit = budget  # raised one at a time, up to budget + extra, while a hard row is violated
+        while iterations < limit:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break
@@ -203,10 +249,15 @@ class Optimizer:
                 continue
             previous, error, values = error, trial_error, trial
             lam = max(lam - 1, lo)
-            if not realtime and self._converged(previous, error):
+            if not realtime and self._converged(previous, error) and self._constraints_met():
                 status = "converged"
                 break
-            if iterations < budget:
+            more = iterations < budget
+            if not more and iterations < budget + extra and not self._constraints_met():
+                more, limit = True, iterations + 1
+            if more:
+                if self.multipliers is not None and (not realtime or iterations >= budget):
+                    error = self._update_multipliers(values)
                 linear = self._linearize(values)
         self._lambda = lam
         return values, status, iterations, ""

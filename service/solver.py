@@ -17,12 +17,15 @@ import numpy as np
 from schemas.messages import OK_STATUSES, ObstaclePrediction, ObstacleUpdate, Solution
 from schemas.problem import Problem
 from service import violations
+from service.augmented_lagrangian import Multipliers
 from service.errors import InputError
 from service.graph import CompiledProblem, compile_problem
 from service.obstacles import ObstacleField
 from service.optimizer import Optimizer
 from service.reference import ReferenceTrajectory
 from service.wire import parse_state
+
+MAX_TIME = 1e9  # s: |t| beyond this is refused (t + dt must still differ from t)
 
 
 class Solver:
@@ -54,7 +57,16 @@ class Solver:
             (slot[f.name], f.index) for f in self.compiled.catalogue if f.family is None
         ]
         self._hinges = violations.HingePlan(self.program)
-        self._optimizer = Optimizer(self.compiled, problem.solver)
+        # the hard factors' multipliers and penalties (empty without any: soft mode)
+        self.multipliers = Multipliers(self.program, problem.solver)
+        self._optimizer = Optimizer(self.compiled, problem.solver, self.multipliers)
+        self._shift: int | None = None  # the warm start's shift in steps, None: a cold start
+        self._box = None  # hard control bounds: (lo, hi) as m x 1 columns
+        bounds = problem.factor("control_bounds")
+        if bounds is not None and bounds.hard:
+            lo = [x for c in problem.controls.values() for x in (c.min or [-np.inf] * c.dim)]
+            hi = [x for c in problem.controls.values() for x in (c.max or [np.inf] * c.dim)]
+            self._box = (np.array(lo, float)[:, None], np.array(hi, float)[:, None])
         self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
 
     # ----------------------------------------------------------------------------- inputs
@@ -62,7 +74,8 @@ class Solver:
         self.obstacles.apply(updates)
 
     def reset(self) -> None:
-        """Forget the warm start: the next solve starts from a rollout of the reference."""
+        """Forget the warm start: the next solve starts from a rollout of the reference (and
+        the hard factors' multipliers from zero)."""
         self._previous = None
 
     # ------------------------------------------------------------------------------ solve
@@ -76,6 +89,12 @@ class Solver:
         start = time.perf_counter()
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
+        if not (isinstance(t, int | float) and math.isfinite(t) and abs(t) <= MAX_TIME):
+            # beyond this t + k dt no longer resolves the horizon's steps (and the warm start's
+            # shift overflows): a time no clock gives
+            raise InputError(
+                "invalid_request", f"must be a finite time within ±{MAX_TIME:g} s", "t"
+            )
         try:
             x0 = parse_state(p, state)
         except InputError as e:
@@ -93,6 +112,11 @@ class Solver:
 
         self._set_targets(x0, ref_states, ref_controls)
         initial, columns = self._initial_values(x0, t, ref_states, ref_controls)
+        if self.multipliers:  # they move on with the warm start, or start again with a cold one
+            if self._shift is None:
+                self.multipliers.reset()
+            else:
+                self.multipliers.shift(self._shift)
         values, status, iterations, message = self._optimizer.run(initial, start, columns)
         report = time.perf_counter()
         sol = self._report(values, status, iterations, t, ref_states, predicted, start, message)
@@ -163,7 +187,8 @@ class Solver:
             elif fam.param_kind == "context":
                 if context is None:
                     context = self.reference.context(t, dt, p.horizon.steps + 1)
-                buf[...] = context[:, fam.steps.start : fam.steps.stop]
+                # its first rows: a hard family's multiplier parameters follow them
+                buf[: context.shape[0]] = context[:, fam.steps.start : fam.steps.stop]
 
     def _set_targets(self, x0: dict, ref_states: list[dict], ref_controls: list) -> None:
         """x_0, the reference and the control reference into the prior families' parameters."""
@@ -197,9 +222,11 @@ class Solver:
         s = None
         if self._previous is not None and p.solver.warm_start == "shift":
             t_prev = self._previous[0]
-            s = round((t - t_prev) / dt)
-            if not 0 <= s <= N:
+            steps = (t - t_prev) / dt
+            s = round(steps) if math.isfinite(steps) else None
+            if s is not None and not 0 <= s <= N:
                 s = None
+        self._shift = s
         if s is not None:
             _, prev_cols, prev_U = self._previous
             for c in cols:
@@ -243,6 +270,10 @@ class Solver:
         p = self.problem
         prog = self.program
         residuals = self._residuals(values)  # after this the kernel's buffers hold `values`
+        if self._box is not None:
+            # hard control bounds: the plan's controls are projected onto their box (what its
+            # ConstraintReports measured before, and the status judges, is the optimiser's own)
+            np.clip(prog.controls, self._box[0], self._box[1], out=prog.controls)
         # every number below comes from the kernel's input and output buffers, vectorised
         columns = {
             c: self.manifolds[c].data_to_wire(buf)
@@ -253,19 +284,37 @@ class Solver:
             name: prog.controls[sl].T.tolist() for name, sl in prog.model.control_slices.items()
         }
         controls = [{name: split[name][k] for name in split} for k in range(p.horizon.steps)]
+        if not (
+            np.isfinite(prog.controls).all() and all(np.isfinite(c).all() for c in prog.columns)
+        ):
+            # the wire carries finite numbers only: a plan past float range is no plan
+            controls, states = [], []
+            status, message = (
+                "diverged",
+                "the plan left float range (non-finite controls or states)",
+            )
         total = 0.5 * sum(r * r for r in residuals.values())
         overflow = [n for n, r in residuals.items() if not math.isfinite(r)]
         if overflow:
             # the wire carries numbers only: a residual past float range is left out and named
             residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
             status = "diverged"
-            message = f"residuals beyond float range: {', '.join(overflow[:5])}"
+            note = f"residuals beyond float range: {', '.join(overflow[:5])}"
+            message = f"{message}; {note}" if message else note
         if status in OK_STATUSES:
             # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
             tolerance = p.solver.violation_tolerance
             top, worst = self._hinges.worst(prog.residual, tolerance)
             if top > tolerance:
                 note = violations.describe(worst, tolerance)
+                message = f"{message}; {note}" if message else note
+                status = "constraint_violation"
+            al = self.multipliers
+            if al and any(
+                float(np.max(f.violation, initial=0.0)) > al.tolerance for f in al.families
+            ):
+                # a hard factor still beyond its tolerance after the iteration budget
+                note = "hard " + violations.describe(al.worst(), al.tolerance)
                 message = f"{message}; {note}" if message else note
                 status = "constraint_violation"
         targeted = [c for c in p.state if c in ref_states[0]]
@@ -296,6 +345,7 @@ class Solver:
             iterations=iterations,
             solve_ms=(time.perf_counter() - start) * 1000.0,
             residuals=residuals,
+            constraints=self.multipliers.report() if self.multipliers else [],
             message=message,
         )
 
@@ -308,7 +358,13 @@ class Solver:
             self.compiled.batch.armed = False
             self._optimizer.holds = values
         sq = np.zeros(len(self._names))
-        w = np.square(prog.residual)  # whitened stage rows
+        with np.errstate(over="ignore", invalid="ignore"):  # past float range: named below
+            w = np.square(prog.residual)  # whitened stage rows
+        if self.multipliers:
+            # the hard rows' violations and the multiplier update for the next tick, here at the
+            # solution; a hard row reports its whitened violation, not its shifted AL row
+            self.multipliers.update(prog.residual)
+            self.multipliers.whitened_violation(w)
         for rows, steps, idx in self._row_groups:
             np.add.at(sq, idx, w[rows][:, steps].sum(axis=0))
         for i, index in self._native_entries:

@@ -4,7 +4,8 @@ A hinge row is max(g, 0): zero where its constraint holds. The kernel holds it w
 by its sigma); here it is taken back to the constraint's own units (control_bounds: the control's
 unit; geofence, cbf, vcbf, barrier: the CBF condition -(dh/dt + alpha h); inequality: the
 expression's unit) so a tolerance means the same whatever sigma the file gives. A Solution whose
-worst row exceeds `solver.violation_tolerance` has status `constraint_violation`.
+worst row exceeds `solver.violation_tolerance` has status `constraint_violation`. Hard rows
+(`hard: true`) are measured by service/augmented_lagrangian.py against constraint_tolerance.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ class HingePlan:
         self.program = program
         self.entries: list[tuple[slice, np.ndarray, np.ndarray, list[tuple[str, slice]]]] = []
         for i, fam in enumerate(program.families):
-            if not fam.hinge or fam.kind not in HINGE_KINDS:
+            if not fam.hinge or fam.hard or fam.kind not in HINGE_KINDS:  # hard: their own
                 continue
             offset = program.offsets[i]
             diag = np.diag(np.asarray(fam.whiten, dtype=float)).copy()

@@ -46,6 +46,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="wind, m/s, one number per position dimension (2 or 3): the velocity's derivative "
         "sees the air-relative velocity (models whose position's derivative is a state)",
     )
+    p.add_argument(
+        "--hard",
+        action="store_true",
+        help="also run graphmpc with every barrier (cbf, vcbf, geofence, barrier, inequality) "
+        "and the control bounds hard: true (graphmpc-hard), beside soft mode",
+    )
+    p.add_argument(
+        "--barrier-sigma",
+        type=float,
+        metavar="SIGMA",
+        help="replace every barrier's sigma (soft: its weight; hard: its initial penalty)",
+    )
     p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
     p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -61,7 +73,8 @@ def _one(problem, args, label: str) -> dict:
 
     from bench.closed_loop import CONTROLLERS, run
 
-    names = ["graphmpc"] + list(dict.fromkeys(args.baseline or []))
+    names = ["graphmpc"] + (["graphmpc-hard"] if args.hard else [])
+    names += list(dict.fromkeys(args.baseline or []))
     bar = tqdm(total=args.ticks, file=sys.stderr, disable=args.no_progress, leave=False)
     out: dict = {"problem": problem.name, "ticks": args.ticks}
     plant = {}
@@ -75,24 +88,34 @@ def _one(problem, args, label: str) -> dict:
     for name in names:
         bar.reset(total=args.ticks)  # one bar of --ticks per controller
         bar.set_description(f"{label} {name}")
-        if name == "graphmpc" and args.profile:
+        if name.startswith("graphmpc") and args.profile:
             ctrl = CONTROLLERS[name](problem, profile)
         else:
             ctrl = CONTROLLERS[name](problem)
         out[name] = run(problem, ctrl, name, args.ticks, bar.update, plant).summary()
-    if profile:
-        out["graphmpc"]["profile_ms"] = {
-            k: float(np.median([p[k] for p in profile])) for k in profile[0]
-        }
+        if profile:
+            out[name]["profile_ms"] = {
+                k: float(np.median([p[k] for p in profile])) for k in profile[0]
+            }
+            profile = []
     out["tracking"] = out["graphmpc"]["tracking"]
     bar.close()
+    if "graphmpc-hard" in out:
+        g, h = out["graphmpc"]["tick_ms"], out["graphmpc-hard"]["tick_ms"]
+        out.setdefault("ratios", {})["hard_median_vs_soft_median"] = h["median"] / g["median"]
     if "casadi" in out:
         g, c = out["graphmpc"]["tick_ms"], out["casadi"]["tick_ms"]
-        out["ratios"] = {
-            "median_vs_casadi_median": g["median"] / c["median"],
-            "p99_vs_casadi_median": g["p99"] / c["median"],
-        }
+        out.setdefault("ratios", {}).update(
+            {
+                "median_vs_casadi_median": g["median"] / c["median"],
+                "p99_vs_casadi_median": g["p99"] / c["median"],
+            }
+        )
     return out
+
+
+def _sci(x: float | None) -> str:
+    return "-" if x is None or x != x else f"{x:.1e}"
 
 
 def _num(x: float | None) -> str:
@@ -119,10 +142,10 @@ def _print(result: dict, label: str = "") -> None:
     head = f"{result['problem']}{' ' + label if label else ''}, {result['ticks']} ticks"
     print(head)
     print(
-        f"  {'controller':<10} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
-        f"{'rmse':>8} {'clear m':>8} {'failed':>6}"
+        f"  {'controller':<13} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
+        f"{'rmse':>8} {'clear m':>8} {'failed':>6} {'viol':>9} {'u viol':>9}"
     )
-    for name in ("graphmpc", "casadi", "dfbc"):
+    for name in ("graphmpc", "graphmpc-hard", "casadi", "dfbc"):
         if name not in result:
             continue
         r = result[name]
@@ -130,16 +153,26 @@ def _print(result: dict, label: str = "") -> None:
         rmse = _num(r["tracking_rmse_m"])
         clear = _num(r["min_clearance_m"])  # "-": no obstacles
         print(
-            f"  {name:<10} {t['median']:>10.3f} {t['p95']:>8.3f} {t['p99']:>8.3f} "
-            f"{r['iterations']['median']:>6.0f} {rmse:>8} {clear:>8} {r['failed_ticks']:>6}"
+            f"  {name:<13} {t['median']:>10.3f} {t['p95']:>8.3f} {t['p99']:>8.3f} "
+            f"{r['iterations']['median']:>6.0f} {rmse:>8} {clear:>8} {r['failed_ticks']:>6} "
+            f"{_sci(r.get('max_first_step_barrier_violation')):>9} "
+            f"{_sci(r.get('max_control_bound_violation')):>9}"
         )
     unit = {"attitude": "rad, rotation angle", "setpoint": "|x ⊟ x_ref|"}
     kind = result.get("tracking", "position")
     print(f"  rmse: {kind} error ({unit.get(kind, 'm')})")
-    if "profile_ms" in result.get("graphmpc", {}):
-        parts = ", ".join(f"{k} {v:.3f}" for k, v in result["graphmpc"]["profile_ms"].items())
-        print(f"  graphmpc median per phase, ms: {parts}")
-    if "ratios" in result:
+    print(
+        "  viol: largest barrier violation at the first step over all ticks (CBF condition "
+        "units); u viol: largest control-bound violation of any plan"
+    )
+    for name in ("graphmpc", "graphmpc-hard"):
+        if "profile_ms" in result.get(name, {}):
+            parts = ", ".join(f"{k} {v:.3f}" for k, v in result[name]["profile_ms"].items())
+            print(f"  {name} median per phase, ms: {parts}")
+    if "hard_median_vs_soft_median" in result.get("ratios", {}):
+        print(f"  graphmpc-hard median / graphmpc median = "
+              f"{result['ratios']['hard_median_vs_soft_median']:.2f}")  # fmt: skip
+    if "median_vs_casadi_median" in result.get("ratios", {}):
         q = result["ratios"]
         print(
             f"  graphmpc median / casadi median = {q['median_vs_casadi_median']:.2f}; "
@@ -155,6 +188,13 @@ def main(args: argparse.Namespace) -> int:
     except ProblemError as e:
         print(e, file=sys.stderr)
         return 2
+    if args.barrier_sigma is not None:
+        from bench.closed_loop import with_barrier_sigma
+
+        if not (args.barrier_sigma > 0 and np.isfinite(args.barrier_sigma)):
+            print("--barrier-sigma: expected a positive number", file=sys.stderr)
+            return 2
+        problem = with_barrier_sigma(problem, args.barrier_sigma)
     if args.zenoh:
         from bench.zenoh_roundtrip import run as zenoh_run
 

@@ -1,0 +1,214 @@
+"""The augmented Lagrangian of the `hard: true` factors: a multiplier λ and a penalty ρ per row
+and step, kept across ticks.
+
+A hard row's kernel residual (service/compiler/family_base.py) is, before the noise model's
+whitening 1/σ, s · max(g + μ, 0) for g <= 0 and s · (g + μ) for g = 0, with μ = λ/ρ and
+s = sqrt(ρ/ρ_0), ρ_0 = 1/σ². Its square in the cost is ρ/2 · max(g + λ/ρ, 0)², the augmented
+Lagrangian term with its constant -λ²/2ρ dropped. Everything here works on the kernel's own
+arrays, vectorised per family (no Python per row):
+
+* measure: the row's violation at the point the kernel was evaluated at, in the constraint's
+  units: raw = (whitened row) · σ / s = max(g + μ, 0) gives g = raw - μ where the row is active,
+  and g <= -μ <= 0 where it is not; violation max(g, 0), or |g| for an equality;
+* update (between Gauss-Newton iterations): λ ← max(0, λ + ρ g) = ρ · raw (equalities
+  λ ← λ + ρ g, again ρ · raw), then ρ grows by `penalty_growth` where the violation is above
+  the tolerance and did not shrink to `penalty_shrink` of the last update's, capped at
+  `max_penalty_ratio` · ρ_0; an inactive row's ρ relaxes towards ρ_0 (by `penalty_growth`
+  over DECAY_UPDATES updates), so a row at its boundary keeps its penalty;
+* shift: with the warm start, step k's λ and ρ move to step k - s; the new tail repeats the last.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.messages import ConstraintReport
+from schemas.problem import Solver as SolverSettings
+from service.compiler.program import Program
+
+DECAY_UPDATES = 8
+
+
+@dataclass
+class _Rows:
+    """One hard family's rows: where they sit in the kernel's stage arrays and their state."""
+
+    kind: str
+    rows: slice  # its rows in the stage layout
+    steps: slice  # its steps, the stage arrays' columns
+    first: int  # its first step
+    equality: bool
+    sigma: np.ndarray  # rows x 1
+    mu: np.ndarray  # view: the kernel parameters μ (rows x steps)
+    scale: np.ndarray  # view: the kernel parameters s (rows x steps)
+    names: list[tuple[str, slice]]
+    lam: np.ndarray  # λ, rows x steps
+    s: np.ndarray  # s = sqrt(ρ / ρ_0)
+    last: np.ndarray  # the violation at the last update
+    violation: np.ndarray  # at the last measure
+
+
+class Multipliers:
+    """λ and ρ of every hard row of a Program, and the kernel parameters they set."""
+
+    def __init__(self, program: Program, cfg: SolverSettings):
+        self.cfg = cfg
+        self.tolerance = cfg.constraint_tolerance
+        self._growth = math.sqrt(cfg.penalty_growth)  # on s: ρ grows by its square
+        self._cap = math.sqrt(cfg.max_penalty_ratio)
+        # an inactive row's ρ falls by penalty_growth over DECAY_UPDATES updates: so a row that
+        # switches on and off at the boundary keeps its penalty, one long inactive relaxes
+        self._decay = cfg.penalty_growth ** (-0.5 / DECAY_UPDATES)
+        self.families: list[_Rows] = []
+        for i, fam in enumerate(program.families):
+            if not fam.hard:
+                continue
+            buf = program.params[i]
+            assert buf is not None  # a hard family has at least its μ and s
+            a, n = fam.al_offset, fam.rows
+            shape = (n, len(fam.steps))
+            sigma = 1.0 / np.diag(np.asarray(fam.whiten, dtype=float))
+            self.families.append(
+                _Rows(
+                    kind=fam.kind,
+                    rows=slice(program.offsets[i], program.offsets[i] + n),
+                    steps=slice(fam.steps.start, fam.steps.stop),
+                    first=fam.steps.start,
+                    equality=fam.equality,
+                    sigma=sigma[:, None],
+                    mu=buf[a : a + n],
+                    scale=buf[a + n : a + 2 * n],
+                    names=list(fam.names),
+                    lam=np.zeros(shape),
+                    s=np.ones(shape),
+                    last=np.full(shape, np.inf),
+                    violation=np.zeros(shape),
+                )
+            )
+        # per family, per name template: the step names and their all-zero reports, made once
+        self._idle = []
+        for f in self.families:
+            names = [
+                [t.format(k=k) for k in range(f.steps.start, f.steps.stop)] for t, _ in f.names
+            ]
+            zeros = [
+                [ConstraintReport(name=n, kind=f.kind, violation=0.0, multiplier=0.0) for n in ns]
+                for ns in names
+            ]
+            self._idle.append((names, zeros))
+        self.reset()
+
+    def __bool__(self) -> bool:
+        return bool(self.families)
+
+    # ------------------------------------------------------------------------ tick to tick
+    def reset(self) -> None:
+        """λ = 0, ρ = ρ_0: a cold start."""
+        for f in self.families:
+            f.lam[...] = 0.0
+            f.s[...] = 1.0
+            f.last[...] = np.inf
+            f.violation[...] = 0.0
+        self.write()
+
+    def shift(self, s: int) -> None:
+        """Move every row's λ and ρ on by s steps with the warm start (the tail repeats the
+        horizon's last step), and write them into the kernel's parameters."""
+        if s > 0:
+            for f in self.families:
+                for a in (f.lam, f.s, f.last):
+                    n = a.shape[1]
+                    if s >= n:
+                        a[...] = a[:, -1:]
+                    else:
+                        a[:, : n - s] = a[:, s:].copy()
+                        a[:, n - s :] = a[:, n - s - 1 : n - s]
+        self.write()
+
+    def write(self) -> None:
+        """μ = λ/ρ = λ σ² / s² and s into the kernel's parameter buffers."""
+        for f in self.families:
+            f.scale[...] = f.s
+            f.mu[...] = f.lam * (f.sigma**2) / (f.s**2)
+
+    # ---------------------------------------------------------------- between iterations
+    def measure(self, residual: np.ndarray) -> float:
+        """Each row's violation at the point the kernel's `residual` (whitened stage rows) was
+        evaluated at, with the μ and s now in its parameters; returns the largest."""
+        top = 0.0
+        for f in self.families:
+            raw = residual[f.rows, f.steps] * f.sigma / f.scale
+            g = raw - f.mu
+            v = np.abs(g) if f.equality else np.where(raw > 0.0, np.maximum(g, 0.0), 0.0)
+            v = np.where(np.isfinite(v), v, np.inf)
+            f.violation[...] = v
+            if v.size:
+                top = max(top, float(np.max(v)))
+        return top
+
+    def update(self, residual: np.ndarray) -> float:
+        """The multiplier and penalty update at the kernel's current point (see the module
+        docstring); writes the new μ and s. Returns the largest violation before the update."""
+        top = self.measure(residual)
+        cfg = self.cfg
+        for f in self.families:
+            raw = residual[f.rows, f.steps] * f.sigma / f.scale
+            rho = f.s**2 / f.sigma**2
+            lam = rho * raw  # = max(0, λ + ρ g), or λ + ρ g for an equality
+            ok = np.isfinite(lam)
+            f.lam[...] = np.where(ok, lam, 0.0)
+            v = f.violation
+            grow = (v > self.tolerance) & (v > cfg.penalty_shrink * f.last)
+            f.s[...] = np.where(grow, np.minimum(f.s * self._growth, self._cap), f.s)
+            if not f.equality:  # inactive, λ = 0: the penalty relaxes slowly back towards ρ_0
+                f.s[...] = np.where(raw <= 0.0, np.maximum(f.s * self._decay, 1.0), f.s)
+            f.s[~ok] = 1.0
+            f.last[...] = v
+        self.write()
+        return top
+
+    # ------------------------------------------------------------------------- reporting
+    def report(self) -> list[ConstraintReport]:
+        """Per named hard constraint (as in Solution.residuals: vcbf[ball][7]), its largest
+        violation at the last measure and its largest |λ| (from the last update)."""
+        out = []
+        for f, idle in zip(self.families, self._idle, strict=True):
+            for (_, sl), names, zeros in zip(f.names, *idle, strict=True):
+                viol = np.max(f.violation[sl], axis=0)
+                lam = np.max(np.abs(f.lam[sl]), axis=0)
+                busy = set(np.flatnonzero((viol != 0.0) | (lam != 0.0)).tolist())
+                for j, name in enumerate(names):
+                    if j not in busy:  # most rows: satisfied, inactive; one shared report each
+                        out.append(zeros[j])
+                        continue
+                    v, m = float(viol[j]), float(lam[j])
+                    out.append(
+                        ConstraintReport.model_construct(
+                            name=name,
+                            kind=f.kind,
+                            violation=v if math.isfinite(v) else 1e300,
+                            multiplier=m if math.isfinite(m) else 0.0,
+                        )
+                    )
+        return out
+
+    def worst(self, limit: int = 5) -> list[tuple[str, float]]:
+        """The rows beyond the tolerance at the last measure, worst first, by name."""
+        over: list[tuple[float, str]] = []
+        for f in self.families:
+            for template, sl in f.names:
+                viol = np.max(f.violation[sl], axis=0)
+                for j in np.nonzero(viol > self.tolerance)[0]:
+                    over.append((float(viol[j]), template.format(k=f.steps.start + int(j))))
+        over.sort(key=lambda e: -e[0])
+        return [(n, v) for v, n in over[:limit]]
+
+    def whitened_violation(self, w2: np.ndarray) -> None:
+        """Replace, in `w2` (squared whitened stage rows), every hard row by its squared
+        whitened violation (violation / σ)², so that Solution.residuals reads zero where a hard
+        constraint holds, as a soft hinge's does, whatever its multiplier."""
+        for f in self.families:
+            w2[f.rows, f.steps] = np.square(f.violation / f.sigma)

@@ -1,0 +1,176 @@
+"""The constraint families: control bounds (eq. 12), the distance CBF (eq. 19) and vCBF (eqs.
+20-22), the geofence (Fig. 3b) and the generic expression, inequality and barrier factors, each
+built from its constraint rows g by FamilyBuilder._constraint (soft hinge or hard augmented
+Lagrangian row). None is hand-derived: every Jacobian is automatic differentiation."""
+
+from __future__ import annotations
+
+import casadi as ca
+import gtsam
+import numpy as np
+
+from schemas import expressions as ex
+from schemas.problem import (
+    BarrierFactor,
+    CbfFactor,
+    ControlBoundsFactor,
+    ExpressionFactor,
+    GeofenceFactor,
+    InequalityFactor,
+    VcbfFactor,
+)
+from service.compiler.expressions import lower
+from service.compiler.family_base import BIG, Family, FamilyBuilder, _sigmas
+
+
+class ConstraintFamilies(FamilyBuilder):
+    def control_bounds(self, spec: ControlBoundsFactor) -> Family:
+        cols, u, t = self._step_symbols()
+        m = self.model.m
+        lo = np.concatenate(
+            [
+                np.array(c.min, float) if c.min else np.full(c.dim, -BIG)
+                for c in self.problem.controls.values()
+            ]
+        )
+        hi = np.concatenate(
+            [
+                np.array(c.max, float) if c.max else np.full(c.dim, BIG)
+                for c in self.problem.controls.values()
+            ]
+        )
+        none = ca.SX.sym("none", 0)
+        steps = range(0, self.N)
+        if not spec.hard:
+            # soft: one row per control element (at most one side is ever active)
+            r = ca.fmax(u - ca.DM(hi), 0) + ca.fmax(ca.DM(lo) - u, 0)
+            noise = gtsam.noiseModel.Isotropic.Sigma(m, spec.sigma)
+            names = [("control_bounds[{k}]", slice(0, m))]
+            return self._constraint(
+                "control_bounds", r, cols, u, none, steps, noise, names, False, soft=r
+            )
+        # hard: each side its own row u - max <= 0, min - u <= 0, so each has a multiplier >= 0
+        g = ca.vertcat(u - ca.DM(hi), ca.DM(lo) - u)
+        noise = gtsam.noiseModel.Isotropic.Sigma(2 * m, spec.sigma)
+        names = [("control_bounds[{k}]", slice(0, 2 * m))]
+        return self._constraint("control_bounds", g, cols, u, none, steps, noise, names, True)
+
+    def obstacles(self, spec: CbfFactor | VcbfFactor) -> Family | None:
+        """Every obstacle's row at a step in one factor: they share the step's variables."""
+        names = spec.obstacles or [o.name for o in self.problem.obstacles]
+        if not names:
+            return None
+        by_name = {o.name: o for o in self.problem.obstacles}
+        m = self.model
+        cols, u, t = self._step_symbols()
+        d = self.problem.position_dim
+        n = len(names)
+        # per obstacle: centre (d), velocity (d), safe distance
+        params = ca.SX.sym("obstacles", n * (2 * d + 1))
+        pts = m.points(cols[0])
+        p = m.position_point(pts)
+        pdot = m.position_velocity(pts, u, t)
+        rows = []
+        for i, name in enumerate(names):
+            base = i * (2 * d + 1)
+            c, vo, ds = (
+                params[base : base + d],
+                params[base + d : base + 2 * d],
+                params[base + 2 * d],
+            )
+            mask = np.ones(d)
+            if by_name[name].shape == "cylinder" and d == 3:
+                mask[2] = 0.0  # a vertical cylinder: distances in the horizontal plane
+            q = (p - c) * ca.DM(mask)
+            w = (pdot - vo) * ca.DM(mask)
+            # h(q, w) = 1/d_s - 1/|q| (eq. 19), + gamma n^T w for the vCBF (eqs. 20-22); dh/dt
+            # by AD along the relative motion q' = w, w' = p'' (p'' by AD along the dynamics;
+            # the obstacle's own acceleration is not predicted)
+            qs, ws = ca.SX.sym("q", d), ca.SX.sym("w", d)
+            ns = ca.fmax(ca.norm_2(qs), 1e-6)
+            hs = 1 / ds - 1 / ns
+            if isinstance(spec, VcbfFactor):
+                hs = hs + spec.gamma * ca.dot(qs / ns, ws)
+            hdot_s = ca.mtimes(ca.jacobian(hs, qs), ws)
+            subs_from, subs_to = [qs, ws], [q, w]
+            if isinstance(spec, VcbfFactor):
+                acs = ca.SX.sym("a", d)
+                hdot_s = hdot_s + ca.mtimes(ca.jacobian(hs, ws), acs)
+                acc = m.time_derivative(pdot, cols[0], u, t) * ca.DM(mask)
+                subs_from, subs_to = [qs, ws, acs], [q, w, acc]
+            h, hdot = ca.substitute([hs, hdot_s], subs_from, subs_to)
+            rows.append(-(hdot + spec.alpha * h))  # g <= 0: the CBF condition
+        g = ca.vertcat(*rows)
+        steps = range(0, self.N) if isinstance(spec, VcbfFactor) else None
+        noise = gtsam.noiseModel.Isotropic.Sigma(n, spec.sigma)
+        templates = [
+            (f"{spec.type}[{name}][{{k}}]", slice(i, i + 1)) for i, name in enumerate(names)
+        ]
+        return self._constraint(
+            spec.type,
+            g,
+            cols,
+            u,
+            params,
+            steps,
+            noise,
+            templates,
+            spec.hard,
+            param_kind="obstacles",
+            obstacles=names,
+            margins=[spec.margin] * n,
+        )
+
+    def geofence(self, spec: GeofenceFactor) -> Family:
+        m = self.model
+        cols, u, t = self._step_symbols()
+        pts = m.points(cols[0])
+        p, pdot = m.position_point(pts), m.position_velocity(pts, u, t)
+        rows = []
+        for hs in self.problem.geofence.halfspaces():  # type: ignore[union-attr]
+            nv = np.array(hs.normal, float)
+            h = hs.offset - spec.margin * float(np.linalg.norm(nv)) - ca.dot(ca.DM(nv), p)
+            hdot = -ca.dot(ca.DM(nv), pdot)
+            rows.append(-(hdot + spec.alpha * h))
+        g = ca.vertcat(*rows)
+        noise = gtsam.noiseModel.Isotropic.Sigma(len(rows), spec.sigma)
+        templates = [(f"geofence[{j}][{{k}}]", slice(j, j + 1)) for j in range(len(rows))]
+        none = ca.SX.sym("none", 0)
+        return self._constraint(
+            "geofence", g, cols, u, none, None, noise, templates, spec.hard
+        )  # fmt: skip
+
+    def generic(self, spec: ExpressionFactor | InequalityFactor | BarrierFactor) -> Family:
+        m = self.model
+        cols, u, t = self._step_symbols()
+        d = max(self.problem.position_dim, 1)
+        ctx = ca.SX.sym("context", 2 * d + 2)  # t, ref.position, ref.velocity, ref.yaw
+        ref = {
+            "position": ctx[1 : 1 + d],
+            "velocity": ctx[1 + d : 1 + 2 * d],
+            "yaw": ctx[1 + 2 * d],
+        }
+        env = m.env(m.points(cols[0]), u, ctx[0], ref)
+        equality = isinstance(spec, ExpressionFactor)
+        if equality:
+            g = ca.vec(lower(ex.parse(spec.residual), env))
+            sig = _sigmas(spec.sigma, g.shape[0])
+        elif isinstance(spec, InequalityFactor):
+            e = ca.vec(lower(ex.parse(spec.expr), env))
+            parts, sig_parts = [], []
+            for bound, sign in ((spec.upper, 1.0), (spec.lower, -1.0)):
+                if bound is not None:
+                    parts.append(sign * (e - ca.DM(_sigmas(bound, e.shape[0]))))
+                    sig_parts.append(_sigmas(spec.sigma, e.shape[0]))
+            g, sig = ca.vertcat(*parts), np.concatenate(sig_parts)
+        else:
+            h = ca.vec(lower(ex.parse(spec.h), env))
+            hdot = m.time_derivative(h, cols[0], u, ctx[0])
+            g, sig = -(hdot + spec.alpha * h), np.array([spec.sigma])
+        steps = self._steps(ca.depends_on(g, u), getattr(spec, "steps", "all"))
+        noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
+        names = [(f"{spec.name}[{{k}}]", slice(0, g.shape[0]))]
+        return self._constraint(
+            spec.type, g, cols, u, ctx, steps, noise, names, spec.hard, equality,
+            param_kind="context",
+        )  # fmt: skip
