@@ -1,5 +1,6 @@
-"""Exp/Log on SO(3) and quaternion/matrix conversions in plain numpy, for the numeric paths
-(references, warm starts, the simulator) that run outside the compiled kernels.
+"""Exp/Log on SO(3) and quaternion/matrix/Euler conversions in plain numpy, for the numeric
+paths (references, warm starts, the simulator, the dashboard) that run outside the compiled
+kernels. This is the project's one rotation module; quaternions are [w, x, y, z] (Hamilton).
 
 Perturbations are on the right: R ⊞ δ = R Exp(δ), gtsam's Rot3 retraction.
 Reference: Solà, Deray, Atchuthan, "A micro Lie theory for state estimation in robotics".
@@ -16,11 +17,14 @@ _EPS = 1e-8
 
 
 def hat(w: np.ndarray) -> np.ndarray:
+    """[w]x: the skew matrix with hat(w) @ x == cross(w, x) (any 3-sequence)."""
     x, y, z = w
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Exp of a rotation vector (any 3-sequence), Rodrigues with a Taylor branch near 0."""
+    w = np.asarray(w, dtype=float)
     th2 = float(w @ w)
     W = hat(w)
     if th2 < _EPS:
@@ -150,3 +154,72 @@ def log_so3_n(R: np.ndarray) -> np.ndarray:
     for i in np.nonzero(c < -0.99)[0]:  # rare: gtsam's robust branch near pi
         out[i] = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R[i])))
     return out
+
+
+# ------------------------------------------------------------------ quaternion algebra (w-first)
+
+
+def quat_normalize(q: list[float] | np.ndarray) -> np.ndarray:
+    """q / |q|; ValueError for a zero or non-finite quaternion (it is no rotation)."""
+    a = np.asarray(q, dtype=float).reshape(-1)
+    n = float(np.linalg.norm(a))
+    if a.shape != (4,) or not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"expected a non-zero finite quaternion [w, x, y, z], got {list(a)}")
+    return a / n
+
+
+def quat_multiply(a: list[float] | np.ndarray, b: list[float] | np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b: the rotation b first, then a (R(a ⊗ b) = R(a) R(b))."""
+    aw, ax, ay, az = (float(c) for c in a)
+    bw, bx, by, bz = (float(c) for c in b)
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_conjugate(q: list[float] | np.ndarray) -> np.ndarray:
+    """[w, -x, -y, -z]: the inverse rotation of a unit quaternion."""
+    return np.array([q[0], -q[1], -q[2], -q[3]], dtype=float)
+
+
+# --------------------------------------------------------------------- matrices and Euler angles
+
+
+def orthonormalize(R: np.ndarray) -> np.ndarray:
+    """The nearest rotation matrix (polar decomposition via SVD), so drift cannot build up."""
+    U, _, Vt = np.linalg.svd(R)
+    M = U @ Vt
+    if np.linalg.det(M) < 0:
+        U[:, -1] = -U[:, -1]
+        M = U @ Vt
+    return M
+
+
+def matrix_to_euler(R: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (ZYX intrinsic, as MAVLink's ATTITUDE message) of R."""
+    R = np.asarray(R, dtype=float)
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return roll, pitch, yaw
+
+
+def euler_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rz(yaw) Ry(pitch) Rx(roll), the inverse of matrix_to_euler."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return Rz @ Ry @ Rx
+
+
+def tilt_of(R: np.ndarray) -> float:
+    """Angle between body z and world z, rad (0 level, pi upside down)."""
+    return math.acos(max(-1.0, min(1.0, float(R[2, 2]))))

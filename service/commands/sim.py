@@ -39,6 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--wind", type=float, nargs=3, metavar=("E", "N", "U"), help="wind, m/s ENU")
     p.add_argument("--noise", type=float, default=0.0, help="process noise, m/s^2 std")
+    p.add_argument(
+        "--trace",
+        metavar="FILE",
+        help="write every physics step (time, step size, setpoint, position, tilt, mode) to FILE "
+        "as JSON lines when the simulator stops (the last 2 minutes)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--quiet", action="store_true", help="no once-a-second status line")
 
@@ -62,6 +68,7 @@ def main(args: argparse.Namespace) -> int:
             com_of_loss_t=args.com_of_loss_t,
             wind=args.wind,
             noise_std=args.noise,
+            trace_s=120.0 if args.trace else 0.0,
         )
     except ProblemError as e:
         print(e, file=sys.stderr)
@@ -80,10 +87,11 @@ def main(args: argparse.Namespace) -> int:
             if not args.quiet:
                 s = vehicle.snapshot()
                 p = s["p"]
+                slipped = f"  behind real time {s['slipped_s']:.2f} s" if s["slipped_s"] else ""
                 print(
                     f"[sim] {s['mode']:<8} {'armed' if s['armed'] else 'disarmed':<8} "
                     f"p=({p[0]:+.2f}, {p[1]:+.2f}, {p[2]:+.2f}) m ENU  "
-                    f"setpoints {vehicle.setpoint_rate(1.0):.0f}/s",
+                    f"setpoints {vehicle.setpoint_rate(1.0):.0f}/s{slipped}",
                     flush=True,
                 )
             if args.duration is not None and elapsed >= args.duration:
@@ -92,4 +100,19 @@ def main(args: argparse.Namespace) -> int:
         pass
     finally:
         vehicle.stop()
+    if args.trace and not _write_trace(vehicle, args.trace):
+        return 1
     return 0
+
+
+def _write_trace(vehicle: object, path: str) -> bool:
+    import json
+
+    try:
+        with open(path, "w") as f:
+            for row in vehicle.trace_records():  # type: ignore[attr-defined]
+                f.write(json.dumps(row) + "\n")
+    except OSError as e:
+        print(f"graphmpc sim: cannot write the trace to {path}: {e.strerror}", file=sys.stderr)
+        return False
+    return True

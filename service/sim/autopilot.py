@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.sim.rotation import log_so3
+from service.rotations import log_so3
 
 # PX4's custom_mode packs main mode in bits 16..23 and sub mode in bits 24..31
 # (px4_custom_mode.h); MAVSDK decodes flight modes from exactly this.

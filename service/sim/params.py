@@ -19,6 +19,10 @@ class Params:
             "COM_OF_LOSS_T": 1.0,  # s without setpoints before the offboard failsafe
             "COM_OBL_RC_ACT": 4,  # 4 = Hold (no RC here)
             "COM_DISARM_LAND": 2.0,  # s on the ground after landing before auto-disarm
+            "FD_FAIL_R": 60,  # deg of roll beyond which the failure detector trips
+            "FD_FAIL_P": 60,  # deg of pitch beyond which the failure detector trips
+            "FD_FAIL_R_TTRI": 0.3,  # s the roll must exceed FD_FAIL_R to count as a failure
+            "FD_FAIL_P_TTRI": 0.3,  # s the pitch must exceed FD_FAIL_P to count as a failure
             "MPC_THR_HOVER": 0.5,
             "MPC_LAND_SPEED": 0.7,
             "MPC_TKO_SPEED": 1.5,

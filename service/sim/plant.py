@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from schemas.problem import Problem, QuadrotorModel, RigidBodyAttitudeModel, UniversalModel
-from service.sim.rotation import hat, matrix_to_quat, orthonormalize, quat_to_matrix
+from service.rotations import hat, matrix_to_quat, orthonormalize, quat_normalize, quat_to_matrix
 
 
 def _vec3(x: Sequence[float] | np.ndarray | None, name: str) -> np.ndarray:
@@ -27,7 +27,7 @@ def _rotation(R: Sequence[float] | np.ndarray | None) -> np.ndarray:
         return np.eye(3)
     a = np.asarray(R, dtype=float)
     if a.shape == (4,):
-        return quat_to_matrix(a)
+        return quat_to_matrix(quat_normalize(a))  # ValueError for a zero quaternion
     if a.shape == (3, 3):
         return orthonormalize(a)
     raise ValueError("R must be a 3x3 matrix or a quaternion [w, x, y, z]")

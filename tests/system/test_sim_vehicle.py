@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -235,3 +241,155 @@ def test_graphmpc_sim_command_sends_px4_heartbeats():
             proc.kill()
             proc.communicate(timeout=10)
         rx.close()
+
+
+# ---------------------------------------------------------------- starvation and crashes
+
+
+def _sim_process(port: int, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])"]
+    return subprocess.Popen(
+        [*cmd, "sim", "--target", f"127.0.0.1:{port}", "--quiet", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_starved_simulator_slows_but_never_jumps(tmp_path):
+    """SIGSTOP the simulator process for 1 s while it flies at 1.5 m/s: after SIGCONT it
+    catches up at most max_lag_s (0.1 s) in fixed 4 ms steps, so the position never jumps."""
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    port = free_udp_port()
+    trace = tmp_path / "steps.jsonl"
+    proc = _sim_process(port, "--airborne", "--trace", str(trace))
+    samples: list[tuple[float, list[float]]] = []
+
+    async def run() -> None:
+        async with mavsdk_system(port) as (_, system):
+            tel, offboard = TelemetryAsync(system), OffboardAsync(system)
+
+            async def record() -> None:
+                async for pv in tel.subscribe_position_velocity_ned():
+                    p = pv.position
+                    samples.append((time.monotonic(), [p.north_m, p.east_m, p.down_m]))
+
+            task = asyncio.ensure_future(record())
+            await offboard.set_velocity_ned(VelocityNedYaw(0.0, 1.5, 0.0, 90.0))
+            await offboard.start()
+            await asyncio.sleep(2.0)  # up to speed
+            os.kill(proc.pid, signal.SIGSTOP)
+            try:
+                await asyncio.sleep(1.0)
+            finally:
+                os.kill(proc.pid, signal.SIGCONT)
+            await asyncio.sleep(1.5)
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+
+    try:
+        asyncio.run(run())
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    gaps = [(b[0] - a[0], math.dist(a[1], b[1])) for a, b in itertools.pairwise(samples)]
+    stall_gap, stall_jump = max(gaps)
+    assert stall_gap > 0.9  # the stall is in the telemetry ...
+    # ... but the position moved at most ~0.1 s of flight across it (a 1 s step would be 1.5 m).
+    assert stall_jump < 0.4, stall_jump
+    assert max(d for _, d in gaps) < 0.4
+    assert "behind real time" in err
+    rows = [json.loads(line) for line in trace.read_text().splitlines()]
+    assert {round(r["dt"], 9) for r in rows} == {0.004}  # only ever one fixed step
+    assert max(r["burst"] for r in rows) <= 10
+    wall_gap = max(b["wall"] - a["wall"] for a, b in itertools.pairwise(rows))
+    sim_gap = max(b["sim_time"] - a["sim_time"] for a, b in itertools.pairwise(rows))
+    assert wall_gap > 0.9 and sim_gap == pytest.approx(0.004)
+    # Still flying the setpoint afterwards: 1.5 m/s east, level-ish, in the air.
+    assert rows[-1]["armed"] and not rows[-1]["on_ground"] and rows[-1]["tilt_deg"] < 15
+
+
+def test_hard_landing_disarms_through_mavsdk():
+    from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync
+
+    port = free_udp_port()
+    veh = make_vehicle(port, airborne=True, position=(2.0, 0.0, 4.0)).start()
+
+    async def run() -> None:
+        async with mavsdk_system(port) as (_, system):
+            tel, offboard = TelemetryAsync(system), OffboardAsync(system)
+            assert await first(tel.subscribe_armed()) is True
+            await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))  # motors idle
+            await offboard.start()
+            await wait_until(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 5)
+            await wait_until(tel.subscribe_armed(), lambda a: not a, 2)
+
+    try:
+        asyncio.run(run())
+        events = " | ".join(veh.events_since(0.0))
+        assert "hard ground contact at" in events and "crash" in events, events
+        s = veh.snapshot()
+        assert s["on_ground"] and not s["armed"]
+    finally:
+        veh.stop()
+
+
+def test_held_body_rate_flip_is_terminated_by_the_failure_detector():
+    from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    port = free_udp_port()
+    veh = make_vehicle(port, airborne=True, position=(2.0, 0.0, 30.0)).start()
+
+    async def run() -> None:
+        async with mavsdk_system(port) as (_, system):
+            tel, offboard = TelemetryAsync(system), OffboardAsync(system)
+            await offboard.set_attitude_rate(AttitudeRate(120.0, 0.0, 0.0, 0.6))
+            await offboard.start()
+            await wait_until(tel.subscribe_armed(), lambda a: not a, 5)
+
+    try:
+        asyncio.run(run())
+        events = " | ".join(veh.events_since(0.0))
+        assert "failure detector: roll" in events, events
+    finally:
+        veh.stop()
+
+
+def test_mavsdk_attitude_setpoint_is_flown():
+    """offboard.set_attitude (SET_ATTITUDE_TARGET, quaternion + thrust): the bridge's hover."""
+    from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    port = free_udp_port()
+    veh = make_vehicle(port, airborne=True).start()
+
+    async def run() -> None:
+        async with mavsdk_system(port) as (_, system):
+            tel, offboard = TelemetryAsync(system), OffboardAsync(system)
+            await offboard.set_attitude(Attitude(15.0, 0.0, 90.0, 0.5))
+            await offboard.start()
+            e = await wait_until(
+                tel.subscribe_attitude_euler(), lambda e: abs(e.roll_deg - 15.0) < 1.0, 5
+            )
+            assert abs(e.pitch_deg) < 2.0
+            await offboard.set_attitude(Attitude(0.0, 0.0, 90.0, 0.5))  # level, hover thrust
+            await asyncio.sleep(1.0)
+            e = await first(tel.subscribe_attitude_euler())
+            assert abs(e.roll_deg) < 2.0 and abs(e.pitch_deg) < 2.0
+            assert abs(((e.yaw_deg - 90.0) + 180) % 360 - 180) < 3.0
+
+    try:
+        asyncio.run(run())
+        s = veh.snapshot()
+        assert s["mode"] == "OFFBOARD" and s["armed"] and s["setpoint_kind"] == "attitude"
+        assert abs(s["v"][2]) < 0.5
+    finally:
+        veh.stop()

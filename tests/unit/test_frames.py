@@ -21,8 +21,8 @@ from service.frames import (
     yaw_enu_to_ned,
     yaw_ned_to_enu,
 )
+from service.rotations import matrix_to_euler, quat_to_matrix
 from service.sim.plant import QuadrotorPlant
-from service.sim.rotation import matrix_to_euler, quat_to_matrix
 
 P = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # NED <-> ENU
 F = np.diag([1.0, -1.0, -1.0])  # FRD <-> FLU

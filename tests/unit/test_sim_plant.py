@@ -9,8 +9,7 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.problem import QuadrotorModel, RigidBodyAttitudeModel, UniversalModel
-from service.sim.plant import AttitudePlant, QuadrotorPlant, UniversalPlant, make_plant
-from service.sim.rotation import (
+from service.rotations import (
     euler_to_matrix,
     exp_so3,
     log_so3,
@@ -19,6 +18,7 @@ from service.sim.rotation import (
     quat_multiply,
     quat_to_matrix,
 )
+from service.sim.plant import AttitudePlant, QuadrotorPlant, UniversalPlant, make_plant
 
 MODEL = QuadrotorModel(type="quadrotor", mass=1.2, drag=[0.3, 0.3, 0.2], gravity=9.81)
 
@@ -35,6 +35,23 @@ def test_quaternion_round_trip_and_product():
         assert np.allclose(exp_so3(log_so3(R)), R, atol=1e-9)
     r, p, y = 0.3, -0.4, 2.5
     assert np.allclose(matrix_to_euler(euler_to_matrix(r, p, y)), (r, p, y))
+
+
+def test_quaternion_conjugate_normalise_and_tilt():
+    from service.rotations import orthonormalize, quat_conjugate, quat_normalize, tilt_of
+
+    q = np.array(matrix_to_quat(exp_so3(np.array([0.4, -0.2, 1.1]))))
+    assert np.allclose(quat_multiply(q, quat_conjugate(q)), [1, 0, 0, 0], atol=1e-12)
+    assert np.allclose(quat_normalize(3.0 * q), q)
+    for bad in ([0, 0, 0, 0], [np.nan, 0, 0, 1], [1, 0, 0]):
+        with pytest.raises(ValueError, match="quaternion"):
+            quat_normalize(bad)
+    with pytest.raises(ValueError, match="quaternion"):
+        QuadrotorPlant(MODEL, R=[0.0, 0.0, 0.0, 0.0])
+    R = exp_so3(np.array([0.3, 0.2, -0.5]))
+    assert np.allclose(orthonormalize(R + 1e-3 * np.ones((3, 3))), R, atol=2e-3)
+    assert tilt_of(euler_to_matrix(0.3, 0.0, 1.0)) == pytest.approx(0.3)
+    assert tilt_of(euler_to_matrix(math.pi, 0.0, 0.0)) == pytest.approx(math.pi)
 
 
 def test_hover_thrust_holds_altitude():
