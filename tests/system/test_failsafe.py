@@ -277,7 +277,9 @@ def test_service_process_gone_leaves_vehicle_in_hold(how, tmp_path):
         proc.wait(timeout=15)
         time.sleep(2.0)  # and it is not a stale offboard: it holds, in the air
         s = veh.snapshot()
-        assert s["mode"] == "HOLD" and s["armed"] and not s["on_ground"]
+        assert s["mode"] == "HOLD" and s["armed"] and not s["on_ground"], {
+            k: s[k] for k in ("mode", "armed", "on_ground", "p", "v")
+        }
         # hold settles the climb rate (allow its position loop a few seconds on a busy machine)
         assert _wait(lambda: abs(veh.snapshot()["v"][2]) < 0.3, 6.0) is not None
         assert veh.snapshot()["mode"] == "HOLD"
