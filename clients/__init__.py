@@ -15,6 +15,11 @@
     # UnknownInstanceError ("nobody serves it") and ReplyTimeoutError ("alive, no answer")
     # are its subclasses.
 
+    # A service started with --secure DIR (docs/security.md): mutual TLS, and a role
+    with Client("tls/127.0.0.1:7447", secure="certs", role="planner") as c:
+        c.solve(...)          # allowed: planner
+        c.swap_problem(...)   # DeniedError (code "denied") before anything is sent
+
 Messages are the pydantic models of schemas.messages: replies come back validated.
 """
 
@@ -37,6 +42,7 @@ from schemas.keys import (
     PROBLEM,
     SOLVE,
     STATE,
+    SWAP,
     instance_of,
     key,
 )
@@ -51,13 +57,22 @@ from schemas.messages import (
     SolveRequest,
     StateUpdate,
 )
-from schemas.session import DEFAULT_ENDPOINT, Mode, open_session, zenoh_config
+from schemas.session import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_SECURE_ENDPOINT,
+    Mode,
+    Role,
+    allowed,
+    open_session,
+    zenoh_config,
+)
 
 __all__ = [
     "Client",
     "GraphmpcError",
     "UnknownInstanceError",
     "ReplyTimeoutError",
+    "DeniedError",
     "UnknownInstance",
     "StateStream",
     "Subscription",
@@ -91,6 +106,15 @@ class UnknownInstanceError(GraphmpcError):
 
 class ReplyTimeoutError(GraphmpcError):
     """The instance is alive but did not answer within the timeout (code 'timeout')."""
+
+
+class DeniedError(GraphmpcError):
+    """The client's role may not do this (code 'denied'); raised before anything is sent.
+
+    Zenoh's access control drops a denied message without telling the sender (a query gets no
+    reply at all), so the client checks its role against the same table the service enforces
+    (schemas/session.py ROLE_RIGHTS) and says so at once.
+    """
 
 
 UnknownInstance = UnknownInstanceError  # the short name docs/zenoh.md uses
@@ -166,20 +190,48 @@ class Client:
 
     connect: endpoint(s) of a service or router. mode "client" goes through that one node;
     "peer" also talks to other peers directly. timeout (s) is the default per query.
+    secure: the directory of `graphmpc certs` (ca.pem, <role>.pem, <role>.key) for a service
+    started with --secure; role: the certificate to present (viewer, planner or operator).
     """
 
     def __init__(
         self,
-        connect: str | Sequence[str] = DEFAULT_ENDPOINT,
+        connect: str | Sequence[str] | None = None,
         *,
         timeout: float = 10.0,
         mode: Mode = "client",
         config_path: str | None = None,
+        secure: str | None = None,
+        role: Role = "viewer",
     ):
+        if connect is None:
+            connect = DEFAULT_SECURE_ENDPOINT if secure else DEFAULT_ENDPOINT
         endpoints = [connect] if isinstance(connect, str) else list(connect)
-        config = zenoh_config(mode=mode, listen=[], connect=endpoints, config_path=config_path)
+        config = zenoh_config(
+            mode=mode,
+            listen=[],
+            connect=endpoints,
+            config_path=config_path,
+            secure=secure,
+            role=role,
+        )
         self.session = open_session(config)
         self.timeout = timeout
+        self.role: Role | None = role if secure else None
+
+    def _check(self, flow_message: str, suffix: str, instance: str) -> None:
+        """DeniedError if the role may not send this (see DeniedError)."""
+        if self.role is None or allowed(self.role, "ingress", flow_message, suffix):
+            return
+        verb = {"query": "query", "put": "put on", "declare_subscriber": "subscribe to"}
+        raise DeniedError(
+            "denied",
+            f"role {self.role} may not {verb.get(flow_message, flow_message)} "
+            f"{key(instance, suffix)} (the service's access control drops it; "
+            "docs/security.md lists what each role may do)",
+            None,
+            instance,
+        )
 
     def close(self) -> None:
         self.session.close()
@@ -224,7 +276,7 @@ class Client:
         A swap also resets the warm start and the obstacle estimates.
         """
         body = ProblemSwap(yaml=yaml_text).model_dump_json().encode()
-        return ProblemInfo.model_validate_json(self.request(instance, PROBLEM, body, timeout))
+        return ProblemInfo.model_validate_json(self.request(instance, SWAP, body, timeout))
 
     def request(
         self, instance: str, suffix: str, payload: bytes | None, timeout: float | None = None
@@ -235,6 +287,7 @@ class Client:
         good reply of another (several services can share a network), so it is kept as the
         answer only if nothing better arrives.
         """
+        self._check("query", suffix, instance)
         timeout = self.timeout if timeout is None else timeout
         # No consolidation: zenoh's default holds every reply until the query completes, which
         # costs latency and lets one silent node delay a good answer until the timeout.
@@ -258,12 +311,14 @@ class Client:
             raise UnknownInstanceError(
                 "unknown_instance", f"nobody holds {key(instance, ALIVE)}", None, instance
             )
-        raise ReplyTimeoutError("timeout", f"no reply within {timeout:g} s", None, instance)
+        hint = " (a secured service drops what the role may not do)" if self.role else ""
+        raise ReplyTimeoutError("timeout", f"no reply within {timeout:g} s{hint}", None, instance)
 
     # ------------------------------------------------------------------------ puts and subs
 
     def stream_state(self, instance: str) -> StateStream:
         """A publisher of StateUpdates; the service answers each on `plan` (newest wins)."""
+        self._check("put", STATE, instance)
         return StateStream(self.session, instance)
 
     def set_obstacles(
@@ -274,6 +329,7 @@ class Client:
         A put has no reply: a bad update (e.g. unknown name) is reported on the instance's
         `error` key (subscribe_plan(..., on_error=...) receives it).
         """
+        self._check("put", OBSTACLES, instance)
         msg = ObstacleUpdates(obstacles=[_obstacle(u) for u in updates])
         self.session.put(key(instance, OBSTACLES), msg.model_dump_json(), encoding=JSON)
 

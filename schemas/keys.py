@@ -13,15 +13,22 @@ JSON = "application/json"
 
 # Queryables.
 SOLVE = "solve"
-PROBLEM = "problem"
+PROBLEM = "problem"  # an empty query reads the problem in force (nothing else)
+# A ProblemSwap query: its own key so that Zenoh's access control can give it to operators only
+# (the ACL sees key expressions and message kinds, never payloads).
+SWAP = "problem/swap"
 # Subscribed by the service.
 STATE = "state"
 OBSTACLES = "obstacles"
 # Published by the service.
 PLAN = "plan"
 ERROR = "error"  # ErrorReply for a bad put on state/obstacles (a put has nobody to reply to)
+STATUS = "status"  # published by the MAVSDK bridge
+SETPOINT = "setpoint"  # published by the MAVSDK bridge
 # Liveliness token.
 ALIVE = "alive"
+
+SUFFIXES = frozenset({SOLVE, PROBLEM, SWAP, STATE, OBSTACLES, PLAN, ERROR, STATUS, SETPOINT, ALIVE})
 
 # An instance name is one key chunk without wildcards or verbatim markers.
 INSTANCE_PATTERN = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_\-.]*$")
@@ -39,9 +46,10 @@ def instance_of(key_expr: str, suffix: str | None = None) -> str | None:
     "whoever serves this", which no single service can answer with "unknown".
     """
     parts = str(key_expr).split("/")
-    if len(parts) != 4 or f"{parts[0]}/{parts[1]}" != PREFIX:
+    if len(parts) < 4 or f"{parts[0]}/{parts[1]}" != PREFIX:
         return None
-    if suffix is not None and parts[3] != suffix:
+    rest = "/".join(parts[3:])
+    if rest not in SUFFIXES or (suffix is not None and rest != suffix):
         return None
     name = parts[2]
     return name if INSTANCE_PATTERN.match(name) else None

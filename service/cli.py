@@ -21,6 +21,7 @@ COMMANDS = (
     "run",
     "dashboard",
     "report",
+    "certs",
 )
 
 

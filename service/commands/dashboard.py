@@ -13,9 +13,15 @@ HELP = "open the live dashboard (3D scene, factor graph, residuals) for a runnin
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--connect",
-        default="tcp/127.0.0.1:7447",
+        default=None,
         metavar="ENDPOINT",
-        help="zenoh endpoint of a service or router (default tcp/127.0.0.1:7447)",
+        help="zenoh endpoint of a service or router (default tcp/127.0.0.1:7447; with --secure "
+        "tls/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="connect with the viewer certificate of `graphmpc certs DIR` (docs/security.md)",
     )
     p.add_argument(
         "--instance", help="instance to show first (default: the first one that announces itself)"
@@ -40,15 +46,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import os
 
+    from schemas.session import DEFAULT_ENDPOINT, DEFAULT_SECURE_ENDPOINT
     from web.app import Dashboard
 
+    if args.connect is None:
+        args.connect = DEFAULT_SECURE_ENDPOINT if args.secure else DEFAULT_ENDPOINT
     if args.nice > 0:
         os.nice(args.nice)
     if args.scene_hz <= 0 or args.plots_hz <= 0:
         print("graphmpc dashboard: --scene-hz and --plots-hz must be > 0", file=sys.stderr)
         return 2
+    session = None
+    if args.secure:
+        try:
+            session = _secure_session(args.connect, args.secure)
+        except Exception as e:  # noqa: BLE001 - a bad directory or no service: say which, exit 2
+            print(f"graphmpc dashboard: {e}", file=sys.stderr)
+            return 2
     try:
         dash = Dashboard(
+            session=session,
             connect=args.connect,
             instance=args.instance,
             port=args.port,
@@ -73,6 +90,8 @@ def main(args: argparse.Namespace) -> int:
         pass
     finally:
         dash.close()
+        if session is not None:
+            session.close()
         s = dash.stats
         # One line for scripts (web/measure.py reads it): how the page kept up with the stream.
         print(
@@ -82,3 +101,25 @@ def main(args: argparse.Namespace) -> int:
             flush=True,
         )
     return 0
+
+
+def _secure_session(connect: str, secure: str, wait_s: float = 60.0):
+    """A client session with the viewer certificate (the ACL lets it subscribe and read the
+    problem); Feed opens only plain sessions itself, so this one is handed over. Retried for a
+    while as Feed retries a plain one: `graphmpc run` starts the page before its service."""
+    import time
+
+    from schemas.session import ConfigError, open_session, zenoh_config
+
+    config_error = None
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            # a zenoh.Config is consumed by zenoh.open: build one per attempt
+            config = zenoh_config(mode="client", connect=[connect], secure=secure, role="viewer")
+            return open_session(config)
+        except ConfigError as e:
+            config_error = e
+            if "cannot open" not in str(e) or time.monotonic() > deadline:
+                raise config_error from None
+            time.sleep(0.5)

@@ -23,20 +23,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="another router to join, repeatable",
     )
     p.add_argument("--config", metavar="ZENOH.json5", help="zenoh config; flags override it")
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="mutual TLS with service.pem of `graphmpc certs DIR`, and the role access control "
+        "for the clients that connect here (docs/security.md); endpoints must be tls/",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from schemas.session import DEFAULT_ENDPOINT, ConfigError, open_session, zenoh_config
+    from schemas.session import (
+        DEFAULT_ENDPOINT,
+        DEFAULT_SECURE_ENDPOINT,
+        ConfigError,
+        open_session,
+        zenoh_config,
+    )
 
     listen = args.listen
     if listen is None and args.config is None:
-        listen = [DEFAULT_ENDPOINT]
+        listen = [DEFAULT_SECURE_ENDPOINT if args.secure else DEFAULT_ENDPOINT]
     try:
         config = zenoh_config(
-            mode="router", listen=listen, connect=args.connect, config_path=args.config
+            mode="router",
+            listen=listen,
+            connect=args.connect,
+            config_path=args.config,
+            secure=args.secure,
         )
         session = open_session(config)
     except ConfigError as e:

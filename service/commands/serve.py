@@ -41,6 +41,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--config", metavar="ZENOH.json5", help="zenoh config file; the flags above override it"
     )
     p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="mutual TLS + role access control with the certificates of `graphmpc certs DIR` "
+        "(docs/security.md); endpoints must be tls/ (default tls/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--limits",
+        metavar="FILE",
+        help="YAML/JSON of what one request may cost (docs/security.md lists the defaults)",
+    )
+    p.add_argument(
         "--queue",
         type=int,
         default=None,
@@ -53,7 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=("debug", "info", "warning", "error"),
         help="log level (default info)",
     )
-    bridge = p.add_argument_group("MAVSDK bridge (service/mavsdk_bridge.py)")
+    bridge = p.add_argument_group("MAVSDK bridge (service/bridge/)")
     bridge.add_argument(
         "--mavsdk",
         metavar="URL",
@@ -87,6 +98,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="failsafe after K failed or late solves in a row (default 3)",
     )
+    add_late_solve_arguments(bridge)
+
+
+def add_late_solve_arguments(group) -> None:  # noqa: ANN001 - an argparse group
+    """The bridge's late-solve knobs, shared with graphmpc run (docs/px4.md)."""
+    group.add_argument(
+        "--plan-max-age",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="a late solve flies the previous plan's control for now while that plan is "
+        "younger than S, then a level attitude at hover thrust (default 0.25 s)",
+    )
+    group.add_argument(
+        "--divergence",
+        type=float,
+        default=1.0,
+        metavar="M",
+        help="failsafe when the measured position is more than M from the plan's prediction "
+        "for now (default 1.0 m)",
+    )
 
 
 def _instances(args: argparse.Namespace) -> list[tuple[str, object, str]]:
@@ -116,8 +148,9 @@ def _instances(args: argparse.Namespace) -> list[tuple[str, object, str]]:
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log.upper(), format="%(asctime)s %(name)s: %(message)s")
     from schemas.load import ProblemError
-    from schemas.session import DEFAULT_ENDPOINT, ConfigError
+    from schemas.session import DEFAULT_ENDPOINT, DEFAULT_SECURE_ENDPOINT, ConfigError
     from service.server import DEFAULT_QUEUE, Service
+    from service.server.limits import Limits
 
     if args.queue is not None and args.queue < 1:
         print("graphmpc serve: --queue must be >= 1", file=sys.stderr)
@@ -131,7 +164,7 @@ def main(args: argparse.Namespace) -> int:
         print(e, file=sys.stderr)
         return 2
     if args.mavsdk:
-        from service.mavsdk_bridge import px4_refusal
+        from service.bridge import px4_refusal
 
         refusal = px4_refusal(problems[0][1])
         if refusal is not None:
@@ -139,7 +172,12 @@ def main(args: argparse.Namespace) -> int:
             return 2
     listen = args.listen
     if listen is None and args.config is None:
-        listen = [DEFAULT_ENDPOINT]
+        listen = [DEFAULT_SECURE_ENDPOINT if args.secure else DEFAULT_ENDPOINT]
+    try:
+        limits = Limits.load(args.limits) if args.limits else Limits()
+    except ValueError as e:
+        print(f"graphmpc serve: --limits {e}", file=sys.stderr)
+        return 2
     try:
         service = Service(
             problems,
@@ -148,6 +186,8 @@ def main(args: argparse.Namespace) -> int:
             mode=args.mode,
             config_path=args.config,
             max_queue=args.queue or DEFAULT_QUEUE,
+            secure=args.secure,
+            limits=limits,
         )
         service.start()
     except (ConfigError, ValueError) as e:
@@ -156,7 +196,11 @@ def main(args: argparse.Namespace) -> int:
     bridge = None
     try:
         if args.mavsdk:
-            bridge = _start_bridge(service, problems[0][0], args)
+            try:
+                bridge = _start_bridge(service, problems[0][0], args)
+            except ValueError as e:  # a bad bridge option: it names the field
+                print(f"graphmpc serve: --mavsdk: {e}", file=sys.stderr)
+                return 2
         if args.mode == "client":
             where = "via " + (", ".join(args.connect) or "config endpoints")
         else:
@@ -174,13 +218,13 @@ def main(args: argparse.Namespace) -> int:
 
 def _start_bridge(service, name: str, args: argparse.Namespace):
     try:
-        from service.mavsdk_bridge import start_bridge
+        from service.bridge import start_bridge
     except ImportError as e:
-        raise SystemExit(f"graphmpc serve: --mavsdk needs service/mavsdk_bridge.py: {e}") from None
+        raise SystemExit(f"graphmpc serve: --mavsdk needs service/bridge/: {e}") from None
     inst = service.instances[name]
     return start_bridge(
-        inst.solve,
-        inst.problem,
+        inst.claim("bridge"),  # network solves get their own solver; network state is refused
+        lambda: inst.problem,  # re-read each tick: a swapped problem's bounds apply
         name,
         args.mavsdk,
         offboard=args.offboard,
@@ -189,4 +233,6 @@ def _start_bridge(service, name: str, args: argparse.Namespace):
         publish=inst.publish,
         telemetry_timeout_s=args.telemetry_timeout,
         max_failures=args.max_failures,
+        plan_max_age_s=args.plan_max_age,
+        divergence_m=args.divergence,
     )

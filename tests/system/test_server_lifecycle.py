@@ -197,9 +197,9 @@ def test_in_process_publish_and_bridge_hookup(monkeypatch):
             calls["reply"] = solve(__import__("schemas.messages").messages.SolveRequest(state=X0))
             return Handle()
 
-        fake = types.ModuleType("service.mavsdk_bridge")
+        fake = types.ModuleType("service.bridge")
         fake.start_bridge = start_bridge
-        monkeypatch.setitem(sys.modules, "service.mavsdk_bridge", fake)
+        monkeypatch.setitem(sys.modules, "service.bridge", fake)
         args = argparse.Namespace(
             mavsdk="udpin://127.0.0.1:14540",
             offboard=True,
@@ -207,6 +207,8 @@ def test_in_process_publish_and_bridge_hookup(monkeypatch):
             failsafe="hold",
             telemetry_timeout=0.5,
             max_failures=4,
+            plan_max_age=0.3,
+            divergence=2.0,
         )
         handle = serve_cmd._start_bridge(svc, "local", args)
         assert calls["instance"] == "local" and calls["url"] == "udpin://127.0.0.1:14540"
