@@ -330,7 +330,14 @@ class Instance:
     # ------------------------------------------------------------------------------ publish
 
     def publish(self, suffix: str, msg: BaseModel) -> None:
-        """Put msg as JSON on graphmpc/@v1/<instance>/<suffix>."""
+        """Put msg as JSON on graphmpc/@v1/<instance>/<suffix>.
+
+        A Plan from outside the service (the MAVSDK bridge publishes the plan it flies) is tagged
+        with the catalogue in force, as the service's own plans are, so a client can tell which
+        ProblemInfo describes it.
+        """
         if self._publish is None:
             raise RuntimeError(f"instance {self.name}: the service is not started")
+        if isinstance(msg, Plan) and not msg.catalogue_id:
+            msg = msg.model_copy(update={"catalogue_id": self._info.catalogue_id})
         self._publish(suffix, msg)

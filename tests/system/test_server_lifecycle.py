@@ -15,7 +15,7 @@ import pytest
 from clients import Client
 from schemas.keys import key
 from schemas.load import load_problem
-from schemas.messages import ErrorReply, Status
+from schemas.messages import ErrorReply, Plan, SolveRequest, Status
 from schemas.session import ConfigError, open_session, zenoh_config
 from tests.system.zenoh_helpers import CIRCLE, ROOT, endpoint, free_port, graphmpc_command, serve
 
@@ -184,6 +184,22 @@ def test_in_process_publish_and_bridge_hookup(monkeypatch):
             svc.instances["local"].publish("status", status)
             assert done.wait(10)
             assert Status.model_validate_json(got[0]) == status
+            sub.undeclare()
+
+            # A plan the bridge publishes is tagged with the catalogue in force.
+            plans, seen = [], threading.Event()
+            sub = c.session.declare_subscriber(
+                key("local", "plan"), lambda s: (plans.append(s.payload.to_bytes()), seen.set())
+            )
+            time.sleep(0.3)
+            inst = svc.instances["local"]
+            reply = inst.solve(SolveRequest(state=X0))
+            flown = Plan.model_validate(reply.model_dump() | {"seq": 3})
+            assert flown.catalogue_id == ""
+            inst.publish("plan", flown)
+            assert seen.wait(10)
+            cid = c.get_problem("local").catalogue_id
+            assert cid and Plan.model_validate_json(plans[-1]).catalogue_id == cid
             sub.undeclare()
 
         calls = {}
