@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint format schema clean system dashboard report
+.PHONY: run test unit bench lint format schema clean system dashboard report fuzz soak load
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,21 @@ format: $(STAMP)
 test: $(STAMP) system lint
 	$(VENV)/bin/graphmpc check problems/*.yaml
 	$(PY) -m pytest -q
+
+# The fast loop: library tests only (no processes, sockets or browser), in seconds.
+unit: $(STAMP)
+	$(PY) -m pytest -q tests/unit
+
+# Reliability (docs/reliability.md): the issue-11 fuzz (10,000 wire messages, 2,000 problem
+# files), a 10-minute soak at 50 Hz and a load run of 8 clients against 4 services.
+fuzz: $(STAMP)
+	GRAPHMPC_FUZZ_MESSAGES=10000 GRAPHMPC_FUZZ_PROBLEMS=2000 $(PY) -m pytest -q -s tests/system/test_fuzz_service.py
+
+soak: $(STAMP)
+	$(PY) -m bench.soak --duration 600 --rate 50 --json soak.json
+
+load: $(STAMP)
+	$(PY) -m bench.load --duration 60 --clients 8 --instances 4 --rate 100 --json load.json
 
 bench: $(STAMP)
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --profile --json bench.json

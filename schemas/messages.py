@@ -11,6 +11,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from schemas.common import MAX_MAGNITUDE
+
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Position = Annotated[list[float], Field(min_length=2, max_length=3)]
 Components = dict[str, list[float]]
@@ -36,6 +38,14 @@ class Message(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class Inbound(Message):
+    """Base of the messages a service receives. NaN/inf are refused by pydantic itself, and
+    service/server/codec.py validates them in strict mode (`"t": "0.5"`, `"t": true`,
+    `"p": ["2", 0, 1]` are errors; an integer where a float is expected is fine)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
 def _finite_components(value: Components) -> Components:
     for name, xs in value.items():
         if not all(isinstance(x, int | float) and math.isfinite(x) for x in xs):
@@ -43,7 +53,7 @@ def _finite_components(value: Components) -> Components:
     return value
 
 
-class ObstacleUpdate(Message):
+class ObstacleUpdate(Inbound):
     """The obstacle's measured position and velocity at time t (constant-velocity prediction)."""
 
     name: str
@@ -51,21 +61,25 @@ class ObstacleUpdate(Message):
     velocity: Position | None = Field(None, description="m/s; default zero")
     radius: float | None = Field(None, gt=0.0)
 
-    @field_validator("position", "velocity")
+    @field_validator("position", "velocity", "radius")
     @classmethod
-    def _finite(cls, v: list[float] | None) -> list[float] | None:
-        if v is not None and not all(math.isfinite(x) for x in v):
-            raise ValueError("values must be finite numbers")
+    def _finite(cls, v: list[float] | float | None) -> list[float] | float | None:
+        # the problem file's limit on its obstacles (schemas/common.py) holds for updates too
+        for x in v if isinstance(v, list) else [] if v is None else [v]:
+            if not math.isfinite(x):
+                raise ValueError("values must be finite numbers")
+            if abs(x) > MAX_MAGNITUDE:
+                raise ValueError(f"{x!r} is beyond ±{MAX_MAGNITUDE:g} (the limit on every number)")
         return v
 
 
-class ObstacleUpdates(Message):
+class ObstacleUpdates(Inbound):
     """Put on graphmpc/@v1/<instance>/obstacles; applied at the next solve."""
 
     obstacles: list[ObstacleUpdate] = Field(min_length=1)
 
 
-class SolveRequest(Message):
+class SolveRequest(Inbound):
     """Query payload of graphmpc/@v1/<instance>/solve."""
 
     state: Components = Field(description="x0 per component")
@@ -158,6 +172,9 @@ ErrorCode = Literal[
     "unknown_obstacle",
     "invalid_problem",
     "busy",
+    "limit_exceeded",
+    "compile_timeout",
+    "owned_by_bridge",
     "internal",
 ]
 
@@ -180,11 +197,22 @@ class FactorInfo(Message):
 
     name: str = Field(description="as in Solution.residuals: dynamics[3], vcbf[ball][7]")
     kind: str = Field(description="factor kind: initial, dynamics, reference, cbf, ...")
+    group: str = Field(
+        "",
+        description="its family's row in a residual table, the name without its step: "
+        "dynamics, vcbf[ball], geofence[2] (plane 2 of the problem's geofence)",
+    )
     step: int = Field(ge=0, description="the horizon step it belongs to")
-    variables: list[VariableRef] = Field(description="the variables it connects")
+    variables: list[VariableRef] = Field(
+        description="the variables its residual depends on; a control name stands for its "
+        "block of u_step, the stacked control vector (one graph variable per step)"
+    )
     hinge: bool = Field(description="an inequality: its residual is zero when satisfied")
     hard: bool = Field(False, description="enforced by the augmented Lagrangian (hard: true)")
-    rows: tuple[int, int] = Field(description="[start, stop) of its rows in its step's residual")
+    rows: tuple[int, int] = Field(
+        description="[start, stop) of its rows in its graph factor: the step's stage factor "
+        "(control_rate: its own factor)"
+    )
 
 
 class ProblemInfo(Message):
@@ -201,11 +229,15 @@ class ProblemInfo(Message):
     catalogue: list[FactorInfo] = Field(
         default_factory=list, description="every named factor with what it connects"
     )
-    catalogue_id: str = Field("", description="hash of the catalogue; Plan carries the same")
+    catalogue_id: str = Field(
+        "",
+        description="hash of the problem in force (its YAML and catalogue); Plan carries the "
+        "same, so a client re-reads this when it changes",
+    )
 
 
-class ProblemSwap(Message):
-    """Query payload on graphmpc/@v1/<instance>/problem to replace the problem in force."""
+class ProblemSwap(Inbound):
+    """Query payload on graphmpc/@v1/<instance>/problem/swap to replace the problem in force."""
 
     yaml: str
 
@@ -218,7 +250,21 @@ class Setpoint(Message):
     pitch_rate_deg_s: float
     yaw_rate_deg_s: float
     thrust: float = Field(ge=0.0, le=1.0, description="normalised 0..1")
-    source: Literal["plan", "failsafe"] = "plan"
+    source: Literal["plan", "playback", "attitude_hold", "failsafe"] = Field(
+        "plan",
+        description="plan: a fresh plan's first control; playback: the previous plan's control "
+        "for now (a late or failed solve); attitude_hold: level at hover thrust, the previous "
+        "plan too old; failsafe: the failsafe's level hover setpoint",
+    )
+    kind: Literal["rates", "attitude"] = Field(
+        "rates", description="rates: the *_rate_deg_s fields; attitude: roll/pitch/yaw_deg"
+    )
+    roll_deg: float | None = Field(None, description="attitude setpoint (NED/FRD), deg")
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None
+    projected: bool = Field(
+        False, description="the control was outside the problem's bounds and was clipped"
+    )
 
 
 class Status(Message):
@@ -235,4 +281,14 @@ class Status(Message):
     clearance_m: float | None = None
     constraint_violations: int = Field(
         0, ge=0, description="flown plans whose status was constraint_violation, since the start"
+    )
+    projected: int = Field(
+        0, ge=0, description="setpoints whose control was outside the bounds and was clipped"
+    )
+    deadline_misses: int = Field(0, ge=0, description="solves late for their tick, since the start")
+    playback_ticks: int = Field(
+        0, ge=0, description="ticks that flew the previous plan's control for the current time"
+    )
+    attitude_ticks: int = Field(
+        0, ge=0, description="ticks that sent the level attitude (the previous plan too old)"
     )

@@ -1,7 +1,8 @@
 """Bytes on the wire <-> pydantic messages, and every failure -> an ErrorReply.
 
 Decoding never raises anything but InputError, so a handler turns any bad message into one
-`reply_err` without knowing why it was bad.
+`reply_err` without knowing why it was bad. Inbound messages are validated in strict mode: a
+string or a bool is not a number (`"t": "0.5"`, `"p": [true, 0, 1]`), an integer is a float.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from schemas.load import ProblemError, field_path
+from schemas.load import ProblemError, error_line, field_path
 from schemas.messages import ErrorReply
 from service.errors import InputError
 
@@ -21,6 +22,14 @@ M = TypeVar("M", bound=BaseModel)
 
 MAX_PAYLOAD = 1 << 20  # 1 MiB: a problem YAML or a long reference override fits easily
 ERROR_CODES = frozenset(typing.get_args(ErrorReply.model_fields["code"].annotation))
+SURROGATE = "a lone UTF-16 surrogate is not text"
+
+
+def _parse_int(text: str) -> int | float:
+    # Python refuses int() of more than 4,300 digits (a ValueError json would raise as is); an
+    # integer that long is no valid field's value, and as a float (inf) the finiteness check
+    # names its field. 18 digits keep every int64 exact.
+    return int(text) if len(text) <= 18 else float(text)
 
 
 def parse_json(payload: bytes) -> Any:
@@ -30,7 +39,7 @@ def parse_json(payload: bytes) -> Any:
         raise InputError("invalid_json", "empty payload: expected a JSON object")
     try:
         text = payload.decode("utf-8")
-        return json.loads(text)
+        return json.loads(text, parse_int=_parse_int)
     except UnicodeDecodeError as e:
         raise InputError("invalid_json", f"payload is not UTF-8: {e.reason}") from None
     except json.JSONDecodeError as e:
@@ -39,19 +48,41 @@ def parse_json(payload: bytes) -> Any:
         raise InputError("invalid_json", "JSON nested too deeply") from None
 
 
-def _non_finite_path(node: Any, path: str = "") -> str | None:
-    """Path of the first NaN/inf float, else None.
+def printable(text: str) -> str:
+    """Text that encodes as UTF-8: a lone surrogate (JSON's "\\ud800") becomes its escape."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
-    JSON has neither, but Python's json accepts the NaN/Infinity literals and reads 1e999 as inf;
-    naming the field beats pydantic's generic "finite" message.
+
+def _encodable(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def bad_value(node: Any) -> InputError | None:
+    """The first NaN/inf number or lone-surrogate string (key or value), else None.
+
+    JSON has no NaN/inf, but Python's json accepts the NaN/Infinity literals and reads 1e999 as
+    inf; naming the field beats pydantic's generic "finite" message. A lone surrogate is valid
+    JSON syntax but no Unicode text: it cannot be echoed in a reply (Zenoh would drop a reply
+    that fails to encode, and the client would see only a timeout), so it is refused here,
+    before any handler quotes it. Iterative: nesting depth cannot overflow the interpreter.
     """
-    stack = [(node, path)]
+    stack: list[tuple[Any, str]] = [(node, "")]
     while stack:
         value, where = stack.pop()
         if isinstance(value, float) and not math.isfinite(value):
-            return where or "<root>"
+            return InputError("non_finite", "values must be finite numbers", where or "<root>")
+        if isinstance(value, str) and not _encodable(value):
+            return InputError("invalid_request", SURROGATE, printable(where) or "<root>")
         if isinstance(value, dict):
-            stack.extend((v, f"{where}.{k}" if where else str(k)) for k, v in value.items())
+            for k, v in value.items():
+                path = f"{where}.{k}" if where else str(k)
+                if not _encodable(k):
+                    return InputError("invalid_request", f"key: {SURROGATE}", printable(path))
+                stack.append((v, path))
         elif isinstance(value, list):
             stack.extend((v, f"{where}[{i}]") for i, v in enumerate(value))
     return None
@@ -60,11 +91,11 @@ def _non_finite_path(node: Any, path: str = "") -> str | None:
 def decode(payload: bytes, model: type[M]) -> M:
     """Parse and validate one message; InputError(code, message, path) on any failure."""
     data = parse_json(payload)
-    bad = _non_finite_path(data)
+    bad = bad_value(data)
     if bad is not None:
-        raise InputError("non_finite", "values must be finite numbers", bad)
+        raise bad
     try:
-        return model.model_validate(data)
+        return model.model_validate(data, strict=True)
     except ValidationError as e:
         raise validation_error(e, data, model.__name__) from None
 
@@ -75,8 +106,7 @@ def validation_error(err: ValidationError, data: Any, what: str) -> InputError:
     for e in errors[:10]:
         path = field_path(tuple(e["loc"]), data)
         first_path = first_path or path or None
-        msg = e["msg"].removeprefix("Value error, ")
-        parts.append(f"{path}: {msg}" if path else msg)
+        parts.append(error_line(e, data))
     more = f" (+{len(errors) - 10} more)" if len(errors) > 10 else ""
     return InputError(
         "invalid_request", f"not a valid {what}: " + "; ".join(parts) + more, first_path
@@ -95,13 +125,19 @@ def problem_error(err: ProblemError) -> ErrorReply:
 
 
 def error_reply(exc: BaseException) -> ErrorReply:
-    """Any exception -> ErrorReply; unknown exception types are `internal`."""
+    """Any exception -> ErrorReply; unknown exception types are `internal`.
+
+    Every text is made UTF-8-safe: an error that quotes bad input must still encode.
+    """
     if isinstance(exc, InputError):
         code = exc.code if exc.code in ERROR_CODES else "invalid_request"
-        return ErrorReply(code=code, message=exc.message, path=exc.path)
-    if isinstance(exc, ProblemError):
-        return problem_error(exc)
-    return ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}"[:2000])
+        reply = ErrorReply(code=code, message=exc.message, path=exc.path)
+    elif isinstance(exc, ProblemError):
+        reply = problem_error(exc)
+    else:
+        reply = ErrorReply(code="internal", message=f"{type(exc).__name__}: {exc}"[:2000])
+    path = None if reply.path is None else printable(reply.path)
+    return reply.model_copy(update={"message": printable(reply.message), "path": path})
 
 
 def encode(msg: BaseModel) -> bytes:

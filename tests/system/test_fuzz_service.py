@@ -1,4 +1,9 @@
-"""≥ 1,000 random and mutated messages to a live service; it must answer each and stay correct.
+"""Random and mutated wire messages and problem files to a live service; it must answer each
+query, never with `internal`, and stay correct.
+
+CI runs a slice (GRAPHMPC_FUZZ_MESSAGES=1000 wire messages, GRAPHMPC_FUZZ_PROBLEMS=20 problem
+files by default); `make fuzz` runs the issue's 10,000 and 2,000 (docs/reliability.md). The
+examples come from hypothesis with a fixed seed (derandomize), so a run is reproducible.
 
 Determinism: the solver warm-starts from its previous solve, so after the fuzz the same request
 would not give the same answer as before it (and an accepted mutated obstacle update or problem
@@ -11,24 +16,36 @@ answers (and an in-process fresh Solver's) must agree to 1e-9.
 from __future__ import annotations
 
 import json
+import os
 import re
+import threading
+import time
+from collections import Counter
+from pathlib import Path
 
 import pytest
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from clients import Client
-from schemas.keys import JSON, key
+from schemas import keys
+from schemas.keys import ERROR, JSON, SWAP, key
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, ProblemInfo, SolveReply
-from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, same_solution, serve
+from tests.system.zenoh_helpers import CIRCLE, PROBLEMS, endpoint, free_port, same_solution, serve
 
-pytestmark = pytest.mark.timeout(300)
+N_MESSAGES = int(os.environ.get("GRAPHMPC_FUZZ_MESSAGES", "1000"))
+N_PROBLEMS = int(os.environ.get("GRAPHMPC_FUZZ_PROBLEMS", "20"))
+pytestmark = pytest.mark.timeout(120 + 0.1 * N_MESSAGES + 3 * N_PROBLEMS)
 
 PROBLEM = load_problem(CIRCLE)
 X0 = PROBLEM.initial_state
 YAML = CIRCLE.read_text()
-N_MESSAGES = 1100
+# the shipped problems: the seeds the problem-file mutations start from
+SEEDS = {p.name: p.read_text() for p in sorted(Path(PROBLEMS).glob("*.yaml"))}
+# codes a bad message may get; `internal` (a bug) and `busy` (one client, in sequence) may not
+ALLOWED = {"internal", "busy"}
 
 json_values = st.recursive(
     st.none()
@@ -44,6 +61,25 @@ json_values = st.recursive(
 numbers = st.floats(allow_nan=False, allow_infinity=False) | st.integers(-(10**6), 10**6)
 COMPONENTS = ["R", "p", "v", "q", ""]
 TOP_KEYS = ["state", "t", "obstacles", "reference", "seq", "extra"]
+# JSON text that Python's json reads but no valid message holds (issue 11, items 2, 3 and 6)
+HOSTILE_JSON = [
+    "NaN",
+    "Infinity",
+    "-Infinity",
+    "1e999",
+    "1e308",
+    '"0.5"',
+    "true",
+    "null",
+    "1" * 4400,
+    "-" + "9" * 400,
+    '"\\ud800"',
+    '{"\\udfff": [1]}',
+    '["2", "0", "1"]',
+    "[true, 0, 1]",
+    "[" * 3000 + "]" * 3000,
+    '{"a": ' * 500 + "1" + "}" * 500,
+]
 
 
 @st.composite
@@ -80,7 +116,7 @@ def mutated_request(draw) -> bytes:
 
 
 def _text_mutation(draw, text: str) -> bytes:
-    op = draw(st.integers(0, 5))
+    op = draw(st.integers(0, 6))
     if op == 0:  # a number becomes something JSON does not have (or a string)
         lit = draw(st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999", '"x"', "null"]))
         return re.sub(r"-?\d+\.\d+", lit, text, count=1).encode()
@@ -89,6 +125,11 @@ def _text_mutation(draw, text: str) -> bytes:
     if op == 2:  # a stray byte
         i = draw(st.integers(0, len(text)))
         return text[:i].encode() + draw(st.binary(min_size=1, max_size=3)) + text[i:].encode()
+    if op == 3:  # a hostile JSON value in place of a number, or of a key
+        lit = draw(st.sampled_from(HOSTILE_JSON))
+        if draw(st.booleans()):
+            return re.sub(r"-?\d+(\.\d+)?", lambda _: lit, text, count=1).encode()
+        return re.sub(r'"(R|p|v|t|name|state)"', r'"\\ud800"', text, count=1).encode()
     return text.encode()  # often still valid: the service must solve it and stay sane
 
 
@@ -107,20 +148,129 @@ def mutated_obstacles(draw) -> bytes:
     return _text_mutation(draw, json.dumps(body))
 
 
+# ----------------------------------------------------------------------- problem files
+
+# YAML text that safe_load reads but no valid problem holds (issue 11, items 3 and 5)
+HOSTILE_YAML = [
+    ".inf",
+    "-.inf",
+    ".nan",
+    "1e300",
+    "1e308",
+    "-1",
+    "0",
+    "1" * 4400,
+    '"1.0"',
+    "true",
+    "null",
+    "[]",
+    "{}",
+    "[.nan, .nan]",
+    "[1, 2, 3, 4, 5, 6, 7]",
+    "x" * 100,
+    "!!binary aGVsbG8=",
+    "!!python/object:os.system x",
+    "2001-12-14",
+    "*nowhere",
+    "[" * 1000 + "]" * 1000,
+    "'\\ud800'",
+    '"\\ud800"',
+    '\'1 + __import__("os").system("true")\'',
+]
+
+
+def _paths(node, here=()) -> list[tuple]:
+    out = [here]
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out += _paths(v, (*here, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out += _paths(v, (*here, i))
+    return out
+
+
+def _parent(data, path):
+    for p in path[:-1]:
+        data = data[p]
+    return data
+
+
 @st.composite
-def mutated_problem(draw) -> bytes:
-    lines = YAML.splitlines()
-    i = draw(st.integers(0, len(lines) - 1))
-    lines[i] = draw(
-        st.sampled_from(["", "bogus: 1", "  - {type: cbf}", lines[i].replace("0", "-")])
-    )
-    return json.dumps({"yaml": "\n".join(lines)}).encode()
+def mutated_problem(draw, seeds: tuple[str, ...] = tuple(sorted(SEEDS))) -> str:
+    """A shipped problem with 1-3 structural edits (a hostile value, a deleted or renamed key,
+    a duplicated list item), then maybe a text edit; or a seed unchanged (a valid swap)."""
+    seed = draw(st.sampled_from(seeds))
+    if draw(st.integers(0, 19)) == 19:  # not 0: hypothesis draws its minimum often
+        return SEEDS[seed]
+    data = yaml.safe_load(SEEDS[seed])
+    hostile: list[str] = []
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p in _paths(data) if p]
+        if not paths:
+            break
+        path = draw(st.sampled_from(paths))
+        parent, last = _parent(data, path), path[-1]
+        op = draw(st.integers(0, 4))
+        if op <= 1:  # a hostile value (a placeholder now: some cannot be dumped as YAML)
+            hostile.append(draw(st.sampled_from(HOSTILE_YAML)))
+            parent[last] = f"__HOSTILE_{len(hostile) - 1}__"
+        elif op == 2:
+            parent[last] = draw(json_values)
+        elif op == 3:
+            del parent[last]
+        elif isinstance(parent, list):
+            parent.append(parent[last])
+        else:
+            parent[draw(st.sampled_from(["bogus", "type", "name", "sigma", "radius"]))] = (
+                parent.pop(last)
+            )
+    text = yaml.safe_dump(data, sort_keys=False)
+    for i, h in enumerate(hostile):
+        text = text.replace(f"'__HOSTILE_{i}__'", h).replace(f"__HOSTILE_{i}__", h)
+    op = draw(st.integers(0, 5))
+    if op == 0:
+        text = text[: draw(st.integers(0, len(text)))]
+    elif op == 1:
+        i = draw(st.integers(0, len(text)))
+        text = text[:i] + draw(st.text(min_size=1, max_size=4)) + text[i:]
+    return text
 
 
-def _pick(i: int):
-    """(suffix, payload) by percentile: mostly solves; 3 % swaps (a valid one compiles a graph)."""
-    if i < 3:
-        return st.tuples(st.just("problem"), mutated_problem())
+random_problem = st.one_of(
+    json_values.map(lambda v: yaml.safe_dump(v)),
+    st.text(max_size=200),
+    st.dictionaries(
+        st.sampled_from(["name", "model", "state", "controls", "horizon", "factors"]),
+        json_values,
+        max_size=6,
+    ).map(yaml.safe_dump),
+)
+
+
+def _swap_payload(draw_text: str, draw) -> bytes:
+    op = draw(st.integers(0, 9))
+    if op == 0:
+        return draw(st.binary(max_size=60))
+    if op == 1:
+        return json.dumps({"yaml": draw_text, "extra": 1}).encode()
+    return json.dumps({"yaml": draw_text}).encode()
+
+
+@st.composite
+def problem_message(draw, seeds: tuple[str, ...] = tuple(sorted(SEEDS))) -> bytes:
+    text = draw(mutated_problem(seeds)) if draw(st.integers(0, 4)) else draw(random_problem)
+    return _swap_payload(text, draw)
+
+
+# ------------------------------------------------------------------------------- the mix
+
+
+def _wire(i: int):
+    """(suffix, payload) by percentile: mostly solves, some puts, 2 % problem swaps (of circle:
+    an accepted one is swapped back, so the solves that follow stay meaningful)."""
+    if i < 2:
+        return st.tuples(st.just("swap"), problem_message(("circle.yaml",)))
     if i < 6:
         return st.tuples(st.just("problem"), st.binary(max_size=40))
     if i < 16:
@@ -134,57 +284,117 @@ def _pick(i: int):
     return st.tuples(st.just("obstacles"), mutated_obstacles())
 
 
-messages = st.integers(0, 99).flatmap(_pick)
+wire_messages = st.integers(0, 99).flatmap(_wire)
+problem_messages = st.tuples(st.just("swap"), problem_message())
+
+
+class Fuzzer:
+    """Sends one message and checks what came back; counts everything."""
+
+    def __init__(self, client: Client, swap_suffix: str):
+        self.client, self.swap_suffix = client, swap_suffix
+        self.restore = True  # after an accepted swap, swap circle back in
+        self.counts: Counter[str] = Counter()
+        self.codes: Counter[str] = Counter()
+        self.put_errors: list[ErrorReply] = []
+        self._lock = threading.Lock()
+
+    def on_error(self, sample) -> None:  # the service's answer to a bad put
+        err = ErrorReply.model_validate_json(sample.payload.to_bytes())
+        with self._lock:
+            self.put_errors.append(err)
+
+    def send(self, message: tuple[str, bytes]) -> None:
+        suffix, payload = message
+        self.counts["sent"] += 1
+        if suffix in ("state", "obstacles"):
+            self.counts["puts"] += 1
+            self.client.session.put(key("circle", suffix), payload, encoding=JSON)
+            return
+        k = key("circle", self.swap_suffix if suffix == "swap" else suffix)
+        t0 = time.monotonic()
+        replies = list(self.client.session.get(k, payload=payload, encoding=JSON, timeout=60))
+        self.counts["queries"] += 1
+        assert len(replies) == 1, ("unanswered" if not replies else "replies", payload[:300])
+        r = replies[0]
+        if r.ok is not None:
+            self.counts["ok"] += 1
+            model = SolveReply if suffix == "solve" else ProblemInfo
+            model.model_validate_json(r.ok.payload.to_bytes())
+            if suffix == "swap":
+                self.counts["swaps_accepted"] += 1
+                if self.restore:
+                    self.client.swap_problem("circle", YAML)
+        else:
+            self.counts["err"] += 1
+            err = ErrorReply.model_validate_json(r.err.payload.to_bytes())
+            self.codes[err.code] += 1
+            assert err.code not in ALLOWED, (payload[:300], err)
+        self.counts["max_reply_ms"] = max(
+            self.counts["max_reply_ms"], round(1000 * (time.monotonic() - t0))
+        )
+
+
+def _swap_suffix(client: Client) -> str:
+    """`problem/swap` (issue 11); `problem` on a service from before the key moved."""
+    body = json.dumps({"yaml": YAML}).encode()
+    replies = list(client.session.get(key("circle", SWAP), payload=body, encoding=JSON, timeout=5))
+    return SWAP if replies and replies[0].ok is not None else keys.PROBLEM
+
+
+def _run(strategy, count: int, fuzzer: Fuzzer) -> None:
+    @settings(
+        max_examples=count,
+        deadline=None,
+        database=None,
+        derandomize=True,  # the fixed seed: the same messages every run
+        suppress_health_check=list(HealthCheck),
+    )
+    @given(strategy)
+    def one(message: tuple[str, bytes]) -> None:
+        fuzzer.send(message)
+
+    one()
 
 
 def test_fuzz_then_same_answer():
     from service.solver import Solver
 
     port = free_port()
-    with serve(str(CIRCLE), "--listen", endpoint(port), "--log", "error") as proc:
-        with Client(endpoint(port), timeout=30) as client:
+    with serve(str(CIRCLE), "--listen", endpoint(port), "--log", "warning") as proc:
+        with Client(endpoint(port), timeout=60) as client:
             client.wait_for("circle")
+            fuzzer = Fuzzer(client, _swap_suffix(client))
             client.swap_problem("circle", YAML)
             before = client.solve("circle", X0, t=0.0)
             assert same_solution(before, Solver(PROBLEM).solve(X0, 0.0))
-
-            counts = {"sent": 0, "ok": 0, "err": 0}
-            codes: set[str] = set()
-
-            @settings(
-                max_examples=N_MESSAGES,
-                deadline=None,
-                database=None,
-                derandomize=True,
-                suppress_health_check=list(HealthCheck),
+            sub = client.session.declare_subscriber(key("circle", ERROR), fuzzer.on_error)
+            t0 = time.monotonic()
+            try:
+                _run(wire_messages, N_MESSAGES, fuzzer)
+                wire = dict(fuzzer.counts)
+                fuzzer.restore = False  # any shipped problem may stay in force: solves stop
+                _run(problem_messages, N_PROBLEMS, fuzzer)
+                time.sleep(1.0)  # the last puts' error publications
+            finally:
+                sub.undeclare()
+            elapsed = time.monotonic() - t0
+            counts = fuzzer.counts
+            print(
+                f"\nfuzz: {N_MESSAGES} wire messages + {N_PROBLEMS} problem files in "
+                f"{elapsed:.0f} s: {dict(counts)}; error codes {dict(fuzzer.codes)}; "
+                f"{len(fuzzer.put_errors)} put errors published; wire part {wire}"
             )
-            @given(messages)
-            def one(message: tuple[str, bytes]) -> None:
-                suffix, payload = message
-                counts["sent"] += 1
-                k = key("circle", suffix)
-                if suffix in ("state", "obstacles"):
-                    client.session.put(k, payload, encoding=JSON)
-                    return
-                replies = list(client.session.get(k, payload=payload, encoding=JSON, timeout=30))
-                assert len(replies) == 1, (payload, replies)
-                r = replies[0]
-                if r.ok is not None:
-                    counts["ok"] += 1
-                    model = SolveReply if suffix == "solve" else ProblemInfo
-                    model.model_validate_json(r.ok.payload.to_bytes())
-                else:
-                    counts["err"] += 1
-                    err = ErrorReply.model_validate_json(r.err.payload.to_bytes())
-                    codes.add(err.code)
-                    assert err.code not in ("internal", "busy"), (payload, err)
-
-            one()
-            assert counts["sent"] >= 1000, counts
+            assert counts["sent"] >= N_MESSAGES + N_PROBLEMS, counts
             assert counts["err"] > 100 and counts["ok"] > 10, counts  # both paths exercised
-            assert {"invalid_json", "invalid_request", "non_finite"} <= codes, codes
+            assert {"invalid_json", "invalid_request", "non_finite"} <= set(fuzzer.codes)
+            if N_PROBLEMS:
+                assert fuzzer.codes["invalid_problem"] > N_PROBLEMS // 2, fuzzer.codes
+            assert fuzzer.put_errors, "no bad put was answered on the error key"
+            assert not {e.code for e in fuzzer.put_errors} & ALLOWED, fuzzer.put_errors[:5]
 
             client.swap_problem("circle", YAML)  # fresh solver: no warm start, no estimates
             after = client.solve("circle", X0, t=0.0)
             assert same_solution(before, after), (before.cost, after.cost)
         assert proc.popen.poll() is None, proc.log()  # still up
+        assert not any("Traceback" in line for line in proc.stderr), proc.log()

@@ -39,9 +39,7 @@ def _broken(edit) -> list[str]:
 
 def test_wrong_type_names_the_field_path_without_union_tags() -> None:
     lines = _broken(lambda d: d["factors"][6].__setitem__("alpha", "fast"))
-    assert lines == [
-        "factors[6].alpha: Input should be a valid number, unable to parse string as a number"
-    ]
+    assert lines == ["factors[6].alpha: Input should be a valid number"]
 
 
 def test_unknown_key_is_rejected_with_its_path() -> None:
