@@ -110,7 +110,8 @@ def execute(job: Job, progress: Callable[[], None] | None = None) -> Result:
     last: list[np.ndarray | None] = [None]
 
     def recorded(state: dict, t: float):
-        u, iterations, status = control(state, t)
+        # graphmpc's controller adds a fourth element (figures read after the timing): ignored
+        u, iterations, status = control(state, t)[:3]
         applied = u if u is not None and status in OK else last[0]
         if applied is not None:
             last[0] = np.asarray(applied, float)
