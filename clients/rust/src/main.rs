@@ -4,10 +4,18 @@
 //!
 //!     graphmpc-client --instance circle --state state.json [--connect tcp/127.0.0.1:7447]
 //!                     [--t 0.0] [--timeout 10] [--stream N [--rate 20]]
+//!                     [--secure DIR [--role viewer|planner|operator]]
+//!
+//! `--secure DIR` talks to `graphmpc serve --secure DIR` (docs/security.md): mutual TLS with the
+//! certificates of `graphmpc certs DIR` (ca.pem, <role>.pem, <role>.key), the same zenoh
+//! configuration as the Python client's (schemas/session.py), and the default endpoint becomes
+//! tls/127.0.0.1:7447.
 //!
 //! Exit codes: 0 ok, 1 usage or I/O, 2 the service answered with an ErrorReply (printed on
-//! stderr), 3 no answer (nobody serves the instance, or timeout).
+//! stderr), 3 no answer (nobody serves the instance, timeout, or a secured service dropped what
+//! the role may not do).
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -18,6 +26,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Config, Wait};
 
 const PREFIX: &str = "graphmpc/@v1";
+const ROLES: [&str; 3] = ["viewer", "planner", "operator"];
 
 struct Args {
     instance: String,
@@ -28,13 +37,18 @@ struct Args {
     timeout: f64,
     stream: Option<u64>,
     rate: f64,
+    secure: Option<PathBuf>,
+    role: String,
 }
 
 fn usage() -> &'static str {
     "usage: graphmpc-client --instance NAME --state FILE [--connect ENDPOINT]... \
-     [--mode client|peer] [--t SECONDS] [--timeout SECONDS] [--stream N] [--rate HZ]\n\
+     [--mode client|peer] [--t SECONDS] [--timeout SECONDS] [--stream N] [--rate HZ] \
+     [--secure DIR [--role viewer|planner|operator]]\n\
      FILE holds a SolveRequest ({\"state\": {...}, \"t\": ...}) or just the state map \
-     ({\"R\": [1,0,0,0], \"p\": [...], \"v\": [...]}); '-' reads stdin."
+     ({\"R\": [1,0,0,0], \"p\": [...], \"v\": [...]}); '-' reads stdin.\n\
+     DIR is the directory of `graphmpc certs` (ca.pem, ROLE.pem, ROLE.key) for a service \
+     started with --secure; --role (default planner) picks the certificate."
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -47,6 +61,8 @@ fn parse_args() -> Result<Args, String> {
         timeout: 10.0,
         stream: None,
         rate: 20.0,
+        secure: None,
+        role: "planner".into(),
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -66,6 +82,8 @@ fn parse_args() -> Result<Args, String> {
             "--t" => args.t = Some(num(value()?)?),
             "--timeout" => args.timeout = num(value()?)?,
             "--rate" => args.rate = num(value()?)?,
+            "--secure" => args.secure = Some(PathBuf::from(value()?)),
+            "--role" => args.role = value()?,
             "--stream" => {
                 let v = value()?;
                 args.stream = Some(
@@ -86,8 +104,25 @@ fn parse_args() -> Result<Args, String> {
     if !positive(args.rate) || !positive(args.timeout) {
         return Err("--rate and --timeout must be > 0".into());
     }
+    if !ROLES.contains(&args.role.as_str()) {
+        return Err(format!(
+            "--role must be one of {}, got {}",
+            ROLES.join(", "),
+            args.role
+        ));
+    }
     if args.connect.is_empty() {
-        args.connect.push("tcp/127.0.0.1:7447".into());
+        let scheme = if args.secure.is_some() { "tls" } else { "tcp" };
+        args.connect.push(format!("{scheme}/127.0.0.1:7447"));
+    }
+    if args.secure.is_some() {
+        // Plain tcp/ beside tls/ would be a way round the certificates (as in schemas/session.py).
+        if let Some(plain) = args.connect.iter().find(|e| !e.starts_with("tls/")) {
+            return Err(format!(
+                "--secure: connect endpoint {plain} is not TLS (use tls/HOST:PORT, e.g. \
+                 tls/127.0.0.1:7447)"
+            ));
+        }
     }
     Ok(args)
 }
@@ -129,9 +164,54 @@ fn open(args: &Args) -> Result<zenoh::Session, String> {
     if args.mode == "peer" {
         set(&mut config, "listen/endpoints", "[]".into())?;
     }
+    if let Some(dir) = &args.secure {
+        let (tls, protocols) = tls_config(dir, &args.role)?;
+        set(&mut config, "transport/link/tls", tls.to_string())?;
+        set(
+            &mut config,
+            "transport/link/protocols",
+            protocols.to_string(),
+        )?;
+    }
+    let hint = match &args.secure {
+        Some(dir) => format!(
+            " (is a `graphmpc serve --secure` listening there, with a certificate issued by {}?)",
+            dir.join("ca.pem").display()
+        ),
+        None if args.connect.iter().any(|e| e.starts_with("tls/")) => {
+            " (a secured service needs --secure DIR: the certificates of `graphmpc certs`)".into()
+        }
+        None => String::new(),
+    };
     zenoh::open(config)
         .wait()
-        .map_err(|e| format!("cannot open a zenoh session: {e}"))
+        .map_err(|e| format!("cannot open a zenoh session: {e}{hint}"))
+}
+
+/// The TLS part of a client's zenoh configuration, key for key what schemas/session.py sets for
+/// `Client(secure=DIR, role=ROLE)`: mutual TLS with the role's certificate, the service's
+/// name verified, and TLS the only link protocol.
+fn tls_config(dir: &Path, role: &str) -> Result<(Value, Value), String> {
+    let file = |name: String| -> Result<String, String> {
+        let path = dir.join(name);
+        if !path.is_file() {
+            return Err(format!(
+                "--secure {}: {} is missing (make it: graphmpc certs {})",
+                dir.display(),
+                path.display(),
+                dir.display()
+            ));
+        }
+        Ok(path.to_string_lossy().into_owned())
+    };
+    let tls = json!({
+        "root_ca_certificate": file("ca.pem".into())?,
+        "enable_mtls": true,
+        "connect_certificate": file(format!("{role}.pem"))?,
+        "connect_private_key": file(format!("{role}.key"))?,
+        "verify_name_on_connect": true,
+    });
+    Ok((tls, json!(["tls"])))
 }
 
 fn key(instance: &str, suffix: &str) -> String {
@@ -289,6 +369,13 @@ fn stream(session: &zenoh::Session, args: &Args, body: &Value, n: u64) -> Result
         last_seq,
     } = tally;
     eprintln!("streamed {n} states, received {plans} plans, {errors} errors");
+    if args.secure.is_some() && args.role == "viewer" && plans == 0 {
+        // A denied put is dropped without a word.
+        eprintln!(
+            "role viewer may not put state: the secured service drops the puts; streaming \
+             needs --role planner or operator (docs/security.md)"
+        );
+    }
     Ok(if errors > 0 {
         ExitCode::from(2)
     } else if last_seq == Some(last) {
@@ -314,6 +401,7 @@ fn run() -> Result<ExitCode, String> {
     let code = if let Some(n) = args.stream {
         stream(&session, &args, &body, n)?
     } else {
+        let start = Instant::now();
         match solve(&session, &args, &body)? {
             Outcome::Reply(text) => {
                 println!("{text}");
@@ -324,12 +412,33 @@ fn run() -> Result<ExitCode, String> {
                 ExitCode::from(2)
             }
             Outcome::NoReply => {
+                // zenoh may end a query early with no reply (a denied one does, measured on
+                // 1.10.2), or at the timeout: say which.
+                let waited = start.elapsed().as_secs_f64();
+                let when = if waited < 0.9 * args.timeout {
+                    format!("the query ended after {waited:.2} s")
+                } else {
+                    format!("nothing within {} s", args.timeout)
+                };
                 let why = if is_alive(&session, &args.instance) {
-                    "it is alive but did not answer in time"
+                    "it is alive but did not answer"
                 } else {
                     "no service holds its alive token (unknown instance?)"
                 };
-                eprintln!("no reply from {}: {why}", key(&args.instance, "solve"));
+                // Zenoh's access control drops a denied query without a reply: say so.
+                let hint = match (&args.secure, args.role.as_str()) {
+                    (Some(_), "viewer") => {
+                        " (role viewer may not query solve: the secured service drops the \
+                         query without a reply; solving needs --role planner or operator, \
+                         docs/security.md)"
+                    }
+                    (Some(_), _) => " (a secured service drops what the role may not do)",
+                    (None, _) => "",
+                };
+                eprintln!(
+                    "no reply from {} ({when}): {why}{hint}",
+                    key(&args.instance, "solve")
+                );
                 ExitCode::from(3)
             }
         }
