@@ -64,6 +64,7 @@ class Tick:
     status: str
     barrier_violation: float | None = None  # largest at a barrier family's first step
     bound_violation: float | None = None  # largest control-bound violation of the plan
+    prepare_ms: float | None = None  # the next tick's preparation, after this one (untimed)
 
 
 @dataclass
@@ -82,6 +83,7 @@ class Run:
         err = np.array(self.tracking_errors)
         barrier = [t.barrier_violation for t in self.ticks if t.barrier_violation is not None]
         bound = [t.bound_violation for t in self.ticks if t.bound_violation is not None]
+        prep = np.array([t.prepare_ms for t in self.ticks if t.prepare_ms is not None])
         out = {
             "tick_ms": {
                 "median": float(np.median(ms)),
@@ -100,6 +102,11 @@ class Run:
                 t.status == "constraint_violation" for t in self.ticks
             ),
         }
+        if prep.size:  # real-time iteration: tick_ms is the feedback phase alone
+            out["prepare_ms"] = {
+                "median": float(np.median(prep)),
+                "p99": float(np.percentile(prep, 99)),
+            }
         if trajectory:
             out["trajectory"] = self.trajectory
         return out
@@ -197,24 +204,40 @@ class ConstraintFigures:
         return {"barrier": barrier, "bounds": bounds}
 
 
-def graphmpc_controller(problem: Problem, profile: list[dict] | None = None) -> Controller:
-    """`profile`, if given, receives each tick's time per phase (Solver.timings, ms)."""
+def graphmpc_controller(
+    problem: Problem, profile: list[dict] | None = None, prepare: bool = False
+) -> Controller:
+    """`profile`, if given, receives each tick's time per phase (Solver.timings, ms).
+    `prepare`: after each tick, outside its timing, `Solver.prepare` the next one (real-time
+    iteration: the timed tick is the feedback phase; the preparation is timed on its own)."""
     solver = Solver(problem)
     figures = ConstraintFigures(solver)
+    dt = problem.horizon.dt
 
     def control(state: dict, t: float) -> tuple:
         sol = solver.solve(state, t)
         if profile is not None:
             profile.append(solver.timings)
         u = np.concatenate([sol.controls[0][c] for c in problem.controls]) if sol.controls else None
-        return u, sol.iterations, sol.status, lambda: figures(sol)  # read after the timing
+
+        def after() -> dict:  # called after the timing
+            out = figures(sol)
+            if prepare:
+                start = time.perf_counter()
+                solver.prepare(t + dt)
+                out["prepare_ms"] = (time.perf_counter() - start) * 1000.0
+            return out
+
+        return u, sol.iterations, sol.status, after
 
     return control
 
 
-def graphmpc_hard_controller(problem: Problem, profile: list[dict] | None = None) -> Controller:
+def graphmpc_hard_controller(
+    problem: Problem, profile: list[dict] | None = None, prepare: bool = False
+) -> Controller:
     """graphmpc on `hardened(problem)`: every barrier and the control bounds hard."""
-    return graphmpc_controller(hardened(problem), profile)
+    return graphmpc_controller(hardened(problem), profile, prepare)
 
 
 def casadi_controller(problem: Problem) -> Controller:
@@ -276,6 +299,7 @@ class Loop:
             figures = out[3]()
             tick.barrier_violation = figures["barrier"]
             tick.bound_violation = figures["bounds"]
+            tick.prepare_ms = figures.get("prepare_ms")
         result.ticks.append(tick)
         if u is None or tick.status not in OK:
             result.failures += 1

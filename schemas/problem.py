@@ -205,6 +205,13 @@ class Solver(Strict):
         description="hard factors, realtime mode: Gauss-Newton iterations a tick may add to "
         "`iterations` while a hard factor is beyond constraint_tolerance",
     )
+    constraint_lookahead: float = Field(
+        0.1,
+        ge=0.0,
+        description="hard inequality rows, in the constraint's own units: a row this close to "
+        "its boundary, still inactive, is linearised as active (its residual stays zero), so a "
+        "Gauss-Newton step does not step across it unseen; 0: the plain hinge",
+    )
     penalty_growth: float = Field(
         10.0,
         ge=1.0,

@@ -114,6 +114,15 @@ class Multipliers:
             f.violation[...] = 0.0
         self.write()
 
+    def save(self) -> list[tuple[np.ndarray, ...]]:
+        """Copies of every row's λ, ρ and last violation (restore() puts them back)."""
+        return [(f.lam.copy(), f.s.copy(), f.last.copy()) for f in self.families]
+
+    def restore(self, saved: list[tuple[np.ndarray, ...]]) -> None:
+        for f, (lam, s, last) in zip(self.families, saved, strict=True):
+            f.lam[...], f.s[...], f.last[...] = lam, s, last
+        self.write()
+
     def shift(self, s: int) -> None:
         """Move every row's λ and ρ on by s steps with the warm start (the tail repeats the
         horizon's last step), and write them into the kernel's parameters."""

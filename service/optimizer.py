@@ -52,15 +52,69 @@ class Optimizer:
         self._initial_columns: tuple | None = None
         self._lambda = -5  # exponent: 1e-5 is gtsam's initial damping
         self._damping: dict[int, gtsam.GaussianFactorGraph] = {}
+        self.prepared: Prepared | None = None  # real-time iteration: see prepare()
+        self._prior: PriorRows | None = None
+
+    # ---------------------------------------------- real-time iteration, as acados' RTI
+    def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
+        """The preparation phase, before the state arrives: evaluate and linearise every factor
+        at `initial` (the shifted warm start, x_0 at its prediction) with the x_0 prior's rows
+        left out, and eliminate every variable but x_0's, so that the feedback phase (a new
+        x_0 target) costs one small elimination and a back-substitution. False where it does not
+        apply (Levenberg-Marquardt; an x_0 prior over more than 3 components)."""
+        self.prepared = None
+        if self.cfg.type != "gauss_newton":
+            return False
+        if self._prior is None:
+            self._prior = PriorRows(self.compiled)
+        prior = self._prior
+        if len(prior.keys) > 3:  # gtsam's Python JacobianFactor takes at most three keys
+            return False
+        self._initial_columns = columns
+        error = self._cost(initial)
+        if not math.isfinite(error):  # the plain solve reports it (diverged)
+            return False
+        prior_error = 0.5 * float(np.sum(np.square(self.compiled.program.residual[prior.rows, 0])))
+        prior.zero()  # the linearisation without the prior; feedback adds it at the new target
+        linear = self._linearize(initial)
+        try:
+            bayes, rest = linear.eliminatePartialSequential(prior.head)
+        except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
+            self.holds = None  # the kernel's rows lack the prior: not a point to report from
+            return False
+        self.prepared = Prepared(initial, error - prior_error, bayes, rest)
+        return True
+
+    def _feedback(self) -> tuple[float, gtsam.VectorValues]:
+        """The prepared point's cost and first Gauss-Newton step under the x_0 target now in the
+        kernel's parameters (the prior's rows from its single-step kernel at the prepared x_0)."""
+        prep, prior = self.prepared, self._prior
+        assert prep is not None and prior is not None
+        self.prepared = None
+        t = time.perf_counter()
+        factor, error = prior.factor()
+        self.timings["kernel"] += time.perf_counter() - t
+        t = time.perf_counter()
+        root = gtsam.GaussianFactorGraph()
+        root.push_back(prep.rest)
+        root.add(factor)
+        delta = prep.bayes.optimize(root.eliminateSequential(prior.tail).optimize())
+        self.timings["elimination"] += time.perf_counter() - t
+        return prep.error + error, delta
 
     def run(
-        self, initial: gtsam.Values, start: float, columns: tuple | None = None
+        self, initial: gtsam.Values | None, start: float, columns: tuple | None = None
     ) -> tuple[gtsam.Values, str, int, str]:
         """(values, status, iterations, message) from `initial`; `start` is the tick's start.
         `columns`, the kernel columns and controls `initial` was built from, spare reading them
-        back out of it."""
+        back out of it. `initial` None: from the prepared point (prepare(), Gauss-Newton)."""
         self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
+        if initial is None:
+            assert self.prepared is not None and self.cfg.type == "gauss_newton"
+            initial = self.prepared.values
+            return self._optimise(initial, start, first=self._feedback())
+        self.prepared = None
         return self._optimise(initial, start)
 
     def _cost(self, values: gtsam.Values) -> float:
@@ -124,7 +178,10 @@ class Optimizer:
         linear = self._linearize(values) if linearize and math.isfinite(error) else None
         return error, linear
 
-    def _optimise(self, initial: gtsam.Values, start: float) -> tuple[gtsam.Values, str, int, str]:
+    def _optimise(
+        self, initial: gtsam.Values, start: float, first: tuple | None = None
+    ) -> tuple[gtsam.Values, str, int, str]:
+        """`first`: (cost, step) of the first iteration, already made (the feedback phase)."""
         cfg = self.cfg
         if cfg.type == "levenberg_marquardt":
             return self._levenberg_marquardt(initial, start)
@@ -132,7 +189,10 @@ class Optimizer:
         budget = cfg.iterations if realtime else cfg.max_iterations
         deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
         values = initial
-        error, linear = self._evaluate(values, linearize=True)
+        if first is None:
+            error, linear = self._evaluate(values, linearize=True)
+        else:
+            (error, step), linear = first, None
         if not math.isfinite(error):
             return initial, "diverged", 0, "cost is not finite at the initial guess"
         best_values, best_error = values, error
@@ -146,7 +206,10 @@ class Optimizer:
                 status = "deadline"
                 break
             try:
-                delta = self._solve_linear(linear, values)
+                if first is not None:
+                    delta, first = step, None
+                else:
+                    delta = self._solve_linear(linear, values)
             except RuntimeError as e:
                 first = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
                 return best_values, "diverged", iterations, f"linear solve failed: {first}"
@@ -274,3 +337,59 @@ class Optimizer:
         damped = linear.clone()
         damped.push_back(prior)
         return damped
+
+
+class Prepared:
+    """A prepared iteration: its point, its cost without the x_0 prior, and the elimination of
+    every variable but x_0's (a Bayes net given x_0, and the factor left on x_0)."""
+
+    def __init__(self, values, error: float, bayes, rest) -> None:
+        self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
+
+
+class PriorRows:
+    """The x_0 prior (the `initial` family) in the kernel's stage arrays, and the orderings that
+    eliminate x_0 last."""
+
+    def __init__(self, compiled: CompiledProblem) -> None:
+        prog = compiled.program
+        self.prog = prog
+        self.index = next(i for i, f in enumerate(prog.families) if f.kind == "initial")
+        fam = prog.families[self.index]
+        self.family = fam
+        self.rows = slice(prog.offsets[self.index], prog.offsets[self.index] + fam.rows)
+        comps = list(compiled.problem.state)
+        self.at = [comps.index(v.component) for v in fam.variables]
+        self.keys = [compiled.state_keys[0][v.component] for v in fam.variables]
+        self.blocks = [(v, prog._dim(v)) for v in prog.stage_vars if v.offset == 0]
+        order = gtsam.Ordering.ColamdConstrainedLastNonlinearFactorGraph(
+            compiled.graph, list(compiled.state_keys[0].values())
+        )
+        keys = [order.at(i) for i in range(order.size())]
+        n = len(compiled.state_keys[0])
+        self.head, self.tail = gtsam.Ordering(), gtsam.Ordering()
+        for k in keys[:-n]:
+            self.head.push_back(k)
+        for k in keys[-n:]:
+            self.tail.push_back(k)
+        self.unit = gtsam.noiseModel.Unit.Create(fam.rows)
+
+    def zero(self) -> None:
+        """Take the prior's rows at step 0 out of the kernel's arrays (before a linearize)."""
+        prog = self.prog
+        prog.residual[self.rows, 0] = 0.0
+        for v, d in self.blocks:
+            prog.jacobian[v][self.rows, 0:d] = 0.0
+
+    def factor(self) -> tuple[gtsam.JacobianFactor, float]:
+        """The prior at the kernel's x_0 columns and its target now in the parameters: one
+        JacobianFactor and its cost, from the family's single-step kernel."""
+        prog, fam = self.prog, self.family
+        cols = [prog.columns[j][:, 0] for j in self.at]
+        r, J = prog.single(self.index, cols, prog.params[self.index][:, 0])
+        W = fam.whiten
+        b = -(W @ r)
+        args: list = []
+        for key, block in zip(self.keys, J, strict=True):
+            args += [key, W @ block]
+        return gtsam.JacobianFactor(*args, b, self.unit), 0.5 * float(b @ b)

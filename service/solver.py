@@ -3,8 +3,8 @@
 `Solver(problem).solve(state, t)` never raises for numerical trouble: a NaN/inf state gives
 status `invalid_state`, a failed linear solve or non-finite cost gives `diverged`. Malformed
 input (unknown component, wrong length, non-unit quaternion, unknown obstacle) raises
-`service.errors.InputError`, which a server turns into an ErrorReply.
-"""
+`service.errors.InputError`, which a server turns into an ErrorReply. `prepare(t)` before a
+solve at t does its first iteration's work ahead of the state (real-time iteration)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import numpy as np
 
 from schemas.messages import OK_STATUSES, ObstaclePrediction, ObstacleUpdate, Solution
 from schemas.problem import Problem
-from service import violations
+from service import parameters, violations
 from service.augmented_lagrangian import Multipliers
 from service.errors import InputError
 from service.graph import CompiledProblem, compile_problem
@@ -68,15 +68,56 @@ class Solver:
             hi = [x for c in problem.controls.values() for x in (c.max or [np.inf] * c.dim)]
             self._box = (np.array(lo, float)[:, None], np.array(hi, float)[:, None])
         self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
+        # prepare(): (t, the Solution's reference and obstacles, the multipliers before)
+        self._prepared: tuple | None = None
 
     # ----------------------------------------------------------------------------- inputs
     def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
+        self._unprepare()
         self.obstacles.apply(updates)
 
     def reset(self) -> None:
         """Forget the warm start: the next solve starts from a rollout of the reference (and
         the hard factors' multipliers from zero)."""
+        self._unprepare()
         self._previous = None
+
+    # ------------------------------------------------- real-time iteration (acados' RTI)
+    def prepare(self, t: float) -> bool:
+        """The preparation phase of a solve at time t (the next tick), before its state arrives:
+        the reference, obstacles, warm start (x_0 at its prediction) and its first Gauss-Newton
+        iteration linearised and eliminated down to x_0; a `solve` at this t without overrides
+        then only adds the measured x_0 (docs/engine.md), any other discards it. False: nothing
+        to prepare (no warm start to shift, Levenberg-Marquardt)."""
+        self._unprepare()
+        p = self.problem
+        N, dt = p.horizon.steps, p.horizon.dt
+        if self._previous is None or p.solver.warm_start != "shift":
+            return False
+        t_prev, prev_cols, _ = self._previous
+        s = (t - t_prev) / dt
+        if not (math.isfinite(s) and abs(t) <= MAX_TIME and 0 < round(s) <= N):
+            return False
+        x0 = {c: m.from_data(prev_cols[c][:, round(s)]) for c, m in self.manifolds.items()}
+        ref_states = self.reference.window(t, dt, N + 1)
+        ref_controls = self.reference.controls(ref_states, dt)
+        predicted = self._predict_obstacles(t, None)
+        parameters.set_times(self.program, p, self.reference, t)
+        parameters.set_targets(self.program, self.manifolds, x0, ref_states, ref_controls)
+        initial, columns = self._initial_values(x0, t, ref_states, ref_controls)
+        saved = self.multipliers.save() if self.multipliers else None
+        if self.multipliers:
+            self.multipliers.shift(self._shift or 0)
+        self._prepared = (t, self._context(ref_states, predicted), saved)
+        if not self._optimizer.prepare(initial, columns):
+            self._unprepare()
+        return self._prepared is not None
+
+    def _unprepare(self) -> None:
+        """Drop a prepared iteration (its multiplier shift undone)."""
+        if self._prepared is not None and self._prepared[2] is not None:
+            self.multipliers.restore(self._prepared[2])
+        self._prepared = self._optimizer.prepared = None
 
     # ------------------------------------------------------------------------------ solve
     def solve(
@@ -95,12 +136,23 @@ class Solver:
             raise InputError(
                 "invalid_request", f"must be a finite time within ±{MAX_TIME:g} s", "t"
             )
+        prepared = self._prepared  # prepare(t) made its first iteration: only x_0 is new
+        override = bool(obstacles) or reference is not None
+        if prepared is not None and (abs(prepared[0] - t) > 1e-9 or override):
+            self._unprepare()
+            prepared = None
         try:
             x0 = parse_state(p, state)
         except InputError as e:
+            self._unprepare()
             if e.code != "non_finite":
                 raise
             return self._invalid(t, start, e.message)
+        if prepared is not None:
+            self._prepared = None
+            parameters.set_targets(self.program, self.manifolds, x0, None, None)
+            run = self._optimizer.run(None, start)
+            return self._finish(run, t, prepared[1], start)
         ref_states = (
             self._parse_reference(reference)
             if reference is not None
@@ -108,18 +160,22 @@ class Solver:
         )
         ref_controls = self.reference.controls(ref_states, dt)
         predicted = self._predict_obstacles(t, obstacles)
-        self._set_parameters(t)
-
-        self._set_targets(x0, ref_states, ref_controls)
+        parameters.set_times(self.program, p, self.reference, t)
+        parameters.set_targets(self.program, self.manifolds, x0, ref_states, ref_controls)
         initial, columns = self._initial_values(x0, t, ref_states, ref_controls)
         if self.multipliers:  # they move on with the warm start, or start again with a cold one
             if self._shift is None:
                 self.multipliers.reset()
             else:
                 self.multipliers.shift(self._shift)
-        values, status, iterations, message = self._optimizer.run(initial, start, columns)
+        run = self._optimizer.run(initial, start, columns)
+        return self._finish(run, t, self._context(ref_states, predicted), start)
+
+    def _finish(self, run: tuple, t: float, context: tuple, start: float) -> Solution:
+        """The report of an optimisation `run`, the warm start kept, the phases timed."""
+        values, status, iterations, message = run
         report = time.perf_counter()
-        sol = self._report(values, status, iterations, t, ref_states, predicted, start, message)
+        sol = self._report(values, status, iterations, t, context, start, message)
         # the report left the kernel's columns at the solution: the next tick's warm start
         prog = self.program
         self._previous = None
@@ -161,52 +217,9 @@ class Solver:
             field.tracks = {n: type(tr)(**vars(tr)) for n, tr in self.obstacles.tracks.items()}
             field.apply(overrides)
         predicted = field.predict(t, dt, N + 1)
-        prog = self.program
-        for fam, buf in zip(prog.families, prog.params, strict=True):
-            if fam.param_kind != "obstacles":
-                continue
-            d = self.problem.position_dim
-            ks = np.asarray(fam.steps)
-            for i, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
-                pos, vel = predicted[name]
-                base = i * (2 * d + 1)
-                buf[base : base + d] = pos[ks].T
-                buf[base + d : base + 2 * d] = vel[ks].T
-                buf[base + 2 * d] = field.tracks[name].radius + margin
+        radii = {n: tr.radius for n, tr in field.tracks.items()}
+        parameters.set_obstacles(self.program, self.problem, predicted, radii)
         return {n: (pos, field.tracks[n]) for n, (pos, _) in predicted.items()}
-
-    def _set_parameters(self, t: float) -> None:
-        """Per-step times and the reference context the compiled families read."""
-        prog, p = self.program, self.problem
-        dt = p.horizon.dt
-        context = None
-        for fam, buf in zip(prog.families, prog.params, strict=True):
-            ks = np.asarray(fam.steps, dtype=float)
-            if fam.param_kind == "time":
-                buf[0] = t + ks * dt
-            elif fam.param_kind == "context":
-                if context is None:
-                    context = self.reference.context(t, dt, p.horizon.steps + 1)
-                # its first rows: a hard family's multiplier parameters follow them
-                buf[: context.shape[0]] = context[:, fam.steps.start : fam.steps.stop]
-
-    def _set_targets(self, x0: dict, ref_states: list[dict], ref_controls: list) -> None:
-        """x_0, the reference and the control reference into the prior families' parameters."""
-        prog = self.program
-        for fam, buf in zip(prog.families, prog.params, strict=True):
-            if fam.param_kind == "controls":
-                buf[...] = np.asarray(ref_controls, dtype=float).T
-            elif fam.param_kind == "targets":
-                at = 0
-                for c in fam.targets:
-                    m = self.manifolds[c]
-                    if fam.kind == "initial":
-                        buf[at : at + m.data, 0] = m.to_data(x0[c])
-                    else:
-                        buf[at : at + m.data] = np.array(
-                            [m.to_data(ref_states[k][c]) for k in fam.steps]
-                        ).T
-                    at += m.data
 
     def _initial_values(
         self, x0: dict, t: float, ref_states: list, ref_controls: list
@@ -250,13 +263,6 @@ class Solver:
         columns = list(cols.values())
         return self.compiled.values_from(columns, U), (columns, U)
 
-    def _state_at(self, values: gtsam.Values, k: int) -> dict:
-        out = {}
-        for c, key in self.compiled.state_keys[k].items():
-            m = self.manifolds[c]
-            out[c] = m.from_gtsam(m.at(values, key))
-        return out
-
     def _rollout(self, x0: dict, controls: list[np.ndarray], t: float = 0.0) -> list[dict]:
         dt = self.problem.horizon.dt
         out = [x0]
@@ -264,9 +270,29 @@ class Solver:
             out.append(self.program.step(out[-1], u, t + k * dt))
         return out
 
-    def _report(
-        self, values, status, iterations, t, ref_states, predicted, start, message
-    ) -> Solution:
+    def _context(self, ref_states: list[dict], predicted: dict) -> tuple[list, list]:
+        """The Solution's reference window and obstacle predictions in wire form: they do not
+        depend on the solution (prepare() makes them ahead of the state)."""
+        p = self.problem
+        targeted = [c for c in p.state if c in ref_states[0]]
+        ref_columns = {}
+        for c in targeted:
+            ref_columns[c] = self.manifolds[c].to_wire_many([r[c] for r in ref_states])
+        reference = [{c: ref_columns[c][k] for c in targeted} for k in range(len(ref_states))]
+        # the solver's own output is well-formed by construction: skip re-validation
+        obstacles = [
+            ObstaclePrediction.model_construct(
+                name=name,
+                shape=track.spec.shape,
+                radius=track.radius,
+                margin=self._margins.get(name, 0.0),
+                positions=pos.tolist(),
+            )
+            for name, (pos, track) in predicted.items()
+        ]
+        return reference, obstacles
+
+    def _report(self, values, status, iterations, t, context, start, message) -> Solution:
         p = self.problem
         prog = self.program
         residuals = self._residuals(values)  # after this the kernel's buffers hold `values`
@@ -317,22 +343,7 @@ class Solver:
                 note = "hard " + violations.describe(al.worst(), al.tolerance)
                 message = f"{message}; {note}" if message else note
                 status = "constraint_violation"
-        targeted = [c for c in p.state if c in ref_states[0]]
-        ref_columns = {}
-        for c in targeted:
-            ref_columns[c] = self.manifolds[c].to_wire_many([r[c] for r in ref_states])
-        reference = [{c: ref_columns[c][k] for c in targeted} for k in range(len(ref_states))]
-        # the solver's own output is well-formed by construction: skip re-validation
-        obstacles = [
-            ObstaclePrediction.model_construct(
-                name=name,
-                shape=track.spec.shape,
-                radius=track.radius,
-                margin=self._margins.get(name, 0.0),
-                positions=pos.tolist(),
-            )
-            for name, (pos, track) in predicted.items()
-        ]
+        reference, obstacles = context
         cost = total if math.isfinite(total) else None
         return Solution.model_construct(
             status=status,

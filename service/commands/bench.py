@@ -58,6 +58,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="SIGMA",
         help="replace every barrier's sigma (soft: its weight; hard: its initial penalty)",
     )
+    p.add_argument(
+        "--prepare",
+        action="store_true",
+        help="real-time iteration: graphmpc prepares each next tick after replying (untimed, "
+        "reported as prepare ms), so the tick time is the feedback phase alone",
+    )
     p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
     p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -71,7 +77,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _one(problem, args, label: str) -> dict:
     from tqdm import tqdm
 
-    from bench.closed_loop import CONTROLLERS, run
+    from bench.closed_loop import CONTROLLERS, Loop, run
 
     names = ["graphmpc"] + (["graphmpc-hard"] if args.hard else [])
     names += list(dict.fromkeys(args.baseline or []))
@@ -84,20 +90,34 @@ def _one(problem, args, label: str) -> dict:
         plant["wind"] = list(args.wind)
     if plant:
         out["plant"] = plant
-    profile: list[dict] = []
-    for name in names:
+    profiles: dict[str, list[dict]] = {n: [] for n in names}
+    prepare = getattr(args, "prepare", False)
+
+    def controller(name: str):
+        if name.startswith("graphmpc"):
+            return CONTROLLERS[name](problem, profiles[name] if args.profile else None, prepare)
+        return CONTROLLERS[name](problem)
+
+    if args.hard:
+        # soft and hard graphmpc tick by tick in turn: their ratio is measured under the same
+        # load (one after the other, two runs on the shared machine gave 1.33 and 1.54)
+        bar.set_description(f"{label} graphmpc, graphmpc-hard")
+        pair = [Loop(problem, controller(n), n, plant) for n in names[:2]]
+        for i in range(args.ticks):
+            for loop in pair:
+                loop.tick(i)
+            bar.update()
+        for n, loop in zip(names[:2], pair, strict=True):
+            out[n] = loop.result.summary()
+    for name in names[2 if args.hard else 0 :]:
         bar.reset(total=args.ticks)  # one bar of --ticks per controller
         bar.set_description(f"{label} {name}")
-        if name.startswith("graphmpc") and args.profile:
-            ctrl = CONTROLLERS[name](problem, profile)
-        else:
-            ctrl = CONTROLLERS[name](problem)
-        out[name] = run(problem, ctrl, name, args.ticks, bar.update, plant).summary()
+        out[name] = run(problem, controller(name), name, args.ticks, bar.update, plant).summary()
+    for name, profile in profiles.items():
         if profile:
             out[name]["profile_ms"] = {
                 k: float(np.median([p[k] for p in profile])) for k in profile[0]
             }
-            profile = []
     out["tracking"] = out["graphmpc"]["tracking"]
     bar.close()
     if "graphmpc-hard" in out:
@@ -165,6 +185,13 @@ def _print(result: dict, label: str = "") -> None:
         "  viol: largest barrier violation at the first step over all ticks (CBF condition "
         "units); u viol: largest control-bound violation of any plan"
     )
+    for name in ("graphmpc", "graphmpc-hard"):
+        if "prepare_ms" in result.get(name, {}):
+            q = result[name]["prepare_ms"]
+            print(
+                f"  {name}: tick = feedback phase; preparation after each reply (untimed above) "
+                f"median {q['median']:.3f} ms, p99 {q['p99']:.3f} ms"
+            )
     for name in ("graphmpc", "graphmpc-hard"):
         if "profile_ms" in result.get(name, {}):
             parts = ", ".join(f"{k} {v:.3f}" for k, v in result[name]["profile_ms"].items())

@@ -89,16 +89,21 @@ class FamilyBuilder:
         u: ca.SX,
         params: ca.SX,
         r: ca.SX,
+        lin: ca.SX | None = None,
     ) -> ca.Function:
+        """(columns..., params) -> (r, J_1, ..., J_m); the Jacobians are those of `lin` when
+        given (a hard row's gated linearisation, see _constraint), else of r."""
         ins, outs = [], [r]
+        lin = r if lin is None else lin
         for v in variables:
             if v.component is None:
                 ins.append(u)
-                outs.append(ca.jacobian(r, u))
+                outs.append(ca.jacobian(lin, u))
             else:
                 d = cols[v]
                 ins.append(d)
-                outs.append(ca.mtimes(ca.jacobian(r, d), self.model.chart_jacobian(v.component, d)))
+                chart = self.model.chart_jacobian(v.component, d)
+                outs.append(ca.mtimes(ca.jacobian(lin, d), chart))
         ins.append(params)
         return ca.Function(name, ins, [ca.densify(o) for o in outs])
 
@@ -129,12 +134,12 @@ class FamilyBuilder:
             return range(spec_steps[0], spec_steps[1] + 1)
         return range(0, N) if uses_u else range(1, N + 1)
 
-    def _family(self, kind, r, cols, u, params, steps, noise, names, **extra) -> Family:
-        variables, by_var = self._variables(r, cols, u)
+    def _family(self, kind, r, cols, u, params, steps, noise, names, lin=None, **extra) -> Family:
+        variables, by_var = self._variables(r if lin is None else ca.vertcat(r, lin), cols, u)
         if not variables:  # a constant residual still needs a variable for gtsam: x_k's first
             first = next(iter(cols[0]))
             variables, by_var = [Var(first, 0)], {Var(first, 0): cols[0][first]}
-        fn = self._function(kind, variables, by_var, u, params, r)
+        fn = self._function(kind, variables, by_var, u, params, r, lin)
         return Family(
             kind=kind,
             steps=steps,
@@ -178,7 +183,17 @@ class FamilyBuilder:
         mu, scale = ca.SX.sym("al_mu", n), ca.SX.sym("al_scale", n)
         shifted = g + mu
         r = scale * (shifted if equality else ca.fmax(shifted, 0))
+        lin = None
+        eps = self.problem.solver.constraint_lookahead
+        if not equality and eps > 0:
+            # the linearisation sees an inactive row within `eps` of its boundary as active (its
+            # residual stays 0): a Gauss-Newton step otherwise ignores the rows that sit just
+            # inside their boundary and steps across them (on multi_obstacle, 95 % of the rows
+            # violated after a tick's first iteration, measured). Only J^T J changes, J^T r
+            # does not (r = 0 there), so the fixed points (the solutions) stay the same.
+            gate = ca.if_else(shifted > -eps, 1.0, 0.0)
+            lin = scale * gate * shifted
         return self._family(
-            kind, r, cols, u, ca.vertcat(params, mu, scale), steps, noise, names,
+            kind, r, cols, u, ca.vertcat(params, mu, scale), steps, noise, names, lin=lin,
             hinge=not equality, hard=True, equality=equality, al_offset=params.shape[0], **extra
         )  # fmt: skip

@@ -105,6 +105,17 @@ def test_bench_runs_an_se2_rover_against_the_baseline(tmp_path) -> None:
         assert len(r["trajectory"][-1]["state"]["pose"]) == 3
 
 
+def test_prepare_reports_the_preparation_beside_the_feedback_tick(tmp_path) -> None:
+    """--prepare: graphmpc (soft and hard) prepares each next tick after replying; the JSON
+    and the table report the preparation's time beside the tick's (no timing asserted)."""
+    data = _bench(tmp_path, "problems/circle.yaml", "--prepare", "--hard", "--profile")
+    for name in ("graphmpc", "graphmpc-hard"):
+        r = data[name]
+        assert set(r["prepare_ms"]) == {"median", "p99"} and r["prepare_ms"]["median"] > 0.0
+        assert r["failed_ticks"] == 0 and r["tracking_rmse_m"] < 0.5
+        assert set(r["profile_ms"]) >= {"kernel", "linearize", "elimination", "report"}
+
+
 def test_wind_needs_a_velocity_state(tmp_path) -> None:
     path = tmp_path / "rover.yaml"
     path.write_text(yaml.safe_dump(ROVER))

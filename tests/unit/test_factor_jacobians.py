@@ -14,6 +14,7 @@ import yaml
 
 from schemas.factors import HINGE_KINDS
 from schemas.problem import Problem
+from service import parameters
 from service.manifolds import manifold
 from service.solver import Solver
 from tests.unit.jacobian_harness import (
@@ -344,14 +345,25 @@ def set_targets(s: Solver, values: gtsam.Values) -> None:
     ref_states = s.reference.window(T0, dt, N + 1)
     x0 = {
         c: s.manifolds[c].retract(x, np.full(s.manifolds[c].dim, 1e-3))
-        for c, x in s._state_at(values, 0).items()
+        for c, x in state_at(s, values, 0).items()
     }
-    s._set_targets(x0, ref_states, s.reference.controls(ref_states, dt))
+    parameters.set_targets(
+        s.program, s.manifolds, x0, ref_states, s.reference.controls(ref_states, dt)
+    )
 
 
 @functools.cache
 def solver(case: str) -> Solver:
     return Solver(Problem.model_validate(CASES[case]()))
+
+
+def state_at(s: Solver, values: gtsam.Values, k: int) -> dict:
+    """Step k's state, component by component, read out of gtsam `values`."""
+    out = {}
+    for c, key in s.compiled.state_keys[k].items():
+        m = s.manifolds[c]
+        out[c] = m.from_gtsam(m.at(values, key))
+    return out
 
 
 def sample(case: str, seed: int) -> gtsam.Values:
@@ -361,7 +373,7 @@ def sample(case: str, seed: int) -> gtsam.Values:
     compiled = s.compiled
     rng = np.random.default_rng(seed)
     values = random_values(compiled, rng, SCALES.get(case, 1.0))
-    s._set_parameters(T0)
+    parameters.set_times(s.program, s.problem, s.reference, T0)
     set_targets(s, values)
     s._predict_obstacles(T0, None)
     if seed % SAMPLES:
@@ -434,11 +446,11 @@ def test_jacobians_on_a_rollout(case: str, controls: str) -> None:
         )
         us.append(u * (controls != "zero"))
         values.update(key, us[-1])
-    states = s._rollout(s._state_at(values, 0), us, T0)
+    states = s._rollout(state_at(s, values, 0), us, T0)
     for k, state in enumerate(states):
         for c, key in compiled.state_keys[k].items():
             values.update(key, compiled.manifolds[c].to_gtsam(state[c]))
-    s._set_parameters(T0)
+    parameters.set_times(s.program, s.problem, s.reference, T0)
     set_targets(s, values)
     s._predict_obstacles(T0, None)
     place_obstacles_near(compiled, values, rng)

@@ -181,16 +181,93 @@ def test_catalogue_and_families_say_which_factors_are_hard() -> None:
 
 
 # ---------------------------------------------------------------------------- Jacobians
-def test_hard_rows_match_central_differences() -> None:
-    """Every constraint factor of the unicycle case hard, with nonzero multipliers and grown
-    penalties in the kernel's parameters: the harness checks the AL rows' Jacobians."""
-    import tests.unit.test_factor_jacobians as tj
-
+def unicycle_hard(lookahead: float) -> dict:
+    """The harness's unicycle case with every constraint factor hard."""
     data = unicycle("rk4")
     data["name"] = "unicycle_hard"
     for f in data["factors"]:
         if f["type"] in HARD_KINDS:
             f["hard"] = True
+    data.setdefault("solver", {})["constraint_lookahead"] = lookahead
+    return data
+
+
+def test_lookahead_linearises_rows_near_their_boundary_as_active() -> None:
+    """constraint_lookahead eps: an inactive hard inequality row with -eps < g + mu <= 0 keeps
+    residual 0 but gets the Jacobian it would have if active (the same row evaluated with mu
+    moved up by eps, where it is), a row further inside gets none, and an active row the
+    plain AL row's; equalities are untouched."""
+    eps = 0.3
+    solver = Solver(Problem.model_validate(unicycle_hard(lookahead=eps)))
+    prog, al = solver.program, solver.multipliers
+    solver.solve(dict(solver.problem.initial_state), 0.0)  # the kernel's columns: a solution
+    rng = np.random.default_rng(5)
+    for f in al.families:
+        f.s[...] = rng.uniform(1.0, 3.0, f.s.shape)
+        f.lam[...] = rng.uniform(0.0, 0.5, f.lam.shape) * f.s**2 / f.sigma**2
+    al.write()
+
+    def evaluate() -> tuple[np.ndarray, dict]:
+        prog.evaluate()
+        return prog.residual.copy(), {v: J.copy() for v, J in prog.jacobian.items()}
+
+    r0, J0 = evaluate()
+    for f in al.families:  # g + mu, per row and step
+        f.mu[...] += 1e3
+    big, _ = evaluate()
+    shifted = {id(f): big[f.rows, f.steps] * f.sigma / f.scale - 1e3 for f in al.families}
+    for f in al.families:
+        f.mu[...] += eps - 1e3
+    _, J_up = evaluate()
+    counts = {"band": 0, "inside": 0, "active": 0}
+    for f in al.families:
+        if f.equality:
+            continue
+        x = shifted[id(f)]
+        for v, J in J0.items():
+            d = J.shape[1] // (prog.N + 1)
+            for j, k in enumerate(range(f.steps.start, f.steps.stop)):
+                for i, row in enumerate(range(f.rows.start, f.rows.stop)):
+                    block, up = J[row, k * d : (k + 1) * d], J_up[v][row, k * d : (k + 1) * d]
+                    if x[i, j] > 1e-9:
+                        counts["active"] += 1
+                        assert r0[row, k] > 0
+                    elif x[i, j] > -eps + 1e-9:
+                        counts["band"] += 1
+                        assert r0[row, k] == 0.0
+                        np.testing.assert_allclose(block, up, atol=1e-9)
+                    elif x[i, j] < -eps - 1e-9:
+                        counts["inside"] += 1
+                        assert not block.any()
+    assert min(counts.values()) > 0, counts
+
+
+def test_lookahead_saves_the_iterations_a_step_across_unseen_rows_costs() -> None:
+    """multi_obstacle, every barrier hard at sigma 0.5 (issue 10's closed loop): with the
+    plain hinge (lookahead 0) a tick's first Gauss-Newton step crosses rows that sat just inside
+    their boundary and the extra iterations pull it back; linearising those rows as active
+    saves most of them, and the barrier still holds to the tolerance."""
+    base = hardened(load_problem("problems/multi_obstacle.yaml"), 0.5)
+    ticks, iterations = 80, {}
+    for eps in (0.0, 0.1):
+        data = base.model_dump(mode="json", exclude_unset=True)
+        data["solver"]["constraint_lookahead"] = eps
+        problem = Problem.model_validate(data)
+        result = run(problem, graphmpc_controller(problem), f"eps={eps}", ticks)
+        iterations[eps] = float(np.mean([t.iterations for t in result.ticks]))
+        summary = result.summary(trajectory=False)
+        assert summary["max_first_step_barrier_violation"] <= problem.solver.constraint_tolerance
+        assert summary["failed_ticks"] == 0
+    assert iterations[0.1] < 0.75 * iterations[0.0], iterations
+
+
+def test_hard_rows_match_central_differences() -> None:
+    """Every constraint factor of the unicycle case hard, with nonzero multipliers and grown
+    penalties in the kernel's parameters: the harness checks the AL rows' Jacobians."""
+    import tests.unit.test_factor_jacobians as tj
+
+    # the AL rows' own derivative: without the lookahead's gated linearisation (tested below)
+    data = unicycle_hard(lookahead=0.0)
     tj.CASES["unicycle_hard"] = lambda: data
     tj.solver.cache_clear()
     try:

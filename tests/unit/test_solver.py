@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 import yaml
 
-from bench.closed_loop import graphmpc_controller, run
+from bench.closed_loop import graphmpc_controller, hardened, run
 from schemas.load import load_problem
 from schemas.messages import ObstacleUpdate, Solution
 from schemas.problem import Problem
+from service import parameters
 from service.errors import InputError
 from service.solver import Solver
+from service.wire import parse_state
 
 
 def _variant(name: str, edit) -> Problem:
@@ -212,3 +214,100 @@ def test_reference_override_in_wire_form_gives_the_same_plan() -> None:
     a = np.array([x for u in plain.controls for v in u.values() for x in v])
     b = np.array([x for u in override.controls for v in u.values() for x in v])
     assert np.max(np.abs(a - b)) < 1e-6
+
+
+# ------------------------------------------------------- real-time iteration: prepare(t)
+def _plan(sol: Solution) -> np.ndarray:
+    return np.array([np.concatenate([u[c] for c in sorted(u)]) for u in sol.controls])
+
+
+def _twins(problem: Problem, ticks: int = 3) -> tuple[Solver, Solver, dict, float]:
+    """Two solvers with the same history (each tick flies to its own plan's x_1): the state
+    and time of the next tick."""
+    a, b = Solver(problem), Solver(problem)
+    dt, state = problem.horizon.dt, dict(problem.initial_state)
+    for i in range(ticks):
+        sol_a, sol_b = a.solve(state, i * dt), b.solve(state, i * dt)
+        np.testing.assert_array_equal(_plan(sol_a), _plan(sol_b))
+        state = sol_a.states[1]
+    return a, b, state, ticks * dt
+
+
+@pytest.mark.parametrize("name", ["circle", "multi_obstacle", "rover"])
+def test_a_prepared_solve_is_the_plain_solve_when_the_state_is_the_prediction(name) -> None:
+    """prepare(t) linearises at the shifted warm start with x_0 at its prediction and
+    eliminates down to x_0; when the measured state is that prediction, the feedback step is
+    the plain solve's step, so the plans agree (to rounding), hard multipliers included."""
+    problem = load_problem(f"problems/{name}.yaml")
+    if name == "multi_obstacle":
+        problem = hardened(problem, 0.5)
+    a, b, state, t = _twins(problem)
+    assert a.prepare(t)
+    sol_a, sol_b = a.solve(state, t), b.solve(state, t)
+    assert sol_a.status == sol_b.status and sol_a.iterations == sol_b.iterations
+    np.testing.assert_allclose(_plan(sol_a), _plan(sol_b), atol=1e-6)
+
+
+def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle) -> None:
+    """With a measured x_0 away from the prediction, the feedback phase's step (the x_0 prior
+    at its new target added to the prepared elimination) is the step of the whole graph
+    linearised at the prepared point with that target."""
+    a, _, state, t = _twins(circle)
+    assert a.prepare(t)
+    opt, compiled = a._optimizer, a.compiled
+    moved = {**state, "p": list(np.add(state["p"], [0.03, -0.02, 0.01]))}
+    parameters.set_targets(a.program, a.manifolds, parse_state(circle, moved), None, None)
+    values = opt.prepared.values
+    _, step = opt._feedback()
+    a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
+    compiled.batch.armed = True
+    try:
+        full = compiled.graph.linearize(values).eliminateSequential(opt._ordering).optimize()
+    finally:
+        compiled.batch.armed = False
+    moved_x0 = step.at(compiled.state_keys[0]["p"])
+    assert np.abs(moved_x0).max() > 0.01  # the step carries the new x_0
+    for key in compiled.delta_keys:
+        np.testing.assert_allclose(step.at(key), full.at(key), atol=1e-8)
+
+
+def test_a_prepared_solve_with_a_measured_state_tracks_as_the_plain_one(circle) -> None:
+    """In closed loop against the RKMK4 plant (x_0 is not the prediction), preparing every
+    next tick keeps the tracking and the clearance of the plain solve."""
+    plain = run(circle, graphmpc_controller(circle), "plain", 120).summary(False)
+    prepared = run(circle, graphmpc_controller(circle, prepare=True), "rti", 120).summary(False)
+    assert prepared["failed_ticks"] == 0 and "prepare_ms" in prepared
+    assert prepared["tracking_rmse_m"] <= 1.1 * plain["tracking_rmse_m"]
+    assert prepared["min_clearance_m"] >= plain["min_clearance_m"] - 0.02
+
+
+def test_a_solve_the_preparation_does_not_fit_discards_it() -> None:
+    """Another time, an obstacle update or a reference override: the solve is the plain one
+    (the hard multipliers' shift of the preparation undone)."""
+    problem = hardened(load_problem("problems/multi_obstacle.yaml"), 0.5)
+    dt = problem.horizon.dt
+    a, b, state, t = _twins(problem)
+    for s in (a, b):  # nonzero multipliers and penalties: a shift moves them
+        rng = np.random.default_rng(1)
+        for f in s.multipliers.families:
+            f.lam[...] = rng.uniform(0.0, 60.0, f.lam.shape)  # mu up to 15: rows active
+            f.s[...] = rng.uniform(1.0, 3.0, f.s.shape)
+        s.multipliers.write()
+    assert a.prepare(t)
+    np.testing.assert_allclose(_plan(a.solve(state, t + dt)), _plan(b.solve(state, t + dt)))
+    assert a.prepare(t + 2 * dt)
+    update = [ObstacleUpdate(name="s1", position=[-2.0, -1.2, 1.1])]
+    a.set_obstacles(update)
+    b.set_obstacles(update)
+    np.testing.assert_allclose(_plan(a.solve(state, t + 2 * dt)), _plan(b.solve(state, t + 2 * dt)))
+
+
+def test_prepare_needs_a_warm_start_and_gauss_newton() -> None:
+    circle = load_problem("problems/circle.yaml")
+    solver = Solver(circle)
+    assert not solver.prepare(0.05)  # nothing to shift yet
+    lm = _variant("circle", lambda d: d["solver"].__setitem__("type", "levenberg_marquardt"))
+    solver = Solver(lm)
+    solver.solve(lm.initial_state, 0.0)
+    assert not solver.prepare(lm.horizon.dt)
+    assert solver.solve(lm.initial_state, lm.horizon.dt).status in ("ok", "constraint_violation")

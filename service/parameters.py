@@ -1,0 +1,71 @@
+"""The per-tick data a compiled program's kernel reads from its parameter buffers: per-step
+times and reference context, the obstacles' predicted centres and velocities, x_0 and the
+reference and control-reference targets of the prior families. Written in place, once per tick
+(the graph's structure never changes)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from schemas.problem import Problem
+from service.compiler.program import Program
+from service.reference import ReferenceTrajectory
+
+
+def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t: float) -> None:
+    """Per-step times and the reference context the compiled families read."""
+    dt = problem.horizon.dt
+    context = None
+    for fam, buf in zip(prog.families, prog.params, strict=True):
+        ks = np.asarray(fam.steps, dtype=float)
+        if fam.param_kind == "time":
+            buf[0] = t + ks * dt
+        elif fam.param_kind == "context":
+            if context is None:
+                context = reference.context(t, dt, problem.horizon.steps + 1)
+            # its first rows: a hard family's multiplier parameters follow them
+            buf[: context.shape[0]] = context[:, fam.steps.start : fam.steps.stop]
+
+
+def set_obstacles(prog: Program, problem: Problem, predicted: dict, radii: dict) -> None:
+    """Each obstacle family's per-step centre, velocity and safe distance (radius + margin);
+    `predicted`: name -> (positions, velocities), (N+1) x d each."""
+    d = problem.position_dim
+    for fam, buf in zip(prog.families, prog.params, strict=True):
+        if fam.param_kind != "obstacles":
+            continue
+        ks = np.asarray(fam.steps)
+        for i, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+            pos, vel = predicted[name]
+            base = i * (2 * d + 1)
+            buf[base : base + d] = pos[ks].T
+            buf[base + d : base + 2 * d] = vel[ks].T
+            buf[base + 2 * d] = radii[name] + margin
+
+
+def set_targets(
+    prog: Program,
+    manifolds: dict,
+    x0: dict,
+    ref_states: list[dict] | None,
+    ref_controls: list | None,
+) -> None:
+    """x_0, the reference and the control reference into the prior families' parameters;
+    `ref_states` None: x_0 only (the feedback phase of a prepared tick)."""
+    for fam, buf in zip(prog.families, prog.params, strict=True):
+        if fam.param_kind == "controls" and ref_controls is not None:
+            buf[...] = np.asarray(ref_controls, dtype=float).T
+        elif fam.param_kind == "targets":
+            if fam.kind != "initial" and ref_states is None:
+                continue
+            at = 0
+            for c in fam.targets:
+                m = manifolds[c]
+                if fam.kind == "initial":
+                    buf[at : at + m.data, 0] = m.to_data(x0[c])
+                else:
+                    assert ref_states is not None
+                    buf[at : at + m.data] = np.array(
+                        [m.to_data(ref_states[k][c]) for k in fam.steps]
+                    ).T
+                at += m.data
