@@ -66,7 +66,9 @@ def _swap_forever(endpoint: str, done: threading.Event, counts: list[int]) -> No
 
 
 def run_once(run: int, fly_s: float, logs: Path) -> dict[str, object]:
-    udp, flying, busy = _free_port(socket.SOCK_DGRAM), _free_port(0), _free_port(0)
+    udp, flying, busy = (
+        _free_port(k) for k in (socket.SOCK_DGRAM, socket.SOCK_STREAM, socket.SOCK_STREAM)
+    )
     files = {k: (logs / f"{k}{run}.log").open("w") for k in ("sim", "serve", "busy")}
     procs = [
         subprocess.Popen(
