@@ -292,3 +292,11 @@ class Status(Message):
     attitude_ticks: int = Field(
         0, ge=0, description="ticks that sent the level attitude (the previous plan too old)"
     )
+    prepare_ms: float = Field(
+        0.0,
+        ge=0,
+        description="the last real-time-iteration preparation between ticks, ms (not in solve_ms)",
+    )
+    prepared_solves: int = Field(
+        0, ge=0, description="flown plans whose first iteration was prepared before the state"
+    )

@@ -10,9 +10,10 @@ One concern per module:
     machine.py    the failsafe/late-solve policy, pure (no asyncio, MAVSDK or sockets)
     records.py    telemetry, tick records, counters
     loop.py       the asyncio I/O loop feeding the machine and sending what it decides
+    clock.py      the plan clock's fixed tick grid, and whether the next solve can be prepared
     subscribe.py  MAVSDK telemetry subscriptions
     guard.py      a thread outside the loop: levels the vehicle if the loop stalls
-    worker.py     the solve thread; MAVSDK log routing
+    worker.py     the solve thread (and its preparation of the next solve); MAVSDK log routing
     handle.py     start_bridge and BridgeHandle
 
 Safety (docs/px4.md): MAVSDK re-sends the last setpoint at 20 Hz for as long as it lives, so

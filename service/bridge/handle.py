@@ -13,7 +13,7 @@ from service.bridge.loop import Bridge, Publish
 from service.bridge.machine import FAILSAFES, Policy
 from service.bridge.records import BridgeStats
 from service.bridge.setpoint import px4_refusal
-from service.bridge.worker import route_mavsdk_logs
+from service.bridge.worker import Prepare, route_mavsdk_logs
 
 log = logging.getLogger("graphmpc.bridge")
 
@@ -78,6 +78,7 @@ def start_bridge(
     connect_timeout_s: float = 30.0,
     hover_thrust: float | None = None,
     publish_plans: bool = True,
+    prepare: Prepare | None = None,
 ) -> BridgeHandle:
     """Connect to the vehicle at `url` (e.g. udpin://0.0.0.0:14540) and fly `solve`'s plans.
 
@@ -86,7 +87,10 @@ def start_bridge(
     otherwise it streams and the pilot switches to offboard. publish(suffix, msg) receives the
     Status, Setpoint and (publish_plans) Plan messages for graphmpc/@v1/<instance>/<suffix>.
     `problem` may be a callable returning the problem in force (re-read every tick, so a
-    swapped problem's bounds and constants apply). ValueError names a bad argument.
+    swapped problem's bounds and constants apply). `prepare(t)` (Instance.prepare, beside the
+    claimed solve) is called after each solve with the next tick's time, outside the solve's
+    timing, when the period is a whole number of the plan's steps (real-time iteration).
+    ValueError names a bad argument.
     """
     first = problem() if callable(problem) else problem
     refusal = px4_refusal(first)
@@ -118,6 +122,7 @@ def start_bridge(
         connect_timeout_s=connect_timeout_s,
         hover_thrust=hover_thrust,
         publish_plans=publish_plans,
+        prepare=prepare,
     )
     thread = threading.Thread(target=bridge.run, name=f"graphmpc-bridge-{instance}", daemon=True)
     thread.start()

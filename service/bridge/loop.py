@@ -21,6 +21,7 @@ import pydantic
 
 from schemas.messages import Plan, SolveRequest, Status
 from schemas.problem import Problem
+from service.bridge.clock import PlanClock, tick_rate
 from service.bridge.commands import failsafe_mode, takeoff, until_stopped, wait_telemetry
 from service.bridge.guard import LoopGuard
 from service.bridge.machine import (
@@ -33,7 +34,7 @@ from service.bridge.machine import (
 from service.bridge.records import Telemetry, setpoint_message, status_message, tick_record
 from service.bridge.setpoint import AttitudeSetpoint, RateSetpoint, edge_from_problem
 from service.bridge.subscribe import subscribe
-from service.bridge.worker import SolveWorker
+from service.bridge.worker import Prepare, SolveWorker
 from service.frames import quat_to_yaw_ned, state_from_ned
 
 log = logging.getLogger("graphmpc.bridge")
@@ -60,6 +61,7 @@ class Bridge:
         connect_timeout_s: float,
         hover_thrust: float | None,
         publish_plans: bool = True,
+        prepare: Prepare | None = None,
     ) -> None:
         # A callable problem is re-read every tick, so a swap's new bounds and constants apply.
         self._problem_of = problem if callable(problem) else (lambda: problem)
@@ -68,6 +70,7 @@ class Bridge:
         self.machine = Machine(policy, edge_from_problem(self.problem, hover_thrust))
         self.stats = self.machine.stats
         self.solve, self.instance, self.url = solve, instance, url
+        self.prepare = prepare  # the solve's preparation phase, run by the worker between ticks
         self.offboard, self.rate_hz = offboard, rate_hz
         self._publish, self.publish_plans = publish, publish_plans
         self.takeoff_altitude, self.connect_timeout_s = takeoff_altitude, connect_timeout_s
@@ -77,7 +80,7 @@ class Bridge:
         # replaces it (never less than two periods: a tick may wait a period on its solve).
         period = 1.0 / rate_hz
         self.guard = LoopGuard(max(policy.plan_max_age_s, 2 * period) + period, policy.failsafe)
-        self._t0: float | None = None  # monotonic time the plan clock started (offboard)
+        self.clock = PlanClock(rate_hz)  # the plan clock's grid, started with offboard
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop_event: asyncio.Event | None = None
         self._stop_requested = threading.Event()
@@ -111,25 +114,20 @@ class Bridge:
         except Exception:  # noqa: BLE001 - a dashboard hiccup must not stop the flight
             log.exception("bridge: publish %s failed", suffix)
 
-    def _plan_t(self, now: float) -> float:
-        return 0.0 if self._t0 is None else now - self._t0
-
     def _set_status(self, state: str, reason: str = "", force: bool = False, **kw: Any) -> None:
         now = time.monotonic()
         if self.machine.latched is not None and state not in ("failsafe", "stopped"):
             # A tick that was under way when a watchdog latched must not paint over it.
             state, reason = "failsafe", self.machine.reason
         changed = state != self.status.state or reason != self.status.reason
-        ticks = list(self._tick_times)
-        tick_hz = (len(ticks) - 1) / (ticks[-1] - ticks[0]) if len(ticks) > 2 else 0.0
         self.status = status_message(
             self.status,
             self.stats,
-            t=self._plan_t(now),
+            t=self.clock.elapsed(now),
             state=state,
             failsafe=self.machine.latched,
             reason=reason,
-            tick_hz=tick_hz,
+            tick_hz=tick_rate(self._tick_times),
             **kw,
         )
         if changed or force or now - self._status_published >= 0.2:
@@ -170,7 +168,7 @@ class Bridge:
         self._set_status("starting", f"connecting {self.url}", force=True)
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         mav = Mavsdk(cfg)
-        worker = SolveWorker(self.solve)
+        worker = SolveWorker(self.solve, self.prepare)
         tasks: list[asyncio.Future] = []
         try:
             await mav.add_any_connection(self.url)
@@ -236,7 +234,7 @@ class Bridge:
                 if cmd is not None:
                     await self._failsafe(cmd)
                 return
-            self._t0 = time.monotonic()
+            self.clock.start(time.monotonic())
             log.info("bridge: offboard started, flying %s at %.1f Hz", self.instance, self.rate_hz)
         self._start_guard()
         period = 1.0 / self.rate_hz
@@ -253,8 +251,9 @@ class Bridge:
                     break
                 except TimeoutError:
                     pass
-            next_tick += period
-            if time.monotonic() - next_tick > period:
+            # On the plan clock, tick k runs at t0 + k / rate: its solve's t is the grid's.
+            next_tick = self.clock.next_tick(time.monotonic()) or next_tick + period
+            if self.clock.t0 is None and time.monotonic() - next_tick > period:
                 next_tick = time.monotonic() + period  # fell behind: skip, do not burst
             if self.machine.latched is not None:
                 self._set_status("failsafe", self.status.reason)
@@ -269,8 +268,8 @@ class Bridge:
 
     def _mode_state(self) -> str:
         if self.tel.mode == "OFFBOARD":
-            if self._t0 is None:
-                self._t0 = time.monotonic()  # the pilot switched: the plan clock starts now
+            if self.clock.t0 is None:
+                self.clock.start(time.monotonic())  # the pilot switched: the clock starts now
             self._was_offboard = True
             return "offboard"
         return "streaming"
@@ -300,24 +299,25 @@ class Bridge:
             state = state_from_ned(self.tel.position, self.tel.velocity, self.tel.q)  # type: ignore[arg-type]
             p = state["p"]
         obs = Observation(now, age, p, self._yaw_deg(), mode_state == "offboard")
-        outcome = (
-            None
-            if state is None
-            else await worker.within(
-                SolveRequest(state=state, t=self._plan_t(now)), 1.0 / self.rate_hz, now
-            )
-        )
+        # The state is measured about now, at grid time t; the plan is indexed from there.
+        t, at = self.clock.tick(now)
+        outcome = None
+        if state is not None:
+            outcome = await worker.within(SolveRequest(state=state, t=t), 1.0 / self.rate_hz, at)
+        self.stats.prepares, self.stats.prepare_ms = worker.prepares, worker.prepare_ms
         step = self.machine.tick(obs, outcome)
-        await self._carry_out(step, now, state, mode_state)
+        await self._carry_out(step, now, state, mode_state, t)
+        if state is not None:  # the next grid tick's solve, after this one's setpoint is out
+            worker.prepare(self.clock.next_t(t, self.problem.horizon.dt))
 
-    async def _carry_out(self, step: Step, now: float, state: dict | None, mode: str) -> None:
+    async def _carry_out(self, step: Step, now: float, state: Any, mode: str, t: float) -> None:
         cmd = step.command
         if isinstance(cmd, Failsafe):
             await self._failsafe(cmd)
             return
         if cmd is None or self.machine.latched is not None:
             return  # latched (a watchdog fired while we solved): the failsafe owns the stream
-        await self._send(cmd, self._plan_t(now))
+        await self._send(cmd, self.clock.elapsed(now))
         sol = step.adopted
         if sol is None:
             log.warning("bridge: %s; sent %s", step.reason, cmd.source)
@@ -325,7 +325,7 @@ class Bridge:
             self._set_status(state_name, step.reason)
             return
         assert state is not None
-        rec = tick_record(self._plan_t(now), now, state["p"], sol)
+        rec = tick_record(t, now, state["p"], sol)
         self.stats.history.append(rec)
         reason = "" if mode == "offboard" else f"vehicle in {self.tel.mode}"
         if self._was_offboard and mode != "offboard":
@@ -393,7 +393,8 @@ class Bridge:
             return
         # First stop repeating the plan: a level attitude at hover thrust, current heading.
         await self._send(
-            self.machine.edge.level(self._yaw_deg(), "failsafe"), self._plan_t(time.monotonic())
+            self.machine.edge.level(self._yaw_deg(), "failsafe"),
+            self.clock.elapsed(time.monotonic()),
         )
         await failsafe_mode(policy, self.tel, self._offboard_plugin, self._action, self._call)
         log.log(level, "bridge: failsafe %s commanded", policy)

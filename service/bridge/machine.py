@@ -112,6 +112,7 @@ class Solved:
     solution: Solution
     measured_at: float  # monotonic s of the state in the request (the plan's t0)
     solve_s: float
+    prepared: bool = False  # its first iteration was prepared before the state arrived
 
 
 @dataclass(frozen=True)
@@ -200,6 +201,8 @@ class Machine:
             return self._bad(obs, f"unusable control: {e}")
         self.bad_in_row = 0
         self.stats.solves_ok += 1
+        if outcome.prepared:
+            self.stats.prepared_solves += 1
         if sol.status == "constraint_violation":
             self.stats.constraint_violations += 1
         if sp.projected:

@@ -68,6 +68,9 @@ class BridgeStats:
     failsafes: int = 0  # failsafes taken (latched; a stop after one can add a second)
     max_divergence_m: float = 0.0  # largest |measured p - plan's predicted p| seen in offboard
     setpoints_sent: int = 0
+    prepared_solves: int = 0  # flown plans whose solve had been prepared (real-time iteration)
+    prepares: int = 0  # preparations made between ticks (the worker's count)
+    prepare_ms: float = 0.0  # the last preparation's time, ms (not part of any solve_ms)
     history: collections.deque[TickRecord] = field(
         default_factory=lambda: collections.deque(maxlen=20000)
     )
@@ -127,5 +130,7 @@ def status_message(prev: Status, stats: BridgeStats, **kw: Any) -> Status:
         deadline_misses=stats.deadline_misses,
         playback_ticks=stats.playback_ticks,
         attitude_ticks=stats.attitude_ticks,
+        prepare_ms=stats.prepare_ms,
+        prepared_solves=stats.prepared_solves,
         **kw,
     )

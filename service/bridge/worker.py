@@ -1,5 +1,5 @@
-"""Threads the bridge's asyncio loop leans on: the solve worker (with its deadline), and
-MAVSDK's log routing."""
+"""Threads the bridge's asyncio loop leans on: the solve worker (with its deadline and the
+real-time iteration's preparation phase), and MAVSDK's log routing."""
 
 from __future__ import annotations
 
@@ -14,16 +14,32 @@ from collections.abc import Callable
 from schemas.messages import Solution, SolveRequest
 from service.bridge.machine import Failed, Late, Outcome, Solved
 
+Prepare = Callable[[float], bool]  # Instance.prepare: the next solve's preparation phase
+_SAME_T = 1e-9  # the solver's own test for "the prepared time" (Solver.solve)
+
 
 class SolveWorker:
     """One daemon thread running solves, so a hung solver can neither block the event loop
-    nor keep the process alive at exit."""
+    nor keep the process alive at exit.
 
-    def __init__(self, solve: Callable[[SolveRequest], Solution]):
+    With `prepare`, the loop asks (`prepare(t)`, once its setpoint is sent) for the next tick's
+    solve to be prepared: queued behind the solve, this thread linearises and eliminates its
+    first iteration around the predicted state (docs/engine.md) while the loop waits for the
+    next tick, so the solve's own time (Solution.solve_ms, the machine's solve_s) stays what it
+    took after its state arrived. The preparation's time is counted apart (`prepare_ms`).
+    """
+
+    def __init__(self, solve: Callable[[SolveRequest], Solution], prepare: Prepare | None = None):
         self._solve = solve
-        self._queue: collections.deque[tuple[SolveRequest, concurrent.futures.Future]] = (
-            collections.deque()
-        )
+        self._prepare = prepare
+        # a solve (request, its future) or a preparation (None, its time)
+        self._queue: collections.deque[
+            tuple[SolveRequest, concurrent.futures.Future] | tuple[None, float]
+        ] = collections.deque()
+        # Written by the worker thread only, read by the loop (plain floats/ints: no lock).
+        self._prepared_t: float | None = None  # the time of the last successful preparation
+        self.prepares = 0  # preparations that succeeded
+        self.prepare_ms = 0.0  # the last preparation's time (successful or not)
         self._cv = threading.Condition()
         self._closed = False
         self._pending: concurrent.futures.Future | None = None
@@ -46,19 +62,28 @@ class SolveWorker:
             waiter = asyncio.wrap_future(fut)
             # A late solve's exception is dropped with it; mark it retrieved so asyncio is quiet.
             waiter.add_done_callback(lambda f: f.cancelled() or f.exception())
-            sol, solve_s = await asyncio.wait_for(asyncio.shield(waiter), deadline)
+            sol, solve_s, prepared = await asyncio.wait_for(asyncio.shield(waiter), deadline)
         except TimeoutError:
             return late
         except Exception as e:  # noqa: BLE001 - any solver exception is a failed solve
             return Failed(f"solve raised {type(e).__name__}: {e}")
-        return Solved(sol, now, solve_s)
+        return Solved(sol, now, solve_s, prepared)
 
     def submit(self, request: SolveRequest) -> concurrent.futures.Future:
+        """Queue a solve; its future's result is (solution, solve s, whether it was prepared)."""
         fut: concurrent.futures.Future = concurrent.futures.Future()
         with self._cv:
             self._queue.append((request, fut))
             self._cv.notify()
         return fut
+
+    def prepare(self, t: float | None) -> None:
+        """Queue the preparation of the solve at t (None, or no `prepare`: nothing to do)."""
+        if t is None or self._prepare is None:
+            return
+        with self._cv:
+            self._queue.append((None, t))
+            self._cv.notify()
 
     def close(self) -> None:
         with self._cv:
@@ -72,16 +97,42 @@ class SolveWorker:
                     self._cv.wait()
                 if self._closed:
                     return
-                request, fut = self._queue.popleft()
+                request, job = self._queue.popleft()
+            if request is None:
+                self._prepare_next(job)  # type: ignore[arg-type]
+                continue
+            fut: concurrent.futures.Future = job  # type: ignore[assignment]
             if not fut.set_running_or_notify_cancel():
                 continue
+            # The solver uses a preparation only for a solve at its time without overrides
+            # (Solver.solve; anything else discards it): the same test says whether this one is.
+            prepared = (
+                self._prepared_t is not None
+                and abs(request.t - self._prepared_t) <= _SAME_T
+                and not request.obstacles
+                and request.reference is None
+            )
+            self._prepared_t = None
             try:
                 t0 = time.monotonic()
                 sol = self._solve(request)
                 # The solve's own time (not the loop's wake-up after it): the machine's input.
-                fut.set_result((sol, time.monotonic() - t0))
+                fut.set_result((sol, time.monotonic() - t0, prepared))
             except BaseException as e:  # noqa: BLE001 - reported as a failed solve
                 fut.set_exception(e)
+
+    def _prepare_next(self, t: float) -> None:
+        """After the tick's setpoint, before the next state: outside every timed call."""
+        t0 = time.monotonic()
+        try:
+            ok = bool(self._prepare(t))  # type: ignore[misc]
+        except Exception:  # noqa: BLE001 - the next solve is then a plain one
+            logging.getLogger("graphmpc.bridge").exception("bridge: prepare(%.3f) raised", t)
+            ok = False
+        self.prepare_ms = (time.monotonic() - t0) * 1000.0
+        if ok:
+            self.prepares += 1
+            self._prepared_t = t
 
 
 _mavsdk_logs_routed = False

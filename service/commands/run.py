@@ -190,6 +190,7 @@ def main(args: argparse.Namespace) -> int:
             max_failures=args.max_failures,
             plan_max_age_s=args.plan_max_age,
             divergence_m=args.divergence,
+            prepare=inst.prepare,  # the claimed solve's preparation phase, between ticks
         )
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()

@@ -235,4 +235,5 @@ def _start_bridge(service, name: str, args: argparse.Namespace):
         max_failures=args.max_failures,
         plan_max_age_s=args.plan_max_age,
         divergence_m=args.divergence,
+        prepare=inst.prepare,  # the claimed solve's preparation phase, between ticks
     )

@@ -213,6 +213,34 @@ class Instance:
                 self._running.pop(me, None)
         return reply_from(solution, self.name)
 
+    def prepare(self, t: float) -> bool:
+        """Prepare the owner's next solve at time t (`Solver.prepare`, real-time iteration):
+        called between ticks, after a reply, so the solve at t only adds the measured state.
+
+        Same discipline as `solve`: the solver in force, under its lock (a swap meanwhile
+        leaves the new solver unprepared; its first solve is a plain one). False when nothing
+        was prepared: see Solver.prepare, or obstacle updates are pending (the solve applies
+        them, and reports a bad one, as it always has). A failure forgets the warm start, as a
+        failed solve does, and is False too: a preparation is never the reason a tick fails.
+        """
+        with self._slot_lock:
+            slot = self._main
+        solver = slot.solver
+        with slot.lock:
+            with self._obstacle_lock:
+                if slot.pending:
+                    return False
+            me = threading.get_ident()
+            self._running[me] = time.monotonic()
+            try:
+                return bool(solver.prepare(t))
+            except Exception:  # noqa: BLE001 - see the docstring
+                log.exception("instance %s: prepare(%.3f) failed; next solve is cold", self.name, t)
+                solver.reset()
+                return False
+            finally:
+                self._running.pop(me, None)
+
     def stalled_s(self) -> float:
         """How long the longest running solve has run (0 when none runs)."""
         starts = list(self._running.values())
@@ -228,7 +256,8 @@ class Instance:
     # ---------------------------------------------------------------------------- ownership
 
     def claim(self, owner: str = "bridge") -> Callable[[SolveRequest], SolveReply]:
-        """Make the instance the owner's: returns the owner's solve.
+        """Make the instance the owner's: returns the owner's solve (`prepare` is its
+        preparation phase, for the owner to call between its solves).
 
         From now on network solves use a solver of their own (compiled here, before the owner's
         first tick) and network state puts are refused with `owned_by_bridge`.

@@ -1,5 +1,6 @@
 """Closed loop: the real Solver on problems/circle.yaml flies the simulated vehicle through the
-MAVSDK bridge (real MAVSDK, loopback UDP) for 10 s of the circle."""
+MAVSDK bridge (real MAVSDK, loopback UDP) for 10 s of the circle, as `graphmpc run` wires it: the
+instance's claimed solve, and its preparation of each next tick (real-time iteration)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ import numpy as np
 import pytest
 
 from schemas.load import load_problem
-from schemas.messages import Setpoint, SolveRequest, Status
+from schemas.messages import Setpoint, Status
 from service.bridge import start_bridge
 from service.reference import ReferenceTrajectory
+from service.server.instance import Instance
 from service.sim.vehicle import SimVehicle
-from service.solver import Solver
 from tests.system.mavsdk_helpers import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
@@ -26,18 +27,16 @@ CLEARANCE_BOUND_M = 0.05  # distance to the ball's surface; the CBF margin is 0.
 
 def test_circle_closed_loop_through_mavsdk():
     problem = load_problem("problems/circle.yaml")
-    solver = Solver(problem)
+    with open("problems/circle.yaml") as f:
+        inst = Instance("circle", problem, f.read())
     ref = ReferenceTrajectory(problem)
     ball = problem.obstacles[0]
     port = free_udp_port()
     published: list[tuple[str, object]] = []
     veh = SimVehicle.from_problem(problem, target=f"127.0.0.1:{port}", airborne=True).start()
 
-    def solve(req: SolveRequest):
-        return solver.solve(req.state, req.t, obstacles=req.obstacles, reference=req.reference)
-
     handle = start_bridge(
-        solve,
+        inst.claim("bridge"),
         problem,
         "circle",
         f"udpin://127.0.0.1:{port}",
@@ -49,6 +48,7 @@ def test_circle_closed_loop_through_mavsdk():
         # times, which the defaults rightly treat as a failure.
         telemetry_timeout_s=0.6,
         max_failures=6,
+        prepare=inst.prepare,
     )
     truth: list[tuple[float, np.ndarray]] = []
     try:
@@ -80,7 +80,8 @@ def test_circle_closed_loop_through_mavsdk():
         f"closed loop: rmse {rmse:.3f} m, min clearance {min(clearances):.3f} m, "
         f"setpoints {msg_rate:.1f}/s ({new_rate:.1f}/s distinct), "
         f"max divergence from the plan {handle.stats.max_divergence_m:.3f} m, "
-        f"deadline misses {handle.stats.deadline_misses}, playback {handle.stats.playback_ticks}"
+        f"deadline misses {handle.stats.deadline_misses}, playback {handle.stats.playback_ticks}, "
+        f"prepared solves {handle.stats.prepared_solves}/{handle.stats.solves_ok}"
     )
     assert len(errors) > 0.8 * (FLIGHT_S - 1.0) / 0.05
     assert rmse < RMSE_BOUND_M
@@ -108,3 +109,12 @@ def test_circle_closed_loop_through_mavsdk():
         rates = (m.roll_rate_deg_s, m.pitch_rate_deg_s, m.yaw_rate_deg_s)
         assert all(abs(r) <= lim for r in rates) and m.thrust <= thrust_max + 1e-9, m
     assert handle.status.projected == sum(m.projected for m in setpoints)
+    # Ticks on the plan clock's grid (t_k = k / 20 Hz), and the solves were prepared: the
+    # 0.05 s period is one step of the plan. A tick the loaded machine delays by more than half
+    # a period lands off its prepared time and is solved plainly, so not every one is.
+    assert all(abs(r.t * problem.rate_hz() - round(r.t * problem.rate_hz())) < 1e-9 for r in hist)
+    stats = handle.stats
+    assert stats.prepares >= stats.prepared_solves > 0.5 * stats.solves_ok, stats
+    assert handle.status.prepared_solves == stats.prepared_solves
+    assert handle.status.prepare_ms > 0.0
+    assert max(m.prepared_solves for m in statuses) > 0

@@ -54,6 +54,7 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
         f"udpin://127.0.0.1:{port}",
         offboard=False,
         publish=lambda suffix, msg: published.append((suffix, msg)),
+        prepare=solver.prepare,
     )
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -65,6 +66,7 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
         assert veh.setpoint_rate(1.0) >= 20
         assert handle.stats.setpoints_sent - sent0 >= 15
         assert handle.status.t == 0.0
+        assert handle.stats.prepares == 0  # no plan clock yet: no grid time to prepare for
         # The pilot (e.g. QGroundControl) switches to offboard.
         mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -73,6 +75,9 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
         assert veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 3)
         assert handle.wait_for(lambda s: s.state == "offboard" and s.t > 1.0, 5), handle.status
         assert veh.snapshot()["mode"] == "OFFBOARD"
+        # The clock started at the switch: its ticks are on the grid and prepared from then on.
+        assert handle.wait_for(lambda s: s.prepared_solves >= 5, 5), handle.stats
+        assert all(abs(r.t * 20 - round(r.t * 20)) < 1e-9 for r in handle.stats.history)
     finally:
         gcs.close()
         handle.stop()

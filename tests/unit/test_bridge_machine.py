@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from schemas.messages import Solution
+from schemas.messages import USABLE_STATUSES, Solution
 from service.bridge.machine import (
     Failed,
     Failsafe,
@@ -384,3 +384,104 @@ def test_edge_from_problem_reads_bounds_and_hover():
     assert edge.hover == 0.5 and edge.mass == 1.0
     assert edge.bounds["omega"] == ([-3.0, -3.0, -3.0], [3.0, 3.0, 3.0])
     assert edge_from_problem(load_problem("problems/circle.yaml"), hover_thrust=0.4).hover == 0.4
+
+
+# --------------------------------------------- the plan clock and the prepared solve (RTI)
+def test_plan_clock_ticks_on_a_fixed_grid():
+    from service.bridge.clock import PlanClock
+
+    clock = PlanClock(20.0)
+    assert clock.tick(7.0) == (0.0, 7.0) and clock.next_tick(7.0) is None  # not started
+    assert clock.next_t(0.0, DT) is None  # no grid before offboard: nothing to prepare
+    clock.start(100.0)
+    # A tick woken a little early or late is the grid's tick k, indexed from t0 + k / rate.
+    for now in (100.1497, 100.15, 100.1521):
+        t, at = clock.tick(now)
+        assert t == 3 / 20 and at == pytest.approx(100.15)
+        assert clock.next_tick(now) == pytest.approx(100.2)
+    # A tick more than half a period late takes the next grid point; no burst after it.
+    assert clock.tick(100.18)[0] == 4 / 20 and clock.next_tick(100.18) == pytest.approx(100.25)
+    assert clock.elapsed(100.18) == pytest.approx(0.18)
+    # The next tick's time, when the shift is a whole number of steps.
+    assert clock.next_t(3 / 20, 0.05) == 4 / 20  # one step
+    assert clock.next_t(3 / 20, 0.025) == 4 / 20  # two steps
+    assert clock.next_t(3 / 20, 0.03) is None  # 1.67 steps: not prepared
+    assert clock.next_t(3 / 20, 0.1) is None  # half a step
+    assert PlanClock(50.0, 0.0).next_t(0.0, 0.05) is None  # 0.4 steps
+
+
+def _circle_worker():
+    from pathlib import Path
+
+    from schemas.load import load_problem
+    from service.bridge.worker import SolveWorker
+    from service.server.instance import Instance
+
+    text = Path("problems/circle.yaml").read_text()
+    inst = Instance("circle", load_problem("problems/circle.yaml"), text)
+    return inst, SolveWorker(inst.claim("bridge"), inst.prepare)
+
+
+def _run_ticks(worker, ticks, state):
+    """(t, prepare_t) per tick, each flying to its plan's x_1; the outcomes."""
+    import asyncio
+    import time
+
+    from schemas.messages import SolveRequest
+
+    async def go():
+        out = []
+        for t, nxt in ticks:
+            before = worker.prepares
+            o = await worker.within(SolveRequest(state=state, t=t), 30.0, t)
+            assert isinstance(o, Solved), o
+            out.append(o)
+            worker.prepare(nxt)  # as the loop does once the tick's setpoint is out
+            end = time.monotonic() + 30.0  # the preparation runs after the reply
+            while nxt is not None and worker.prepares == before and time.monotonic() < end:
+                await asyncio.sleep(0.005)
+            state.update(o.solution.states[1])
+        return out
+
+    try:
+        return asyncio.run(go())
+    finally:
+        worker.close()
+
+
+def test_the_bridge_worker_prepares_the_next_grid_solve_and_falls_back_off_grid():
+    import numpy as np
+
+    def plan_of(o):
+        return np.array([np.concatenate([u[c] for c in sorted(u)]) for u in o.solution.controls])
+
+    inst, worker = _circle_worker()
+    state = dict(inst.problem.initial_state)
+    ticks = [(0.0, 0.05), (0.05, 0.10), (0.163, 0.213), (0.213, None)]
+    out = _run_ticks(worker, ticks, state)
+    # The second solve was at the prepared time; the third (a tick off the grid) was not and
+    # fell back to a plain solve; the fourth was again at its prepared time.
+    assert [o.prepared for o in out] == [False, True, False, True]
+    assert worker.prepares == 3 and worker.prepare_ms > 0.0
+    assert all(o.solution.status in USABLE_STATUSES for o in out), out
+    # The same ticks without preparation: the same plans (to the prepared step's rounding).
+    ref, plain = _circle_worker()
+    plain._prepare = None
+    state = dict(ref.problem.initial_state)
+    base = _run_ticks(plain, [(t, None) for t, _ in ticks], state)
+    assert not any(o.prepared for o in base)
+    for a, b in zip(out, base, strict=True):
+        np.testing.assert_allclose(plan_of(a), plan_of(b), atol=1e-5)
+
+
+def test_pending_obstacle_updates_are_not_prepared_over():
+    from schemas.messages import ObstacleUpdate, SolveRequest
+
+    inst, worker = _circle_worker()
+    worker.close()
+    inst.solve(SolveRequest(state=dict(inst.problem.initial_state), t=0.0))
+    assert inst.prepare(0.05)
+    inst.queue_obstacles([ObstacleUpdate(name="ball", position=[0.0, 2.1, 1.0])])
+    assert not inst.prepare(0.10)  # the solve applies the update, as it always has
+    assert inst.solve(SolveRequest(state=dict(inst.problem.initial_state), t=0.10)).status
+    assert not inst.prepare(float("nan")) and not inst.prepare(0.10 + 100.0)
