@@ -72,3 +72,19 @@ async def wait_telemetry(
             return True
         await asyncio.sleep(0.02)
     return False
+
+
+async def destroy(mav: Any, timeout_s: float) -> None:
+    """Mavsdk.destroy(), once the MAVSDK calls still running on the loop's executor have ended.
+
+    mavsdk.asyncio runs its blocking C calls on the loop's default executor. A call that outlived
+    its asyncio timeout (offboard.stop waiting for an acknowledgement) blocks forever once Mavsdk
+    is destroyed under it, and Python joins executor threads at exit: the process would hang
+    there. MAVSDK times its own commands out, so waiting for them is bounded; timeout_s bounds it
+    again.
+    """
+    try:
+        await asyncio.wait_for(asyncio.get_running_loop().shutdown_default_executor(), timeout_s)
+    except TimeoutError:
+        log.warning("bridge: a MAVSDK call still runs after %.0f s; closing anyway", timeout_s)
+    mav.destroy()

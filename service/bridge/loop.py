@@ -22,7 +22,7 @@ import pydantic
 from schemas.messages import Plan, SolveRequest, Status
 from schemas.problem import Problem
 from service.bridge.clock import PlanClock, tick_rate
-from service.bridge.commands import failsafe_mode, takeoff, until_stopped, wait_telemetry
+from service.bridge.commands import destroy, failsafe_mode, takeoff, until_stopped, wait_telemetry
 from service.bridge.guard import LoopGuard
 from service.bridge.machine import (
     Failsafe,
@@ -148,8 +148,7 @@ class Bridge:
     # ---------------------------------------------------------------------------- main
 
     def run(self) -> None:
-        loop = asyncio.new_event_loop()
-        self._loop = loop
+        self._loop = loop = asyncio.new_event_loop()
         try:
             loop.run_until_complete(self._main())
         except Exception:
@@ -195,7 +194,7 @@ class Bridge:
             await asyncio.gather(*tasks, return_exceptions=True)
             worker.close()
             self._set_status("stopped", self.status.reason or "stopped", force=True)
-            mav.destroy()
+            await destroy(mav, COMMAND_TIMEOUT_S)
 
     async def _takeoff(self) -> None:
         alt = float(self.takeoff_altitude or 0.0)
