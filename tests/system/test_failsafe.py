@@ -247,7 +247,10 @@ def _free_tcp_port() -> int:
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
 def test_service_process_gone_leaves_vehicle_in_hold(how, tmp_path):
-    loss_t = 1.0
+    # A killed bridge leaves its last body rate flying until the vehicle's COM_OF_LOSS_T: at
+    # PX4's default 1.0 s this flight ended on the ground in 1 of 6 runs (docs/px4.md advises
+    # 0.5 s). SIGTERM is the bridge's own clean stop, which must beat the default 1.0 s.
+    loss_t = 0.5 if how == "SIGKILL" else 1.0
     log_path = tmp_path / "serve.log"
     log = log_path.open("w")
     port = free_udp_port()
