@@ -12,6 +12,15 @@ from pydantic import Field, model_validator
 
 from schemas.common import Expr, Name, Sigma, SigmaSpec, Strict, finite
 
+# The same switch on every constraint kind; an equality `expression` says what it enforces itself.
+Hard = Annotated[
+    bool,
+    Field(
+        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
+        "penalising (docs/constraints.md); sigma then sets the initial penalty"
+    ),
+]
+
 
 class DynamicsFactor(Strict):
     """Eq. (10). Noise from eq. (11) through sigma_acc/sigma_omega, or explicit per-row sigmas."""
@@ -78,11 +87,7 @@ class ControlBoundsFactor(Strict):
 
     type: Literal["control_bounds"]
     sigma: Sigma = Field(description="of the hinge row, in the control's unit: small = stiff")
-    hard: bool = Field(
-        False,
-        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty",
-    )
+    hard: Hard = False
 
 
 class CbfFactor(Strict):
@@ -93,11 +98,7 @@ class CbfFactor(Strict):
     margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
     sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
-    hard: bool = Field(
-        False,
-        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty",
-    )
+    hard: Hard = False
 
 
 class VcbfFactor(Strict):
@@ -109,11 +110,7 @@ class VcbfFactor(Strict):
     margin: float = Field(0.0, ge=0.0, description="m added to each obstacle radius (d_safe)")
     sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
-    hard: bool = Field(
-        False,
-        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty",
-    )
+    hard: Hard = False
 
 
 class GeofenceFactor(Strict):
@@ -127,11 +124,7 @@ class GeofenceFactor(Strict):
         description="m kept inside each plane: safe where normal . p <= offset - margin |normal|",
     )
     sigma: Sigma = Field(description="of each half-space's hinge row")
-    hard: bool = Field(
-        False,
-        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty",
-    )
+    hard: Hard = False
 
 
 Steps = (
@@ -169,11 +162,7 @@ class InequalityFactor(Strict):
     lower: float | list[float] | None = Field(None, description="expr >= lower (per row)")
     sigma: SigmaSpec = Field(description="one, or one per row, in the expression's unit")
     steps: Steps = Field("all", description=STEPS_HELP)
-    hard: bool = Field(
-        False,
-        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty",
-    )
+    hard: Hard = False
 
     @model_validator(mode="after")
     def _a_bound(self) -> InequalityFactor:
@@ -194,11 +183,7 @@ class BarrierFactor(Strict):
     h: Expr = Field(description="scalar expression of the state, safe where h >= 0")
     alpha: float = Field(gt=0.0, description="1/s, class-K gain")
     sigma: Sigma = Field(description="of the hinge row")
-    hard: bool = Field(
-        False,
-        description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty",
-    )
+    hard: Hard = False
 
 
 Factor = Annotated[
