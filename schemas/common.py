@@ -88,9 +88,3 @@ class Strict(BaseModel):
             if bad is not None:
                 raise range_error(*bad)
         return data
-
-
-def finite(values: list[float]) -> list[float]:
-    if not all(math.isfinite(x) for x in values):
-        raise ValueError("values must be finite numbers")
-    return values

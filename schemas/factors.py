@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from schemas.common import Expr, Name, Sigma, SigmaSpec, Strict, finite
+from schemas.common import Expr, Name, Sigma, SigmaSpec, Strict
 
 # The same switch on every constraint kind; an equality `expression` says what it enforces itself.
 Hard = Annotated[
@@ -168,9 +168,6 @@ class InequalityFactor(Strict):
     def _a_bound(self) -> InequalityFactor:
         if self.upper is None and self.lower is None:
             raise ValueError("give upper, lower or both")
-        for b in (self.upper, self.lower):
-            if b is not None:
-                finite(b if isinstance(b, list) else [b])
         return self
 
 

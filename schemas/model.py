@@ -11,7 +11,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
-from schemas.common import Expr, Name, Strict, Vec3, finite
+from schemas.common import Expr, Name, Strict, Vec3
 
 Integrator = Literal["euler", "rk4", "eq10"]
 INTEGRATOR_HELP = (
@@ -39,14 +39,8 @@ class ExpressionModel(Strict):
 
     @field_validator("parameters")
     @classmethod
-    def _finite(cls, params: dict[str, Parameter]) -> dict[str, Parameter]:
+    def _rectangular(cls, params: dict[str, Parameter]) -> dict[str, Parameter]:
         for name, v in params.items():
-            rows = v if isinstance(v, list) else [v]
-            flat = [x for r in rows for x in (r if isinstance(r, list) else [r])]
-            try:
-                finite(flat)
-            except ValueError:
-                raise ValueError(f"{name}: values must be finite numbers") from None
             if isinstance(v, list) and v and isinstance(v[0], list):
                 if len({len(r) for r in v}) != 1:  # type: ignore[arg-type]
                     raise ValueError(f"{name}: a matrix needs rows of equal length")
@@ -75,7 +69,7 @@ class QuadrotorModel(Strict):
     @field_validator("drag")
     @classmethod
     def _drag_nonnegative(cls, v: list[float]) -> list[float]:
-        if any(d < 0 for d in finite(v)):
+        if any(d < 0 for d in v):
             raise ValueError("drag coefficients must be >= 0")
         return v
 
@@ -121,7 +115,7 @@ class RigidBodyAttitudeModel(Strict):
     @field_validator("inertia")
     @classmethod
     def _positive(cls, v: list[float]) -> list[float]:
-        if any(i <= 0 for i in finite(v)):
+        if any(i <= 0 for i in v):
             raise ValueError("moments of inertia must be > 0")
         return v
 

@@ -14,7 +14,7 @@ from pydantic import Field, field_validator, model_validator
 
 from schemas import expressions as ex
 from schemas import manifolds
-from schemas.common import Name, Quat, Sigma, SigmaSpec, Strict, Vec3, finite
+from schemas.common import Name, Quat, Sigma, SigmaSpec, Strict, Vec3
 from schemas.factors import (
     GENERIC_KINDS,
     BarrierFactor,
@@ -148,7 +148,6 @@ class ControlSpec(Strict):
             if b is not None:
                 if len(b) != self.dim:
                     raise ValueError(f"{name} must have {self.dim} elements (dim), got {len(b)}")
-                finite(b)
         if self.min is not None and self.max is not None:
             if any(lo > hi for lo, hi in zip(self.min, self.max, strict=True)):
                 raise ValueError("min must be <= max element-wise")

@@ -11,7 +11,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
-from schemas.common import Quat, Strict, Vec2or3, finite
+from schemas.common import Quat, Strict, Vec2or3
 
 
 class HoverReference(Strict):
@@ -94,7 +94,6 @@ class AttitudeKeyframe(Strict):
     @field_validator("q")
     @classmethod
     def _unit(cls, q: list[float]) -> list[float]:
-        finite(q)
         if abs(math.sqrt(sum(x * x for x in q)) - 1.0) > 1e-3:
             raise ValueError("quaternion must have unit norm")
         return q

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from schemas.common import Strict, Vec2or3, finite
+from schemas.common import Strict, Vec2or3
 
 
 class StaticMotion(Strict):
@@ -30,7 +30,7 @@ class EllipticalMotion(Strict):
     @field_validator("semi_axes")
     @classmethod
     def _positive(cls, v: list[float]) -> list[float]:
-        if any(a <= 0 for a in finite(v)):
+        if any(a <= 0 for a in v):
             raise ValueError("semi-axes must be > 0")
         return v
 
@@ -69,11 +69,6 @@ class Obstacle(Strict):
             data["motion"] = {"type": "constant_velocity", "velocity": vel}
         return data
 
-    @field_validator("center")
-    @classmethod
-    def _finite_center(cls, v: list[float]) -> list[float]:
-        return finite(v)
-
 
 class HalfSpace(Strict):
     """The safe side is normal . p <= offset."""
@@ -84,7 +79,7 @@ class HalfSpace(Strict):
     @field_validator("normal")
     @classmethod
     def _nonzero(cls, n: list[float]) -> list[float]:
-        if math.sqrt(sum(x * x for x in finite(n))) < 1e-9:
+        if math.sqrt(sum(x * x for x in n)) < 1e-9:
             raise ValueError("normal must be non-zero")
         return n
 
