@@ -14,6 +14,7 @@ import numpy as np
 from schemas.problem import Solver as SolverSettings
 from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem
+from service.realtime_iteration import Prepared, PriorRows
 
 LINE_SEARCH_STEPS = 4
 PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation time goes
@@ -54,14 +55,18 @@ class Optimizer:
         self._damping: dict[int, gtsam.GaussianFactorGraph] = {}
         self.prepared: Prepared | None = None  # real-time iteration: see prepare()
         self._prior: PriorRows | None = None
+        self.steps = self.rejected = 0  # Levenberg-Marquardt: the last run's trials
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
     def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
-        """The preparation phase, before the state arrives: evaluate and linearise every factor
-        at `initial` (the shifted warm start, x_0 at its prediction) with the x_0 prior's rows
-        left out, and eliminate every variable but x_0's, so that the feedback phase (a new
-        x_0 target) costs one small elimination and a back-substitution. False where it does not
-        apply (Levenberg-Marquardt; an x_0 prior over more than 3 components)."""
+        """The preparation phase, before the state arrives. Every iteration but the last is
+        made at the predicted x_0 (acados' advanced-step RTI: realtime mode's first n - 1,
+        converge mode's until converged); then every factor is evaluated and linearised at
+        that point (the shifted warm start itself when n = 1) with the x_0 prior's rows left
+        out, and every variable but x_0's eliminated, so that the feedback phase (the measured
+        x_0 as the prior's target) costs one small elimination and a back-substitution. False
+        where it does not apply (Levenberg-Marquardt; an x_0 prior over more than 3
+        components; a point that is not finite)."""
         self.prepared = None
         if self.cfg.type != "gauss_newton":
             return False
@@ -70,19 +75,33 @@ class Optimizer:
         prior = self._prior
         if len(prior.keys) > 3:  # gtsam's Python JacobianFactor takes at most three keys
             return False
+        self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
-        error = self._cost(initial)
+        cfg = self.cfg
+        ahead = cfg.iterations - 1 if cfg.mode == "realtime" else cfg.max_iterations - 1
+        done, values = 0, initial
+        if ahead > 0:
+            # no constraint extras: in realtime mode the multipliers stay as the tick's base
+            # iterations keep them (converge mode updates them at every iteration, as always)
+            run = self._gauss_newton(initial, time.perf_counter(), ahead, False)
+            values, status, done, _, error = run
+            if status not in ("ok", "converged", "max_iterations"):
+                return False
+            if self.holds is not values:  # a later trial was worse: the kernel holds it
+                error = self._cost(values)
+        else:
+            error = self._cost(values)
         if not math.isfinite(error):  # the plain solve reports it (diverged)
             return False
         prior_error = 0.5 * float(np.sum(np.square(self.compiled.program.residual[prior.rows, 0])))
         prior.zero()  # the linearisation without the prior; feedback adds it at the new target
-        linear = self._linearize(initial)
+        linear = self._linearize(values)
         try:
             bayes, rest = linear.eliminatePartialSequential(prior.head)
         except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
             self.holds = None  # the kernel's rows lack the prior: not a point to report from
             return False
-        self.prepared = Prepared(initial, error - prior_error, bayes, rest)
+        self.prepared = Prepared(values, error - prior_error, bayes, rest, done)
         return True
 
     def _feedback(self) -> tuple[float, gtsam.VectorValues]:
@@ -112,8 +131,11 @@ class Optimizer:
         self._initial_columns = columns
         if initial is None:
             assert self.prepared is not None and self.cfg.type == "gauss_newton"
-            initial = self.prepared.values
-            return self._optimise(initial, start, first=self._feedback())
+            initial, done = self.prepared.values, self.prepared.done
+            values, status, iterations, message = self._optimise(
+                initial, start, first=self._feedback(), done=done
+            )
+            return values, status, done + iterations, message
         self.prepared = None
         return self._optimise(initial, start)
 
@@ -179,14 +201,31 @@ class Optimizer:
         return error, linear
 
     def _optimise(
-        self, initial: gtsam.Values, start: float, first: tuple | None = None
+        self, initial: gtsam.Values, start: float, first: tuple | None = None, done: int = 0
     ) -> tuple[gtsam.Values, str, int, str]:
-        """`first`: (cost, step) of the first iteration, already made (the feedback phase)."""
+        """`first`: (cost, step) of the first iteration, already made (the feedback phase);
+        `done`: the iterations its preparation made."""
         cfg = self.cfg
         if cfg.type == "levenberg_marquardt":
             return self._levenberg_marquardt(initial, start)
+        if cfg.mode == "realtime":
+            budget = cfg.iterations - done
+        else:  # what its preparation left, and at least the feedback step
+            budget = max(cfg.max_iterations - done, 1)
+        return self._gauss_newton(initial, start, budget, True, first)[:4]
+
+    def _gauss_newton(
+        self,
+        initial: gtsam.Values,
+        start: float,
+        budget: int,
+        extras: bool,
+        first: tuple | None = None,
+    ) -> tuple[gtsam.Values, str, int, str, float]:
+        """Up to `budget` iterations (and, with `extras`, the hard factors' constraint
+        iterations in realtime mode); (best values, status, iterations, message, best cost)."""
+        cfg = self.cfg
         realtime = cfg.mode == "realtime"
-        budget = cfg.iterations if realtime else cfg.max_iterations
         deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
         values = initial
         if first is None:
@@ -194,13 +233,14 @@ class Optimizer:
         else:
             (error, step), linear = first, None
         if not math.isfinite(error):
-            return initial, "diverged", 0, "cost is not finite at the initial guess"
+            return initial, "diverged", 0, "cost is not finite at the initial guess", error
         best_values, best_error = values, error
         status = "ok" if realtime else "max_iterations"
         iterations = 0
         # realtime mode: up to constraint_iterations more while a hard factor is beyond its
         # tolerance (a tick far from every constraint costs what soft mode's does)
-        extra = cfg.constraint_iterations if self.multipliers is not None and realtime else 0
+        hard = extras and self.multipliers is not None and realtime
+        extra = cfg.constraint_iterations if hard else 0
         while iterations < budget + extra:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
@@ -212,7 +252,8 @@ class Optimizer:
                     delta = self._solve_linear(linear, values)
             except RuntimeError as e:
                 first = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
-                return best_values, "diverged", iterations, f"linear solve failed: {first}"
+                message = f"linear solve failed: {first}"
+                return best_values, "diverged", iterations, message, best_error
             iterations += 1
             previous = error
             # backtracking: a hinge that switches on inside the full Gauss-Newton step can
@@ -225,7 +266,7 @@ class Optimizer:
                 delta.scaleInPlace(0.5)
             values = trial
             if not math.isfinite(error):
-                return best_values, "diverged", iterations, "cost became non-finite"
+                return best_values, "diverged", iterations, "cost became non-finite", error
             if error <= best_error:
                 best_values, best_error = values, error
             if not realtime and self._converged(previous, error) and self._constraints_met():
@@ -244,7 +285,7 @@ class Optimizer:
                 error = self._update_multipliers(values)
                 best_values, best_error = values, error
             linear = self._linearize(values)  # only the accepted step is linearised
-        return best_values, status, iterations, ""
+        return best_values, status, iterations, "", best_error
 
     def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
         t = time.perf_counter()
@@ -276,7 +317,9 @@ class Optimizer:
 
     def _levenberg_marquardt(self, initial: gtsam.Values, start: float):
         """Levenberg-Marquardt on the same kernel as Gauss-Newton: a rejected step costs one
-        kernel call and raises the damping; the damping carries over from tick to tick."""
+        kernel call and raises the damping, and is retried (up to LINE_SEARCH_STEPS times an
+        iteration, as Gauss-Newton's line search halves), so a realtime tick makes its
+        iterations' worth of accepted steps; the damping carries over from tick to tick."""
         cfg = self.cfg
         realtime = cfg.mode == "realtime"
         budget = cfg.iterations if realtime else cfg.max_iterations
@@ -289,11 +332,16 @@ class Optimizer:
         lam, (lo, hi) = self._lambda, LAMBDA_EXPONENTS
         extra = cfg.constraint_iterations if self.multipliers is not None and realtime else 0
         limit = budget  # raised one at a time, up to budget + extra, while a hard row is violated
+        trials = 0  # of this iteration's step, each rejection raising the damping
+        self.steps = self.rejected = 0
         while iterations < limit:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break
-            iterations += 1
+            if trials == 0:
+                iterations += 1
+            # beyond LINE_SEARCH_STEPS rejections the iteration is spent
+            trials = (trials + 1) % (LINE_SEARCH_STEPS + 2)
             t = time.perf_counter()
             try:
                 delta = self._eliminate(self._damped(linear, lam))
@@ -306,10 +354,12 @@ class Optimizer:
                 self._cost(values)
             trial, trial_error = self._cost_step(values, self.compiled.snapshot(), delta)
             if not (math.isfinite(trial_error) and trial_error <= error):
+                self.rejected += 1
                 if lam >= hi:
                     break
                 lam += 1
                 continue
+            trials, self.steps = 0, self.steps + 1
             previous, error, values = error, trial_error, trial
             lam = max(lam - 1, lo)
             if not realtime and self._converged(previous, error) and self._constraints_met():
@@ -337,59 +387,3 @@ class Optimizer:
         damped = linear.clone()
         damped.push_back(prior)
         return damped
-
-
-class Prepared:
-    """A prepared iteration: its point, its cost without the x_0 prior, and the elimination of
-    every variable but x_0's (a Bayes net given x_0, and the factor left on x_0)."""
-
-    def __init__(self, values, error: float, bayes, rest) -> None:
-        self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
-
-
-class PriorRows:
-    """The x_0 prior (the `initial` family) in the kernel's stage arrays, and the orderings that
-    eliminate x_0 last."""
-
-    def __init__(self, compiled: CompiledProblem) -> None:
-        prog = compiled.program
-        self.prog = prog
-        self.index = next(i for i, f in enumerate(prog.families) if f.kind == "initial")
-        fam = prog.families[self.index]
-        self.family = fam
-        self.rows = slice(prog.offsets[self.index], prog.offsets[self.index] + fam.rows)
-        comps = list(compiled.problem.state)
-        self.at = [comps.index(v.component) for v in fam.variables]
-        self.keys = [compiled.state_keys[0][v.component] for v in fam.variables]
-        self.blocks = [(v, prog._dim(v)) for v in prog.stage_vars if v.offset == 0]
-        order = gtsam.Ordering.ColamdConstrainedLastNonlinearFactorGraph(
-            compiled.graph, list(compiled.state_keys[0].values())
-        )
-        keys = [order.at(i) for i in range(order.size())]
-        n = len(compiled.state_keys[0])
-        self.head, self.tail = gtsam.Ordering(), gtsam.Ordering()
-        for k in keys[:-n]:
-            self.head.push_back(k)
-        for k in keys[-n:]:
-            self.tail.push_back(k)
-        self.unit = gtsam.noiseModel.Unit.Create(fam.rows)
-
-    def zero(self) -> None:
-        """Take the prior's rows at step 0 out of the kernel's arrays (before a linearize)."""
-        prog = self.prog
-        prog.residual[self.rows, 0] = 0.0
-        for v, d in self.blocks:
-            prog.jacobian[v][self.rows, 0:d] = 0.0
-
-    def factor(self) -> tuple[gtsam.JacobianFactor, float]:
-        """The prior at the kernel's x_0 columns and its target now in the parameters: one
-        JacobianFactor and its cost, from the family's single-step kernel."""
-        prog, fam = self.prog, self.family
-        cols = [prog.columns[j][:, 0] for j in self.at]
-        r, J = prog.single(self.index, cols, prog.params[self.index][:, 0])
-        W = fam.whiten
-        b = -(W @ r)
-        args: list = []
-        for key, block in zip(self.keys, J, strict=True):
-            args += [key, W @ block]
-        return gtsam.JacobianFactor(*args, b, self.unit), 0.5 * float(b @ b)

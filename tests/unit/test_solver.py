@@ -248,6 +248,31 @@ def test_a_prepared_solve_is_the_plain_solve_when_the_state_is_the_prediction(na
     np.testing.assert_allclose(_plan(sol_a), _plan(sol_b), atol=1e-6)
 
 
+def test_the_preparation_makes_every_iteration_but_the_last_at_the_predicted_state(circle):
+    """Advanced-step RTI: a realtime tick of n iterations makes n - 1 in its preparation, so
+    the feedback phase is one step (and its line search); the tick still reports n."""
+    a, _, state, t = _twins(circle)
+    assert a.prepare(t)
+    assert a._optimizer.prepared.done == circle.solver.iterations - 1 == 1
+    sol = a.solve(state, t)
+    assert sol.status == "ok" and sol.iterations == circle.solver.iterations
+    assert a.timings["linearize"] == 0.0  # the feedback phase linearised nothing
+
+
+def test_a_prepared_converge_solve_reaches_the_plain_solves_optimum() -> None:
+    """Converge mode: the preparation iterates to convergence at the predicted x_0, the
+    feedback phase goes on from there with the measured one; with the state at the
+    prediction both reach the same optimum (cost within the relative tolerance)."""
+    problem = load_problem("problems/cartpole.yaml")
+    a, b, state, t = _twins(problem)
+    assert a.prepare(t)
+    assert a._optimizer.prepared.done >= 1
+    sol_a, sol_b = a.solve(state, t), b.solve(state, t)
+    assert sol_a.status == sol_b.status == "converged"
+    tolerance = problem.solver.relative_tolerance
+    assert abs(sol_a.cost - sol_b.cost) <= 10 * tolerance * sol_b.cost
+
+
 def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle) -> None:
     """With a measured x_0 away from the prediction, the feedback phase's step (the x_0 prior
     at its new target added to the prepared elimination) is the step of the whole graph
@@ -311,3 +336,23 @@ def test_prepare_needs_a_warm_start_and_gauss_newton() -> None:
     solver.solve(lm.initial_state, 0.0)
     assert not solver.prepare(lm.horizon.dt)
     assert solver.solve(lm.initial_state, lm.horizon.dt).status in ("ok", "constraint_violation")
+
+
+def test_a_realtime_levenberg_marquardt_tick_retries_a_rejected_step() -> None:
+    """A rejected trial raises the damping and is tried again within its iteration instead of
+    spending one, so near the obstacle a realtime tick keeps more of its accepted steps (each
+    rejection used to cost an iteration: 0.187 m of tracking against Gauss-Newton's 0.141)."""
+    lm = _variant("circle", lambda d: d["solver"].__setitem__("type", "levenberg_marquardt"))
+    solver = Solver(lm)
+    state, dt = dict(lm.initial_state), lm.horizon.dt
+    steps = iterations = rejected = 0
+    for i in range(40):  # the ball is met around tick 17
+        sol = solver.solve(state, i * dt)
+        assert sol.status in ("ok", "constraint_violation")
+        assert sol.iterations == lm.solver.iterations
+        state = sol.states[1]
+        steps += solver._optimizer.steps
+        rejected += solver._optimizer.rejected
+        iterations += sol.iterations
+    assert rejected > 0  # the scenario does reject steps
+    assert steps > iterations - rejected

@@ -1,0 +1,66 @@
+"""The pieces of a prepared tick (real-time iteration, as acados' RTI): the prepared point
+and its elimination down to x_0, and the x_0 prior's rows that the feedback phase adds."""
+
+from __future__ import annotations
+
+import gtsam
+
+from service.graph import CompiledProblem
+
+
+class Prepared:
+    """A prepared iteration: its point, its cost without the x_0 prior, the elimination of
+    every variable but x_0's (a Bayes net given x_0, and the factor left on x_0), and how many
+    Gauss-Newton iterations the preparation made to reach the point (at the predicted x_0)."""
+
+    def __init__(self, values, error: float, bayes, rest, done: int = 0) -> None:
+        self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
+        self.done = done
+
+
+class PriorRows:
+    """The x_0 prior (the `initial` family) in the kernel's stage arrays, and the orderings that
+    eliminate x_0 last."""
+
+    def __init__(self, compiled: CompiledProblem) -> None:
+        prog = compiled.program
+        self.prog = prog
+        self.index = next(i for i, f in enumerate(prog.families) if f.kind == "initial")
+        fam = prog.families[self.index]
+        self.family = fam
+        self.rows = slice(prog.offsets[self.index], prog.offsets[self.index] + fam.rows)
+        comps = list(compiled.problem.state)
+        self.at = [comps.index(v.component) for v in fam.variables]
+        self.keys = [compiled.state_keys[0][v.component] for v in fam.variables]
+        self.blocks = [(v, prog._dim(v)) for v in prog.stage_vars if v.offset == 0]
+        order = gtsam.Ordering.ColamdConstrainedLastNonlinearFactorGraph(
+            compiled.graph, list(compiled.state_keys[0].values())
+        )
+        keys = [order.at(i) for i in range(order.size())]
+        n = len(compiled.state_keys[0])
+        self.head, self.tail = gtsam.Ordering(), gtsam.Ordering()
+        for k in keys[:-n]:
+            self.head.push_back(k)
+        for k in keys[-n:]:
+            self.tail.push_back(k)
+        self.unit = gtsam.noiseModel.Unit.Create(fam.rows)
+
+    def zero(self) -> None:
+        """Take the prior's rows at step 0 out of the kernel's arrays (before a linearize)."""
+        prog = self.prog
+        prog.residual[self.rows, 0] = 0.0
+        for v, d in self.blocks:
+            prog.jacobian[v][self.rows, 0:d] = 0.0
+
+    def factor(self) -> tuple[gtsam.JacobianFactor, float]:
+        """The prior at the kernel's x_0 columns and its target now in the parameters: one
+        JacobianFactor and its cost, from the family's single-step kernel."""
+        prog, fam = self.prog, self.family
+        cols = [prog.columns[j][:, 0] for j in self.at]
+        r, J = prog.single(self.index, cols, prog.params[self.index][:, 0])
+        W = fam.whiten
+        b = -(W @ r)
+        args: list = []
+        for key, block in zip(self.keys, J, strict=True):
+            args += [key, W @ block]
+        return gtsam.JacobianFactor(*args, b, self.unit), 0.5 * float(b @ b)
