@@ -1,7 +1,8 @@
-"""Gauss-Newton with backtracking and Levenberg-Marquardt, both over the compiled kernel (one
-native call per cost evaluation, gtsam's elimination for each step), in realtime (fixed
-iterations) or converge (tolerances) mode, with a deadline after which the best iterate so far
-is returned."""
+"""Gauss-Newton with backtracking and Levenberg-Marquardt (its loop in
+service/levenberg_marquardt.py), both over the compiled kernel (one native call per cost
+evaluation, gtsam's elimination for each step), in realtime (fixed iterations) or converge
+(tolerances) mode, with a deadline after which the best iterate so far is returned; and the
+real-time iteration's preparation and feedback phases (service/realtime_iteration.py)."""
 
 from __future__ import annotations
 
@@ -14,14 +15,14 @@ import numpy as np
 from schemas.problem import Solver as SolverSettings
 from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem
+from service.levenberg_marquardt import LevenbergMarquardt
 from service.realtime_iteration import Prepared, PriorRows
 
 LINE_SEARCH_STEPS = 4
 PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation time goes
-LAMBDA_EXPONENTS = (-8, 8)  # Levenberg-Marquardt damping 10^e, e an integer in this range
 
 
-class Optimizer:
+class Optimizer(LevenbergMarquardt):
     """Runs one compiled graph's optimisation; `holds` is the Values the batch rows were last
     evaluated at, so a report at those values need not evaluate them again."""
 
@@ -65,11 +66,9 @@ class Optimizer:
         that point (the shifted warm start itself when n = 1) with the x_0 prior's rows left
         out, and every variable but x_0's eliminated, so that the feedback phase (the measured
         x_0 as the prior's target) costs one small elimination and a back-substitution. False
-        where it does not apply (Levenberg-Marquardt; an x_0 prior over more than 3
-        components; a point that is not finite)."""
+        where it does not apply (an x_0 prior over more than 3 components; a point that is not
+        finite). Levenberg-Marquardt eliminates the system damped as its next step would be."""
         self.prepared = None
-        if self.cfg.type != "gauss_newton":
-            return False
         if self._prior is None:
             self._prior = PriorRows(self.compiled)
         prior = self._prior
@@ -83,7 +82,10 @@ class Optimizer:
         if ahead > 0:
             # no constraint extras: in realtime mode the multipliers stay as the tick's base
             # iterations keep them (converge mode updates them at every iteration, as always)
-            run = self._gauss_newton(initial, time.perf_counter(), ahead, False)
+            if cfg.type == "levenberg_marquardt":
+                run = self._levenberg_marquardt(initial, time.perf_counter(), ahead, False)
+            else:
+                run = self._gauss_newton(initial, time.perf_counter(), ahead, False)
             values, status, done, _, error = run
             if status not in ("ok", "converged", "max_iterations"):
                 return False
@@ -96,17 +98,21 @@ class Optimizer:
         prior_error = 0.5 * float(np.sum(np.square(self.compiled.program.residual[prior.rows, 0])))
         prior.zero()  # the linearisation without the prior; feedback adds it at the new target
         linear = self._linearize(values)
+        system = linear
+        if cfg.type == "levenberg_marquardt":
+            system = self._damped(linear, self._lambda)
         try:
-            bayes, rest = linear.eliminatePartialSequential(prior.head)
+            bayes, rest = system.eliminatePartialSequential(prior.head)
         except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
             self.holds = None  # the kernel's rows lack the prior: not a point to report from
             return False
-        self.prepared = Prepared(values, error - prior_error, bayes, rest, done)
+        self.prepared = Prepared(values, error - prior_error, bayes, rest, done, linear)
         return True
 
-    def _feedback(self) -> tuple[float, gtsam.VectorValues]:
-        """The prepared point's cost and first Gauss-Newton step under the x_0 target now in the
-        kernel's parameters (the prior's rows from its single-step kernel at the prepared x_0)."""
+    def _feedback(self) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
+        """The prepared point's cost and first step under the x_0 target now in the kernel's
+        parameters (the prior's rows from its single-step kernel at the prepared x_0), and the
+        whole linearised graph there (prior included) for any later step from that point."""
         prep, prior = self.prepared, self._prior
         assert prep is not None and prior is not None
         self.prepared = None
@@ -119,7 +125,8 @@ class Optimizer:
         root.add(factor)
         delta = prep.bayes.optimize(root.eliminateSequential(prior.tail).optimize())
         self.timings["elimination"] += time.perf_counter() - t
-        return prep.error + error, delta
+        prep.linear.add(factor)
+        return prep.error + error, delta, prep.linear
 
     def run(
         self, initial: gtsam.Values | None, start: float, columns: tuple | None = None
@@ -130,7 +137,7 @@ class Optimizer:
         self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
         if initial is None:
-            assert self.prepared is not None and self.cfg.type == "gauss_newton"
+            assert self.prepared is not None
             initial, done = self.prepared.values, self.prepared.done
             values, status, iterations, message = self._optimise(
                 initial, start, first=self._feedback(), done=done
@@ -206,12 +213,12 @@ class Optimizer:
         """`first`: (cost, step) of the first iteration, already made (the feedback phase);
         `done`: the iterations its preparation made."""
         cfg = self.cfg
-        if cfg.type == "levenberg_marquardt":
-            return self._levenberg_marquardt(initial, start)
         if cfg.mode == "realtime":
             budget = cfg.iterations - done
         else:  # what its preparation left, and at least the feedback step
             budget = max(cfg.max_iterations - done, 1)
+        if cfg.type == "levenberg_marquardt":
+            return self._levenberg_marquardt(initial, start, budget, True, first)[:4]
         return self._gauss_newton(initial, start, budget, True, first)[:4]
 
     def _gauss_newton(
@@ -231,7 +238,7 @@ class Optimizer:
         if first is None:
             error, linear = self._evaluate(values, linearize=True)
         else:
-            (error, step), linear = first, None
+            error, step, linear = first
         if not math.isfinite(error):
             return initial, "diverged", 0, "cost is not finite at the initial guess", error
         best_values, best_error = values, error
@@ -314,76 +321,3 @@ class Optimizer:
         return abs(decrease) <= cfg.absolute_tolerance or (
             previous > 0 and abs(decrease) / previous <= cfg.relative_tolerance
         )
-
-    def _levenberg_marquardt(self, initial: gtsam.Values, start: float):
-        """Levenberg-Marquardt on the same kernel as Gauss-Newton: a rejected step costs one
-        kernel call and raises the damping, and is retried (up to LINE_SEARCH_STEPS times an
-        iteration, as Gauss-Newton's line search halves), so a realtime tick makes its
-        iterations' worth of accepted steps; the damping carries over from tick to tick."""
-        cfg = self.cfg
-        realtime = cfg.mode == "realtime"
-        budget = cfg.iterations if realtime else cfg.max_iterations
-        deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
-        values = initial
-        error, linear = self._evaluate(values, linearize=True)
-        if not math.isfinite(error):
-            return initial, "diverged", 0, "cost is not finite at the initial guess"
-        status, iterations = ("ok" if realtime else "max_iterations"), 0
-        lam, (lo, hi) = self._lambda, LAMBDA_EXPONENTS
-        extra = cfg.constraint_iterations if self.multipliers is not None and realtime else 0
-        limit = budget  # raised one at a time, up to budget + extra, while a hard row is violated
-        trials = 0  # of this iteration's step, each rejection raising the damping
-        self.steps = self.rejected = 0
-        while iterations < limit:
-            if deadline is not None and time.perf_counter() - start > deadline:
-                status = "deadline"
-                break
-            if trials == 0:
-                iterations += 1
-            # beyond LINE_SEARCH_STEPS rejections the iteration is spent
-            trials = (trials + 1) % (LINE_SEARCH_STEPS + 2)
-            t = time.perf_counter()
-            try:
-                delta = self._eliminate(self._damped(linear, lam))
-            except RuntimeError:
-                lam = min(lam + 1, hi)
-                continue
-            finally:
-                self.timings["elimination"] += time.perf_counter() - t
-            if self.holds is not values:  # a rejected trial overwrote the kernel's columns
-                self._cost(values)
-            trial, trial_error = self._cost_step(values, self.compiled.snapshot(), delta)
-            if not (math.isfinite(trial_error) and trial_error <= error):
-                self.rejected += 1
-                if lam >= hi:
-                    break
-                lam += 1
-                continue
-            trials, self.steps = 0, self.steps + 1
-            previous, error, values = error, trial_error, trial
-            lam = max(lam - 1, lo)
-            if not realtime and self._converged(previous, error) and self._constraints_met():
-                status = "converged"
-                break
-            more = iterations < budget
-            if not more and iterations < budget + extra and not self._constraints_met():
-                more, limit = True, iterations + 1
-            if more:
-                if self.multipliers is not None and (not realtime or iterations >= budget):
-                    error = self._update_multipliers(values)
-                linear = self._linearize(values)
-        self._lambda = lam
-        return values, status, iterations, ""
-
-    def _damped(self, linear: gtsam.GaussianFactorGraph, exponent: int):
-        """linear + 10^exponent ‖δ‖²: one prior per variable, built once per damping value."""
-        prior = self._damping.get(exponent)
-        if prior is None:
-            prior = gtsam.GaussianFactorGraph()
-            root = math.sqrt(10.0**exponent)
-            for key, dim in self._dims.items():
-                prior.add(key, root * np.eye(dim), np.zeros(dim), self._unit[dim])
-            self._damping[exponent] = prior
-        damped = linear.clone()
-        damped.push_back(prior)
-        return damped

@@ -10,12 +10,13 @@ from service.graph import CompiledProblem
 
 class Prepared:
     """A prepared iteration: its point, its cost without the x_0 prior, the elimination of
-    every variable but x_0's (a Bayes net given x_0, and the factor left on x_0), and how many
-    Gauss-Newton iterations the preparation made to reach the point (at the predicted x_0)."""
+    every variable but x_0's (a Bayes net given x_0, and the factor left on x_0), how many
+    iterations the preparation made to reach the point (at the predicted x_0), and the
+    linearised graph there without the x_0 prior (for a step after a rejected one)."""
 
-    def __init__(self, values, error: float, bayes, rest, done: int = 0) -> None:
+    def __init__(self, values, error: float, bayes, rest, done: int, linear) -> None:
         self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
-        self.done = done
+        self.done, self.linear = done, linear
 
 
 class PriorRows:

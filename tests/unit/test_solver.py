@@ -283,7 +283,7 @@ def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle
     moved = {**state, "p": list(np.add(state["p"], [0.03, -0.02, 0.01]))}
     parameters.set_targets(a.program, a.manifolds, parse_state(circle, moved), None, None)
     values = opt.prepared.values
-    _, step = opt._feedback()
+    _, step, _ = opt._feedback()
     a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
     compiled.batch.armed = True
     try:
@@ -327,15 +327,33 @@ def test_a_solve_the_preparation_does_not_fit_discards_it() -> None:
     np.testing.assert_allclose(_plan(a.solve(state, t + 2 * dt)), _plan(b.solve(state, t + 2 * dt)))
 
 
-def test_prepare_needs_a_warm_start_and_gauss_newton() -> None:
+def test_prepare_needs_a_warm_start() -> None:
     circle = load_problem("problems/circle.yaml")
     solver = Solver(circle)
     assert not solver.prepare(0.05)  # nothing to shift yet
-    lm = _variant("circle", lambda d: d["solver"].__setitem__("type", "levenberg_marquardt"))
-    solver = Solver(lm)
-    solver.solve(lm.initial_state, 0.0)
-    assert not solver.prepare(lm.horizon.dt)
-    assert solver.solve(lm.initial_state, lm.horizon.dt).status in ("ok", "constraint_violation")
+    solver.solve(circle.initial_state, 0.0)
+    assert not solver.prepare(0.05 + 100 * circle.horizon.dt)  # beyond the horizon
+    assert solver.prepare(0.05)
+
+
+@pytest.mark.parametrize("mode", ["realtime", "converge"])
+def test_levenberg_marquardt_prepares_too(mode: str) -> None:
+    """Levenberg-Marquardt's preparation eliminates the system damped as its next step is:
+    with the state at the prediction, the prepared realtime tick is the plain one, and the
+    prepared converge solve reaches the plain one's optimum (one feedback step after it)."""
+    lm = _variant(
+        "circle", lambda d: d.__setitem__("solver", {"type": "levenberg_marquardt", "mode": mode})
+    )
+    a, b, state, t = _twins(lm)
+    assert a.prepare(t)
+    sol_a, sol_b = a.solve(state, t), b.solve(state, t)
+    assert sol_a.status == sol_b.status
+    if mode == "converge":
+        tolerance = lm.solver.relative_tolerance
+        assert abs(sol_a.cost - sol_b.cost) <= 10 * tolerance * sol_b.cost
+        return
+    assert sol_a.iterations == sol_b.iterations and a.timings["linearize"] == 0.0
+    np.testing.assert_allclose(_plan(sol_a), _plan(sol_b), atol=1e-6)
 
 
 def test_a_realtime_levenberg_marquardt_tick_retries_a_rejected_step() -> None:
