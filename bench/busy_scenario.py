@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import random
 import re
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,25 +24,11 @@ import threading
 import time
 from pathlib import Path
 
+from service.processes import endpoint, free_port, free_udp_port, python_cli, stop_process
+
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE = ROOT / "problems" / "circle.yaml"
-CLI = [sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])"]
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(10)
+CLI = python_cli()
 
 
 def _swap_forever(endpoint: str, done: threading.Event, counts: list[int]) -> None:
@@ -66,14 +51,12 @@ def _swap_forever(endpoint: str, done: threading.Event, counts: list[int]) -> No
 
 
 def run_once(run: int, fly_s: float, logs: Path) -> dict[str, object]:
-    udp, flying, busy = (
-        _free_port(k) for k in (socket.SOCK_DGRAM, socket.SOCK_STREAM, socket.SOCK_STREAM)
-    )
+    udp, flying, busy = free_udp_port(), free_port(), free_port()
     files = {k: (logs / f"{k}{run}.log").open("w") for k in ("sim", "serve", "busy")}
     procs = [
         subprocess.Popen(
             [*CLI, "serve", str(CIRCLE), "--instance", "busy"]
-            + ["--listen", f"tcp/127.0.0.1:{busy}", "--log", "warning"],
+            + ["--listen", endpoint(busy), "--log", "warning"],
             stdout=files["busy"],
             stderr=subprocess.STDOUT,
             cwd=ROOT,
@@ -85,7 +68,7 @@ def run_once(run: int, fly_s: float, logs: Path) -> dict[str, object]:
             cwd=ROOT,
         ),
         subprocess.Popen(
-            [*CLI, "serve", str(CIRCLE), "--listen", f"tcp/127.0.0.1:{flying}"]
+            [*CLI, "serve", str(CIRCLE), "--listen", endpoint(flying)]
             + ["--mavsdk", f"udpin://127.0.0.1:{udp}", "--offboard"],
             stdout=subprocess.DEVNULL,
             stderr=files["serve"],
@@ -94,17 +77,17 @@ def run_once(run: int, fly_s: float, logs: Path) -> dict[str, object]:
     ]
     done, counts = threading.Event(), [0, 0]
     swapper = threading.Thread(
-        target=_swap_forever, args=(f"tcp/127.0.0.1:{busy}", done, counts), daemon=True
+        target=_swap_forever, args=(endpoint(busy), done, counts), daemon=True
     )
     swapper.start()
     try:
         time.sleep(fly_s)
     finally:
         done.set()
-        _stop(procs[2])  # the flying service first: its bridge commands hold
+        stop_process(procs[2])  # the flying service first: its bridge commands hold
         time.sleep(1.0)
-        _stop(procs[1])
-        _stop(procs[0])
+        stop_process(procs[1])
+        stop_process(procs[0])
         swapper.join(70.0)
         for f in files.values():
             f.close()

@@ -16,39 +16,28 @@ Stops by itself; stops every process it started, by PID.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
 import sys
 import threading
 from collections.abc import Sequence
-from pathlib import Path
 
-from bench.soak import CIRCLE, Proc, endpoint, free_port, latency_summary, query_client
+from bench.soak import Traffic, finish, latency_summary, query_client, start, traffic_parser
+from service.processes import Proc, endpoint, free_port
 
 
-def _client(
-    connect: str,
-    instance: str,
-    x0: dict,
-    rate: float,
-    timeout: float,
-    duration: float,
-    ready,
-    start,
-    results,
-) -> None:
+def _client(traffic: Traffic, duration: float, ready, go, results) -> None:
     # a process of its own: its JSON work and GIL do not queue behind the other clients'
     from bench.soak import open_client
 
-    open_client(connect).close()  # zenoh loaded and the router reachable before the start
-    ready.put(instance)
-    start.wait()
+    open_client(traffic.connect).close()  # zenoh loaded, the router reachable before the start
+    ready.put(traffic.instance)
+    go.wait()
     stop = threading.Event()
     threading.Timer(duration, stop.set).start()
     out: dict = {}
-    query_client(connect, instance, x0, rate, timeout, stop, out)
-    out["instance"] = instance
+    query_client(traffic, stop, out)
+    out["instance"] = traffic.instance
     results.put(out)
 
 
@@ -56,21 +45,18 @@ def phase(
     connect: str, instances: list[str], x0: dict, args: argparse.Namespace, duration: float
 ) -> dict:
     ctx = mp.get_context("spawn")
-    ready, results, start = ctx.Queue(), ctx.Queue(), ctx.Event()
+    ready, results, go = ctx.Queue(), ctx.Queue(), ctx.Event()
+    traffic = [Traffic(connect, inst, x0, args.rate, args.timeout) for inst in instances]
     procs = [
-        ctx.Process(
-            target=_client,
-            args=(connect, inst, x0, args.rate, args.timeout, duration, ready, start, results),
-            daemon=True,
-        )
-        for inst in instances
+        ctx.Process(target=_client, args=(t, duration, ready, go, results), daemon=True)
+        for t in traffic
     ]
     for p in procs:
         p.start()
     try:
         for _ in procs:
             ready.get(timeout=120)
-        start.set()
+        go.set()
         outs = [results.get(timeout=duration + args.timeout + 120) for _ in procs]
     finally:
         for p in procs:  # ours, by PID: each has returned its result and exits
@@ -104,17 +90,17 @@ def run(args: argparse.Namespace) -> dict:
     names = [f"v{i}" for i in range(args.instances)]
     procs: list[Proc] = []
     try:
-        router = Proc(["router", "--listen", connect])
+        router = start(["router", "--listen", connect])
         procs.append(router)
-        router.wait_for("ready")
+        router.wait_line("ready", 120.0)
         for name in names:
             serve = [
                 "serve", str(args.problem), "--instance", name, "--mode", "client",
                 "--connect", connect, "--log", "warning",
             ]  # fmt: skip
-            procs.append(Proc(serve))
+            procs.append(start(serve))
         for p in procs[1:]:
-            p.wait_for("ready")
+            p.wait_line("ready", 120.0)
         base_s = args.baseline_duration or args.duration
         baseline = phase(connect, names[:1], x0, args, base_s)
         loaded = phase(
@@ -164,23 +150,15 @@ def print_report(r: dict) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--problem", type=Path, default=CIRCLE)
-    p.add_argument("--duration", type=float, default=60.0, help="s of the loaded phase")
+    p = traffic_parser(__doc__, 60.0, "s of the loaded phase", 100.0)
     p.add_argument("--baseline-duration", type=float, help="s of one client alone (default same)")
     p.add_argument("--clients", type=int, default=8)
     p.add_argument("--instances", type=int, default=4, help="serve processes, one instance each")
-    p.add_argument("--rate", type=float, default=100.0, help="Hz per client (default 100)")
-    p.add_argument("--timeout", type=float, default=2.0, help="s before a reply counts as lost")
-    p.add_argument("--json", type=Path, help="write the report here")
     args = p.parse_args(argv)
     if args.clients < 1 or args.instances < 1:
         p.error("--clients and --instances must be >= 1")
     report = run(args)
-    print_report(report)
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-    return 0 if report["all_processes_alive_at_end"] else 1
+    return finish(report, print_report, args.json, report["all_processes_alive_at_end"])
 
 
 if __name__ == "__main__":

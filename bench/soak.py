@@ -21,15 +21,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import socket
 import statistics
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+
+from service.processes import Proc, endpoint, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 CIRCLE = ROOT / "problems" / "circle.yaml"
@@ -38,75 +39,20 @@ CIRCLE = ROOT / "problems" / "circle.yaml"
 # ------------------------------------------------------------------------------ processes
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-def graphmpc() -> list[str]:
-    exe = Path(sys.executable).parent / "graphmpc"
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "service.cli"]
-
-
-class Proc:
-    """A `graphmpc ...` subprocess; stdout lines collected, stopped by its PID."""
-
-    def __init__(self, args: Sequence[str]):
-        self.args = list(args)
-        self.popen = subprocess.Popen(
-            graphmpc() + self.args,
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        self.lines: list[str] = []
-        self._cond = threading.Condition()
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.popen.stdout is not None
-        for line in self.popen.stdout:
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self._cond.notify_all()
-
-    def wait_for(self, needle: str, timeout: float = 120.0) -> None:
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while not any(needle in line for line in self.lines):
-                if self.popen.poll() is not None or time.monotonic() > deadline:
-                    tail = "\n".join(self.lines[-20:])
-                    raise RuntimeError(
-                        f"{self.args}: no {needle!r} (exit {self.popen.poll()})\n{tail}"
-                    )
-                self._cond.wait(0.5)
-
-    def rss_mb(self) -> float | None:
-        try:
-            for line in Path(f"/proc/{self.popen.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-        except OSError:
-            return None
+def rss_mb(pid: int) -> float | None:
+    """VmRSS of a live process in MB, from /proc; None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
         return None
+    return None
 
-    def alive(self) -> bool:
-        return self.popen.poll() is None
 
-    def stop(self, timeout: float = 15.0) -> None:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
+def start(args: Sequence[str]) -> Proc:
+    """`graphmpc ARGS` from the repository root, stderr merged into its collected stdout."""
+    return Proc(args, cwd=ROOT, stderr=subprocess.STDOUT)
 
 
 # -------------------------------------------------------------------------------- traffic
@@ -150,24 +96,29 @@ class Ticker:
         return not self.stop.wait(max(0.0, self.next - now))
 
 
-def query_client(
-    connect: str,
-    instance: str,
-    x0: dict,
-    rate: float,
-    timeout: float,
-    stop: threading.Event,
-    out: dict,
-) -> None:
+@dataclass(frozen=True)
+class Traffic:
+    """What one client sends and where: the service's endpoint, the instance, the state x0,
+    --rate (Hz) and --timeout (s before a reply counts as lost)."""
+
+    connect: str
+    instance: str
+    x0: dict
+    rate: float
+    timeout: float
+
+
+def query_client(traffic: Traffic, stop: threading.Event, out: dict) -> None:
     """SolveRequests at `rate`, each waited for; per reply its latency, else lost/err."""
     from schemas.keys import JSON, SOLVE, key
 
-    session = open_client(connect)
-    k = key(instance, SOLVE)
+    x0, timeout = traffic.x0, traffic.timeout
+    session = open_client(traffic.connect)
+    k = key(traffic.instance, SOLVE)
     ms: list[float] = []
     lost = errors = sent = 0
     codes: dict[str, int] = {}
-    tick, n = Ticker(rate, stop), 0
+    tick, n = Ticker(traffic.rate, stop), 0
     try:
         while tick.wait():
             body = json.dumps({"state": x0, "t": round(0.02 * (n % 50), 3)}).encode()
@@ -192,19 +143,12 @@ def query_client(
     out["latencies_ms"] = ms
 
 
-def stream_client(
-    connect: str,
-    instance: str,
-    x0: dict,
-    rate: float,
-    timeout: float,
-    stop: threading.Event,
-    out: dict,
-) -> None:
+def stream_client(traffic: Traffic, stop: threading.Event, out: dict) -> None:
     """StateUpdates at `rate`; each one's plan (its seq) timed from put to arrival."""
     from schemas.keys import JSON, PLAN, STATE, key
 
-    session = open_client(connect)
+    instance, x0 = traffic.instance, traffic.x0
+    session = open_client(traffic.connect)
     sent_at: dict[int, float] = {}
     got: dict[int, float] = {}
     newest = [-1]
@@ -221,7 +165,7 @@ def stream_client(
     sub = session.declare_subscriber(key(instance, PLAN), on_plan)
     pub = session.declare_publisher(key(instance, STATE), encoding=JSON)
     time.sleep(0.5)  # the subscription reaches the service before the first put
-    tick, seq = Ticker(rate, stop), 1  # seq 0 is a solve query's plan
+    tick, seq = Ticker(traffic.rate, stop), 1  # seq 0 is a solve query's plan
     try:
         while tick.wait():
             body = json.dumps({"state": x0, "t": round(0.02 * (seq % 50), 3), "seq": seq})
@@ -229,7 +173,7 @@ def stream_client(
                 sent_at[seq] = time.perf_counter()
             pub.put(body.encode())
             seq += 1
-        time.sleep(timeout)  # the last plans
+        time.sleep(traffic.timeout)  # the last plans
     finally:
         sub.undeclare()
         pub.undeclare()
@@ -303,21 +247,15 @@ def run(args: argparse.Namespace) -> dict:
     stop = threading.Event()
     results: dict[str, dict] = {"query": {}, "stream": {}, "watcher": {}}
     try:
-        service = Proc(["serve", str(args.problem), "--listen", connect, "--log", "warning"])
+        service = start(["serve", str(args.problem), "--listen", connect, "--log", "warning"])
         procs.append(service)
-        service.wait_for("ready")
+        service.wait_line("ready", 120.0)
         if args.dashboard == "real":
-            dash = Proc(["dashboard", "--connect", connect, "--port", str(free_port())])
-            procs.append(dash)
+            procs.append(start(["dashboard", "--connect", connect, "--port", str(free_port())]))
+        traffic = Traffic(connect, instance, x0, args.rate, args.timeout)
         threads = [
-            threading.Thread(
-                target=query_client,
-                args=(connect, instance, x0, args.rate, args.timeout, stop, results["query"]),
-            ),
-            threading.Thread(
-                target=stream_client,
-                args=(connect, instance, x0, args.rate, args.timeout, stop, results["stream"]),
-            ),
+            threading.Thread(target=query_client, args=(traffic, stop, results["query"])),
+            threading.Thread(target=stream_client, args=(traffic, stop, results["stream"])),
         ]
         if args.dashboard == "subscriber":
             threads.append(
@@ -332,7 +270,7 @@ def run(args: argparse.Namespace) -> dict:
         next_sample = t0
         while (now := time.monotonic()) < t0 + args.duration and service.alive():
             if now >= next_sample:
-                mb = service.rss_mb()
+                mb = rss_mb(service.pid)
                 if mb is not None:
                     rss.append((now - t0, mb))
                 next_sample += args.rss_every
@@ -340,7 +278,7 @@ def run(args: argparse.Namespace) -> dict:
         stop.set()
         for th in threads:
             th.join(args.timeout + 30)
-        mb = service.rss_mb()
+        mb = rss_mb(service.pid)
         if mb is not None:
             rss.append((time.monotonic() - t0, mb))
         alive = service.alive()
@@ -394,12 +332,29 @@ def print_report(report: dict) -> None:
     )
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def traffic_parser(
+    doc: str, duration: float, duration_help: str, rate: float
+) -> argparse.ArgumentParser:
+    """The flags soak and load share: --problem, --duration, --rate, --timeout, --json."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     p.add_argument("--problem", type=Path, default=CIRCLE)
-    p.add_argument("--duration", type=float, default=600.0, help="seconds (default 600)")
-    p.add_argument("--rate", type=float, default=50.0, help="Hz per client (default 50)")
+    p.add_argument("--duration", type=float, default=duration, help=duration_help)
+    p.add_argument("--rate", type=float, default=rate, help=f"Hz per client (default {rate:g})")
     p.add_argument("--timeout", type=float, default=2.0, help="s before a reply counts as lost")
+    p.add_argument("--json", type=Path, help="write the report here")
+    return p
+
+
+def finish(report: dict, show: Callable[[dict], None], path: Path | None, ok: bool) -> int:
+    """Print the report, write it as JSON to path if given; exit code 0 if ok."""
+    show(report)
+    if path:
+        path.write_text(json.dumps(report, indent=2) + "\n")
+    return 0 if ok else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = traffic_parser(__doc__, 600.0, "seconds (default 600)", 50.0)
     p.add_argument("--rss-every", type=float, default=5.0, help="s between RSS samples")
     p.add_argument(
         "--dashboard",
@@ -407,13 +362,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="subscriber",
         help="subscriber: decode every plan in this process; real: `graphmpc dashboard`",
     )
-    p.add_argument("--json", type=Path, help="write the report here")
     args = p.parse_args(argv)
     report = run(args)
-    print_report(report)
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-    return 0 if report["service_alive_at_end"] else 1
+    return finish(report, print_report, args.json, report["service_alive_at_end"])
 
 
 if __name__ == "__main__":

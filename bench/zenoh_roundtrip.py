@@ -19,11 +19,12 @@ import argparse
 import json
 import multiprocessing as mp
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from service.processes import Proc, endpoint, free_port
 
 WARMUP = 20
 
@@ -134,33 +135,14 @@ def _clients(ctx, k: str, ep: str, state: dict, dt: float, n: int, clients: int,
     return results, wall
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _start_service(problem_path: Path, ep: str) -> subprocess.Popen:
-    exe = Path(sys.executable).parent / "graphmpc"
-    cmd = (
-        [str(exe)]
-        if exe.exists()
-        else [sys.executable, "-c", "from service.cli import main; main()"]
-    )
-    proc = subprocess.Popen(
-        cmd + ["serve", str(problem_path), "--listen", ep, "--log", "warning"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 120
-    assert proc.stdout is not None
-    for line in proc.stdout:  # "ready" is printed once the alive token is declared
-        if "ready" in line or time.monotonic() > deadline:
-            break
-    if proc.poll() is not None:
-        raise RuntimeError(f"graphmpc serve exited with {proc.returncode}")
+def _start_service(problem_path: Path, ep: str) -> Proc:
+    # stderr stays this process's: the service's warnings show on the terminal as they come
+    proc = Proc(["serve", str(problem_path), "--listen", ep, "--log", "warning"], stderr=None)
+    try:
+        proc.wait_line("ready", 120.0)  # printed once the alive token is declared
+    except Exception:
+        proc.stop()
+        raise
     return proc
 
 
@@ -177,17 +159,13 @@ def run(problem_path: str | Path, n: int = 300, clients: int = 1) -> dict[str, A
     problem_path = Path(problem_path)
     problem = load_problem(problem_path)
     state, dt = problem.initial_state, problem.horizon.dt
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = endpoint(free_port())
     ctx = mp.get_context("spawn")  # zenoh sessions do not survive fork
     service = _start_service(problem_path, ep)
     try:
         results, wall = _clients(ctx, key(problem.name, SOLVE), ep, state, dt, n, clients)
     finally:
-        service.terminate()
-        try:
-            service.wait(15)
-        except subprocess.TimeoutExpired:
-            service.kill()
+        service.stop()
     rtt = [x for r in results for x in r[0]]
     solve = [x for r in results for x in r[1]]
     overhead = [a - b for r in results for a, b in zip(r[0], r[1], strict=True)]
@@ -208,7 +186,7 @@ def run(problem_path: str | Path, n: int = 300, clients: int = 1) -> dict[str, A
 
 
 def _floor(ctx, n: int, size: int, spin_ms: float) -> dict[str, float]:
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = endpoint(free_port())
     ready, stop = ctx.Event(), ctx.Event()
     echo = ctx.Process(target=_echo, args=(ep, size, spin_ms, ready, stop))
     echo.start()

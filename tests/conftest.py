@@ -18,3 +18,26 @@ PROBLEMS = ROOT / "problems"
 def problems_dir() -> Path:
     """The shipped problem files."""
     return PROBLEMS
+
+
+def rover_dict(**parts: object) -> dict:
+    """A small SE(2) unicycle (model, state, controls, horizon, x0) as a problem dict, with
+    `parts` (reference, factors, obstacles, ...) added: the rover the bench, plant and IPOPT
+    baseline tests each complete in their own way. A fresh dict on every call."""
+    return {
+        "name": "rover",
+        "model": {
+            "type": "expression",
+            "position": "pose",
+            "dynamics": {"pose": "[v, 0, w]"},
+            "integrator": "rk4",
+        },
+        "state": {"pose": "SE2"},
+        "controls": {
+            "v": {"dim": 1, "min": [-1.0], "max": [1.0]},
+            "w": {"dim": 1, "min": [-1.5], "max": [1.5]},
+        },
+        "horizon": {"steps": 15, "dt": 0.1},
+        "initial_state": {"pose": [0.0, 0.0, 0.0]},
+        **parts,
+    }

@@ -13,14 +13,13 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import signal
-import socket
 import subprocess
 import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from service.processes import Proc, endpoint, free_port
 from web.loadgen import StateStreamer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,45 +27,15 @@ CHROMIUM = "/usr/bin/chromium"
 TICK = os.sysconf("SC_CLK_TCK")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def graphmpc(*args: str) -> Proc:
+    """`graphmpc ARGS` from the repository root, stderr merged into its collected stdout."""
+    return Proc(args, cwd=ROOT, stderr=subprocess.STDOUT)
 
 
-def graphmpc(*args: str) -> subprocess.Popen:
-    exe = Path(sys.executable).parent / "graphmpc"
-    cmd = (
-        [str(exe)]
-        if exe.exists()
-        else [sys.executable, "-c", "from service.cli import main; main()"]
-    )
-    return subprocess.Popen(
-        [*cmd, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-
-
-def wait_line(proc: subprocess.Popen, needle: str, timeout: float = 90.0) -> str:
-    deadline = time.monotonic() + timeout
-    assert proc.stdout is not None
-    for line in proc.stdout:  # blocks per line; the processes print promptly
-        if needle in line:
-            return line.strip()
-        if time.monotonic() > deadline:
-            break
-    raise RuntimeError(f"no {needle!r} from {proc.args} (exit {proc.poll()})")
-
-
-def stop(proc: subprocess.Popen) -> str:
-    """SIGTERM by PID, then whatever it printed last."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        out, _ = proc.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
+def stop(proc: Proc) -> str:
+    """SIGTERM by PID (SIGKILL if it hangs), then everything it printed."""
+    proc.stop()
+    return "\n".join(proc.stdout)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -111,12 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-browser", action="store_true", help="skip the headless-browser run")
     args = ap.parse_args(argv)
 
-    port = free_port()
-    connect = f"tcp/127.0.0.1:{port}"
+    connect = endpoint(free_port())
     service = graphmpc("serve", str(ROOT / "problems" / "circle.yaml"), "--listen", connect)
     rows: list[tuple[str, dict[str, float], str]] = []
     try:
-        wait_line(service, "ready")
+        service.wait_line("ready", 90.0)
         run_loop(connect, args.rate, 3.0)  # warm up the solver and the sessions
         rows.append(("no dashboard", run_loop(connect, args.rate, args.seconds), ""))
         cases = [("dashboard, no browser", False)]
@@ -125,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         for label, with_browser in cases:
             dash = graphmpc("dashboard", "--connect", connect, "--port", "0")
             try:
-                url = re.search(r"http://\S+", wait_line(dash, "graphmpc dashboard: http"))
+                url = re.search(r"http://\S+", dash.wait_line("graphmpc dashboard: http", 90.0))
                 assert url, "no URL"
                 if with_browser:
                     with browser(url.group(0)):

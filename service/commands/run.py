@@ -110,14 +110,6 @@ class StatusLine:
         self.out.flush()
 
 
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def main(args: argparse.Namespace) -> int:
     import logging
     import signal
@@ -129,6 +121,7 @@ def main(args: argparse.Namespace) -> int:
     from schemas.problem import QuadrotorModel
     from schemas.session import DEFAULT_ENDPOINT
     from service.bridge import start_bridge
+    from service.processes import free_udp_port, stop_process
     from service.server import Service
     from service.sim.vehicle import SIM_LABEL, SimVehicle
 
@@ -150,7 +143,7 @@ def main(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     name = problem.name
-    port = _free_udp_port()
+    port = free_udp_port()
     listen = args.listen or (
         DEFAULT_ENDPOINT.replace("tcp/", "tls/", 1) if args.secure else DEFAULT_ENDPOINT
     )
@@ -219,7 +212,7 @@ def main(args: argparse.Namespace) -> int:
         if handle is not None:
             handle.stop()
         if dash is not None:
-            _stop_process(dash)
+            stop_process(dash)
         if service is not None:
             service.close()
         if vehicle is not None:
@@ -244,8 +237,9 @@ def _start_dashboard(connect: str, instance: str, port: int, secure: str | None 
     import subprocess
     import threading
 
-    cmd = [
-        sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])",
+    from service.processes import python_cli
+
+    cmd = python_cli() + [
         "dashboard", "--connect", connect, "--instance", instance, "--port", str(port),
     ]  # fmt: skip
     if secure:
@@ -275,15 +269,3 @@ def _start_dashboard(connect: str, instance: str, port: int, secure: str | None 
 
     threading.Thread(target=relay, name="dashboard-relay", daemon=True).start()
     return proc
-
-
-def _stop_process(proc) -> None:  # noqa: ANN001 - a subprocess.Popen
-    import subprocess
-
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)

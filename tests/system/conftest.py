@@ -9,8 +9,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.system.mavsdk_helpers import free_udp_port
-from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, serve
+from service.processes import endpoint, free_port, free_udp_port
+from tests.system.zenoh_helpers import CIRCLE, serve
 
 
 @pytest.fixture

@@ -1,19 +1,43 @@
-"""Shared by the simulator/bridge tests: free ports and a real MAVSDK connection."""
+"""Shared by the simulator/bridge tests: free ports, a bridge flying the simulated vehicle in
+this process, and a real MAVSDK connection."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
-from collections.abc import AsyncGenerator, AsyncIterator
+from collections.abc import AsyncGenerator, AsyncIterator, Callable, Iterator
 from typing import Any
 
+from service.processes import free_udp_port as free_udp_port  # re-exported for the tests
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 nobody holds right now (bind port 0, read it back)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+
+@contextlib.contextmanager
+def bridged_vehicle(
+    problem: Any,
+    solve: Callable[[Any], Any],
+    *,
+    vehicle: dict[str, Any] | None = None,
+    **bridge_kw: Any,
+) -> Iterator[tuple[Any, Any]]:
+    """(SimVehicle, BridgeHandle): the simulated vehicle of `problem` (airborne unless `vehicle`
+    says otherwise) on a free 127.0.0.1 UDP port, and a bridge of instance "circle" flying it
+    with `solve` and `bridge_kw`; on exit the bridge is stopped, then the vehicle."""
+    from service.bridge import start_bridge
+    from service.sim.vehicle import SimVehicle
+
+    port = free_udp_port()
+    options = {"airborne": True, **(vehicle or {})}
+    veh = SimVehicle.from_problem(problem, target=f"127.0.0.1:{port}", **options).start()
+    try:
+        handle = start_bridge(solve, problem, "circle", f"udpin://127.0.0.1:{port}", **bridge_kw)
+    except BaseException:
+        veh.stop()
+        raise
+    try:
+        yield veh, handle
+    finally:
+        handle.stop()
+        veh.stop()
 
 
 @contextlib.asynccontextmanager

@@ -16,26 +16,14 @@ from bench.closed_loop import dfbc_controller, run
 from bench.plant import Plant
 from schemas.load import load_problem
 from schemas.problem import Problem
+from tests.conftest import rover_dict
 
-ROVER = {
-    "name": "rover",
-    "model": {
-        "type": "expression",
-        "position": "pose",
-        "dynamics": {"pose": "[v, 0, w]"},
-        "integrator": "rk4",
-    },
-    "state": {"pose": "SE2"},
-    "controls": {
-        "v": {"dim": 1, "min": [-1.0], "max": [1.0]},
-        "w": {"dim": 1, "min": [-1.5], "max": [1.5]},
-    },
-    "horizon": {"steps": 15, "dt": 0.1},
-    "reference": {
+ROVER = rover_dict(
+    reference={
         "type": "waypoints",
         "points": [{"t": 0.0, "position": [0.0, 0.0]}, {"t": 4.0, "position": [2.0, 1.0]}],
     },
-    "factors": [
+    factors=[
         {"type": "dynamics", "sigma": {"pose": 0.01}},
         {"type": "reference", "sigma": {"pose": [0.2, 0.2, 1.0]}},
         {"type": "control_reference", "sigma": 2.0},
@@ -43,9 +31,8 @@ ROVER = {
         {"type": "control_bounds", "sigma": 0.01},
         {"type": "cbf", "alpha": 1.0, "margin": 0.1, "sigma": 0.05},
     ],
-    "obstacles": [{"name": "rock", "shape": "sphere", "center": [1.0, 0.6], "radius": 0.2}],
-    "initial_state": {"pose": [0.0, 0.0, 0.0]},
-}
+    obstacles=[{"name": "rock", "shape": "sphere", "center": [1.0, 0.6], "radius": 0.2}],
+)
 
 DOUBLE_INTEGRATOR = {
     "name": "puck",

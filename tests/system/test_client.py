@@ -19,7 +19,7 @@ from clients import (
 from schemas.load import load_problem
 from schemas.messages import ErrorReply
 from schemas.session import ConfigError
-from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port
+from tests.system.zenoh_helpers import CIRCLE, connected, endpoint, free_port
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -39,8 +39,7 @@ def port():
 
 @pytest.fixture(scope="module")
 def client(port):
-    with Client(endpoint(port), timeout=20) as c:
-        c.wait_for("one")
+    with connected(port, "one", timeout=20) as c:
         yield c
 
 

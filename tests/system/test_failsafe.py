@@ -6,7 +6,6 @@ import contextlib
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 
@@ -14,10 +13,11 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.messages import Solution, SolveRequest, Status
-from service.bridge import BridgeHandle, start_bridge
+from service.bridge import BridgeHandle
+from service.processes import endpoint, free_port, free_udp_port, python_cli
 from service.sim.vehicle import SimVehicle
 from service.solver import Solver
-from tests.system.mavsdk_helpers import free_udp_port
+from tests.system.mavsdk_helpers import bridged_vehicle
 
 pytestmark = pytest.mark.timeout(120)
 PROBLEM = load_problem("problems/circle.yaml")
@@ -39,28 +39,19 @@ def flying(
     def solve(req: SolveRequest) -> Solution:
         return solver.solve(req.state, req.t)
 
-    port = free_udp_port()
     statuses: list[Status] = []
-    veh = SimVehicle.from_problem(
-        PROBLEM, target=f"127.0.0.1:{port}", airborne=True, com_of_loss_t=com_of_loss_t
-    ).start()
-    handle = start_bridge(
-        wrap(solve) if wrap else solve,
+    with bridged_vehicle(
         PROBLEM,
-        "circle",
-        f"udpin://127.0.0.1:{port}",
+        wrap(solve) if wrap else solve,
+        vehicle={"com_of_loss_t": com_of_loss_t},
         offboard=True,
         failsafe=failsafe,
         telemetry_timeout_s=TELEMETRY_TIMEOUT_S,
         publish=lambda suffix, msg: statuses.append(msg) if suffix == "status" else None,
-        **bridge_kw,  # type: ignore[arg-type]
-    )
-    try:
+        **bridge_kw,
+    ) as (veh, handle):
         assert handle.wait_for(lambda s: s.state in ("offboard", "failsafe"), 30), handle.status
         yield veh, handle, statuses
-    finally:
-        handle.stop()
-        veh.stop()
 
 
 def _wait(pred: Callable[[], bool], timeout: float) -> float | None:
@@ -226,23 +217,15 @@ def test_late_solves_play_back_then_level_then_recover():
 def _serve(port: int, zport: int, log) -> subprocess.Popen:  # noqa: ANN001 - a file
     return subprocess.Popen(
         [
-            sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])",
+            *python_cli(),
             "serve", "problems/circle.yaml",
-            "--listen", f"tcp/127.0.0.1:{zport}",
+            "--listen", endpoint(zport),
             "--mavsdk", f"udpin://127.0.0.1:{port}", "--offboard", "--failsafe", "hold",
         ],
         stdout=subprocess.DEVNULL,
         stderr=log,
         start_new_session=True,
     )  # fmt: skip
-
-
-def _free_tcp_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
@@ -257,7 +240,7 @@ def test_service_process_gone_leaves_vehicle_in_hold(how, tmp_path):
     veh = SimVehicle.from_problem(
         PROBLEM, target=f"127.0.0.1:{port}", airborne=True, com_of_loss_t=loss_t
     ).start()
-    proc = _serve(port, _free_tcp_port(), log)
+    proc = _serve(port, free_port(), log)
     try:
         took_over = veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 60)
         assert took_over, f"service never took over:\n{log_path.read_text()[-3000:]}"

@@ -30,16 +30,16 @@ import pytest
 from schemas.load import parse_problem
 from schemas.messages import Status
 from service.bridge import BridgeHandle, start_bridge
+from service.processes import endpoint, free_port, free_udp_port, python_cli, stop_process
 from service.server import Service
-from service.sim.vehicle import SimVehicle
 from service.solver import Solver
-from tests.system.mavsdk_helpers import free_udp_port
-from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port
+from tests.system.mavsdk_helpers import bridged_vehicle
+from tests.system.zenoh_helpers import CIRCLE
 
 pytestmark = pytest.mark.timeout(150)
 CIRCLE_YAML = CIRCLE.read_text()
 TRACK_BOUND_M = 0.8  # distance from the circle at the plan time, while flying plans
-CLI = [sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])"]
+CLI = python_cli()
 CRASH = re.compile(r"hard ground contact|failure detector|crash")
 
 
@@ -56,15 +56,7 @@ class Flight:
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(proc.pid, signal.SIGCONT)  # never leave it stopped
-            proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+    stop_process(proc, resume=True)  # never leave a SIGSTOPped child stopped
 
 
 @contextlib.contextmanager
@@ -298,20 +290,12 @@ def test_guard_levels_the_vehicle_while_the_loop_is_still_stalled():
     it during a 2.5 s loop stall: the level attitude, sent by the guard 0.3 s in, not the last
     body rate repeated by MAVSDK; Hold, commanded by the guard itself 1 s later, still during
     the stall; and the failsafe latched, with its reason, once the loop runs again."""
-    port = free_udp_port()
     problem = parse_problem(CIRCLE_YAML, str(CIRCLE))
-    veh = SimVehicle.from_problem(problem, target=f"127.0.0.1:{port}", airborne=True).start()
     solver = Solver(problem)
-    handle = start_bridge(
-        lambda r: solver.solve(r.state, r.t),
-        problem,
-        "circle",
-        f"udpin://127.0.0.1:{port}",
-        offboard=True,
-        failsafe="hold",
-    )
     stall_s = 2.5
-    try:
+    with bridged_vehicle(
+        problem, lambda r: solver.solve(r.state, r.t), offboard=True, failsafe="hold"
+    ) as (veh, handle):
         assert handle.wait_for(lambda s: s.state in ("offboard", "failsafe"), 30), handle.status
         time.sleep(1.5)
         assert handle.status.state == "offboard", handle.status
@@ -335,6 +319,3 @@ def test_guard_levels_the_vehicle_while_the_loop_is_still_stalled():
         time.sleep(1.0)
         s = veh.snapshot()
         assert s["mode"] == "HOLD" and s["armed"] and not s["on_ground"]
-    finally:
-        handle.stop()
-        veh.stop()

@@ -14,13 +14,12 @@ import threading
 import pytest
 import yaml
 
-from clients import Client
 from schemas import keys
 from schemas.keys import ERROR, JSON, SOLVE, STATE, SWAP, key
 from schemas.load import MAX_DEPTH, load_problem
 from schemas.messages import ErrorReply, ProblemInfo
 from schemas.session import open_session, zenoh_config
-from tests.system.zenoh_helpers import CIRCLE, endpoint, same_solution
+from tests.system.zenoh_helpers import CIRCLE, connected, endpoint, same_solution
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -42,8 +41,7 @@ def raw(circle_port):
 
 @pytest.fixture(scope="module")
 def client(circle_port):
-    with Client(endpoint(circle_port), timeout=30.0) as c:
-        c.wait_for("circle")
+    with connected(circle_port, "circle", timeout=30.0) as c:
         yield c
 
 

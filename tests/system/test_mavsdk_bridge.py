@@ -12,9 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from schemas.load import load_problem
 from schemas.messages import Plan
 from service.bridge import attitude_rate_setpoint, start_bridge, thrust_to_normalised
-from service.sim.vehicle import SimVehicle
 from service.solver import Solver
-from tests.system.mavsdk_helpers import free_udp_port
+from tests.system.mavsdk_helpers import bridged_vehicle, free_udp_port
 
 pytestmark = pytest.mark.timeout(90)
 PROBLEM = load_problem("problems/circle.yaml")
@@ -44,20 +43,17 @@ def test_control_becomes_frd_degrees():
 
 def test_without_offboard_it_streams_until_the_pilot_switches():
     solver = Solver(PROBLEM)
-    port = free_udp_port()
     published: list[tuple[str, object]] = []
-    veh = SimVehicle.from_problem(PROBLEM, target=f"127.0.0.1:{port}", airborne=True).start()
-    handle = start_bridge(
-        lambda req: solver.solve(req.state, req.t),
-        PROBLEM,
-        "circle",
-        f"udpin://127.0.0.1:{port}",
-        offboard=False,
-        publish=lambda suffix, msg: published.append((suffix, msg)),
-        prepare=solver.prepare,
-    )
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
+    with (
+        bridged_vehicle(
+            PROBLEM,
+            lambda req: solver.solve(req.state, req.t),
+            offboard=False,
+            publish=lambda suffix, msg: published.append((suffix, msg)),
+            prepare=solver.prepare,
+        ) as (veh, handle),
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs,
+    ):
         assert handle.wait_for(lambda s: s.state == "streaming", 30), handle.status
         sent0 = handle.stats.setpoints_sent
         time.sleep(1.0)
@@ -78,10 +74,6 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
         # The clock started at the switch: its ticks are on the grid and prepared from then on.
         assert handle.wait_for(lambda s: s.prepared_solves >= 5, 5), handle.stats
         assert all(abs(r.t * 20 - round(r.t * 20)) < 1e-9 for r in handle.stats.history)
-    finally:
-        gcs.close()
-        handle.stop()
-        veh.stop()
     plans = [m for s, m in published if s == "plan"]
     assert plans and isinstance(plans[-1], Plan) and plans[-1].instance == "circle"
     assert Plan.model_validate_json(plans[-1].model_dump_json()).seq == plans[-1].seq

@@ -6,9 +6,9 @@ import time
 
 import pytest
 
-from clients import Client, UnknownInstanceError
+from clients import UnknownInstanceError
 from schemas.load import load_problem
-from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, router, serve
+from tests.system.zenoh_helpers import CIRCLE, connected, endpoint, free_port, router, serve
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -28,9 +28,7 @@ def test_two_services_behind_a_router(tmp_path):
             serve(str(CIRCLE), "--instance", "alpha", *via) as alpha_proc,
             serve(str(small), "--instance", "beta", *via),
         ):
-            with Client(endpoint(r), timeout=30) as c:
-                c.wait_for("alpha")
-                c.wait_for("beta")
+            with connected(r, "alpha", "beta", timeout=30) as c:
                 assert c.instances() == ["alpha", "beta"]
                 a = c.solve("alpha", X0)
                 b = c.solve("beta", X0)

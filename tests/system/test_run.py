@@ -4,26 +4,20 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 
 import pytest
 
+from service.processes import endpoint, free_port, python_cli
+
 pytestmark = pytest.mark.timeout(120)
-RUN = [sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])", "run"]
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+RUN = [*python_cli(), "run"]
 
 
 def _start(*extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [*RUN, "--listen", f"tcp/127.0.0.1:{_free_tcp_port()}", "--dashboard-port", "0", *extra],
+        [*RUN, "--listen", endpoint(free_port()), "--dashboard-port", "0", *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

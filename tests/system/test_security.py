@@ -25,7 +25,7 @@ from schemas.messages import ProblemInfo, ProblemSwap, SolveReply, SolveRequest,
 from schemas.session import ConfigError, allowed, open_session, zenoh_config
 from service.commands.certs import make_certs
 from service.server import Service
-from tests.system.zenoh_helpers import CIRCLE, Proc, free_port, same_solution, serve
+from tests.system.zenoh_helpers import CIRCLE, Proc, endpoint, free_port, same_solution, serve
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -36,7 +36,7 @@ SOLVE_BODY = SolveRequest(state=X0, t=0.0).model_dump_json(exclude_none=True).en
 
 
 def tls(port: int) -> str:
-    return f"tls/127.0.0.1:{port}"
+    return endpoint(port, "tls")
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def _gets_nothing(config: zenoh.Config) -> None:
 
 
 def test_a_plain_tcp_client_gets_nothing(port):
-    config = zenoh_config(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    config = zenoh_config(mode="client", listen=[], connect=[endpoint(port)])
     _gets_nothing(config)
 
 
@@ -329,7 +329,7 @@ def test_the_client_table_is_the_acl_the_service_enforces():
 
 def test_a_claimed_instance_keeps_its_warm_start_and_refuses_network_state(tcp_port):
     """Network solves come from a second solver; the owner's sequence is as if alone."""
-    ep = f"tcp/127.0.0.1:{tcp_port}"
+    ep = endpoint(tcp_port)
     far = {**X0, "p": [-3.0, 4.0, 2.5]}
     with Service([("circle", CIRCLE_PROBLEM, YAML)], listen=[ep]) as svc:
         inst = svc.instances["circle"]
@@ -398,7 +398,7 @@ def measure(n: int = 300) -> None:  # pragma: no cover - python -m tests.system.
         make_certs(d)
         for secure in (None, d):
             p = free_port()
-            ep = tls(p) if secure else f"tcp/127.0.0.1:{p}"
+            ep = tls(p) if secure else endpoint(p)
             with Service([("circle", CIRCLE_PROBLEM, YAML)], listen=[ep], secure=secure):
                 with Client(ep, secure=secure, role="planner") as c:
                     c.wait_for("circle")

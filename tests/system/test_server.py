@@ -14,7 +14,7 @@ from schemas.keys import JSON, key
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, SolveRequest
 from schemas.session import open_session, zenoh_config
-from tests.system.zenoh_helpers import CIRCLE, endpoint, free_port, same_solution
+from tests.system.zenoh_helpers import CIRCLE, connected, endpoint, free_port, same_solution
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -30,8 +30,7 @@ def port(circle_port):
 
 @pytest.fixture(scope="module")
 def client(port):
-    with Client(endpoint(port), timeout=20.0) as c:
-        c.wait_for("circle")
+    with connected(port, "circle", timeout=20.0) as c:
         yield c
 
 

@@ -9,13 +9,13 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from schemas.load import load_problem
+from service.processes import python_cli
 from service.sim.autopilot import px4_custom_mode, px4_mode_name
 from service.sim.vehicle import SimVehicle
 from tests.system.mavsdk_helpers import first, free_udp_port, mavsdk_system, wait_until
@@ -204,13 +204,12 @@ def test_yaw_rate_sign_and_land():
 def test_graphmpc_sim_command_sends_px4_heartbeats():
     import socket
     import subprocess
-    import sys
 
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.5)
     port = rx.getsockname()[1]
-    cmd = [sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])"]
+    cmd = python_cli()
     proc = subprocess.Popen(
         [*cmd, "sim", "--target", f"127.0.0.1:{port}", "--duration", "3"],
         stdout=subprocess.PIPE,
@@ -247,7 +246,7 @@ def test_graphmpc_sim_command_sends_px4_heartbeats():
 
 
 def _sim_process(port: int, *args: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-c", "import sys; from service.cli import main; main(sys.argv[1:])"]
+    cmd = python_cli()
     return subprocess.Popen(
         [*cmd, "sim", "--target", f"127.0.0.1:{port}", "--quiet", *args],
         stdout=subprocess.PIPE,

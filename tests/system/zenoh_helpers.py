@@ -1,99 +1,40 @@
 """Fixtures for tests that run real Zenoh sessions: free ports and `graphmpc` subprocesses.
 
-Every process is started here and killed here by its PID; only 127.0.0.1 is used.
+Every process is started here and killed here by its PID; only 127.0.0.1 is used. The port and
+process plumbing itself is service/processes.py, shared with `graphmpc run` and bench/.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
-import sys
-import threading
-import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+from service import processes
+from service.processes import endpoint as endpoint  # re-exported: the tests import them here
+from service.processes import free_port as free_port
+
+if TYPE_CHECKING:
+    from clients import Client
 
 ROOT = Path(__file__).resolve().parents[2]
 PROBLEMS = ROOT / "problems"
 CIRCLE = PROBLEMS / "circle.yaml"
+graphmpc_command = processes.cli_command
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class Proc(processes.Proc):
+    """A `graphmpc ...` subprocess run from the repository root (service.processes.Proc)."""
 
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-def graphmpc_command() -> list[str]:
-    exe = Path(sys.executable).parent / "graphmpc"
-    if exe.exists():
-        return [str(exe)]
-    return [sys.executable, "-c", "from service.cli import main; main()"]
-
-
-class Proc:
-    """A `graphmpc ...` subprocess whose stdout/stderr are collected by reader threads."""
-
-    def __init__(self, args: Sequence[str], env: dict[str, str] | None = None):
-        self.args = list(args)
-        self.popen = subprocess.Popen(
-            graphmpc_command() + self.args,
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, **(env or {})},
-        )
-        self.stdout: list[str] = []
-        self.stderr: list[str] = []
-        self._lines = threading.Condition()
-        for stream, sink in ((self.popen.stdout, self.stdout), (self.popen.stderr, self.stderr)):
-            threading.Thread(target=self._pump, args=(stream, sink), daemon=True).start()
-
-    def _pump(self, stream, sink: list[str]) -> None:
-        for line in stream:
-            with self._lines:
-                sink.append(line.rstrip("\n"))
-                self._lines.notify_all()
-
-    def wait_line(self, needle: str, timeout: float = 60.0) -> str:
-        """The first stdout line containing needle; AssertionError if the process dies first."""
-        deadline = time.monotonic() + timeout
-        with self._lines:
-            while True:
-                for line in self.stdout:
-                    if needle in line:
-                        return line
-                if self.popen.poll() is not None:
-                    time.sleep(0.1)  # let the pumps drain
-                    raise AssertionError(
-                        f"{self.args} exited {self.popen.returncode}: {self.log()}"
-                    )
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"{self.args}: no {needle!r} in {timeout} s: {self.log()}")
-                self._lines.wait(min(left, 0.5))
-
-    def log(self) -> str:
-        return "\nstdout:\n" + "\n".join(self.stdout) + "\nstderr:\n" + "\n".join(self.stderr[-40:])
-
-    def stop(self, timeout: float = 15.0) -> int:
-        """SIGTERM, then SIGKILL if it does not exit; returns the exit code."""
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
-        return self.popen.returncode
+    def __init__(
+        self,
+        args: Sequence[str],
+        env: dict[str, str] | None = None,
+        stderr: int | None = subprocess.PIPE,
+    ) -> None:
+        super().__init__(args, env=env, cwd=ROOT, stderr=stderr)
 
 
 @contextmanager
@@ -106,6 +47,18 @@ def serve(*args: str, ready: Sequence[str] = ("ready",), timeout: float = 90.0) 
         yield proc
     finally:
         proc.stop()
+
+
+@contextmanager
+def connected(port: int, *instances: str, timeout: float = 20.0) -> Iterator[Client]:
+    """A clients.Client on 127.0.0.1:port (reply timeout `timeout` s), yielded once each named
+    instance is alive; closed on exit."""
+    from clients import Client
+
+    with Client(endpoint(port), timeout=timeout) as c:
+        for name in instances:
+            c.wait_for(name)
+        yield c
 
 
 @contextmanager

@@ -16,6 +16,7 @@ from schemas.problem import Problem
 from service.compiler.program import Program
 from service.rotations import exp_so3
 from service.solver import Solver
+from tests.conftest import rover_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 CIRCLE = ROOT / "problems" / "circle.yaml"
@@ -74,27 +75,11 @@ def rover(generic: bool = False) -> Problem:
             {"type": "expression", "name": "heading", "residual": "pose.theta - 0.3", "sigma": 2.0},
         ]
     return Problem.model_validate(
-        {
-            "name": "rover",
-            "model": {
-                "type": "expression",
-                "position": "pose",
-                "dynamics": {"pose": "[v, 0, w]"},
-                "integrator": "rk4",
-            },
-            "state": {"pose": "SE2"},
-            "controls": {
-                "v": {"dim": 1, "min": [-1.0], "max": [1.0]},
-                "w": {"dim": 1, "min": [-1.5], "max": [1.5]},
-            },
-            "horizon": {"steps": 15, "dt": 0.1},
-            "reference": {"type": "setpoint", "state": {"pose": [2.0, 1.0, 0.0]}},
-            "factors": factors,
-            "obstacles": [
-                {"name": "rock", "shape": "sphere", "center": [1.0, 0.6], "radius": 0.25}
-            ],
-            "initial_state": {"pose": [0.0, 0.0, 0.0]},
-        }
+        rover_dict(
+            reference={"type": "setpoint", "state": {"pose": [2.0, 1.0, 0.0]}},
+            factors=factors,
+            obstacles=[{"name": "rock", "shape": "sphere", "center": [1.0, 0.6], "radius": 0.25}],
+        )
     )
 
 
