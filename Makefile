@@ -52,6 +52,8 @@ bench: $(STAMP)
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --prepare --hard
 	$(PY) -m bench.solver_modes problems/circle.yaml --ticks 200
 	$(PY) -m bench.solver_modes problems/circle.yaml --ticks 200 --prepare
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep iterations=1,2,3
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep iterations=1,2,3 --prepare
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep horizon=10,20,40,80,100
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep horizon=10,20,40,80,100 --prepare
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32

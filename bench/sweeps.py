@@ -1,4 +1,5 @@
-"""Problem variants for `graphmpc bench --sweep`: horizon length and obstacle count."""
+"""Problem variants for `graphmpc bench --sweep`: horizon length, obstacle count and realtime
+iterations per tick."""
 
 from __future__ import annotations
 
@@ -46,4 +47,12 @@ def with_obstacles(problem: Problem, count: int) -> Problem:
     return Problem.model_validate(data)
 
 
-SWEEPS = {"horizon": with_horizon, "obstacles": with_obstacles}
+def with_iterations(problem: Problem, iterations: int) -> Problem:
+    """Realtime mode with this many iterations a tick (issue 9: the tracking cost of 1 against
+    2 iterations of the real-time iteration)."""
+    data = problem.model_dump()
+    data["solver"].update(mode="realtime", iterations=iterations)
+    return Problem.model_validate(data)
+
+
+SWEEPS = {"horizon": with_horizon, "obstacles": with_obstacles, "iterations": with_iterations}

@@ -28,8 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sweep",
         metavar="NAME=V1,V2,..",
-        help="repeat over horizon=10,20,40 (steps N) or obstacles=0,1,4,16 (spheres beside the "
-        "path)",
+        help="repeat over horizon=10,20,40 (steps N), obstacles=0,1,4,16 (spheres beside the "
+        "path) or iterations=1,2,3 (realtime iterations per tick)",
     )
     p.add_argument(
         "--rate-lag",
@@ -238,7 +238,8 @@ def main(args: argparse.Namespace) -> int:
         name, _, values = args.sweep.partition("=")
         if name not in SWEEPS or not values:
             print(
-                f"--sweep: expected horizon=... or obstacles=..., got {args.sweep!r}",
+                "--sweep: expected horizon=..., obstacles=... or iterations=..., "
+                f"got {args.sweep!r}",
                 file=sys.stderr,
             )
             return 2

@@ -125,6 +125,13 @@ def test_obstacle_sweep_changes_the_obstacle_count(tmp_path) -> None:
     assert levels[1]["graphmpc"]["min_clearance_m"] > 0.0
 
 
+def test_iteration_sweep_sets_the_realtime_iterations(tmp_path) -> None:
+    data = _bench(tmp_path, "problems/circle.yaml", "--sweep", "iterations=1,3")
+    levels = data["results"]
+    assert [r["sweep"]["iterations"] for r in levels] == [1, 3]
+    assert [r["graphmpc"]["iterations"]["median"] for r in levels] == [1, 3]
+
+
 def test_dfbc_baseline_tracks_the_figure_eight() -> None:
     p = load_problem("problems/figure_eight.yaml")
     result = run(p, dfbc_controller(p), "dfbc", 120, plant_options={"rate_time_constant": 0.05})
