@@ -67,6 +67,11 @@ class CompiledProblem:
     native: gtsam.NonlinearFactorGraph  # the C++ factors alone (control rate), for the cost
     delta_keys: list[int]  # every key, component by component then the controls: a step's order
     identity: gtsam.Values  # every variable at its identity (values_from retracts from here)
+    # per component, its keys over the steps (made once: values_from runs every tick)
+    _keys: list[list[int]] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._keys = [[k[c] for k in self.state_keys] for c in self.problem.state]
 
     @property
     def steps(self) -> int:
@@ -105,11 +110,12 @@ class CompiledProblem:
         identity ⊞ Log(X) in one C++ `retract` instead of a typed `insert` per key (a Rot3
         insert alone costs ~9 µs through the Python wrapper)."""
         vv = gtsam.VectorValues()
-        for man, col, c in zip(self.manifolds.values(), columns, self.manifolds, strict=True):
-            for key, xi in zip((k[c] for k in self.state_keys), man.coordinates(col), strict=True):
-                vv.insert(key, xi)
-        for j, key in enumerate(self.control_keys):
-            vv.insert(key, controls[:, j])
+        insert = vv.insert  # ~0.7 µs a key through the wrapper: the floor of this method
+        for man, col, keys in zip(self.manifolds.values(), columns, self._keys, strict=True):
+            for key, xi in zip(keys, man.coordinates(col), strict=True):
+                insert(key, xi)
+        for key, u in zip(self.control_keys, controls.T, strict=True):
+            insert(key, u)
         return self.identity.retract(vv)
 
     def snapshot(self) -> tuple[list[np.ndarray], np.ndarray]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from schemas.problem import Problem
 from service.compiler.program import Program
-from service.reference import ReferenceTrajectory
+from service.reference import ReferenceTrajectory, stack
 
 
 def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t: float) -> None:
@@ -17,9 +17,8 @@ def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t
     dt = problem.horizon.dt
     context = None
     for fam, buf in zip(prog.families, prog.params, strict=True):
-        ks = np.asarray(fam.steps, dtype=float)
         if fam.param_kind == "time":
-            buf[0] = t + ks * dt
+            buf[0] = t + np.asarray(fam.steps, dtype=float) * dt
         elif fam.param_kind == "context":
             if context is None:
                 context = reference.context(t, dt, problem.horizon.steps + 1)
@@ -27,19 +26,23 @@ def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t
             buf[: context.shape[0]] = context[:, fam.steps.start : fam.steps.stop]
 
 
-def set_obstacles(prog: Program, problem: Problem, predicted: dict, radii: dict) -> None:
+def set_obstacles(
+    prog: Program, problem: Problem, predicted: dict, radii: dict, d: int | None = None
+) -> None:
     """Each obstacle family's per-step centre, velocity and safe distance (radius + margin);
-    `predicted`: name -> (positions, velocities), (N+1) x d each."""
-    d = problem.position_dim
+    `predicted`: name -> (positions, velocities), (N+1) x d each; `d`, the position dimension
+    if the caller has it (`problem.position_dim` builds the model's expressions each call)."""
+    if d is None:
+        d = problem.position_dim
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind != "obstacles":
             continue
-        ks = np.asarray(fam.steps)
+        steps = fam.steps
         for i, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
             pos, vel = predicted[name]
             base = i * (2 * d + 1)
-            buf[base : base + d] = pos[ks].T
-            buf[base + d : base + 2 * d] = vel[ks].T
+            buf[base : base + d] = pos[steps.start : steps.stop].T
+            buf[base + d : base + 2 * d] = vel[steps.start : steps.stop].T
             buf[base + 2 * d] = radii[name] + margin
 
 
@@ -47,11 +50,15 @@ def set_targets(
     prog: Program,
     manifolds: dict,
     x0: dict,
-    ref_states: list[dict] | None,
-    ref_controls: list | None,
+    ref_states: list[dict] | dict[str, np.ndarray] | None,
+    ref_controls: list | np.ndarray | None,
 ) -> None:
     """x_0, the reference and the control reference into the prior families' parameters;
-    `ref_states` None: x_0 only (the feedback phase of a prepared tick)."""
+    `ref_states` None: x_0 only (the feedback phase of a prepared tick). The reference is a
+    list of per-step points or, the solver's form, one stack of points per component
+    (`ReferenceTrajectory.window_arrays`); the controls a list of steps or an N x m array."""
+    if isinstance(ref_states, list):
+        ref_states = stack(ref_states)
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind == "controls" and ref_controls is not None:
             buf[...] = np.asarray(ref_controls, dtype=float).T
@@ -65,7 +72,6 @@ def set_targets(
                     buf[at : at + m.data, 0] = m.to_data(x0[c])
                 else:
                     assert ref_states is not None
-                    buf[at : at + m.data] = np.array(
-                        [m.to_data(ref_states[k][c]) for k in fam.steps]
-                    ).T
+                    steps = fam.steps
+                    buf[at : at + m.data] = m.to_data_many(ref_states[c][steps.start : steps.stop])
                 at += m.data

@@ -25,7 +25,7 @@ from schemas.problem import (
 )
 from schemas.reference import TRANSLATION_REFERENCES
 from service.manifolds import manifold
-from service.rotations import exp_so3, log_so3, log_so3_n, quat_to_matrix
+from service.rotations import exp_so3_n, log_so3, log_so3_n, quat_to_matrix
 
 
 @dataclass
@@ -108,11 +108,21 @@ def flat_attitudes(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
     """flat_attitude for a stack of accelerations (n, 3) -> (n, 3, 3)."""
     f = acc + np.array([0.0, 0.0, g])
     zb = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-6)
-    xc = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    yb = np.cross(zb, xc)
+    out = np.empty((acc.shape[0], 3, 3))
+    out[:, :, 2] = zb
+    # yb = zb x [cos yaw, sin yaw, 0] and xb = yb x zb written out: np.cross's checks and
+    # axis moves cost more than the arithmetic at this size (the same products, bit for bit)
+    c, s = math.cos(yaw), math.sin(yaw)
+    yb = out[:, :, 1]
+    yb[:, 0] = -zb[:, 2] * s
+    yb[:, 1] = zb[:, 2] * c
+    yb[:, 2] = zb[:, 0] * s - zb[:, 1] * c
     yb /= np.maximum(np.linalg.norm(yb, axis=1, keepdims=True), 1e-9)
-    xb = np.cross(yb, zb)
-    return np.stack([xb, yb, zb], axis=2)
+    xb = out[:, :, 0]
+    xb[:, 0] = yb[:, 1] * zb[:, 2] - yb[:, 2] * zb[:, 1]
+    xb[:, 1] = yb[:, 2] * zb[:, 0] - yb[:, 0] * zb[:, 2]
+    xb[:, 2] = yb[:, 0] * zb[:, 1] - yb[:, 1] * zb[:, 0]
+    return out
 
 
 class ReferenceTrajectory:
@@ -139,30 +149,50 @@ class ReferenceTrajectory:
             if problem.controls
             else np.zeros(0)
         )
+        self._resting = _resting_legs(self.ref)
+        if isinstance(self.ref, AttitudeReference):  # keyframes' rotations and segment rates
+            kf = self.ref.keyframes
+            kf_R = [quat_to_matrix(k.q) for k in kf]
+            rates = [
+                log_so3(Ra.T @ Rb) / (b.t - a.t)
+                for Ra, Rb, a, b in zip(kf_R, kf_R[1:], kf, kf[1:], strict=False)
+            ]
+            times = np.array([k.t for k in kf], float)
+            self._keyframes = (times, np.array(kf_R), np.array(rates).reshape(-1, 3))
+            self._rot = next(c for c, m in problem.state.items() if m == "SO3")
+            self._rate = problem.velocity_component(self._rot)
+        self._last_path: tuple | None = None
+        self._setpoint: dict[str, np.ndarray] = {}
+        if isinstance(self.ref, SetpointReference):
+            state = problem.state
+            self._setpoint = {c: manifold(state[c]).from_wire(v) for c, v in self.ref.state.items()}
 
     def kinematics(self, t: float) -> Kinematics:
         return _translation(self._path, t)
 
     def window(self, t0: float, dt: float, count: int) -> list[dict[str, object]]:
         """`count` reference points from t0, per targeted component (numpy points)."""
+        return rows(self.window_arrays(t0, dt, count), count)
+
+    def window_arrays(self, t0: float, dt: float, count: int) -> dict[str, np.ndarray]:
+        """`window` as one stack of points per targeted component (count x point shape): the
+        solver's per-tick form, no per-step Python."""
         if isinstance(self.ref, AttitudeReference):
-            return [self._attitude(t0 + k * dt, dt) for k in range(count)]
+            return self._attitude_window(t0 + dt * np.arange(count))
         if isinstance(self.ref, SetpointReference):
-            state = self.problem.state
-            pts = {c: manifold(state[c]).from_wire(v) for c, v in self.ref.state.items()}
-            return [dict(pts) for _ in range(count)]
+            return {c: np.repeat(x[None], count, axis=0) for c, x in self._setpoint.items()}
         ts = t0 + dt * np.arange(count)
         p, v, a = _translation_n(self._path, ts)
+        # a solve asks `context` for this same window next (set_times): it is kept for that
+        # one call (consumed there, so nothing a caller later does to these arrays leaks)
+        self._last_path = ((t0, dt, count), (p, v, None))
         if self.flat:
             # drag opposes velocity: the thrust axis also has to cancel it
             acc = a + self.drag * v / self.mass
-            R = flat_attitudes(acc, self.ref.yaw, self.g)
-            return [{"R": R[k], "p": p[k], "v": v[k]} for k in range(count)]
-        heading = _headings(self.ref, v, t0 + dt * np.arange(count))
-        out = []
-        for k in range(count):
-            out.append(self._targets(p[k, : self.d], v[k, : self.d], heading[k]))
-        return out
+            return {"R": flat_attitudes(acc, self.ref.yaw, self.g), "p": p, "v": v}
+        heading = self._headings(ts, v)
+        self._last_path = ((t0, dt, count), (p, v, heading))
+        return self._targets(p[:, : self.d], v[:, : self.d], heading)
 
     def context(self, t0: float, dt: float, count: int) -> np.ndarray:
         """Per step [t, ref.position, ref.velocity, ref.yaw] for the generic factors."""
@@ -170,32 +200,55 @@ class ReferenceTrajectory:
         out = np.zeros((2 * d + 2, count))
         out[0] = t0 + dt * np.arange(count)
         if self.ref.type in ("hover", "line", "circle", "figure_eight", "waypoints") and self.d:
-            p, v, _ = _translation_n(self._path, out[0])
+            last, self._last_path = self._last_path, None
+            if last is not None and last[0] == (t0, dt, count):
+                p, v, heading = last[1]
+            else:
+                (p, v, _), heading = _translation_n(self._path, out[0]), None
             out[1 : 1 + d] = p[:, :d].T
             out[1 + d : 1 + 2 * d] = v[:, :d].T
-            out[1 + 2 * d] = _headings(self.ref, v, out[0])
+            out[1 + 2 * d] = self._headings(out[0], v) if heading is None else heading
         return out
 
-    def _targets(self, p: np.ndarray, v: np.ndarray, heading: float) -> dict[str, object]:
-        out: dict[str, object] = {}
-        c, s = math.cos(heading), math.sin(heading)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    def _headings(self, ts: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Path tangent angle per step; where the path stands still, the heading it last moved
+        along (before it starts: the one it will start along; a hover: its `yaw`)."""
+        moving = np.hypot(v[:, 0], v[:, 1]) > 1e-6
+        # math.atan2, not np.arctan2: numpy's SIMD one differs in the last bit in ~8 % of cases
+        out = np.array(
+            [math.atan2(y, x) for x, y in zip(v[:, 0].tolist(), v[:, 1].tolist(), strict=True)]
+        )
+        if not moving.all():
+            t0s, angles = self._resting
+            if t0s.size == 0:
+                out[~moving] = float(getattr(self.ref, "yaw", 0.0))
+            else:  # the last moving leg begun by then, else the first
+                leg = np.maximum(np.searchsorted(t0s, ts[~moving], side="right") - 1, 0)
+                out[~moving] = angles[leg]
+        return out
+
+    def _targets(self, p: np.ndarray, v: np.ndarray, heading: np.ndarray) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        n = heading.shape[0]
+        c, s = np.cos(heading), np.sin(heading)
+        Rz = np.zeros((n, 3, 3))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
         for comp, man in self.problem.state.items():
             if comp not in self.targets:
                 continue
             if comp == self.position:
                 if man == "SE2":
-                    out[comp] = np.array([p[0], p[1], heading])
+                    out[comp] = np.column_stack([p[:, 0], p[:, 1], heading])
                 elif man == "SE3":
-                    X = np.eye(4)
-                    X[:3, :3], X[:3, 3] = Rz, p
+                    X = np.zeros((n, 4, 4))
+                    X[:, :3, :3], X[:, :3, 3], X[:, 3, 3] = Rz, p, 1.0
                     out[comp] = X
                 else:
                     out[comp] = p.copy()
             elif comp == self.velocity:
                 out[comp] = v.copy()
             elif man == "SO2":
-                out[comp] = np.array([heading])
+                out[comp] = heading[:, None].copy()
             elif man == "SO3":
                 out[comp] = Rz
         return out
@@ -203,48 +256,47 @@ class ReferenceTrajectory:
     def controls(self, states: list[dict[str, object]], dt: float) -> list[np.ndarray]:
         """Feed-forward control per step: the presets' from the reference (body rates, thrust,
         torque); any other model's from its controls' `reference` (default zero)."""
-        if self.flat:
-            return self._translation_controls(states, dt)
-        if self.kind == "rigid_body_attitude" and isinstance(self.ref, AttitudeReference):
-            out = []
-            J = np.array(self.problem.model.inertia)
-            for k in range(len(states) - 1):
-                Ra, Rb = states[k]["R"], states[k + 1]["R"]
-                omega = log_so3(Ra.T @ Rb) / dt  # type: ignore[union-attr]
-                out.append(np.cross(omega, J * omega))
-            return out
-        return [self.control_ref.copy() for _ in range(len(states) - 1)]
+        return list(self.controls_array(stack(states), len(states), dt))
 
-    def _translation_controls(self, states: list[dict], dt: float) -> list[np.ndarray]:
-        R = np.array([s["R"] for s in states])
-        v = np.array([s["v"] for s in states])
+    def controls_array(self, states: dict[str, np.ndarray], count: int, dt: float) -> np.ndarray:
+        """`controls` from `window_arrays`' stacks: (count - 1) x m."""
+        if self.flat:
+            return self._translation_controls(states["R"], states["v"], dt)
+        if self.kind == "rigid_body_attitude" and isinstance(self.ref, AttitudeReference):
+            R = states[next(c for c, m in self.problem.state.items() if m == "SO3")]
+            omega = log_so3_n(np.einsum("nji,njk->nik", R[:-1], R[1:])) / dt
+            return np.cross(omega, np.array(self.problem.model.inertia) * omega)
+        return np.repeat(self.control_ref[None], count - 1, axis=0)
+
+    def _translation_controls(self, R: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         omega = log_so3_n(np.einsum("nji,njk->nik", R[:-1], R[1:])) / dt
         acc = (v[1:] - v[:-1]) / dt + self.drag * v[:-1] / self.mass
         acc[:, 2] += self.g
         if self.kind == "quadrotor":
             thrust = self.mass * np.einsum("ni,ni->n", acc, R[:-1, :, 2])
-            u = np.concatenate([omega, thrust[:, None]], axis=1)
-        else:
-            u = np.concatenate([omega, np.einsum("nji,nj->ni", R[:-1], acc)], axis=1)
-        return list(u)
+            return np.concatenate([omega, thrust[:, None]], axis=1)
+        return np.concatenate([omega, np.einsum("nji,nj->ni", R[:-1], acc)], axis=1)
 
-    def _attitude(self, t: float, dt: float) -> dict[str, object]:
-        kf = self.ref.keyframes  # type: ignore[union-attr]
-        rot = next(c for c, m in self.problem.state.items() if m == "SO3")
-        rate = self.problem.velocity_component(rot)
-        if t <= kf[0].t or len(kf) == 1:
-            R, w = quat_to_matrix(kf[0].q if t <= kf[0].t else kf[-1].q), np.zeros(3)
+    def _attitude_window(self, ts: np.ndarray) -> dict[str, np.ndarray]:
+        """Keyframes slerped at constant rate: the rotation and its body rate at each time
+        (held at the first before it, at the last after it)."""
+        kf_t, kf_R, rates = self._keyframes
+        # a time's segment is the first whose end it does not pass; past the last, the last
+        # keyframe held (rate 0: Exp(0) = I exactly), before the first, the first held
+        seg = np.searchsorted(kf_t[1:], ts, side="left")
+        held = seg == rates.shape[0]
+        seg = np.minimum(seg, rates.shape[0] - 1) if rates.shape[0] else seg
+        before = ts <= kf_t[0]
+        if rates.shape[0]:
+            w = np.where((held | before)[:, None], 0.0, rates[seg])
+            start = np.where(held, kf_t.size - 1, seg)
         else:
-            R, w = quat_to_matrix(kf[-1].q), np.zeros(3)
-            for a, b in zip(kf, kf[1:], strict=False):
-                if t <= b.t:
-                    Ra, Rb = quat_to_matrix(a.q), quat_to_matrix(b.q)
-                    w = log_so3(Ra.T @ Rb) / (b.t - a.t)
-                    R = Ra @ exp_so3(w * (t - a.t))
-                    break
-        out: dict[str, object] = {rot: R}
-        if rate is not None:
-            out[rate] = w
+            w, start = np.zeros((ts.shape[0], 3)), np.zeros(ts.shape[0], int)
+        start = np.where(before, 0, start)
+        R = kf_R[start] @ exp_so3_n(w * (ts - kf_t[start])[:, None])
+        out = {self._rot: R}
+        if self._rate is not None:
+            out[self._rate] = w
         return out
 
 
@@ -263,19 +315,9 @@ def _padded(ref: object) -> object:
     return type(ref).model_validate(data)  # type: ignore[attr-defined]
 
 
-def _headings(ref: object, v: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Path tangent angle per step; where the path stands still, the heading it last moved
-    along (before it starts: the one it will start along; a hover: its `yaw`)."""
-    out = np.empty(v.shape[0])
-    for k in range(v.shape[0]):
-        if math.hypot(v[k, 0], v[k, 1]) > 1e-6:
-            out[k] = math.atan2(v[k, 1], v[k, 0])
-        else:
-            out[k] = _resting_heading(ref, float(times[k]))
-    return out
-
-
-def _resting_heading(ref: object, t: float) -> float:
+def _resting_legs(ref: object) -> tuple[np.ndarray, np.ndarray]:
+    """The start time and heading of each leg of a line or waypoints path that moves in xy,
+    in time order (what a stopped path's heading falls back on; none: the `yaw`)."""
     legs: list[tuple[float, list[float], list[float]]] = []
     if isinstance(ref, LineReference):
         legs = [(0.0, ref.start, ref.end)]
@@ -284,12 +326,20 @@ def _resting_heading(ref: object, t: float) -> float:
             (a.t, a.position, b.position) for a, b in zip(ref.points, ref.points[1:], strict=False)
         ]
     moving = [
-        (t0, b[0] - a[0], b[1] - a[1])
+        (t0, math.atan2(b[1] - a[1], b[0] - a[0]))
         for t0, a, b in legs
         if math.hypot(b[0] - a[0], b[1] - a[1]) > 1e-9
     ]
-    if not moving:
-        return float(getattr(ref, "yaw", 0.0))
-    past = [m for m in moving if m[0] <= t]
-    _, dx, dy = past[-1] if past else moving[0]
-    return math.atan2(dy, dx)
+    return np.array([m[0] for m in moving], float), np.array([m[1] for m in moving], float)
+
+
+def rows(arrays: dict[str, np.ndarray], count: int) -> list[dict[str, object]]:
+    """Stacked points per component -> one dict of points per step."""
+    return [{c: a[k] for c, a in arrays.items()} for k in range(count)]
+
+
+def stack(states: list[dict]) -> dict[str, np.ndarray]:
+    """One dict of points per step -> stacked points per component."""
+    if not states:
+        return {}
+    return {c: np.array([s[c] for s in states], dtype=float) for c in states[0]}

@@ -4,7 +4,7 @@
 status `invalid_state`, a failed linear solve or non-finite cost gives `diverged`. Malformed
 input (unknown component, wrong length, non-unit quaternion, unknown obstacle) raises
 `service.errors.InputError`, which a server turns into an ErrorReply. `prepare(t)` before a
-solve at t does its first iteration's work ahead of the state (real-time iteration)."""
+solve at t does all but its last iteration ahead of the state (real-time iteration)."""
 
 from __future__ import annotations
 
@@ -14,15 +14,16 @@ import time
 import gtsam
 import numpy as np
 
-from schemas.messages import OK_STATUSES, ObstaclePrediction, ObstacleUpdate, Solution
+from schemas.messages import ObstacleUpdate, Solution
 from schemas.problem import Problem
-from service import parameters, violations
+from service import parameters
 from service.augmented_lagrangian import Multipliers
 from service.errors import InputError
 from service.graph import CompiledProblem, compile_problem
 from service.obstacles import ObstacleField
 from service.optimizer import Optimizer
-from service.reference import ReferenceTrajectory
+from service.reference import ReferenceTrajectory, stack
+from service.report import Reporter
 from service.wire import parse_state
 
 MAX_TIME = 1e9  # s: |t| beyond this is refused (t + dt must still differ from t)
@@ -38,35 +39,15 @@ class Solver:
         self.manifolds = self.compiled.manifolds
         self.reference = ReferenceTrajectory(problem)
         self.obstacles = ObstacleField(problem.obstacles)
-        self._margins = self._obstacle_margins()
         self._previous: tuple[float, dict, np.ndarray] | None = None  # t, columns, controls
         self.factor_names = self.compiled.factor_names()
-        # the report's plan: every compiled row group's squared norm lands on its name's slot in
-        # one vectorised pass; the C++ factors (control rate) are asked for their error one by one
-        self._names = list(self.compiled.grouped())
-        slot = {n: i for i, n in enumerate(self._names)}
-        self._row_groups: list[tuple[slice, np.ndarray, np.ndarray]] = []
-        for i, fam in enumerate(self.program.families):
-            offset = self.program.offsets[i]
-            steps = np.asarray(fam.steps)
-            for template, rows in fam.names:
-                idx = np.array([slot[template.format(k=k)] for k in fam.steps])
-                stage = slice(offset + rows.start, offset + rows.stop)
-                self._row_groups.append((stage, steps, idx))
-        self._native_entries = [
-            (slot[f.name], f.index) for f in self.compiled.catalogue if f.family is None
-        ]
-        self._hinges = violations.HingePlan(self.program)
+        self._position_dim = problem.position_dim  # a property that rebuilds the model
         # the hard factors' multipliers and penalties (empty without any: soft mode)
         self.multipliers = Multipliers(self.program, problem.solver)
         self._optimizer = Optimizer(self.compiled, problem.solver, self.multipliers)
+        self._reporter = Reporter(self.compiled, self.multipliers, self._optimizer)
+        self._hinges = self._reporter.hinges
         self._shift: int | None = None  # the warm start's shift in steps, None: a cold start
-        self._box = None  # hard control bounds: (lo, hi) as m x 1 columns
-        bounds = problem.factor("control_bounds")
-        if bounds is not None and bounds.hard:
-            lo = [x for c in problem.controls.values() for x in (c.min or [-np.inf] * c.dim)]
-            hi = [x for c in problem.controls.values() for x in (c.max or [np.inf] * c.dim)]
-            self._box = (np.array(lo, float)[:, None], np.array(hi, float)[:, None])
         self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
         # prepare(): (t, the Solution's reference and obstacles, the multipliers before)
         self._prepared: tuple | None = None
@@ -85,10 +66,10 @@ class Solver:
     # ------------------------------------------------- real-time iteration (acados' RTI)
     def prepare(self, t: float) -> bool:
         """The preparation phase of a solve at time t (the next tick), before its state arrives:
-        the reference, obstacles, warm start (x_0 at its prediction) and its first Gauss-Newton
-        iteration linearised and eliminated down to x_0; a `solve` at this t without overrides
-        then only adds the measured x_0 (docs/engine.md), any other discards it. False: nothing
-        to prepare (no warm start to shift, Levenberg-Marquardt)."""
+        the reference, obstacles, warm start (x_0 at its prediction), every iteration but the
+        last made there, and the last one linearised and eliminated down to x_0; a `solve` at
+        this t without overrides then only adds the measured x_0 (docs/engine.md), any other
+        discards it. False: nothing to prepare (no warm start to shift, a time off the grid)."""
         self._unprepare()
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
@@ -99,16 +80,16 @@ class Solver:
         if not (math.isfinite(s) and abs(t) <= MAX_TIME and 0 < round(s) <= N):
             return False
         x0 = {c: m.from_data(prev_cols[c][:, round(s)]) for c, m in self.manifolds.items()}
-        ref_states = self.reference.window(t, dt, N + 1)
-        ref_controls = self.reference.controls(ref_states, dt)
+        ref = self.reference.window_arrays(t, dt, N + 1)
+        ref_controls = self.reference.controls_array(ref, N + 1, dt)
         predicted = self._predict_obstacles(t, None)
         parameters.set_times(self.program, p, self.reference, t)
-        parameters.set_targets(self.program, self.manifolds, x0, ref_states, ref_controls)
-        initial, columns = self._initial_values(x0, t, ref_states, ref_controls)
+        parameters.set_targets(self.program, self.manifolds, x0, ref, ref_controls)
+        initial, columns = self._initial_values(x0, t, ref_controls)
         saved = self.multipliers.save() if self.multipliers else None
         if self.multipliers:
             self.multipliers.shift(self._shift or 0)
-        self._prepared = (t, self._context(ref_states, predicted), saved)
+        self._prepared = (t, self._reporter.context(ref, predicted), saved)
         if not self._optimizer.prepare(initial, columns):
             self._unprepare()
         return self._prepared is not None
@@ -153,29 +134,29 @@ class Solver:
             parameters.set_targets(self.program, self.manifolds, x0, None, None)
             run = self._optimizer.run(None, start)
             return self._finish(run, t, prepared[1], start)
-        ref_states = (
-            self._parse_reference(reference)
+        ref = (
+            stack(self._parse_reference(reference))
             if reference is not None
-            else self.reference.window(t, dt, N + 1)
+            else self.reference.window_arrays(t, dt, N + 1)
         )
-        ref_controls = self.reference.controls(ref_states, dt)
+        ref_controls = self.reference.controls_array(ref, N + 1, dt)
         predicted = self._predict_obstacles(t, obstacles)
         parameters.set_times(self.program, p, self.reference, t)
-        parameters.set_targets(self.program, self.manifolds, x0, ref_states, ref_controls)
-        initial, columns = self._initial_values(x0, t, ref_states, ref_controls)
+        parameters.set_targets(self.program, self.manifolds, x0, ref, ref_controls)
+        initial, columns = self._initial_values(x0, t, ref_controls)
         if self.multipliers:  # they move on with the warm start, or start again with a cold one
             if self._shift is None:
                 self.multipliers.reset()
             else:
                 self.multipliers.shift(self._shift)
         run = self._optimizer.run(initial, start, columns)
-        return self._finish(run, t, self._context(ref_states, predicted), start)
+        return self._finish(run, t, self._reporter.context(ref, predicted), start)
 
     def _finish(self, run: tuple, t: float, context: tuple, start: float) -> Solution:
         """The report of an optimisation `run`, the warm start kept, the phases timed."""
         values, status, iterations, message = run
         report = time.perf_counter()
-        sol = self._report(values, status, iterations, t, context, start, message)
+        sol = self._reporter.solution(values, status, iterations, t, context, start, message)
         # the report left the kernel's columns at the solution: the next tick's warm start
         prog = self.program
         self._previous = None
@@ -200,15 +181,9 @@ class Solver:
             out.append(parse_state(self.problem, r, f"reference[{k}]"))
         return out
 
-    def _obstacle_margins(self) -> dict[str, float]:
-        """Per obstacle, the largest margin any of its CBF families keeps."""
-        out: dict[str, float] = {}
-        for fam in self.program.families:
-            for name, margin in zip(fam.obstacles, fam.margins, strict=True):
-                out[name] = max(out.get(name, 0.0), margin)
-        return out
-
     def _predict_obstacles(self, t: float, overrides: list[ObstacleUpdate] | None) -> dict:
+        if not overrides and not self.obstacles.tracks:
+            return {}  # no obstacle to predict (and no family reads one); an override is refused
         N, dt = self.problem.horizon.steps, self.problem.horizon.dt
         field = self.obstacles
         if overrides:
@@ -218,15 +193,15 @@ class Solver:
             field.apply(overrides)
         predicted = field.predict(t, dt, N + 1)
         radii = {n: tr.radius for n, tr in field.tracks.items()}
-        parameters.set_obstacles(self.program, self.problem, predicted, radii)
+        parameters.set_obstacles(self.program, self.problem, predicted, radii, self._position_dim)
         return {n: (pos, field.tracks[n]) for n, (pos, _) in predicted.items()}
 
     def _initial_values(
-        self, x0: dict, t: float, ref_states: list, ref_controls: list
+        self, x0: dict, t: float, ref_controls: np.ndarray
     ) -> tuple[gtsam.Values, tuple[list[np.ndarray], np.ndarray]]:
         """The shifted previous solution (the tail rolled on under the reference's feed-forward
-        control), or a cold rollout from x0; built as kernel columns, then Values in one go.
-        Returns the Values and the columns and controls they came from."""
+        control, N x m), or a cold rollout from x0; built as kernel columns, then Values in one
+        go. Returns the Values and the columns and controls they came from."""
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
         mans = self.manifolds
@@ -246,7 +221,7 @@ class Solver:
                 cols[c][:, : N + 1 - s] = prev_cols[c][:, s:]
             U[:, : N - s] = prev_U[:, s:]
             if s > 0:
-                U[:, N - s :] = np.asarray(ref_controls[N - s :], dtype=float).T
+                U[:, N - s :] = ref_controls[N - s :].T
                 start = {c: m.from_data(cols[c][:, N - s]) for c, m in mans.items()}
                 tail = self._rollout(start, ref_controls[N - s :], t + (N - s) * dt)
                 for j, st in enumerate(tail[1:], start=N - s + 1):
@@ -257,7 +232,7 @@ class Solver:
             for k, st in enumerate(states):
                 for c, m in mans.items():
                     cols[c][:, k] = m.to_data(st[c])
-            U[...] = np.asarray(ref_controls, dtype=float).reshape(N, -1).T
+            U[...] = ref_controls.reshape(N, -1).T
         for c, m in mans.items():
             cols[c][:, 0] = m.to_data(x0[c])
         columns = list(cols.values())
@@ -270,117 +245,10 @@ class Solver:
             out.append(self.program.step(out[-1], u, t + k * dt))
         return out
 
-    def _context(self, ref_states: list[dict], predicted: dict) -> tuple[list, list]:
-        """The Solution's reference window and obstacle predictions in wire form: they do not
-        depend on the solution (prepare() makes them ahead of the state)."""
-        p = self.problem
-        targeted = [c for c in p.state if c in ref_states[0]]
-        ref_columns = {}
-        for c in targeted:
-            ref_columns[c] = self.manifolds[c].to_wire_many([r[c] for r in ref_states])
-        reference = [{c: ref_columns[c][k] for c in targeted} for k in range(len(ref_states))]
-        # the solver's own output is well-formed by construction: skip re-validation
-        obstacles = [
-            ObstaclePrediction.model_construct(
-                name=name,
-                shape=track.spec.shape,
-                radius=track.radius,
-                margin=self._margins.get(name, 0.0),
-                positions=pos.tolist(),
-            )
-            for name, (pos, track) in predicted.items()
-        ]
-        return reference, obstacles
-
-    def _report(self, values, status, iterations, t, context, start, message) -> Solution:
-        p = self.problem
-        prog = self.program
-        residuals = self._residuals(values)  # after this the kernel's buffers hold `values`
-        if self._box is not None:
-            # hard control bounds: the plan's controls are projected onto their box (what its
-            # ConstraintReports measured before, and the status judges, is the optimiser's own)
-            np.clip(prog.controls, self._box[0], self._box[1], out=prog.controls)
-        # every number below comes from the kernel's input and output buffers, vectorised
-        columns = {
-            c: self.manifolds[c].data_to_wire(buf)
-            for c, buf in zip(p.state, prog.columns, strict=True)
-        }
-        states = [{c: columns[c][k] for c in p.state} for k in range(p.horizon.steps + 1)]
-        split = {
-            name: prog.controls[sl].T.tolist() for name, sl in prog.model.control_slices.items()
-        }
-        controls = [{name: split[name][k] for name in split} for k in range(p.horizon.steps)]
-        if not (
-            np.isfinite(prog.controls).all() and all(np.isfinite(c).all() for c in prog.columns)
-        ):
-            # the wire carries finite numbers only: a plan past float range is no plan
-            controls, states = [], []
-            status, message = (
-                "diverged",
-                "the plan left float range (non-finite controls or states)",
-            )
-        total = 0.5 * sum(r * r for r in residuals.values())
-        overflow = [n for n, r in residuals.items() if not math.isfinite(r)]
-        if overflow:
-            # the wire carries numbers only: a residual past float range is left out and named
-            residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
-            status = "diverged"
-            note = f"residuals beyond float range: {', '.join(overflow[:5])}"
-            message = f"{message}; {note}" if message else note
-        if status in OK_STATUSES:
-            # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
-            tolerance = p.solver.violation_tolerance
-            top, worst = self._hinges.worst(prog.residual, tolerance)
-            if top > tolerance:
-                note = violations.describe(worst, tolerance)
-                message = f"{message}; {note}" if message else note
-                status = "constraint_violation"
-            al = self.multipliers
-            if al and any(
-                float(np.max(f.violation, initial=0.0)) > al.tolerance for f in al.families
-            ):
-                # a hard factor still beyond its tolerance after the iteration budget
-                note = "hard " + violations.describe(al.worst(), al.tolerance)
-                message = f"{message}; {note}" if message else note
-                status = "constraint_violation"
-        reference, obstacles = context
-        cost = total if math.isfinite(total) else None
-        return Solution.model_construct(
-            status=status,
-            t=t,
-            controls=controls,
-            states=states,
-            reference=reference,
-            obstacles=obstacles,
-            cost=cost,
-            iterations=iterations,
-            solve_ms=(time.perf_counter() - start) * 1000.0,
-            residuals=residuals,
-            constraints=self.multipliers.report() if self.multipliers else [],
-            message=message,
-        )
-
     def _residuals(self, values: gtsam.Values) -> dict[str, float]:
         """Whitened residual norm per named factor, from the kernel's rows at `values`."""
-        graph = self.compiled.graph
-        prog = self.program
-        if self._optimizer.holds is not values:
-            self.compiled.prepare(values)
-            self.compiled.batch.armed = False
-            self._optimizer.holds = values
-        sq = np.zeros(len(self._names))
-        with np.errstate(over="ignore", invalid="ignore"):  # past float range: named below
-            w = np.square(prog.residual)  # whitened stage rows
-        if self.multipliers:
-            # the hard rows' violations and the multiplier update for the next tick, here at the
-            # solution; a hard row reports its whitened violation, not its shifted AL row
-            self.multipliers.update(prog.residual)
-            self.multipliers.whitened_violation(w)
-        for rows, steps, idx in self._row_groups:
-            np.add.at(sq, idx, w[rows][:, steps].sum(axis=0))
-        for i, index in self._native_entries:
-            sq[i] += 2.0 * graph.at(index).error(values)
-        return dict(zip(self._names, np.sqrt(np.maximum(sq, 0.0)).tolist(), strict=True))
+        norms = self._reporter.residuals(values)
+        return dict(zip(self._reporter.names, norms.tolist(), strict=True))
 
     def _invalid(self, t: float, start: float, message: str) -> Solution:
         return Solution(

@@ -35,9 +35,64 @@ class HingePlan:
             rows = slice(offset, offset + fam.rows)
             steps = np.asarray(fam.steps)
             self.entries.append((rows, steps, sigma[:, None], list(fam.names)))
+        # every hinge row's sigma at the steps its family acts on, zero elsewhere: the common
+        # case (nothing beyond tolerance) is one pass over the stage rows (a max rounds nothing,
+        # so it is the loop's to the bit)
+        self._sigma = None
+        if self.entries:
+            self._sigma = np.zeros((program.stage_rows, program.N + 1))
+            for rows, steps, sigma, _ in self.entries:
+                if steps.size:  # a family's steps are a range
+                    self._sigma[rows, steps[0] : steps[-1] + 1] = sigma
+            used = np.nonzero(self._sigma.any(axis=1))[0]
+            self._band = slice(int(used[0]), int(used[-1]) + 1) if used.size else slice(0, 0)
+            self._sigma = self._sigma[self._band]
+            # per named row group (a family's template), its rows as a segment of the band:
+            # one maximum.reduceat gives every name's per-step worst row
+            groups = []  # (first row in the band, rows, template, the family's steps)
+            for rows, steps, _, names in self.entries:
+                for template, sl in names:
+                    lo = rows.start + sl.start - self._band.start
+                    hi = rows.start + sl.stop - self._band.start
+                    if hi > lo:
+                        groups.append((lo, hi, template, steps))
+            cuts = sorted({0} | {b for lo, hi, _, _ in groups for b in (lo, hi)})
+            self._cuts = np.array([c for c in cuts if c < self._sigma.shape[0]], dtype=np.intp)
+            at = {c: j for j, c in enumerate(self._cuts.tolist())}
+            self._groups = np.array([at[lo] for lo, _, _, _ in groups], dtype=np.intp)
+            self._names = [(template, steps) for _, _, template, steps in groups]
+            mask = np.zeros((len(groups), program.N + 1), dtype=bool)
+            for g, (_, _, _, steps) in enumerate(groups):
+                mask[g, steps] = True
+            self._mask = mask
 
     def worst(self, residual: np.ndarray, tolerance: float, limit: int = 5):
         """(largest violation, [(name, violation)] of the worst rows beyond tolerance)."""
+        if self._sigma is None:
+            return 0.0, []
+        with np.errstate(over="ignore", invalid="ignore"):  # past float range: the loop names it
+            raw = np.abs(residual[self._band]) * self._sigma
+            top = float(np.max(raw, initial=0.0))
+        if top <= tolerance:
+            return top, []
+        if top == top:  # no NaN (a NaN row is inf to the loop below, and named by no step)
+            return top, self._beyond(raw, tolerance, limit)
+        return self._loop(residual, tolerance, limit)
+
+    def _beyond(self, raw: np.ndarray, tolerance: float, limit: int) -> list[tuple[str, float]]:
+        """The loop's list from the band's unwhitened rows `raw`: every name's per-step worst
+        row beyond tolerance in (family, template, step) order, stably sorted worst first."""
+        worst = np.maximum.reduceat(raw, self._cuts, axis=0)[self._groups]
+        hit = (worst > tolerance) & self._mask
+        g, k = np.nonzero(hit)
+        values = worst[g, k]
+        order = np.argsort(-values, kind="stable")[:limit]
+        return [
+            (self._names[g[i]][0].format(k=int(k[i])), float(values[i])) for i in order.tolist()
+        ]
+
+    def _loop(self, residual: np.ndarray, tolerance: float, limit: int):
+        """worst() one family and name at a time (any row past float range)."""
         top = 0.0
         over: list[tuple[float, str]] = []
         for rows, steps, sigma, names in self.entries:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.manifolds import spec
 from schemas.problem import Problem
 from service.errors import InputError
 from service.manifolds import manifold
@@ -28,7 +27,7 @@ def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "st
         if name not in state:
             raise InputError("invalid_request", f"missing component {name!r}", f"{path}.{name}")
         value = state[name]
-        s = spec(man)
+        s = manifold(man).spec  # cached: spec() parses an R<n> name each call
         if not isinstance(value, list | tuple) or len(value) != s.wire:
             raise InputError(
                 "invalid_request", f"{man} component needs {s.wire} numbers", f"{path}.{name}"
@@ -36,9 +35,10 @@ def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "st
         arr = np.asarray(value, dtype=float)
         if not np.all(np.isfinite(arr)):
             raise InputError("non_finite", "values must be finite numbers", f"{path}.{name}")
-        try:
-            s.check_wire(arr.tolist())
-        except ValueError as e:
-            raise InputError("not_unit_quaternion", str(e), f"{path}.{name}") from None
+        if s.quaternion:  # its length and finiteness hold by now: the unit norm is left to check
+            try:
+                s.check_wire(arr.tolist())
+            except ValueError as e:
+                raise InputError("not_unit_quaternion", str(e), f"{path}.{name}") from None
         out[name] = manifold(man).from_wire(arr)
     return out

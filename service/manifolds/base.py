@@ -50,6 +50,11 @@ class Manifold:
     def from_data(self, d: np.ndarray) -> np.ndarray:
         return np.asarray(d, dtype=float).copy()
 
+    def to_data_many(self, xs: np.ndarray) -> np.ndarray:
+        """A stack of points (n x the point's shape) -> kernel columns (data x n); flat points
+        (R<n>, SO2, SE2) are their own column."""
+        return xs.reshape(xs.shape[0], -1).T
+
     def identity(self) -> np.ndarray:
         return np.zeros(self.dim)
 

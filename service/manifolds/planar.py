@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import gtsam
 import numpy as np
@@ -11,11 +13,18 @@ from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold, _wrap
 
 
+def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.array(list(map(math.atan2, y.tolist(), x.tolist())), dtype=float)
+
+
 class SO2(Manifold):
     data = 1
 
     def data_to_wire(self, data):
         return data.T.tolist()
+
+    def to_wire_many(self, xs):
+        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
 
     def to_gtsam(self, x):
         return gtsam.Rot2(float(np.ravel(x)[0]))
@@ -38,6 +47,13 @@ class SO2(Manifold):
 
     def local(self, a, b):
         return np.array([_wrap(float(np.ravel(b)[0]) - float(np.ravel(a)[0]))])
+
+    def coordinates(self, data):
+        return np.arctan2(np.sin(data[0]), np.cos(data[0]))[:, None]
+
+    def retract_data(self, data, delta, out):
+        a = data[0] + delta[:, 0]
+        out[0] = np.arctan2(np.sin(a), np.cos(a))
 
     def value(self, d):
         return GroupValue("SO2", R=lie.rot2(d[0]), theta=d[0])
@@ -65,6 +81,9 @@ class SE2(Manifold):
     def data_to_wire(self, data):
         return data.T.tolist()
 
+    def to_wire_many(self, xs):
+        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
+
     def identity(self):
         return np.zeros(3)
 
@@ -90,6 +109,39 @@ class SE2(Manifold):
 
     def local(self, a, b):
         return np.asarray(self.to_gtsam(a).localCoordinates(self.to_gtsam(b)))
+
+    # the column paths below are gtsam's Pose2 Expmap/Logmap (GTSAM_POSE2_EXPMAP) written out
+    # over all columns at once, operation for operation, bit for bit (a Pose2 per column
+    # through the wrapper costs ~8 µs); the angle is C's atan2 as gtsam's Rot2.theta() takes it
+    # (numpy's SIMD arctan2 differs in the last bit in ~8 % of cases)
+    def coordinates(self, data):
+        x, y, th = data
+        c, s = np.cos(th), np.sin(th)
+        w = _atan2(s, c)
+        small = np.abs(w) < 1e-10  # gtsam's branch: Log is the identity there
+        c1 = c - 1.0
+        k = w / np.where(small, 1.0, c1 * c1 + s * s)
+        # R_PI_2 (R^T t - t)
+        px, py = -(-s * x + c * y - y), c * x + s * y - x
+        out = np.empty((th.shape[0], 3))
+        out[:, 0] = np.where(small, x, k * px)
+        out[:, 1] = np.where(small, y, k * py)
+        out[:, 2] = w
+        return out
+
+    def retract_data(self, data, delta, out):
+        th = data[2]
+        c, s = np.cos(th), np.sin(th)
+        vx, vy, w = delta[:, 0], delta[:, 1], delta[:, 2]
+        small = np.abs(w) < 1e-10  # gtsam's branch: Exp(δ) = Pose2(vx, vy, w)
+        ws = np.where(small, 1.0, w)
+        cw, sw = np.cos(w), np.sin(w)
+        # (v⊥ - R(w) v⊥) / w with v⊥ = R_PI_2 v = (-vy, vx)
+        tx = np.where(small, vx, (-vy - (-cw * vy - sw * vx)) / ws)
+        ty = np.where(small, vy, (vx - (-sw * vy + cw * vx)) / ws)
+        out[0] = data[0] + (c * tx - s * ty)
+        out[1] = data[1] + (s * tx + c * ty)
+        out[2] = _atan2(s * cw + c * sw, c * cw - s * sw)
 
     def value(self, d):
         return GroupValue("SE2", R=lie.rot2(d[2]), t=d[0:2], theta=d[2])

@@ -1,0 +1,234 @@
+"""A solve's Solution from the kernel's buffers: every named residual, the plan in wire form,
+the reference window and obstacle predictions it was solved against, the status it earned.
+
+Everything a tick can know before it solves (which rows land on which name, the control
+rate's weights, the hard control box) is planned once here at construction; per tick the
+report is a few vectorised passes over the kernel's input and output arrays."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gtsam
+import numpy as np
+
+from schemas.messages import OK_STATUSES, ObstaclePrediction, Solution
+from schemas.problem import ControlRateFactor
+from service import violations
+from service.augmented_lagrangian import Multipliers
+from service.graph import CompiledProblem
+
+
+class Reporter:
+    """The report plan of one compiled problem (`Solver` holds one)."""
+
+    def __init__(self, compiled: CompiledProblem, multipliers: Multipliers, optimizer) -> None:
+        self.compiled = compiled
+        self.problem = problem = compiled.problem
+        self.program = program = compiled.program
+        self.manifolds = compiled.manifolds
+        self.multipliers = multipliers
+        self.optimizer = optimizer  # its `holds`: the Values the kernel's buffers were filled at
+        self.names = list(compiled.grouped())
+        slot = {n: i for i, n in enumerate(self.names)}
+        # every compiled row group's squared norm per step lands on its name's slot, summed in
+        # the order the loop it replaces summed (np.sum of the group's rows copied out: row after
+        # row below 8 rows, pairwise from 8), so to the bit: groups under 8 rows all at once,
+        # gathered into one zero-padded block (depth x group x step, a zero row past the stage
+        # rows pads: x + 0 = x) summed over its outer axis, row after row; larger ones one at a
+        # time as before; then each group's steps picked in group order and added up per name
+        # in one bincount in that order (as np.add.at, one group at a time, would)
+        groups: list[tuple[range, range]] = []
+        index = []
+        for i, fam in enumerate(program.families):
+            offset = program.offsets[i]
+            for template, rows in fam.names:
+                index += [slot[template.format(k=k)] for k in fam.steps]
+                groups.append((range(offset + rows.start, offset + rows.stop), fam.steps))
+        self._index = np.array(index, dtype=np.intp)
+        rows_total, width = program.stage_rows, program.N + 1
+        small = [g for g, (rows, _) in enumerate(groups) if len(rows) < 8]
+        depth = max((len(groups[g][0]) for g in small), default=0)
+        self._small = np.array(small, dtype=np.intp)
+        self._small_rows = np.full((depth, len(small)), rows_total, dtype=np.intp)
+        for j, g in enumerate(small):
+            rows = groups[g][0]
+            self._small_rows[: len(rows), j] = rows
+        self._large = [
+            (g, slice(rows.start, rows.stop), np.asarray(steps))
+            for g, (rows, steps) in enumerate(groups)
+            if len(rows) >= 8
+        ]
+        self._gather = np.array(
+            [g * width + k for g, (_, steps) in enumerate(groups) for k in steps], dtype=np.intp
+        )
+        self._sums = np.zeros((len(groups), width))
+        self._w2 = np.zeros((rows_total + 1, width))  # squared stage rows; the last stays zero
+        # the C++ factors (control rate, constant weights): their squared whitened errors from
+        # the kernel's controls in numpy, not one wrapper call per factor
+        native = [slot[f.name] for f in compiled.catalogue if f.family is None]
+        self._native: slice | list[int] = native
+        if native and native == list(range(native[0], native[0] + len(native))):
+            self._native = slice(native[0], native[0] + len(native))
+        rate: ControlRateFactor | None = problem.factor("control_rate")
+        self._rate: tuple[np.ndarray | None, float] | None = None
+        if native:
+            assert rate is not None and len(native) == problem.horizon.steps - 1
+            # as gtsam's noise models compute it (to Eigen's summation order: the last bit or
+            # one ulp): a Diagonal (sigmas that differ) whitens, then squares; an Isotropic
+            # (one sigma, or all equal: Diagonal.Sigmas makes those isotropic) squares, then
+            # scales by 1/σ twice
+            sigma = np.broadcast_to(np.asarray(rate.sigma, dtype=float), (problem.control_dim,))
+            if sigma.size == 0 or np.all(sigma == sigma[0]):
+                self._rate = (None, 1.0 / float(sigma[0]) if sigma.size else 1.0)
+            else:
+                self._rate = ((1.0 / sigma)[:, None], 1.0)
+        self.hinges = violations.HingePlan(program)
+        self.box = None  # hard control bounds: (lo, hi) as m x 1 columns
+        bounds = problem.factor("control_bounds")
+        if bounds is not None and bounds.hard:
+            lo = [x for c in problem.controls.values() for x in (c.min or [-np.inf] * c.dim)]
+            hi = [x for c in problem.controls.values() for x in (c.max or [np.inf] * c.dim)]
+            self.box = (np.array(lo, float)[:, None], np.array(hi, float)[:, None])
+        self.margins: dict[str, float] = {}  # per obstacle, the largest margin a CBF keeps
+        for fam in program.families:
+            for name, margin in zip(fam.obstacles, fam.margins, strict=True):
+                self.margins[name] = max(self.margins.get(name, 0.0), margin)
+        self._components = list(problem.state)
+        self._control_slices = list(program.model.control_slices.items())
+
+    # ------------------------------------------------------------------------ context
+    def context(self, ref: dict[str, np.ndarray], predicted: dict) -> tuple[list, list]:
+        """The Solution's reference window (stacked points per component, `window_arrays`) and
+        obstacle predictions in wire form: they do not depend on the solution (prepare()
+        makes them ahead of the state)."""
+        targeted = [c for c in self._components if c in ref]
+        if targeted:
+            wire = [self.manifolds[c].to_wire_many(ref[c]) for c in targeted]
+            reference = [dict(zip(targeted, row, strict=True)) for row in zip(*wire, strict=True)]
+        else:  # nothing targeted: an empty point per step
+            reference = [{} for _ in range(self.problem.horizon.steps + 1)]
+        # the solver's own output is well-formed by construction: skip re-validation
+        obstacles = [
+            ObstaclePrediction.model_construct(
+                name=name,
+                shape=track.spec.shape,
+                radius=track.radius,
+                margin=self.margins.get(name, 0.0),
+                positions=pos.tolist(),
+            )
+            for name, (pos, track) in predicted.items()
+        ]
+        return reference, obstacles
+
+    # ---------------------------------------------------------------------- residuals
+    def residuals(self, values: gtsam.Values) -> np.ndarray:
+        """Whitened residual norm per named factor (in `names` order), from the kernel's rows
+        at `values`; after this the kernel's buffers hold `values`."""
+        prog = self.program
+        opt = self.optimizer
+        if opt.holds is not values:
+            self.compiled.prepare(values)
+            self.compiled.batch.armed = False
+            opt.holds = values
+        if self.multipliers:
+            # the multiplier update for the next tick, here at the solution (it reads the rows)
+            self.multipliers.update(prog.residual)
+        with np.errstate(over="ignore", invalid="ignore"):  # past float range: named later
+            w = np.square(prog.residual, out=self._w2[:-1])  # whitened stage rows
+            if self.multipliers:
+                # a hard row reports its whitened violation, not its shifted AL row
+                self.multipliers.whitened_violation(w)
+            S = self._sums
+            if self._small.size:
+                S[self._small] = self._w2[self._small_rows].sum(axis=0)
+            for g, rows, steps in self._large:
+                # w[rows][:, steps] exactly: the C-ordered copy numpy sums pairwise (a view,
+                # or np.ix_'s differently laid-out copy, is summed in another order)
+                S[g, steps] = w[rows][:, steps].sum(axis=0)
+            sq = np.bincount(self._index, S.ravel()[self._gather], minlength=len(self.names))
+            if self._rate is not None:
+                whiten, inv = self._rate
+                U = prog.controls
+                du = np.subtract(U[:, 1:], U[:, :-1])
+                if whiten is not None:
+                    du *= whiten
+                sq[self._native] += np.einsum("ij,ij->j", du, du) * inv * inv
+            return np.sqrt(np.maximum(sq, 0.0))
+
+    # ------------------------------------------------------------------------- report
+    def solution(self, values, status, iterations, t, context, start, message) -> Solution:
+        p = self.problem
+        prog = self.program
+        norms = self.residuals(values)  # after this the kernel's buffers hold `values`
+        if self.box is not None:
+            # hard control bounds: the plan's controls are projected onto their box (what its
+            # ConstraintReports measured before, and the status judges, is the optimiser's own)
+            np.clip(prog.controls, self.box[0], self.box[1], out=prog.controls)
+        finite = np.isfinite(prog.controls).all() and all(
+            np.isfinite(c).all() for c in prog.columns
+        )
+        if finite:
+            # every number below comes from the kernel's input buffers, vectorised
+            comps = self._components
+            columns = [
+                self.manifolds[c].data_to_wire(buf)
+                for c, buf in zip(comps, prog.columns, strict=True)
+            ]
+            states = [dict(zip(comps, row, strict=True)) for row in zip(*columns, strict=True)]
+            names = [name for name, _ in self._control_slices]
+            split = [prog.controls[sl].T.tolist() for _, sl in self._control_slices]
+            controls = [dict(zip(names, row, strict=True)) for row in zip(*split, strict=True)]
+            if not names:  # no controls: an empty one per step
+                controls = [{} for _ in range(p.horizon.steps)]
+        else:
+            # the wire carries finite numbers only: a plan past float range is no plan
+            controls, states = [], []
+            status, message = (
+                "diverged",
+                "the plan left float range (non-finite controls or states)",
+            )
+        residuals = dict(zip(self.names, norms.tolist(), strict=True))
+        # Σ r² in name order, one addition after another as Python's sum adds floats (cumsum is
+        # sequential; np.sum's pairwise order would differ in the last bits)
+        total = 0.5 * float(np.cumsum(norms * norms)[-1]) if norms.size else 0.0
+        if not np.isfinite(norms).all():
+            # the wire carries numbers only: a residual past float range is left out and named
+            overflow = [n for n, r in residuals.items() if not math.isfinite(r)]
+            residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
+            status = "diverged"
+            note = f"residuals beyond float range: {', '.join(overflow[:5])}"
+            message = f"{message}; {note}" if message else note
+        if status in OK_STATUSES:
+            # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
+            tolerance = p.solver.violation_tolerance
+            top, worst = self.hinges.worst(prog.residual, tolerance)
+            if top > tolerance:
+                note = violations.describe(worst, tolerance)
+                message = f"{message}; {note}" if message else note
+                status = "constraint_violation"
+            al = self.multipliers
+            if al and any(
+                float(np.max(f.violation, initial=0.0)) > al.tolerance for f in al.families
+            ):
+                # a hard factor still beyond its tolerance after the iteration budget
+                note = "hard " + violations.describe(al.worst(), al.tolerance)
+                message = f"{message}; {note}" if message else note
+                status = "constraint_violation"
+        reference, obstacles = context
+        cost = total if math.isfinite(total) else None
+        return Solution.model_construct(
+            status=status,
+            t=t,
+            controls=controls,
+            states=states,
+            reference=reference,
+            obstacles=obstacles,
+            cost=cost,
+            iterations=iterations,
+            solve_ms=(time.perf_counter() - start) * 1000.0,
+            residuals=residuals,
+            constraints=self.multipliers.report() if self.multipliers else [],
+            message=message,
+        )

@@ -1,0 +1,189 @@
+"""The per-tick bookkeeping's vectorised paths (service/report.py, the manifolds' column paths,
+the reference's stacked window, the hinge plan's one-pass check) against the per-point,
+per-factor computations they replace: the same numbers, to the bit where the operations are the
+same ones."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+
+from schemas.load import load_problem
+from schemas.problem import Problem
+from service.manifolds import manifold
+from service.manifolds.base import Manifold
+from service.reference import ReferenceTrajectory, flat_attitude, flat_attitudes
+from service.rotations import exp_so3, exp_so3_n, log_so3, matrices_to_quats, quat_to_matrix
+from service.solver import Solver
+
+PROBLEMS = sorted(p.stem for p in Path("problems").glob("*.yaml"))
+
+
+def _columns(m: Manifold, rng: np.random.Generator, n: int) -> np.ndarray:
+    if m.name == "SO3":
+        return exp_so3_n(rng.normal(size=(n, 3)) * 1.5).transpose(0, 2, 1).reshape(n, 9).T.copy()
+    data = rng.normal(size=(m.data, n))
+    if m.name in ("SO2", "SE2"):
+        data[-1] = rng.uniform(-4.0, 4.0, n)  # beyond ±pi too: gtsam wraps
+    return data
+
+
+def _tangents(m: Manifold, rng: np.random.Generator, n: int) -> np.ndarray:
+    delta = rng.normal(size=(n, m.dim)) * 0.3
+    if m.name in ("SO2", "SE2"):  # gtsam's small-angle branch of Pose2's Exp/Log and its edge
+        delta[:5, -1] = 0.0
+        delta[5:10, -1] = 1e-12
+        delta[10:15, -1] = 1e-10
+    return delta
+
+
+@pytest.mark.parametrize("name", ["SO2", "SE2", "SO3", "R3"])
+def test_column_retract_and_coordinates_are_the_per_column_gtsam_path_to_the_bit(name) -> None:
+    m = manifold(name)
+    rng = np.random.default_rng(0)
+    data, delta = _columns(m, rng, 400), _tangents(m, rng, 400)
+    want, got = np.empty_like(data), np.empty_like(data)
+    Manifold.retract_data(m, data, delta, want)  # one point at a time through m.retract
+    m.retract_data(data, delta, got)
+    if name == "SO3":  # its batched Exp is numpy's own; gtsam's per-point Exp agrees to 1e-15
+        np.testing.assert_allclose(got, want, atol=1e-14)
+    else:
+        assert np.array_equal(got, want)
+    if name != "SO3":
+        assert np.array_equal(m.coordinates(data), Manifold.coordinates(m, data))
+
+
+def test_se2_columns_match_gtsams_pose2_exp_and_log() -> None:
+    m = manifold("SE2")
+    rng = np.random.default_rng(1)
+    data, delta = _columns(m, rng, 200), _tangents(m, rng, 200)
+    out = np.empty_like(data)
+    m.retract_data(data, delta, out)
+    coords = m.coordinates(data)
+    for j in range(data.shape[1]):
+        P = gtsam.Pose2(*data[:, j]).retract(delta[j])
+        assert [P.x(), P.y(), P.theta()] == out[:, j].tolist()
+        assert (
+            np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*data[:, j]))).tolist() == coords[j].tolist()
+        )
+
+
+def test_so3_wire_forms_are_matrices_to_quats_to_the_bit() -> None:
+    rng = np.random.default_rng(2)
+    R = exp_so3_n(rng.normal(size=(300, 3)) * rng.uniform(0.0, 3.2, (300, 1)))
+    # every Shepperd branch and its ties: the identity, half turns about each axis, a swap
+    R[:4] = [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]
+    R[4] = [[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]
+    m = manifold("SO3")
+    want = matrices_to_quats(R).tolist()
+    assert m.to_wire_many(list(R)) == want
+    assert m.to_wire_many(R) == want
+    assert m.data_to_wire(R.transpose(0, 2, 1).reshape(-1, 9).T.copy()) == want
+
+
+@pytest.mark.parametrize("name", ["R1", "R3", "SO2", "SE2", "SO3", "SE3"])
+def test_many_points_at_once_are_each_point_on_its_own(name: str) -> None:
+    m = manifold(name)
+    rng = np.random.default_rng(3)
+    points = [m.retract(m.identity(), d) for d in rng.normal(size=(12, m.dim))]
+    stacked = np.array(points)
+    cols = np.column_stack([m.to_data(x) for x in points])
+    assert np.array_equal(m.to_data_many(stacked), cols)
+    if name != "SO3":  # its wire forms are matrices_to_quats' (above), not matrix_to_quat's
+        assert m.to_wire_many(points) == [m.to_wire(x) for x in points]
+        assert m.data_to_wire(cols) == Manifold.data_to_wire(m, cols)
+
+
+def test_flat_attitudes_are_the_per_step_construction() -> None:
+    rng = np.random.default_rng(5)
+    acc = rng.normal(size=(50, 3)) * 4.0
+    for yaw in (0.0, 0.7, -2.5):
+        R = flat_attitudes(acc, yaw, 9.81)
+        for k in range(acc.shape[0]):
+            np.testing.assert_allclose(R[k], flat_attitude(acc[k], yaw, 9.81), rtol=0, atol=1e-15)
+
+
+def test_attitude_keyframes_are_held_and_slerped_at_constant_rate() -> None:
+    problem = load_problem("problems/attitude.yaml")
+    ref = ReferenceTrajectory(problem)
+    kf = problem.reference.keyframes
+    Ra, Rb = quat_to_matrix(kf[0].q), quat_to_matrix(kf[-1].q)
+    w = log_so3(Ra.T @ Rb) / (kf[-1].t - kf[0].t)
+    window = ref.window_arrays(-1.0, 1.0, 11)  # t = -1 .. 9
+    for k, t in enumerate(np.arange(-1.0, 10.0)):
+        if t <= kf[0].t:
+            want, rate = Ra, np.zeros(3)
+        elif t > kf[-1].t:
+            want, rate = Rb, np.zeros(3)
+        else:
+            want, rate = Ra @ exp_so3(w * (t - kf[0].t)), w
+        np.testing.assert_allclose(window["R"][k], want, atol=1e-14)
+        np.testing.assert_allclose(window["omega"][k], rate, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_every_reference_window_has_a_point_per_step_and_a_control_per_interval(name) -> None:
+    problem = load_problem(f"problems/{name}.yaml")
+    ref = ReferenceTrajectory(problem)
+    N, dt = problem.horizon.steps, problem.horizon.dt
+    arrays = ref.window_arrays(1.3, dt, N + 1)
+    assert set(arrays) == problem._reference_targets()
+    for c, x in arrays.items():
+        m = manifold(problem.state[c])
+        assert m.to_data_many(x).shape == (m.data, N + 1) and np.isfinite(x).all()
+    U = ref.controls_array(arrays, N + 1, dt)
+    assert U.shape == (N, problem.control_dim) and np.isfinite(U).all()
+
+
+def test_a_stopped_path_keeps_the_heading_it_last_moved_along() -> None:
+    """car.yaml: east to (12, 0) by t = 4, north to (12, 12) by t = 8, then parked."""
+    problem = load_problem("problems/car.yaml")
+    ref = ReferenceTrajectory(problem)
+    heading = ref.context(0.0, 1.0, 12)[-1]  # t = 0 .. 11
+    assert heading[:4].tolist() == [0.0] * 4
+    assert heading[5:].tolist() == [math.atan2(12.0, 0.0)] * 7
+    pose = ref.window_arrays(20.0, 0.1, 3)["pose"]
+    assert pose.tolist() == [[12.0, 12.0, math.pi / 2]] * 3
+
+
+def _with_rate_sigma(sigma) -> Problem:
+    data = load_problem("problems/circle.yaml").model_dump(mode="json", exclude_unset=True)
+    for f in data["factors"]:
+        if f["type"] == "control_rate":
+            f["sigma"] = sigma
+    return Problem.model_validate(data)
+
+
+@pytest.mark.parametrize("sigma", [0.3, [0.4, 0.4, 0.4, 0.4], [0.5, 0.5, 0.5, 1.0]])
+def test_reported_control_rate_residuals_are_gtsams_factor_errors(sigma) -> None:
+    """Isotropic (one sigma, or all equal: gtsam makes those isotropic) and diagonal noise."""
+    solver = Solver(_with_rate_sigma(sigma))
+    state = {c: list(v) for c, v in solver.problem.initial_state.items()}
+    sol = solver.solve(state, 0.0)
+    values = solver._optimizer.holds
+    graph = solver.compiled.graph
+    for f in solver.compiled.catalogue:
+        if f.family is None:
+            want = math.sqrt(2.0 * graph.at(f.index).error(values))
+            assert sol.residuals[f.name] == pytest.approx(want, rel=1e-14, abs=1e-300)
+
+
+@pytest.mark.parametrize("name", ["multi_obstacle", "rover", "car"])
+def test_hinge_check_agrees_with_the_per_family_loop(name: str) -> None:
+    solver = Solver(load_problem(f"problems/{name}.yaml"))
+    state = {c: list(v) for c, v in solver.problem.initial_state.items()}
+    solver.solve(state, 0.0)
+    plan = solver._hinges
+    rng = np.random.default_rng(4)
+    for scale in (1e-4, 1e-2, 1.0):
+        residual = rng.normal(size=solver.program.residual.shape) * scale
+        residual[:, ::3] = np.round(residual[:, ::3], 2)  # ties: the loop's order breaks them
+        for tolerance in (1e9, 1e-3, 1e-5, 0.0):
+            assert plan.worst(residual, tolerance) == plan._loop(residual, tolerance, 5)
+    residual[plan.entries[0][0].start, int(plan.entries[0][1][0])] = np.nan
+    top, _ = plan.worst(residual, 1e9)  # a NaN row: the loop's answer (inf), never NaN
+    assert top == math.inf
