@@ -59,6 +59,7 @@ bench: $(STAMP)
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32 --prepare
 	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
+	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0 --prepare
 	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220
 	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220 --prepare
 	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --ticks 120
