@@ -37,17 +37,13 @@ class LevenbergMarquardt:
         cfg = self.cfg
         realtime = cfg.mode == "realtime"
         deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
-        values, step = initial, None
-        if first is None:
-            error, linear = self._evaluate(values, linearize=True)
-        else:
-            error, step, linear = first
+        values = initial
+        error, step, linear = self._begin(initial, first)
         if not math.isfinite(error):
             return initial, "diverged", 0, "cost is not finite at the initial guess", error
         status, iterations = ("ok" if realtime else "max_iterations"), 0
         lam, (lo, hi) = self._lambda, LAMBDA_EXPONENTS
-        hard = extras and self.multipliers is not None and realtime
-        extra = cfg.constraint_iterations if hard else 0
+        extra = self._extra_iterations(extras)
         limit = budget  # raised one at a time, up to budget + extra, while a hard row is violated
         trials = 0  # of this iteration's step, each rejection raising the damping
         self.steps = self.rejected = 0

@@ -221,6 +221,21 @@ class Optimizer(LevenbergMarquardt):
             return self._levenberg_marquardt(initial, start, budget, True, first)[:4]
         return self._gauss_newton(initial, start, budget, True, first)[:4]
 
+    def _begin(self, initial: gtsam.Values, first: tuple | None) -> tuple:
+        """(cost, first step or None, linearised graph) at `initial`: evaluated and
+        linearised here, or the prepared feedback phase's `first`."""
+        if first is not None:
+            return first
+        error, linear = self._evaluate(initial, linearize=True)
+        return error, None, linear
+
+    def _extra_iterations(self, extras: bool) -> int:
+        """Realtime mode's constraint iterations: up to constraint_iterations more while a
+        hard factor is beyond its tolerance (a tick far from every constraint costs what soft
+        mode's does)."""
+        hard = extras and self.multipliers is not None and self.cfg.mode == "realtime"
+        return self.cfg.constraint_iterations if hard else 0
+
     def _gauss_newton(
         self,
         initial: gtsam.Values,
@@ -235,31 +250,25 @@ class Optimizer(LevenbergMarquardt):
         realtime = cfg.mode == "realtime"
         deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
         values = initial
-        if first is None:
-            error, linear = self._evaluate(values, linearize=True)
-        else:
-            error, step, linear = first
+        error, step, linear = self._begin(initial, first)
         if not math.isfinite(error):
             return initial, "diverged", 0, "cost is not finite at the initial guess", error
         best_values, best_error = values, error
         status = "ok" if realtime else "max_iterations"
         iterations = 0
-        # realtime mode: up to constraint_iterations more while a hard factor is beyond its
-        # tolerance (a tick far from every constraint costs what soft mode's does)
-        hard = extras and self.multipliers is not None and realtime
-        extra = cfg.constraint_iterations if hard else 0
+        extra = self._extra_iterations(extras)
         while iterations < budget + extra:
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break
             try:
-                if first is not None:
-                    delta, first = step, None
+                if step is not None:
+                    delta, step = step, None
                 else:
                     delta = self._solve_linear(linear, values)
             except RuntimeError as e:
-                first = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
-                message = f"linear solve failed: {first}"
+                reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
+                message = f"linear solve failed: {reason}"
                 return best_values, "diverged", iterations, message, best_error
             iterations += 1
             previous = error
