@@ -11,6 +11,7 @@ EXPECT = {
     "examples/solve_once.py": "largest whitened residuals:",
     "examples/receding_horizon.py": "clearance",
     "examples/zenoh_solve.py": "circle: ok",
+    "examples/realtime_iteration.py": "120 ticks, 120 prepared",
 }
 
 
