@@ -68,12 +68,29 @@ class Optimizer(LevenbergMarquardt):
         x_0 as the prior's target) costs one small elimination and a back-substitution. False
         where it does not apply (an x_0 prior over more than 3 components; a point that is not
         finite). Levenberg-Marquardt eliminates the system damped as its next step would be."""
-        self.prepared = None
+        self.discard()
         if self._prior is None:
             self._prior = PriorRows(self.compiled)
         prior = self._prior
         if len(prior.keys) > 3:  # gtsam's Python JacobianFactor takes at most three keys
             return False
+        damping = self._lambda  # Levenberg-Marquardt's, as a plain solve would start from it
+        if not self._prepare(initial, columns, prior):
+            self._lambda = damping
+            return False
+        assert self.prepared is not None
+        self.prepared.damping = damping
+        return True
+
+    def discard(self) -> None:
+        """Drop the prepared point, the damping its iterations moved restored, so that the
+        solve that follows is the plain one."""
+        if self.prepared is not None:
+            self._lambda = self.prepared.damping
+        self.prepared = None
+
+    def _prepare(self, initial: gtsam.Values, columns: tuple, prior: PriorRows) -> bool:
+        """prepare()'s work: the iterations ahead, the linearisation, the partial elimination."""
         self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
         cfg = self.cfg
@@ -143,7 +160,7 @@ class Optimizer(LevenbergMarquardt):
                 initial, start, first=self._feedback(), done=done
             )
             return values, status, done + iterations, message
-        self.prepared = None
+        self.discard()
         return self._optimise(initial, start)
 
     def _cost(self, values: gtsam.Values) -> float:

@@ -17,6 +17,7 @@ class Prepared:
     def __init__(self, values, error: float, bayes, rest, done: int, linear) -> None:
         self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
         self.done, self.linear = done, linear
+        self.damping = 0  # Levenberg-Marquardt's damping exponent before the preparation
 
 
 class PriorRows:

@@ -95,10 +95,12 @@ class Solver:
         return self._prepared is not None
 
     def _unprepare(self) -> None:
-        """Drop a prepared iteration (its multiplier shift undone)."""
+        """Drop a prepared iteration (its multiplier shift and the optimiser state it moved
+        undone)."""
         if self._prepared is not None and self._prepared[2] is not None:
             self.multipliers.restore(self._prepared[2])
-        self._prepared = self._optimizer.prepared = None
+        self._prepared = None
+        self._optimizer.discard()
 
     # ------------------------------------------------------------------------------ solve
     def solve(

@@ -356,6 +356,16 @@ def test_levenberg_marquardt_prepares_too(mode: str) -> None:
     np.testing.assert_allclose(_plan(sol_a), _plan(sol_b), atol=1e-6)
 
 
+def test_a_discarded_levenberg_marquardt_preparation_leaves_the_plain_solve() -> None:
+    """The preparation's iterations move the damping; a solve it does not fit (another time)
+    starts from the damping a plain solve would have, so it is the plain solve."""
+    lm = _variant("circle", lambda d: d["solver"].__setitem__("type", "levenberg_marquardt"))
+    a, b, state, t = _twins(lm, ticks=30)  # past the ball: the damping has risen and falls
+    assert a.prepare(t)
+    later = t + lm.horizon.dt
+    np.testing.assert_array_equal(_plan(a.solve(state, later)), _plan(b.solve(state, later)))
+
+
 def test_a_realtime_levenberg_marquardt_tick_retries_a_rejected_step() -> None:
     """A rejected trial raises the damping and is tried again within its iteration instead of
     spending one, so near the obstacle a realtime tick keeps more of its accepted steps (each
