@@ -260,8 +260,14 @@ def dfbc_controller(problem: Problem) -> Controller:
     return lambda state, t: (law.control(state, t), 0, "ok")
 
 
+def graphmpc_rti_controller(problem: Problem, profile: list[dict] | None = None) -> Controller:
+    """graphmpc preparing each next tick (`--prepare`): the timed tick is the feedback phase."""
+    return graphmpc_controller(problem, profile, prepare=True)
+
+
 CONTROLLERS = {
     "graphmpc": graphmpc_controller,
+    "graphmpc-rti": graphmpc_rti_controller,
     "graphmpc-hard": graphmpc_hard_controller,
     "casadi": casadi_controller,
     "dfbc": dfbc_controller,

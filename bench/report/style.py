@@ -13,8 +13,13 @@ from matplotlib.ticker import FuncFormatter  # noqa: E402
 
 SIZE_PX = (1200, 800)
 DPI = 100
-LABELS = {"graphmpc": "graphmpc", "casadi": "IPOPT (CasADi)", "dfbc": "DFBC"}
-COLORS = {"graphmpc": "#1f77b4", "casadi": "#d62728", "dfbc": "#2ca02c"}
+LABELS = {
+    "graphmpc": "graphmpc",
+    "graphmpc-rti": "graphmpc, prepared (feedback phase)",
+    "casadi": "IPOPT (CasADi)",
+    "dfbc": "DFBC",
+}
+COLORS = {"graphmpc": "#1f77b4", "graphmpc-rti": "#9467bd", "casadi": "#d62728", "dfbc": "#2ca02c"}
 REFERENCE = dict(color="0.45", lw=1.2, ls="--", label="reference")
 OBSTACLE = dict(facecolor="#f4a582", edgecolor="#b2182b", alpha=0.6, lw=1.0)
 CYLINDER = dict(hatch="//")  # cylinders drawn on top of OBSTACLE, to tell them from spheres

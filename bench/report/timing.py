@@ -9,8 +9,11 @@ from bench.report.runs import Config, Job, problem
 from bench.sweeps import SWEEPS
 
 NAME = "timing"
-TITLE = "Timing — tick time (wall clock around the solve), graphmpc vs IPOPT, circle.yaml"
-CONTROLLERS = ("graphmpc", "casadi")
+TITLE = (
+    "Timing — tick time (wall clock around the solve), graphmpc plain and prepared vs IPOPT, "
+    "circle.yaml"
+)
+CONTROLLERS = ("graphmpc", "graphmpc-rti", "casadi")
 XLABEL = {"horizon": "horizon steps N", "obstacles": "obstacles"}
 
 
@@ -60,11 +63,11 @@ def draw(results: dict, cfg: Config):
         ax.set(xlabel=XLABEL[sweep], ylabel="median tick [ms]", title=f"{sweep} sweep")
         ax.legend(loc="best")
         parts.append(f"{sweep} {values[0]} → {values[-1]}: " + ", ".join(ends))
-    g, i = stats["graphmpc"], stats["casadi"]
+    g, r, i = stats["graphmpc"], stats["graphmpc-rti"], stats["casadi"]
     reading = (
-        f"circle.yaml: graphmpc median {g[0]:.2f} ms (p99 {g[1]:.2f}), IPOPT median {i[0]:.2f} ms "
-        f"(p99 {i[1]:.2f}), graphmpc median / IPOPT median = {g[0] / i[0]:.2f}; median tick, "
-        + "; ".join(parts)
-        + "."
+        f"circle.yaml: graphmpc median {g[0]:.2f} ms (p99 {g[1]:.2f}), prepared (the feedback "
+        f"phase) {r[0]:.2f} ms (p99 {r[1]:.2f}), IPOPT median {i[0]:.2f} ms (p99 {i[1]:.2f}); "
+        f"median / IPOPT median = {g[0] / i[0]:.2f} plain, {r[0] / i[0]:.2f} prepared; "
+        "median tick, " + "; ".join(parts) + "."
     )
     return fig, reading
