@@ -110,13 +110,15 @@ def execute(job: Job, progress: Callable[[], None] | None = None) -> Result:
     last: list[np.ndarray | None] = [None]
 
     def recorded(state: dict, t: float):
-        # graphmpc's controller adds a fourth element (figures read after the timing): ignored
-        u, iterations, status = control(state, t)[:3]
+        # graphmpc's controller adds a fourth element, called after the timing (its figures,
+        # and the next tick's preparation for graphmpc-rti): passed on
+        out = control(state, t)
+        u, iterations, status = out[:3]
         applied = u if u is not None and status in OK else last[0]
         if applied is not None:
             last[0] = np.asarray(applied, float)
         result.controls.append(last[0] if last[0] is not None else np.full(_dim(job), np.nan))
-        return u, iterations, status
+        return out
 
     result.run = run(job.problem, recorded, job.key, job.ticks, progress, job.plant)
     return result
