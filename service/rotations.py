@@ -97,47 +97,46 @@ def matrix_to_quat(R: np.ndarray) -> list[float]:
 
 def matrices_to_quats(R: np.ndarray) -> np.ndarray:
     """Stack of rotation matrices (n, 3, 3) -> unit quaternions (n, 4) [w, x, y, z], w >= 0."""
-    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
-    # the largest of 4w^2, 4x^2, 4y^2, 4z^2 gives the best-conditioned branch (Shepperd)
-    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
-    cand = np.stack(
-        [
-            np.stack(
-                [1 + tr, R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
-                1,
-            ),
-            np.stack(
-                [
-                    R[:, 2, 1] - R[:, 1, 2],
-                    1 + 2 * R[:, 0, 0] - tr,
-                    R[:, 0, 1] + R[:, 1, 0],
-                    R[:, 0, 2] + R[:, 2, 0],
-                ],
-                1,
-            ),
-            np.stack(
-                [
-                    R[:, 0, 2] - R[:, 2, 0],
-                    R[:, 0, 1] + R[:, 1, 0],
-                    1 + 2 * R[:, 1, 1] - tr,
-                    R[:, 1, 2] + R[:, 2, 1],
-                ],
-                1,
-            ),
-            np.stack(
-                [
-                    R[:, 1, 0] - R[:, 0, 1],
-                    R[:, 0, 2] + R[:, 2, 0],
-                    R[:, 1, 2] + R[:, 2, 1],
-                    1 + 2 * R[:, 2, 2] - tr,
-                ],
-                1,
-            ),
-        ],
-        axis=1,
-    )
-    q = cand[np.arange(R.shape[0]), np.argmax(d, axis=1)]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return entries_to_quats(R.reshape(-1, 9).T)
+
+
+# the quaternion's components per Shepperd branch (w, x, y or z largest) as rows of
+# entries_to_quats' candidates: 1 + tr, R21 - R12, R02 - R20, R10 - R01, 1 + 2 R00 - tr,
+# R01 + R10, R02 + R20, 1 + 2 R11 - tr, R12 + R21, 1 + 2 R22 - tr
+_BRANCH = np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8], [3, 6, 8, 9]])
+
+
+def entries_to_quats(R: np.ndarray) -> np.ndarray:
+    """matrices_to_quats from the entries R[i, j] as rows i*3+j (9 x n), the form the
+    manifolds' kernel columns permute to: the largest of 4w², 4x², 4y², 4z² picks the
+    best-conditioned branch (Shepperd), each candidate computed once and gathered in one index
+    (the Solution's wire form, every tick)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    tr = r00 + r11 + r22
+    branch = np.argmax(np.array([tr, r00, r11, r22]), axis=0)
+    if not branch.any():  # w largest everywhere (every rotation under 120°): its branch alone
+        q = np.empty((R.shape[1], 4))
+        np.add(1, tr, out=q[:, 0])
+        np.subtract(r21, r12, out=q[:, 1])
+        np.subtract(r02, r20, out=q[:, 2])
+        np.subtract(r10, r01, out=q[:, 3])
+        return _unit_w_positive(q)
+    v = np.empty((10, R.shape[1]))
+    np.add(1, tr, out=v[0])
+    np.subtract(r21, r12, out=v[1])
+    np.subtract(r02, r20, out=v[2])
+    np.subtract(r10, r01, out=v[3])
+    np.subtract(1 + 2 * r00, tr, out=v[4])
+    np.add(r01, r10, out=v[5])
+    np.add(r02, r20, out=v[6])
+    np.subtract(1 + 2 * r11, tr, out=v[7])
+    np.add(r12, r21, out=v[8])
+    np.subtract(1 + 2 * r22, tr, out=v[9])
+    return _unit_w_positive(v[_BRANCH[branch], np.arange(R.shape[1])[:, None]])
+
+
+def _unit_w_positive(q: np.ndarray) -> np.ndarray:
+    q /= np.sqrt(np.add.reduce(q * q, axis=1, keepdims=True))
     q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
     return q
 

@@ -11,6 +11,7 @@ from service.compiler import lie
 from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold, _cross
 from service.rotations import (
+    entries_to_quats,
     exp_so3,
     exp_so3_n,
     log_so3,
@@ -18,46 +19,6 @@ from service.rotations import (
     matrix_to_quat,
     quat_to_matrix,
 )
-
-# the quaternion's components per Shepperd branch (w, x, y or z largest) as rows of _quats'
-# candidates: 1 + tr, R21 - R12, R02 - R20, R10 - R01, 1 + 2 R00 - tr, R01 + R10, R02 + R20,
-# 1 + 2 R11 - tr, R12 + R21, 1 + 2 R22 - tr
-_BRANCH = np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8], [3, 6, 8, 9]])
-
-
-def _quats(R: np.ndarray) -> np.ndarray:
-    """service.rotations.matrices_to_quats, bit for bit, from the entries R[i, j] as rows
-    i*3+j (9 x n): the same candidates and branch, each computed once and gathered in one
-    index instead of stacked four times over (the Solution's wire form, every tick)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-    tr = r00 + r11 + r22
-    branch = np.argmax(np.array([tr, r00, r11, r22]), axis=0)
-    if not branch.any():  # w largest everywhere (every rotation under 120°): its branch alone
-        q = np.empty((R.shape[1], 4))
-        np.add(1, tr, out=q[:, 0])
-        np.subtract(r21, r12, out=q[:, 1])
-        np.subtract(r02, r20, out=q[:, 2])
-        np.subtract(r10, r01, out=q[:, 3])
-        return _unit(q)
-    v = np.empty((10, R.shape[1]))
-    np.add(1, tr, out=v[0])
-    np.subtract(r21, r12, out=v[1])
-    np.subtract(r02, r20, out=v[2])
-    np.subtract(r10, r01, out=v[3])
-    np.subtract(1 + 2 * r00, tr, out=v[4])
-    np.add(r01, r10, out=v[5])
-    np.add(r02, r20, out=v[6])
-    np.subtract(1 + 2 * r11, tr, out=v[7])
-    np.add(r12, r21, out=v[8])
-    np.subtract(1 + 2 * r22, tr, out=v[9])
-    return _unit(v[_BRANCH[branch], np.arange(R.shape[1])[:, None]])
-
-
-def _unit(q: np.ndarray) -> np.ndarray:
-    """matrices_to_quats' last steps: unit norm, w >= 0."""
-    q /= np.sqrt(np.add.reduce(q * q, axis=1, keepdims=True))
-    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
-    return q
 
 
 class SO3(Manifold):
@@ -74,7 +35,7 @@ class SO3(Manifold):
 
     def to_wire_many(self, xs):
         # row i*3 + j: R[i, j] of every point
-        return _quats(np.asarray(xs, dtype=float).reshape(-1, 9).T).tolist()
+        return entries_to_quats(np.asarray(xs, dtype=float).reshape(-1, 9).T).tolist()
 
     def coordinates(self, data):
         return log_so3_n(data.T.reshape(-1, 3, 3).transpose(0, 2, 1))
@@ -85,7 +46,7 @@ class SO3(Manifold):
 
     def data_to_wire(self, data):
         # column j is R ravelled column-major: row i + 3 j of data is R[i, j]
-        return _quats(data[[0, 3, 6, 1, 4, 7, 2, 5, 8]]).tolist()
+        return entries_to_quats(data[[0, 3, 6, 1, 4, 7, 2, 5, 8]]).tolist()
 
     def from_data(self, d):
         return np.array(d, dtype=float).reshape(3, 3, order="F")  # a copy: d may be a buffer

@@ -72,6 +72,55 @@ def test_se2_columns_match_gtsams_pose2_exp_and_log() -> None:
         )
 
 
+def _shepperd_stacked(R: np.ndarray) -> np.ndarray:
+    """The SO3 wire form's reference: every Shepperd candidate stacked for every point, the
+    branch picked by the largest of 4w², 4x², 4y², 4z², unit norm, w >= 0 (what the wire
+    form was before service.rotations.entries_to_quats gathered it)."""
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    # the largest of 4w^2, 4x^2, 4y^2, 4z^2 gives the best-conditioned branch (Shepperd)
+    d = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    cand = np.stack(
+        [
+            np.stack(
+                [1 + tr, R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 2, 1] - R[:, 1, 2],
+                    1 + 2 * R[:, 0, 0] - tr,
+                    R[:, 0, 1] + R[:, 1, 0],
+                    R[:, 0, 2] + R[:, 2, 0],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 0, 2] - R[:, 2, 0],
+                    R[:, 0, 1] + R[:, 1, 0],
+                    1 + 2 * R[:, 1, 1] - tr,
+                    R[:, 1, 2] + R[:, 2, 1],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    R[:, 1, 0] - R[:, 0, 1],
+                    R[:, 0, 2] + R[:, 2, 0],
+                    R[:, 1, 2] + R[:, 2, 1],
+                    1 + 2 * R[:, 2, 2] - tr,
+                ],
+                1,
+            ),
+        ],
+        axis=1,
+    )
+    q = cand[np.arange(R.shape[0]), np.argmax(d, axis=1)]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
+    return q
+
+
 def test_so3_wire_forms_are_matrices_to_quats_to_the_bit() -> None:
     rng = np.random.default_rng(2)
     R = exp_so3_n(rng.normal(size=(300, 3)) * rng.uniform(0.0, 3.2, (300, 1)))
@@ -79,7 +128,8 @@ def test_so3_wire_forms_are_matrices_to_quats_to_the_bit() -> None:
     R[:4] = [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]
     R[4] = [[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]
     m = manifold("SO3")
-    want = matrices_to_quats(R).tolist()
+    want = _shepperd_stacked(R).tolist()
+    assert matrices_to_quats(R).tolist() == want
     assert m.to_wire_many(list(R)) == want
     assert m.to_wire_many(R) == want
     assert m.data_to_wire(R.transpose(0, 2, 1).reshape(-1, 9).T.copy()) == want
