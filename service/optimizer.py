@@ -75,12 +75,10 @@ class Optimizer(LevenbergMarquardt):
         if len(prior.keys) > 3:  # gtsam's Python JacobianFactor takes at most three keys
             return False
         damping = self._lambda  # Levenberg-Marquardt's, as a plain solve would start from it
-        if not self._prepare(initial, columns, prior):
-            self._lambda = damping
-            return False
-        assert self.prepared is not None
-        self.prepared.damping = damping
-        return True
+        if self._prepare(initial, columns, prior, damping):
+            return True
+        self._lambda = damping
+        return False
 
     def discard(self) -> None:
         """Drop the prepared point, the damping its iterations moved restored, so that the
@@ -89,7 +87,9 @@ class Optimizer(LevenbergMarquardt):
             self._lambda = self.prepared.damping
         self.prepared = None
 
-    def _prepare(self, initial: gtsam.Values, columns: tuple, prior: PriorRows) -> bool:
+    def _prepare(
+        self, initial: gtsam.Values, columns: tuple, prior: PriorRows, damping: int
+    ) -> bool:
         """prepare()'s work: the iterations ahead, the linearisation, the partial elimination."""
         self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
@@ -99,10 +99,7 @@ class Optimizer(LevenbergMarquardt):
         if ahead > 0:
             # no constraint extras: in realtime mode the multipliers stay as the tick's base
             # iterations keep them (converge mode updates them at every iteration, as always)
-            if cfg.type == "levenberg_marquardt":
-                run = self._levenberg_marquardt(initial, time.perf_counter(), ahead, False)
-            else:
-                run = self._gauss_newton(initial, time.perf_counter(), ahead, False)
+            run = self._iterate(initial, time.perf_counter(), ahead, False)
             values, status, done, _, error = run
             if status not in ("ok", "converged", "max_iterations"):
                 return False
@@ -123,7 +120,7 @@ class Optimizer(LevenbergMarquardt):
         except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
             self.holds = None  # the kernel's rows lack the prior: not a point to report from
             return False
-        self.prepared = Prepared(values, error - prior_error, bayes, rest, done, linear)
+        self.prepared = Prepared(values, error - prior_error, bayes, rest, done, linear, damping)
         return True
 
     def _feedback(self) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
@@ -234,9 +231,14 @@ class Optimizer(LevenbergMarquardt):
             budget = cfg.iterations - done
         else:  # what its preparation left, and at least the feedback step
             budget = max(cfg.max_iterations - done, 1)
-        if cfg.type == "levenberg_marquardt":
-            return self._levenberg_marquardt(initial, start, budget, True, first)[:4]
-        return self._gauss_newton(initial, start, budget, True, first)[:4]
+        return self._iterate(initial, start, budget, True, first)[:4]
+
+    @property
+    def _iterate(self):
+        """The configured loop, _gauss_newton or _levenberg_marquardt (one signature)."""
+        if self.cfg.type == "levenberg_marquardt":
+            return self._levenberg_marquardt
+        return self._gauss_newton
 
     def _begin(self, initial: gtsam.Values, first: tuple | None) -> tuple:
         """(cost, first step or None, linearised graph) at `initial`: evaluated and

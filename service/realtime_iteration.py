@@ -11,13 +11,14 @@ from service.graph import CompiledProblem
 class Prepared:
     """A prepared iteration: its point, its cost without the x_0 prior, the elimination of
     every variable but x_0's (a Bayes net given x_0, and the factor left on x_0), how many
-    iterations the preparation made to reach the point (at the predicted x_0), and the
-    linearised graph there without the x_0 prior (for a step after a rejected one)."""
+    iterations the preparation made to reach the point (at the predicted x_0), the
+    linearised graph there without the x_0 prior (for a step after a rejected one), and the
+    damping to restore if it is discarded."""
 
-    def __init__(self, values, error: float, bayes, rest, done: int, linear) -> None:
+    def __init__(self, values, error: float, bayes, rest, done: int, linear, damping: int) -> None:
         self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
         self.done, self.linear = done, linear
-        self.damping = 0  # Levenberg-Marquardt's damping exponent before the preparation
+        self.damping = damping  # Levenberg-Marquardt's damping exponent before the preparation
 
 
 class PriorRows:
