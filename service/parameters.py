@@ -9,7 +9,7 @@ import numpy as np
 
 from schemas.problem import Problem
 from service.compiler.program import Program
-from service.reference import ReferenceTrajectory, stack
+from service.reference import ReferenceTrajectory
 
 
 def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t: float) -> None:
@@ -26,14 +26,10 @@ def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t
             buf[: context.shape[0]] = context[:, fam.steps.start : fam.steps.stop]
 
 
-def set_obstacles(
-    prog: Program, problem: Problem, predicted: dict, radii: dict, d: int | None = None
-) -> None:
+def set_obstacles(prog: Program, predicted: dict, radii: dict, d: int) -> None:
     """Each obstacle family's per-step centre, velocity and safe distance (radius + margin);
-    `predicted`: name -> (positions, velocities), (N+1) x d each; `d`, the position dimension
-    if the caller has it (`problem.position_dim` builds the model's expressions each call)."""
-    if d is None:
-        d = problem.position_dim
+    `predicted`: name -> (positions, velocities), (N+1) x d each, d the problem's position
+    dimension (the caller keeps it: `Problem.position_dim` expands the model each call)."""
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind != "obstacles":
             continue
@@ -50,15 +46,13 @@ def set_targets(
     prog: Program,
     manifolds: dict,
     x0: dict,
-    ref_states: list[dict] | dict[str, np.ndarray] | None,
-    ref_controls: list | np.ndarray | None,
+    ref_states: dict[str, np.ndarray] | None,
+    ref_controls: np.ndarray | None,
 ) -> None:
     """x_0, the reference and the control reference into the prior families' parameters;
-    `ref_states` None: x_0 only (the feedback phase of a prepared tick). The reference is a
-    list of per-step points or, the solver's form, one stack of points per component
-    (`ReferenceTrajectory.window_arrays`); the controls a list of steps or an N x m array."""
-    if isinstance(ref_states, list):
-        ref_states = stack(ref_states)
+    `ref_states` None: x_0 only (the feedback phase of a prepared tick). The reference is one
+    stack of points per component (`ReferenceTrajectory.window_arrays`), the controls N x m
+    (`controls_array`)."""
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind == "controls" and ref_controls is not None:
             buf[...] = np.asarray(ref_controls, dtype=float).T

@@ -195,7 +195,7 @@ class Solver:
             field.apply(overrides)
         predicted = field.predict(t, dt, N + 1)
         radii = {n: tr.radius for n, tr in field.tracks.items()}
-        parameters.set_obstacles(self.program, self.problem, predicted, radii, self._position_dim)
+        parameters.set_obstacles(self.program, predicted, radii, self._position_dim)
         return {n: (pos, field.tracks[n]) for n, (pos, _) in predicted.items()}
 
     def _initial_values(

@@ -342,13 +342,13 @@ def set_targets(s: Solver, values: gtsam.Values) -> None:
     sampled x_0, so its prior's rows are not all zero), the reference and its controls."""
     p = s.problem
     dt, N = p.horizon.dt, p.horizon.steps
-    ref_states = s.reference.window(T0, dt, N + 1)
+    ref_states = s.reference.window_arrays(T0, dt, N + 1)
     x0 = {
         c: s.manifolds[c].retract(x, np.full(s.manifolds[c].dim, 1e-3))
         for c, x in state_at(s, values, 0).items()
     }
     parameters.set_targets(
-        s.program, s.manifolds, x0, ref_states, s.reference.controls(ref_states, dt)
+        s.program, s.manifolds, x0, ref_states, s.reference.controls_array(ref_states, N + 1, dt)
     )
 
 
