@@ -73,13 +73,11 @@ class Solver:
         self._unprepare()
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
-        if self._previous is None or p.solver.warm_start != "shift":
+        s = self._warm_shift(t)
+        if not s or abs(t) > MAX_TIME:  # a cold start, or no step on: nothing predicts x_0
             return False
-        t_prev, prev_cols, _ = self._previous
-        s = (t - t_prev) / dt
-        if not (math.isfinite(s) and abs(t) <= MAX_TIME and 0 < round(s) <= N):
-            return False
-        x0 = {c: m.from_data(prev_cols[c][:, round(s)]) for c, m in self.manifolds.items()}
+        prev_cols = self._previous[1]
+        x0 = {c: m.from_data(prev_cols[c][:, s]) for c, m in self.manifolds.items()}
         ref = self.reference.window_arrays(t, dt, N + 1)
         ref_controls = self.reference.controls_array(ref, N + 1, dt)
         predicted = self._predict_obstacles(t, None)
@@ -209,14 +207,7 @@ class Solver:
         mans = self.manifolds
         cols = {c: np.empty((m.data, N + 1)) for c, m in mans.items()}
         U = np.empty((p.control_dim, N))
-        s = None
-        if self._previous is not None and p.solver.warm_start == "shift":
-            t_prev = self._previous[0]
-            steps = (t - t_prev) / dt
-            s = round(steps) if math.isfinite(steps) else None
-            if s is not None and not 0 <= s <= N:
-                s = None
-        self._shift = s
+        self._shift = s = self._warm_shift(t)
         if s is not None:
             _, prev_cols, prev_U = self._previous
             for c in cols:
@@ -239,6 +230,17 @@ class Solver:
             cols[c][:, 0] = m.to_data(x0[c])
         columns = list(cols.values())
         return self.compiled.values_from(columns, U), (columns, U)
+
+    def _warm_shift(self, t: float) -> int | None:
+        """Steps the previous solution shifts by for a solve at t; None: a cold start (no
+        previous solution, `warm_start: none`, or t not within the horizon after it)."""
+        p = self.problem
+        if self._previous is None or p.solver.warm_start != "shift":
+            return None
+        steps = (t - self._previous[0]) / p.horizon.dt
+        if not math.isfinite(steps) or not 0 <= round(steps) <= p.horizon.steps:
+            return None
+        return round(steps)
 
     def _rollout(self, x0: dict, controls: list[np.ndarray], t: float = 0.0) -> list[dict]:
         dt = self.problem.horizon.dt
