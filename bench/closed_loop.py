@@ -65,6 +65,7 @@ class Tick:
     barrier_violation: float | None = None  # largest at a barrier family's first step
     bound_violation: float | None = None  # largest control-bound violation of the plan
     prepare_ms: float | None = None  # the next tick's preparation, after this one (untimed)
+    dynamics_defect: float | None = None  # the plan's largest dynamics defect (graphmpc's)
 
 
 @dataclass
@@ -84,6 +85,7 @@ class Run:
         barrier = [t.barrier_violation for t in self.ticks if t.barrier_violation is not None]
         bound = [t.bound_violation for t in self.ticks if t.bound_violation is not None]
         prep = np.array([t.prepare_ms for t in self.ticks if t.prepare_ms is not None])
+        defect = [t.dynamics_defect for t in self.ticks if t.dynamics_defect is not None]
         out = {
             "tick_ms": {
                 "median": float(np.median(ms)),
@@ -101,6 +103,7 @@ class Run:
             "constraint_violation_ticks": sum(
                 t.status == "constraint_violation" for t in self.ticks
             ),
+            "max_dynamics_defect": max(defect) if defect else None,
         }
         if prep.size:  # real-time iteration: tick_ms is the feedback phase alone
             out["prepare_ms"] = {
@@ -201,7 +204,7 @@ class ConstraintFigures:
             for name, lo, hi in self.bounds:
                 x = np.asarray(u[name], float)
                 bounds = max(bounds, float(np.max(np.maximum(x - hi, lo - x), initial=0.0)))
-        return {"barrier": barrier, "bounds": bounds}
+        return {"barrier": barrier, "bounds": bounds, "defect": sol.dynamics_defect}
 
 
 def graphmpc_controller(
@@ -306,6 +309,7 @@ class Loop:
             tick.barrier_violation = figures["barrier"]
             tick.bound_violation = figures["bounds"]
             tick.prepare_ms = figures.get("prepare_ms")
+            tick.dynamics_defect = figures.get("defect")
         result.ticks.append(tick)
         if u is None or tick.status not in OK:
             result.failures += 1

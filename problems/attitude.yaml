@@ -14,7 +14,7 @@ reference:
     # 170° about the body y axis: the ZYX pitch angle passes 90° on the way
     - {t: 6.0, q: [0.0871557, 0.0, 0.9961947, 0.0]}
 factors:
-  - {type: dynamics, sigma: {R: 0.001, omega: 0.001}}
+  - {type: dynamics}   # held exactly: every plan satisfies the model
   - {type: reference, sigma: {R: 0.2, omega: 0.5}}
   - {type: terminal, sigma: {R: 0.05, omega: 0.1}}
   - {type: control_reference, sigma: 0.05}

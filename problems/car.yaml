@@ -23,7 +23,7 @@ reference:
     - {t: 4.0, position: [12.0, 0.0]}
     - {t: 8.0, position: [12.0, 12.0]}     # the goal
 factors:
-  - {type: dynamics, sigma: {pose: [0.01, 0.01, 0.01], delta: 0.01}}
+  - {type: dynamics}   # held exactly: every plan satisfies the model
   - {type: reference, sigma: {pose: [0.3, 0.3, 0.5]}}
   - {type: terminal, sigma: {pose: [0.1, 0.1, 0.2]}}
   - {type: control_reference, sigma: [3.0, 1.0]}

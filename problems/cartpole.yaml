@@ -22,7 +22,7 @@ reference:
   type: setpoint
   state: {q: [0.0, 0.0], dq: [0.0, 0.0]}
 factors:
-  - {type: dynamics, sigma: {q: 0.001, dq: 0.001}}
+  - {type: dynamics}   # held exactly: every plan satisfies the model
   # acados' weights Q = diag(1e3, 1e3, 1e-2, 1e-2), R = 1e-2 as sigmas (1/sqrt(w))
   - {type: reference, sigma: {q: [0.0316, 0.0316], dq: [10.0, 10.0]}}
   - {type: terminal, sigma: {q: [0.0316, 0.0316], dq: [10.0, 10.0]}}

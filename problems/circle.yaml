@@ -9,7 +9,7 @@ controls:
 horizon: {steps: 20, dt: 0.05}
 reference: {type: circle, radius: 2.0, speed: 1.5, height: 1.0}
 factors:
-  - {type: dynamics, sigma_acc: 0.1, sigma_omega: 0.1}
+  - {type: dynamics}   # eq. (10), held exactly: a plan the vehicle can fly
   - {type: reference, sigma: {R: 0.5, p: 0.1, v: 0.5}}
   - {type: terminal, sigma: {R: 0.3, p: 0.05, v: 0.3}}
   - {type: control_reference, sigma: [1.0, 1.0, 1.0, 2.0]}

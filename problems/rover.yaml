@@ -20,7 +20,7 @@ reference:
     - {t: 12.0, position: [4.0, 4.0]}
     - {t: 16.0, position: [1.0, 4.0]}
 factors:
-  - {type: dynamics, sigma: {pose: [0.01, 0.01, 0.01]}}
+  - {type: dynamics}   # held exactly: every plan satisfies the model
   - {type: reference, sigma: {pose: [0.1, 0.1, 0.5]}}
   - {type: terminal, sigma: {pose: [0.05, 0.05, 0.3]}}
   - {type: control_reference, sigma: [2.0, 2.0]}

@@ -23,9 +23,18 @@ Hard = Annotated[
 
 
 class DynamicsFactor(Strict):
-    """Eq. (10). Noise from eq. (11) through sigma_acc/sigma_omega, or explicit per-row sigmas."""
+    """Eq. (10), held exactly: every Gauss-Newton step satisfies the linearised model, as a
+    multiple-shooting SQP step does, so a plan is one the vehicle can fly. `soft: true` weighs it
+    instead (a model-mismatch allowance), with the noise of eq. (11) through sigma_acc/sigma_omega
+    or explicit per-row sigmas; without `soft` a sigma is accepted and unused (`check` says so)."""
 
     type: Literal["dynamics"]
+    soft: bool = Field(
+        False,
+        description="false: the model is a constraint (x_{k+1} = step(x_k, u_k) at every step, "
+        "to solver.dynamics_tolerance); true: a weighted factor whose sigmas let the plan "
+        "depart from the model",
+    )
     sigma_acc: Sigma | None = Field(None, description="sigma_a of eq. (11), m/s^2")
     sigma_omega: Sigma | None = Field(None, description="sigma_omega of eq. (11), rad/s")
     sigma: dict[str, SigmaSpec] | None = Field(
@@ -44,8 +53,10 @@ class DynamicsFactor(Strict):
         paper = self.sigma_acc is not None or self.sigma_omega is not None
         if paper and self.sigma is not None:
             raise ValueError("give either sigma_acc/sigma_omega (eq. 11) or sigma, not both")
-        if not paper and self.sigma is None:
-            raise ValueError("give sigma_acc and sigma_omega (eq. 11) or sigma")
+        if not paper and self.sigma is None and self.soft:
+            raise ValueError(
+                "soft: true needs its noise: sigma_acc and sigma_omega (eq. 11) or sigma"
+            )
         if paper and (self.sigma_acc is None or self.sigma_omega is None):
             raise ValueError("eq. (11) needs both sigma_acc and sigma_omega")
         return self

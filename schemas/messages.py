@@ -143,6 +143,14 @@ class Solution(Message):
     constraints: list[ConstraintReport] = Field(
         default_factory=list, description="every hard constraint (hard: true), in factor order"
     )
+    dynamics_defect: float | None = Field(
+        None,
+        description="the plan's largest dynamics defect max_k |x_{k+1} ⊟ step(x_k, u_k)|_inf in "
+        "tangent units; null with no dynamics factor or a plan past float range",
+    )
+    dynamics_defect_step: int | None = Field(
+        None, description="the step k of dynamics_defect (dynamics[k])"
+    )
     message: str = ""
 
 

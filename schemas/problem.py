@@ -175,6 +175,12 @@ class Solver(Strict):
     deadline_ms: float | None = Field(
         None, gt=0.0, description="return the best iterate so far with status deadline"
     )
+    linear_solver: Literal["auto", "chain", "gtsam"] = Field(
+        "auto",
+        description="the Gauss-Newton step: chain, the horizon's Riccati recursion generated as "
+        "native code (the model held exactly); gtsam, gtsam's elimination of the factor graph "
+        "(any graph; the reference); auto: chain where it applies (the dynamics not soft)",
+    )
     warm_start: Literal["shift", "none"] = Field(
         "shift", description="shift: start from the previous solution moved on by one tick"
     )
@@ -188,6 +194,13 @@ class Solver(Strict):
         description="largest violation of a hinge row (control_bounds, cbf, vcbf, geofence, "
         "inequality, barrier), unwhitened, in the constraint's own units, that still counts as "
         "satisfied; beyond it the status is constraint_violation",
+    )
+    dynamics_tolerance: float = Field(
+        1e-4,
+        gt=0.0,
+        description="largest dynamics defect |x_{k+1} ⊟ step(x_k, u_k)| (tangent units: rad, m, "
+        "m/s) of a plan with the model held exactly (dynamics without soft: true); beyond it "
+        "the status is constraint_violation",
     )
     # augmented Lagrangian of the `hard: true` factors (docs/constraints.md)
     constraint_tolerance: float = Field(
@@ -462,6 +475,14 @@ class Problem(Strict):
         for single in ("reference", "terminal", "control_rate", "control_bounds", "geofence"):
             if kinds.count(single) > 1:
                 raise ValueError(f"factors: at most one {single} factor")
+        dynamics = self.factors[kinds.index("dynamics")]
+        if dynamics.soft and self.solver.linear_solver == "chain":
+            raise ValueError(
+                "solver.linear_solver: chain holds the model exactly; with soft: true dynamics "
+                "use gtsam (or auto)"
+            )
+        if self.control_dim == 0 and self.solver.linear_solver == "chain":
+            raise ValueError("solver.linear_solver: chain needs at least one control")
         m = self.control_dim
         names = {o.name for o in self.obstacles}
         targets = self._reference_targets()
@@ -484,7 +505,7 @@ class Problem(Strict):
                         )
                 if isinstance(f, DynamicsFactor) and set(f.sigma or {}) != set(self.state):
                     raise ValueError(f"{where}.sigma: needs every state component")
-            if isinstance(f, DynamicsFactor) and f.sigma is None:
+            if isinstance(f, DynamicsFactor) and f.sigma is None and f.sigma_acc is not None:
                 self._check_eq11(where)
             if isinstance(f, ControlRateFactor | ControlReferenceFactor):
                 if isinstance(f.sigma, list) and len(f.sigma) != m:

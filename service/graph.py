@@ -47,6 +47,15 @@ class NamedFactor:
     hard: bool = False  # hard: true, enforced by augmented Lagrangian (its family's `hard`)
 
 
+@dataclass(eq=False)
+class Point:
+    """A point of the horizon as the kernel reads it (per component its data columns, and the
+    controls): what the chain solver's iterates are, in place of gtsam Values."""
+
+    columns: list[np.ndarray]
+    controls: np.ndarray
+
+
 class Batch:
     """While armed, the compiled callbacks hand out the kernel's rows; disarmed they evaluate
     their own step (for gtsam's optimisers and any other caller)."""
@@ -67,6 +76,9 @@ class CompiledProblem:
     native: gtsam.NonlinearFactorGraph  # the C++ factors alone (control rate), for the cost
     delta_keys: list[int]  # every key, component by component then the controls: a step's order
     identity: gtsam.Values  # every variable at its identity (values_from retracts from here)
+    # the stage rows held exactly (the dynamics family's, steps 0..N-1), None: every row weighed
+    exact: slice | None = None
+    rate_weights: np.ndarray | None = None  # the control rate's 1/sigma (m x 1), None: no rate
     # per component, its keys over the steps (made once: values_from runs every tick)
     _keys: list[list[int]] = field(init=False, repr=False)
 
@@ -91,8 +103,11 @@ class CompiledProblem:
             out.setdefault(f.name, []).append(f)
         return out
 
-    def prepare(self, values: gtsam.Values) -> None:
+    def prepare(self, values: gtsam.Values | Point) -> None:
         """Evaluate every compiled family at `values` and arm the callbacks."""
+        if isinstance(values, Point):
+            self.prepare_columns(values.columns, values.controls)
+            return
         self.program.read(values, self.state_keys, self.control_keys)
         self.program.evaluate()
         self.batch.armed = True
@@ -122,11 +137,16 @@ class CompiledProblem:
         """Copies of the kernel's input columns (the point they were last filled at)."""
         return [c.copy() for c in self.program.columns], self.program.controls.copy()
 
+    def point(self) -> Point:
+        """The kernel's point now, copied."""
+        return Point(*self.snapshot())
+
     def prepare_step(self, base: tuple[list[np.ndarray], np.ndarray], delta) -> None:
         """As `prepare(values.retract(delta))` for the `values` of `base = snapshot()`, with the
-        columns retracted in numpy instead of read back out of gtsam, one key at a time."""
+        columns retracted in numpy instead of read back out of gtsam, one key at a time.
+        `delta`: gtsam VectorValues, or the flat step in delta_keys order."""
         prog = self.program
-        flat = delta.vector(self.delta_keys)
+        flat = delta if isinstance(delta, np.ndarray) else delta.vector(self.delta_keys)
         at = 0
         for man, col, buf in zip(self.manifolds.values(), base[0], prog.columns, strict=True):
             n = man.dim * len(self.state_keys)
@@ -137,16 +157,50 @@ class CompiledProblem:
         self.batch.armed = True
 
     def cost(self, values: gtsam.Values) -> float:
-        """0.5 Σ‖r‖²_Σ at `values`, after `prepare(values)`: the compiled families' part from the
-        kernel's rows in one pass, the C++ factors' from gtsam, no Python callback at all."""
+        """0.5 Σ‖r‖²_Σ over the weighed rows at `values`, after `prepare(values)`: the compiled
+        families' part from the kernel's rows in one pass, the control rate's from the kernel's
+        controls, no Python callback at all. The rows held exactly (the dynamics) are not a
+        cost: see `defect`."""
         r = self.program.residual  # already whitened
-        return self.native.error(values) + 0.5 * float(np.einsum("ij,ij->", r, r))
+        total = float(np.einsum("ij,ij->", r, r))
+        if self.exact is not None:
+            d = r[self.exact]
+            total -= float(np.einsum("ij,ij->", d, d))
+        if self.rate_weights is not None:  # the control rate's rows, in numpy from the controls
+            U = self.program.controls
+            du = np.subtract(U[:, 1:], U[:, :-1])
+            du *= self.rate_weights
+            total += float(np.einsum("ij,ij->", du, du))
+        return 0.5 * total
+
+    def defect(self) -> np.ndarray:
+        """Per step, the largest |row| of the rows held exactly (the dynamics defect in tangent
+        units) at the point the kernel was last evaluated at; empty without such rows."""
+        if self.exact is None:
+            return np.zeros(0)
+        return np.max(np.abs(self.program.residual[self.exact, : self.steps]), axis=0)
 
 
 def _diagonal(sigma: float | list[float], n: int) -> gtsam.noiseModel.Base:
     if isinstance(sigma, list):
         return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigma, dtype=float))
     return gtsam.noiseModel.Isotropic.Sigma(n, float(sigma))
+
+
+def _stage_noise(program: Program, k: int) -> gtsam.noiseModel.Base:
+    """Step k's stage noise: its rows come whitened from the kernel (unit weight), except the
+    rows held exactly (the dynamics), which gtsam's constrained model makes equalities: its
+    elimination (weighted Gram-Schmidt, as gtsam's SQP does) satisfies them exactly in every
+    step instead of trading them against the other rows."""
+    stage = program.step_rows[k]
+    sigmas = np.ones(stage.stop - stage.start)
+    for i, fam in enumerate(program.families):
+        if fam.exact and k in fam.steps:
+            at = program.offsets[i] - stage.start
+            sigmas[at : at + fam.rows] = 0.0
+    if sigmas.all():
+        return gtsam.noiseModel.Unit.Create(sigmas.size)
+    return gtsam.noiseModel.Constrained.MixedSigmas(1000.0, sigmas)  # gtsam's default mu
 
 
 def _callback(batch: Batch, program: Program, k: int, mans: dict, keys: dict):
@@ -200,8 +254,7 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
         }
         cb = _callback(batch, program, k, mans, keys)
         stage = program.step_rows[k]  # this factor's rows of the stage layout
-        unit = gtsam.noiseModel.Unit.Create(stage.stop - stage.start)
-        graph.add(gtsam.CustomFactor(unit, list(keys.values()), cb))
+        graph.add(gtsam.CustomFactor(_stage_noise(program, k), list(keys.values()), cb))
         idx = graph.size() - 1
         for i, fam in enumerate(program.families):
             if k not in fam.steps:
@@ -232,7 +285,17 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
             identity.insert(key, mans[c].to_gtsam(mans[c].identity()))
     for key in control_keys:
         identity.insert(key, np.zeros(m))
+    exact = None
+    for i, fam in enumerate(program.families):
+        if fam.exact:
+            exact = slice(program.offsets[i], program.offsets[i] + fam.rows)
+    rate_weights = None
+    if rate is not None:
+        sig = np.broadcast_to(np.asarray(rate.sigma, dtype=float), (m,))
+        rate_weights = (1.0 / sig)[:, None]
     return CompiledProblem(
+        rate_weights=rate_weights,
+        exact=exact,
         identity=identity,
         problem=problem,
         native=native,

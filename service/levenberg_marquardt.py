@@ -60,15 +60,18 @@ class LevenbergMarquardt:
                 if step is not None:  # the prepared step (damped at this lam)
                     delta, step = step, None
                 else:
-                    delta = self._eliminate(self._damped(linear, lam))
+                    delta = self._damped_step(linear, lam)
             except RuntimeError:
                 lam = min(lam + 1, hi)
                 continue
             finally:
                 self.timings["elimination"] += time.perf_counter() - t
             if self.holds is not values:  # a rejected trial overwrote the kernel's columns
-                self._cost(values)
+                error = self._cost(values)
+            point = self.merit.at
             trial, trial_error = self._cost_step(values, self.compiled.snapshot(), delta)
+            if self.merit.admit(point, self.merit.at):  # the step restores the model
+                error, trial_error = self.merit.of(point), self.merit.of(self.merit.at)
             if not (math.isfinite(trial_error) and trial_error <= error):
                 self.rejected += 1
                 if lam >= hi:

@@ -8,7 +8,9 @@ Pure functions of a Problem; each warning names the field it is about:
   largest margin of the cbf/vcbf factors that cover it), the obstacle where the file's motion
   puts it at that time;
 - a control reference (`controls.<name>.reference`, or a preset's feed-forward along the path)
-  outside the control's min/max.
+  outside the control's min/max;
+- a dynamics sigma that is not used (the model is held exactly unless `soft: true`), and a
+  control with no min/max although a control_bounds factor bounds the controls.
 
 None of these is an error: a CBF may be meant to steer the vehicle off a path that crosses an
 obstacle. They are what a user most often gets wrong (a geofence normal pointing the wrong way).
@@ -56,6 +58,34 @@ def lint(problem: Problem) -> list[LintWarning]:
         out += geofence_warnings(problem, start, path)
         out += obstacle_warnings(problem, start, path)
     out += control_warnings(problem)
+    out += weight_warnings(problem)
+    return out
+
+
+def weight_warnings(problem: Problem) -> list[LintWarning]:
+    """Weights the file gives that do nothing: a dynamics sigma without `soft: true` (the
+    model is a constraint) and a control_bounds factor over a control with no min/max."""
+    out: list[LintWarning] = []
+    for i, f in enumerate(problem.factors):
+        if f.type == "dynamics" and not f.soft:
+            given = [k for k in ("sigma", "sigma_acc", "sigma_omega") if getattr(f, k) is not None]
+            if given:
+                out.append(
+                    LintWarning(
+                        f"factors[{i}].{given[0]}",
+                        "not used: the model is held exactly (every plan satisfies it to "
+                        "solver.dynamics_tolerance); add soft: true to weigh it instead",
+                    )
+                )
+        if f.type == "control_bounds":
+            for name, c in problem.controls.items():
+                if c.min is None and c.max is None:
+                    out.append(
+                        LintWarning(
+                            f"controls.{name}",
+                            f"no min or max: factors[{i}] (control_bounds) bounds nothing here",
+                        )
+                    )
     return out
 
 

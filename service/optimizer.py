@@ -16,7 +16,9 @@ from schemas.problem import Solver as SolverSettings
 from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem
 from service.levenberg_marquardt import LevenbergMarquardt
+from service.merit import Merit
 from service.realtime_iteration import Prepared, PriorRows
+from service.riccati import Riccati
 
 LINE_SEARCH_STEPS = 4
 PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation time goes
@@ -57,6 +59,11 @@ class Optimizer(LevenbergMarquardt):
         self.prepared: Prepared | None = None  # real-time iteration: see prepare()
         self._prior: PriorRows | None = None
         self.steps = self.rejected = 0  # Levenberg-Marquardt: the last run's trials
+        # what the line search compares: the cost and an exact penalty on the dynamics defect
+        self.merit = Merit(compiled, cfg.dynamics_tolerance)
+        # the step's linear solver: the generated Riccati recursion where the horizon is a
+        # chain with the model held exactly, else gtsam's elimination (the general path)
+        self.riccati = Riccati(compiled) if compiled.program.chain is not None else None
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
     def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
@@ -72,8 +79,6 @@ class Optimizer(LevenbergMarquardt):
         if self._prior is None:
             self._prior = PriorRows(self.compiled)
         prior = self._prior
-        if len(prior.keys) > 3:  # gtsam's Python JacobianFactor takes at most three keys
-            return False
         damping = self._lambda  # Levenberg-Marquardt's, as a plain solve would start from it
         if self._prepare(initial, columns, prior, damping):
             return True
@@ -93,6 +98,7 @@ class Optimizer(LevenbergMarquardt):
         """prepare()'s work: the iterations ahead, the linearisation, the partial elimination."""
         self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
+        self.merit.reset()
         cfg = self.cfg
         ahead = cfg.iterations - 1 if cfg.mode == "realtime" else cfg.max_iterations - 1
         done, values = 0, initial
@@ -110,17 +116,24 @@ class Optimizer(LevenbergMarquardt):
         if not math.isfinite(error):  # the plain solve reports it (diverged)
             return False
         prior_error = 0.5 * float(np.sum(np.square(self.compiled.program.residual[prior.rows, 0])))
+        cost, defect = self.merit.at
         prior.zero()  # the linearisation without the prior; feedback adds it at the new target
-        linear = self._linearize(values)
-        system = linear
-        if cfg.type == "levenberg_marquardt":
-            system = self._damped(linear, self._lambda)
-        try:
-            bayes, rest = system.eliminatePartialSequential(prior.head)
-        except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
-            self.holds = None  # the kernel's rows lack the prior: not a point to report from
-            return False
-        self.prepared = Prepared(values, error - prior_error, bayes, rest, done, linear, damping)
+        linear = self._linearize(values, prior=False)
+        rest = None
+        if self.riccati is not None:
+            # the recursion down to V_0 without the prior: the feedback adds it at the new x_0
+            bayes = [g.copy() for g in self.riccati.backward(self._damping_value())]
+        else:
+            system = linear
+            if cfg.type == "levenberg_marquardt":
+                system = self._damped(linear, self._lambda)
+            try:
+                bayes, rest = system.eliminatePartialSequential(prior.head)
+            except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
+                self.holds = None  # the kernel's rows lack the prior: not a point to report from
+                return False
+        point = (cost - prior_error, defect)
+        self.prepared = Prepared(values, point, bayes, rest, done, linear, damping)
         return True
 
     def _feedback(self) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
@@ -131,16 +144,28 @@ class Optimizer(LevenbergMarquardt):
         assert prep is not None and prior is not None
         self.prepared = None
         t = time.perf_counter()
-        factor, error = prior.factor()
+        r, J, error = prior.whitened()
         self.timings["kernel"] += time.perf_counter() - t
         t = time.perf_counter()
-        root = gtsam.GaussianFactorGraph()
-        root.push_back(prep.rest)
-        root.add(factor)
-        delta = prep.bayes.optimize(root.eliminateSequential(prior.tail).optimize())
+        if self.riccati is not None:
+            try:
+                delta = self.riccati.forward(prep.bayes, self._damping_value(), (J, r))
+            except RuntimeError:  # a singular stage: the damped step from the whole system
+                self.riccati.set_prior(prior.rows, r, J, prior.blocks)
+                delta = self.riccati.solve(1e-3)
+            self.riccati.set_prior(prior.rows, r, J, prior.blocks)
+        else:
+            factors = prior.factors(r, J)
+            root = gtsam.GaussianFactorGraph()
+            root.push_back(prep.rest)
+            for factor in factors:
+                root.add(factor)
+            delta = prep.bayes.optimize(root.eliminateSequential(prior.tail).optimize())
+            for factor in factors:
+                prep.linear.add(factor)
         self.timings["elimination"] += time.perf_counter() - t
-        prep.linear.add(factor)
-        return prep.error + error, delta, prep.linear
+        self.merit.at = (prep.point[0] + error, prep.point[1])
+        return self.merit.of(self.merit.at), delta, prep.linear
 
     def run(
         self, initial: gtsam.Values | None, start: float, columns: tuple | None = None
@@ -158,6 +183,7 @@ class Optimizer(LevenbergMarquardt):
             )
             return values, status, done + iterations, message
         self.discard()
+        self.merit.reset()
         return self._optimise(initial, start)
 
     def _cost(self, values: gtsam.Values) -> float:
@@ -170,18 +196,22 @@ class Optimizer(LevenbergMarquardt):
             self.compiled.prepare(values)
         self.compiled.batch.armed = False
         self.holds = values
-        cost = self.compiled.cost(values)
+        cost = self.merit.evaluate(self.compiled.cost(values))
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 
-    def _cost_step(self, values: gtsam.Values, base, delta) -> tuple[gtsam.Values, float]:
-        """values ⊞ delta and its cost, the kernel's columns retracted from `base` in numpy."""
+    def _cost_step(self, values, base, delta) -> tuple:
+        """values ⊞ delta and its cost, the kernel's columns retracted from `base` in numpy (a
+        flat step, the chain solver's: the trial is the kernel's new point)."""
         t = time.perf_counter()
-        trial = values.retract(delta)
         self.compiled.prepare_step(base, delta)
+        if isinstance(delta, np.ndarray):
+            trial = self.compiled.point()
+        else:
+            trial = values.retract(delta)
         self.compiled.batch.armed = False
         self.holds = trial
-        cost = self.compiled.cost(trial)
+        cost = self.merit.evaluate(self.compiled.cost(trial))
         self.timings["kernel"] += time.perf_counter() - t
         return trial, cost
 
@@ -190,12 +220,14 @@ class Optimizer(LevenbergMarquardt):
         t = time.perf_counter()
         self.compiled.program.evaluate()
         self.holds = values
-        cost = self.compiled.cost(values)
+        cost = self.merit.evaluate(self.compiled.cost(values))
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 
     def _constraints_met(self) -> bool:
-        """Hard factors within tolerance at the kernel's point (always, without any)."""
+        """The model held and the hard factors within tolerance at the kernel's point."""
+        if self.merit.defect() > self.cfg.dynamics_tolerance:
+            return False
         al = self.multipliers
         return al is None or al.measure(self.compiled.program.residual) <= al.tolerance
 
@@ -205,10 +237,16 @@ class Optimizer(LevenbergMarquardt):
         self.multipliers.update(self.compiled.program.residual)
         return self._refresh(values)
 
-    def _linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
-        """The linearised graph at `values`, which the last `_cost` call must have been at."""
+    def _linearize(self, values, prior: bool = True):
+        """The linearised graph at `values`, which the last `_cost` call must have been at
+        (`prior` False: the x_0 prior's rows zeroed, a prepared tick's; the chain solver is
+        told so, since it holds the prior's constant Jacobian entries itself)."""
         assert self.holds is values
         t = time.perf_counter()
+        if self.riccati is not None:
+            self.riccati.linearize(prior)
+            self.timings["linearize"] += time.perf_counter() - t
+            return self.riccati
         self.compiled.batch.armed = True
         try:
             return self.compiled.graph.linearize(values)
@@ -250,9 +288,11 @@ class Optimizer(LevenbergMarquardt):
 
     def _extra_iterations(self, extras: bool) -> int:
         """Realtime mode's constraint iterations: up to constraint_iterations more while a
-        hard factor is beyond its tolerance (a tick far from every constraint costs what soft
-        mode's does)."""
-        hard = extras and self.multipliers is not None and self.cfg.mode == "realtime"
+        hard factor is beyond its tolerance or the plan's dynamics defect beyond
+        dynamics_tolerance (a tick far from every constraint, whose steps leave the model
+        held, costs what soft mode's does)."""
+        held = self.multipliers is not None or self.compiled.exact is not None
+        hard = extras and held and self.cfg.mode == "realtime"
         return self.cfg.constraint_iterations if hard else 0
 
     def _gauss_newton(
@@ -273,6 +313,7 @@ class Optimizer(LevenbergMarquardt):
         if not math.isfinite(error):
             return initial, "diverged", 0, "cost is not finite at the initial guess", error
         best_values, best_error = values, error
+        best_point = self.merit.at
         status = "ok" if realtime else "max_iterations"
         iterations = 0
         extra = self._extra_iterations(extras)
@@ -290,20 +331,24 @@ class Optimizer(LevenbergMarquardt):
                 message = f"linear solve failed: {reason}"
                 return best_values, "diverged", iterations, message, best_error
             iterations += 1
-            previous = error
+            previous, point = error, self.merit.at
             # backtracking: a hinge that switches on inside the full Gauss-Newton step can
-            # make it worse than where it started; halve the step until the cost decreases
+            # make it worse than where it started; halve the step until the merit decreases
             base = self.compiled.snapshot()
-            for _ in range(LINE_SEARCH_STEPS):
+            for j in range(LINE_SEARCH_STEPS):
                 trial, error = self._cost_step(values, base, delta)
+                if j == 0 and self.merit.admit(point, self.merit.at):
+                    # the full step restores the model: judged under the raised penalty
+                    previous, error = self.merit.of(point), self.merit.of(self.merit.at)
+                    best_error = self.merit.of(best_point)
                 if math.isfinite(error) and error <= previous:
                     break
-                delta.scaleInPlace(0.5)
+                _halve(delta)
             values = trial
             if not math.isfinite(error):
                 return best_values, "diverged", iterations, "cost became non-finite", error
             if error <= best_error:
-                best_values, best_error = values, error
+                best_values, best_error, best_point = values, error, self.merit.at
             if not realtime and self._converged(previous, error) and self._constraints_met():
                 status = "converged"
                 break
@@ -318,12 +363,19 @@ class Optimizer(LevenbergMarquardt):
             if self.multipliers is not None and error <= previous and update:
                 # the Lagrangian changes: the best so far is judged under the new one
                 error = self._update_multipliers(values)
-                best_values, best_error = values, error
+                best_values, best_error, best_point = values, error, self.merit.at
             linear = self._linearize(values)  # only the accepted step is linearised
         return best_values, status, iterations, "", best_error
 
-    def _solve_linear(self, linear: gtsam.GaussianFactorGraph, values: gtsam.Values):
+    def _solve_linear(self, linear, values):
         t = time.perf_counter()
+        if self.riccati is not None:
+            try:
+                return self.riccati.solve(0.0)
+            except RuntimeError:  # a nearly singular stage: one damped step, as below
+                return self.riccati.solve(1e-3)
+            finally:
+                self.timings["elimination"] += time.perf_counter() - t
         try:
             return self._eliminate(linear)
         except RuntimeError:
@@ -338,6 +390,16 @@ class Optimizer(LevenbergMarquardt):
         finally:
             self.timings["elimination"] += time.perf_counter() - t
 
+    def _damping_value(self) -> float:
+        """The damping the next step is solved with: Levenberg-Marquardt's, 0 for Gauss-Newton."""
+        return 10.0**self._lambda if self.cfg.type == "levenberg_marquardt" else 0.0
+
+    def _damped_step(self, linear, exponent: int):
+        """Levenberg-Marquardt's step at damping 10^exponent."""
+        if self.riccati is not None:
+            return self.riccati.solve(10.0**exponent)
+        return self._eliminate(self._damped(linear, exponent))
+
     def _eliminate(self, linear: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
         # sequential elimination along the fixed COLAMD ordering: ~7 % faster here than the
         # multifrontal default (a chain has nothing for the Bayes tree's cliques to gain)
@@ -349,3 +411,11 @@ class Optimizer(LevenbergMarquardt):
         return abs(decrease) <= cfg.absolute_tolerance or (
             previous > 0 and abs(decrease) / previous <= cfg.relative_tolerance
         )
+
+
+def _halve(delta) -> None:
+    """A step halved in place (gtsam VectorValues, or the chain solver's flat array)."""
+    if isinstance(delta, np.ndarray):
+        delta *= 0.5
+    else:
+        delta.scaleInPlace(0.5)

@@ -4,19 +4,24 @@ and its elimination down to x_0, and the x_0 prior's rows that the feedback phas
 from __future__ import annotations
 
 import gtsam
+import numpy as np
 
 from service.graph import CompiledProblem
 
 
 class Prepared:
-    """A prepared iteration: its point, its cost without the x_0 prior, the elimination of
-    every variable but x_0's (a Bayes net given x_0, and the factor left on x_0), how many
+    """A prepared iteration: its point, its cost without the x_0 prior and its defect, the
+    elimination of every variable but x_0's (gtsam: a Bayes net given x_0 and the factor left
+    on x_0; chain: the Riccati recursion's gains down to V_0), how many
     iterations the preparation made to reach the point (at the predicted x_0), the
     linearised graph there without the x_0 prior (for a step after a rejected one), and the
     damping to restore if it is discarded."""
 
-    def __init__(self, values, error: float, bayes, rest, done: int, linear, damping: int) -> None:
-        self.values, self.error, self.bayes, self.rest = values, error, bayes, rest
+    def __init__(
+        self, values, point: tuple[float, float], bayes, rest, done: int, linear, damping: int
+    ) -> None:
+        # point: (cost without the prior, dynamics defect), the merit's parts (service/merit.py)
+        self.values, self.point, self.bayes, self.rest = values, point, bayes, rest
         self.done, self.linear = done, linear
         self.damping = damping  # Levenberg-Marquardt's damping exponent before the preparation
 
@@ -47,6 +52,15 @@ class PriorRows:
         for k in keys[-n:]:
             self.tail.push_back(k)
         self.unit = gtsam.noiseModel.Unit.Create(fam.rows)
+        dims = [compiled.manifolds[c].dim for c in comps]
+        self.nx = sum(dims)
+        self.offsets = np.concatenate([[0], np.cumsum(dims)]).astype(int).tolist()
+        # the prior's rows are its components' in turn (service/compiler/priors.py)
+        self.split, at = [], 0
+        for j, key in zip(self.at, self.keys, strict=True):
+            d = dims[j]
+            self.split.append((j, key, slice(at, at + d)))
+            at += d
 
     def zero(self) -> None:
         """Take the prior's rows at step 0 out of the kernel's arrays (before a linearize)."""
@@ -55,15 +69,27 @@ class PriorRows:
         for v, d in self.blocks:
             prog.jacobian[v][self.rows, 0:d] = 0.0
 
-    def factor(self) -> tuple[gtsam.JacobianFactor, float]:
-        """The prior at the kernel's x_0 columns and its target now in the parameters: one
-        JacobianFactor and its cost, from the family's single-step kernel."""
+    def whitened(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The prior at the kernel's x_0 columns and its target now in the parameters, from the
+        family's single-step kernel: whitened rows r, their Jacobian J over the whole x_0
+        tangent (components in state order) and the cost 0.5‖r‖²."""
         prog, fam = self.prog, self.family
         cols = [prog.columns[j][:, 0] for j in self.at]
-        r, J = prog.single(self.index, cols, prog.params[self.index][:, 0])
+        r, blocks = prog.single(self.index, cols, prog.params[self.index][:, 0])
         W = fam.whiten
-        b = -(W @ r)
-        args: list = []
-        for key, block in zip(self.keys, J, strict=True):
-            args += [key, W @ block]
-        return gtsam.JacobianFactor(*args, b, self.unit), 0.5 * float(b @ b)
+        J = np.zeros((fam.rows, self.nx))
+        for j, block in zip(self.at, blocks, strict=True):
+            J[:, self.offsets[j] : self.offsets[j + 1]] = W @ block
+        rw = W @ r
+        return rw, J, 0.5 * float(rw @ rw)
+
+    def factors(self, r: np.ndarray, J: np.ndarray) -> list[gtsam.JacobianFactor]:
+        """The prior's rows as gtsam factors: one per component where its rows read that
+        component alone (the prior's own layout), since gtsam's Python JacobianFactor takes
+        at most three keys; one joint factor otherwise."""
+        out = []
+        for j, key, rows in self.split:
+            cols = slice(self.offsets[j], self.offsets[j + 1])
+            noise = gtsam.noiseModel.Unit.Create(rows.stop - rows.start)
+            out.append(gtsam.JacobianFactor(key, J[rows, cols], -r[rows], noise))
+        return out

@@ -97,6 +97,14 @@ class Reporter:
                 self.margins[name] = max(self.margins.get(name, 0.0), margin)
         self._components = list(problem.state)
         self._control_slices = list(program.model.control_slices.items())
+        # the dynamics rows and what takes them back to tangent units (soft: their whitening's
+        # inverse; held exactly they are the defect itself), None without a dynamics factor
+        self._dynamics: tuple[slice, np.ndarray | None, bool] | None = None
+        for i, fam in enumerate(program.families):
+            if fam.kind == "dynamics":
+                rows = slice(program.offsets[i], program.offsets[i] + fam.rows)
+                unwhiten = None if fam.exact else np.linalg.inv(np.asarray(fam.whiten, float))
+                self._dynamics = (rows, unwhiten, fam.exact)
 
     # ------------------------------------------------------------------------ context
     def context(self, ref: dict[str, np.ndarray], predicted: dict) -> tuple[list, list]:
@@ -157,6 +165,22 @@ class Reporter:
                 sq[self._native] += np.einsum("ij,ij->j", du, du) * inv * inv
             return np.sqrt(np.maximum(sq, 0.0))
 
+    # ------------------------------------------------------------------------- defect
+    def defect(self) -> tuple[float, int] | None:
+        """The plan's largest dynamics defect (inf-norm, tangent units) and its step, at the
+        kernel's point; None without a dynamics factor or past float range."""
+        if self._dynamics is None:
+            return None
+        rows, unwhiten, _ = self._dynamics
+        raw = self.program.residual[rows, : self.problem.horizon.steps]
+        if unwhiten is not None:
+            raw = unwhiten @ raw
+        per_step = np.max(np.abs(raw), axis=0)
+        if not per_step.size or not np.isfinite(per_step).all():
+            return None
+        k = int(np.argmax(per_step))
+        return float(per_step[k]), k
+
     # ------------------------------------------------------------------------- report
     def solution(self, values, status, iterations, t, context, start, message) -> Solution:
         p = self.problem
@@ -200,6 +224,14 @@ class Reporter:
             status = "diverged"
             note = f"residuals beyond float range: {', '.join(overflow[:5])}"
             message = f"{message}; {note}" if message else note
+        defect = self.defect()
+        if status in OK_STATUSES and defect is not None and self._dynamics[2]:
+            # the model held exactly: a plan beyond its tolerance is one the vehicle cannot fly
+            tol = p.solver.dynamics_tolerance
+            if defect[0] > tol:
+                note = f"dynamics[{defect[1]}] defect {defect[0]:.3g} > dynamics_tolerance {tol:g}"
+                message = f"{message}; {note}" if message else note
+                status = "constraint_violation"
         if status in OK_STATUSES:
             # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
             tolerance = p.solver.violation_tolerance
@@ -230,5 +262,7 @@ class Reporter:
             solve_ms=(time.perf_counter() - start) * 1000.0,
             residuals=residuals,
             constraints=self.multipliers.report() if self.multipliers else [],
+            dynamics_defect=None if defect is None else defect[0],
+            dynamics_defect_step=None if defect is None else defect[1],
             message=message,
         )

@@ -78,11 +78,16 @@ def _one(problem, args, label: str) -> dict:
     from tqdm import tqdm
 
     from bench.closed_loop import CONTROLLERS, Loop, run
+    from service.lint import safety_radii
 
     names = ["graphmpc"] + (["graphmpc-hard"] if args.hard else [])
     names += list(dict.fromkeys(args.baseline or []))
     bar = tqdm(total=args.ticks, file=sys.stderr, disable=args.no_progress, leave=False)
     out: dict = {"problem": problem.name, "ticks": args.ticks}
+    radii = safety_radii(problem)
+    margins = [radii[o.name] - o.radius for o in problem.obstacles if o.name in radii]
+    if margins:  # what the clearance is judged against
+        out["margin_m"] = min(margins)
     plant = {}
     if args.rate_lag:
         plant["rate_time_constant"] = args.rate_lag
@@ -163,8 +168,10 @@ def _print(result: dict, label: str = "") -> None:
     print(head)
     print(
         f"  {'controller':<13} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
-        f"{'rmse':>8} {'clear m':>8} {'failed':>6} {'viol':>9} {'u viol':>9}"
+        f"{'rmse':>8} {'clear m':>8} {'-margin':>8} {'failed':>6} {'cv':>4} {'viol':>9} "
+        f"{'u viol':>9} {'defect':>9}"
     )
+    margin = result.get("margin_m")
     for name in ("graphmpc", "graphmpc-hard", "casadi", "dfbc"):
         if name not in result:
             continue
@@ -172,18 +179,26 @@ def _print(result: dict, label: str = "") -> None:
         t = r["tick_ms"]
         rmse = _num(r["tracking_rmse_m"])
         clear = _num(r["min_clearance_m"])  # "-": no obstacles
+        gap = None
+        if r["min_clearance_m"] is not None and margin is not None:
+            gap = r["min_clearance_m"] - margin
         print(
             f"  {name:<13} {t['median']:>10.3f} {t['p95']:>8.3f} {t['p99']:>8.3f} "
-            f"{r['iterations']['median']:>6.0f} {rmse:>8} {clear:>8} {r['failed_ticks']:>6} "
+            f"{r['iterations']['median']:>6.0f} {rmse:>8} {clear:>8} {_num(gap):>8} "
+            f"{r['failed_ticks']:>6} {r.get('constraint_violation_ticks', 0):>4} "
             f"{_sci(r.get('max_first_step_barrier_violation')):>9} "
-            f"{_sci(r.get('max_control_bound_violation')):>9}"
+            f"{_sci(r.get('max_control_bound_violation')):>9} "
+            f"{_sci(r.get('max_dynamics_defect')):>9}"
         )
     unit = {"attitude": "rad, rotation angle", "setpoint": "|x ⊟ x_ref|"}
     kind = result.get("tracking", "position")
     print(f"  rmse: {kind} error ({unit.get(kind, 'm')})")
+    if margin is not None:
+        print(f"  -margin: clear m less the smallest obstacle margin ({margin:g} m)")
     print(
-        "  viol: largest barrier violation at the first step over all ticks (CBF condition "
-        "units); u viol: largest control-bound violation of any plan"
+        "  cv: constraint_violation ticks; viol: largest barrier violation at the first step "
+        "over all ticks (CBF condition units); u viol: largest control-bound violation of any "
+        "plan; defect: largest dynamics defect of any plan (tangent units)"
     )
     for name in ("graphmpc", "graphmpc-hard"):
         if "prepare_ms" in result.get(name, {}):

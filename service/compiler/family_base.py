@@ -57,6 +57,9 @@ class Family:
     hard: bool = False
     equality: bool = False
     al_offset: int = 0
+    # rows every Gauss-Newton step holds exactly (linearised equalities, not weighed): the
+    # dynamics unless `soft: true`
+    exact: bool = False
 
 
 def _whitening(noise: gtsam.noiseModel.Base) -> np.ndarray:

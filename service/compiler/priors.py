@@ -76,7 +76,11 @@ class PriorFamilies(FamilyBuilder):
         cols, u, t = self._step_symbols((0, 1))
         m = self.model
         r = m.residual(m.points(cols[0]), u, m.points(cols[1]), t, self.dt)
-        noise = self._dynamics_noise(spec)
+        # held exactly, the rows are the defect in tangent units (no weight: a step satisfies
+        # them whatever their scale); soft, whitened by the file's noise
+        noise = (
+            self._dynamics_noise(spec) if spec.soft else gtsam.noiseModel.Unit.Create(r.shape[0])
+        )
         steps = range(0, self.N)
         return self._family(
             "dynamics",
@@ -88,6 +92,7 @@ class PriorFamilies(FamilyBuilder):
             noise,
             [("dynamics[{k}]", slice(0, r.shape[0]))],
             param_kind="time",
+            exact=not spec.soft,
         )
 
     def _dynamics_noise(self, spec: DynamicsFactor) -> gtsam.noiseModel.Base:

@@ -18,7 +18,7 @@ import gtsam
 import numpy as np
 
 from schemas.problem import Problem
-from service.compiler import kernels
+from service.compiler import chain, kernels
 from service.compiler.families import Builder, Family, Var
 from service.compiler.model import SymbolicModel
 
@@ -39,7 +39,23 @@ class Program:
         functions = [self._all(), self._continuous(), self._discrete()]
         for i, f in enumerate(self.families):
             functions.append(_renamed(f.fn, self._single(i)))
+        # the Riccati recursion of the `chain` linear solver, where the horizon is one
+        self.chain_reason = chain.applies(self)
+        if problem.solver.linear_solver == "chain" and self.chain_reason is not None:
+            raise ValueError(f"solver.linear_solver: chain does not apply: {self.chain_reason}")
+        if problem.solver.linear_solver == "gtsam" and self.chain_reason is None:
+            self.chain_reason = "solver.linear_solver is gtsam"
+        if self.chain_reason is None:
+            rate = problem.factor("control_rate")
+            sigma = None
+            if rate is not None:
+                sigma = np.broadcast_to(np.asarray(rate.sigma, float), (self.model.m,))
+            functions += chain.ChainBuilder(self, self._prefix, sigma).functions()
         self.library = kernels.build(functions, backend=backend)  # type: ignore[arg-type]
+        self.chain: tuple[kernels.Kernel, kernels.Kernel] | None = None
+        if self.chain_reason is None:
+            lib = self.library
+            self.chain = (lib[f"{self._prefix}_chain_back"], lib[f"{self._prefix}_chain_fwd"])
         self.kernel = self.library[f"{self._prefix}_all"]
         self.f_kernel = self.library[f"{self._prefix}_f"]
         self.step_kernel = self.library[f"{self._prefix}_step"]

@@ -1,6 +1,7 @@
-"""Every shipped problem's closed-loop solution is what the hand-written factor layer gave
-before the factor compiler replaced it (tests/data/regression_v1.json, recorded with
-tests/unit/regression_run.py on the old code)."""
+"""Every shipped problem's closed-loop solution is what it was when the model became a
+constraint (tests/data/regression_v2.json, recorded with tests/unit/regression_run.py when the
+dynamics were first held exactly, issue 20; v1 held the hand-written factor layer's answers,
+which weighed the model)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 from schemas.messages import OK_STATUSES
 from tests.unit.regression_run import run
 
-SNAPSHOT = json.loads((Path(__file__).parents[1] / "data" / "regression_v1.json").read_text())
+SNAPSHOT = json.loads((Path(__file__).parents[1] / "data" / "regression_v2.json").read_text())
 
 
 def _flat(ticks: list[dict], key: str) -> np.ndarray:

@@ -72,7 +72,7 @@ def test_nan_state_gives_a_status_not_an_exception(circle: Problem) -> None:
 
 def test_absurd_state_never_raises(circle: Problem) -> None:
     sol = Solver(circle).solve({"R": [0, 1, 0, 0], "p": [1e6, -1e6, 1e6], "v": [1e4, 0, 0]}, 0.0)
-    assert sol.status in ("ok", "diverged")
+    assert sol.status in ("ok", "diverged", "constraint_violation")
 
 
 def test_converge_mode_reaches_tolerance_and_lowers_cost(circle: Problem) -> None:
@@ -80,7 +80,9 @@ def test_converge_mode_reaches_tolerance_and_lowers_cost(circle: Problem) -> Non
     conv = _variant("circle", lambda d: d.__setitem__("solver", {"mode": "converge"}))
     sol = Solver(conv).solve(conv.initial_state, 0.0)
     assert sol.status == "converged" and sol.iterations > rt.iterations
-    assert sol.cost < rt.cost
+    # the model held tighter than the realtime tick's (whose defect buys it a hair of cost)
+    assert sol.dynamics_defect <= 1e-6 and sol.dynamics_defect < rt.dynamics_defect
+    assert sol.cost <= rt.cost * (1 + 1e-5)
 
 
 def test_deadline_returns_best_iterate_with_status_deadline() -> None:
@@ -186,8 +188,12 @@ def test_near_singular_system_takes_a_damped_step_and_the_next_solve_is_fine(cir
     """A huge vertical speed makes the Gauss-Newton system indeterminate (found by fuzzing)."""
     solver = Solver(circle)
     wild = solver.solve({"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, -1e6]}, 0.0)
-    assert wild.status in ("ok", "diverged")
-    assert solver.solve(circle.initial_state, 0.05).status == "ok"
+    # the plan cannot follow the model from there in one tick: it says so
+    assert wild.status in ("ok", "diverged", "constraint_violation")
+    # the tick after shifts a plan 1e6 m/s away: it may not reach the model in its two
+    # iterations (and says so), the one after does
+    statuses = [solver.solve(circle.initial_state, 0.05 * k).status for k in (1, 2)]
+    assert statuses[0] in ("ok", "constraint_violation") and statuses[1] == "ok"
 
 
 def test_solve_command_prints_a_solution_with_one_control_per_step(circle) -> None:
@@ -285,15 +291,19 @@ def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle
     values = opt.prepared.values
     _, step, _ = opt._feedback()
     a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
+    # the chain solver's iterates are kernel points: gtsam's Values of the same point
+    gvalues = compiled.values_from(values.columns, values.controls)
     compiled.batch.armed = True
     try:
-        full = compiled.graph.linearize(values).eliminateSequential(opt._ordering).optimize()
+        full = compiled.graph.linearize(gvalues).eliminateSequential(opt._ordering).optimize()
     finally:
         compiled.batch.armed = False
-    moved_x0 = step.at(compiled.state_keys[0]["p"])
-    assert np.abs(moved_x0).max() > 0.01  # the step carries the new x_0
-    for key in compiled.delta_keys:
-        np.testing.assert_allclose(step.at(key), full.at(key), atol=1e-8)
+    full_flat = full.vector(compiled.delta_keys)
+    p_at = list(circle.state).index("p")
+    dims = [m.dim for m in compiled.manifolds.values()]
+    start = sum(dims[:p_at]) * (circle.horizon.steps + 1)
+    assert np.abs(step[start : start + 3]).max() > 0.01  # the step carries the new x_0
+    np.testing.assert_allclose(step, full_flat, atol=1e-8)
 
 
 def test_a_prepared_solve_with_a_measured_state_tracks_as_the_plain_one(circle) -> None:

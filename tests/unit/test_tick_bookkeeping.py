@@ -214,7 +214,8 @@ def test_reported_control_rate_residuals_are_gtsams_factor_errors(sigma) -> None
     solver = Solver(_with_rate_sigma(sigma))
     state = {c: list(v) for c, v in solver.problem.initial_state.items()}
     sol = solver.solve(state, 0.0)
-    values = solver._optimizer.holds
+    point = solver._optimizer.holds  # the chain solver's iterate: gtsam Values of it
+    values = solver.compiled.values_from(point.columns, point.controls)
     graph = solver.compiled.graph
     for f in solver.compiled.catalogue:
         if f.family is None:

@@ -1,0 +1,89 @@
+"""The `chain` linear solver at run time: the Riccati recursion's generated kernels
+(service/compiler/chain.py) fed from the stage arrays the factor kernel just wrote.
+
+`linearize()` takes the kernel's rows and Jacobian blocks at its point (a copy, so a
+Levenberg-Marquardt retry or a later step from the same point can solve it again),
+`backward(λ)` eliminates every stage down to V_0, `forward(prior)` solves δx_0 and rolls the
+feedback laws out into one flat step in `CompiledProblem.delta_keys` order. A prepared tick
+zeroes the x_0 prior's rows before `linearize` and gives them to `forward` at the measured x_0."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.graph import CompiledProblem
+
+
+class Riccati:
+    def __init__(self, compiled: CompiledProblem):
+        prog = compiled.program
+        self.prog = prog
+        self.back, self.fwd = prog.chain
+        self._vars = list(prog.stage_vars)
+        nx = sum(m.dim for m in compiled.manifolds.values())
+        self._dims = [m.dim for m in compiled.manifolds.values()]
+        fam = next(f for f in prog.families if f.kind == "initial")
+        self._no_prior = (np.zeros((fam.rows, nx)), np.zeros(fam.rows))
+        self.gains: list[np.ndarray] | None = None  # the last backward pass's outputs
+
+    def linearize(self, prior: bool = True) -> None:
+        """The linear system at the kernel's point (its rows and Jacobian blocks now); `prior`
+        False: without the x_0 prior's rows (a prepared tick's)."""
+        b, prog = self.back, self.prog
+        b.inputs[-1][...] = 1.0 if prior else 0.0
+        np.copyto(b.inputs[0], prog.residual)
+        for j, v in enumerate(self._vars, start=1):
+            np.copyto(b.inputs[j], prog.jacobian[v])
+        np.copyto(b.inputs[-3], prog.controls)
+
+    def set_prior(self, rows: slice, r: np.ndarray, J: np.ndarray, blocks: list) -> None:
+        """The x_0 prior's whitened rows at step 0 of the linearised system (after a prepared
+        tick's feedback), so a later step from the same point solves the whole system."""
+        b = self.back
+        b.inputs[-1][...] = 1.0
+        b.inputs[0][rows, 0] = r
+        at = 0
+        for j, v in enumerate(self._vars, start=1):
+            if v.offset == 0 and v.component is not None:
+                d = self.prog._dim(v)
+                b.inputs[j][rows, 0:d] = J[:, at : at + d]
+                at += d
+
+    def backward(self, damping: float) -> list[np.ndarray]:
+        self.back.inputs[-2][...] = damping
+        self.back()
+        self.gains = self.back.outputs
+        return self.gains
+
+    def forward(
+        self,
+        gains: list[np.ndarray],
+        damping: float,
+        prior: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """The step from `gains` (a backward pass's outputs), `prior`: the x_0 prior's whitened
+        (J, r) left out of them. Flat, in delta_keys order; RuntimeError if not finite."""
+        f = self.fwd
+        J, r = prior if prior is not None else self._no_prior
+        P0, q0, K, k, A, B, a = gains
+        f.inputs[0][...] = P0
+        f.inputs[1][...] = q0
+        f.inputs[2][...] = J
+        f.inputs[3][:, 0] = r
+        f.inputs[4][...] = damping
+        for i, g in enumerate((K, k, A, B, a), start=5):
+            f.inputs[i][...] = g
+        f()
+        DX, DU = f.outputs
+        parts, at = [], 0
+        for d in self._dims:
+            parts.append(DX[at : at + d].ravel(order="F"))
+            at += d
+        parts.append(DU.ravel(order="F"))
+        delta = np.concatenate(parts)
+        if not np.isfinite(delta).all():
+            raise RuntimeError("the Riccati recursion met a singular stage")
+        return delta
+
+    def solve(self, damping: float = 0.0) -> np.ndarray:
+        return self.forward(self.backward(damping), damping)
