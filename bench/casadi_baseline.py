@@ -245,6 +245,9 @@ class CasadiMpc:
 
         # ---- least squares: reference / terminal priors, control reference and rate
         least_squares = 0
+        # horizon.cost_scaling: dt weighs the stage terms (k < N) dt times, as the families'
+        # whitening does (FamilyBuilder.cost_scaled); the terminal step as written
+        stage = dt if problem.horizon.cost_scaling == "dt" else 1.0
         ref: ReferenceFactor | None = problem.factor("reference")
         term: TerminalFactor | None = problem.factor("terminal")
         self._ref_slots: list[tuple[int, str]] = []
@@ -256,14 +259,15 @@ class CasadiMpc:
                 target = P.add(("ref", k, c), mans[c].data, f"ref{k}_{c}")
                 self._ref_slots.append((k, c))
                 e = mans[c].sym_local(mans[c].value(target), points[k][c])
-                least_squares += 0.5 * ca.sumsqr(e / ca.DM(_sigmas(s, mans[c].dim)))
+                weight = stage if k < N else 1.0
+                least_squares += 0.5 * weight * ca.sumsqr(e / ca.DM(_sigmas(s, mans[c].dim)))
         cref: ControlReferenceFactor | None = problem.factor("control_reference")
         self._has_uref = cref is not None
         if cref is not None:
             sig = ca.DM(_sigmas(cref.sigma, m))
             for k in range(N):
                 uref = P.add(("uref", k), m, f"uref{k}")
-                least_squares += 0.5 * ca.sumsqr((U[k] - uref) / sig)
+                least_squares += 0.5 * stage * ca.sumsqr((U[k] - uref) / sig)
         rate: ControlRateFactor | None = problem.factor("control_rate")
         if rate is not None:
             sig = ca.DM(_sigmas(rate.sigma, m))

@@ -86,7 +86,22 @@ SECTIONS: list[tuple[str, str, list[Block]]] = [
                 "  thrust: {dim: 1, min: [0.0], max: [25.0], reference: [9.81]}",
                 "",
             ),
-            ("horizon", pr.Horizon, "horizon: {steps: 20, dt: 0.05}", ""),
+            (
+                "horizon",
+                pr.Horizon,
+                "horizon: {steps: 20, dt: 0.05, cost_scaling: dt}",
+                "**Porting from acados.** acados weighs each stage cost by its time step and the "
+                "terminal cost by 1 (its default `cost_scaling`), with least-squares terms "
+                "`1/2 |y - y_ref|^2_W`. `cost_scaling: dt` does the same, so acados' weights carry "
+                "over as `sigma = 1/sqrt(W_ii)` (a stage row then weighs as `sigma_eff = sigma / "
+                "sqrt(dt)`; the terminal factor's `sigma = 1/sqrt(W_e,ii)` as is). Scaled: the "
+                "reference, control_reference and soft expression rows and the soft hinges (acados "
+                "scales slack penalties too) at k < N. Not scaled: the dynamics (a constraint "
+                "here), x_0's prior, `hard: true` rows and every row at k = N. Without it, port "
+                "by hand: `sigma = 1/sqrt(dt W_ii)` per stage row. A `control_rate` factor is "
+                "refused with `cost_scaling: dt` (gtsam's own factor, not scaled yet). "
+                "`problems/pendulum_on_cart.yaml` and `problems/chain_mass_*.yaml` are ports.",
+            ),
         ],
     ),
     (
@@ -229,7 +244,10 @@ SECTIONS: list[tuple[str, str, list[Block]]] = [
                 "factors: inequality",
                 fa.InequalityFactor,
                 '- {type: inequality, name: speed, expr: "norm(v)", upper: 3.0, sigma: 0.01}',
-                "",
+                "`l1` (on every soft hinge: control_bounds, cbf, vcbf, geofence, inequality, "
+                "barrier) adds an exact-penalty row per hinge row, named `<name>.l1[k]`: "
+                "`w delta (sqrt(1 + (s/delta)^2) - 1)` for violation s, `w = l1`, `delta = "
+                "l1_width` (docs/constraints.md, L1 rows).",
             ),
             (
                 "factors: barrier",
@@ -295,6 +313,24 @@ SECTIONS: list[tuple[str, str, list[Block]]] = [
                 wo.HalfSpace,
                 "planes:\n  - {normal: [1, 0, 0], offset: 4.0}   # x <= 4",
                 "",
+            ),
+        ],
+    ),
+    (
+        "tables",
+        "`tables:` (optional) names 1-D lookup tables with their data, read in any expression as "
+        "`interp(name, x)` for a scalar x (a track's curvature along its arc length, a thrust "
+        "curve). CasADi's interpolant: C is generated for it and Jacobians are exact. Outside "
+        "`[x[0], x[-1]]` a table holds its end values (the argument is clamped, so the slope "
+        "there is zero). A table's name shares the namespace of state, controls and parameters.",
+        [
+            (
+                "tables.<name>",
+                pr.LookupTable,
+                "tables:\n  kappa:\n    method: linear\n    x: [0.0, 4.0, 5.0, 8.0, 9.0]\n"
+                "    values: [0.0, 0.0, 0.5, 0.5, 0.0]",
+                "A vector-valued table gives one list per output: `values: [[x0, x1, ...], "
+                "[y0, y1, ...]]` makes `interp(name, s)` a 2-vector.",
             ),
         ],
     ),

@@ -19,7 +19,8 @@ from typing import TypeVar
 
 MAX_LENGTH = 2000
 MAX_DEPTH = 32
-MAX_NODES = 400
+MAX_NODES = 400  # per row: an expression, or one element of a list literal / YAML list
+MAX_TOTAL_NODES = 4000  # all rows of one field together
 
 Shape = tuple[int, ...]
 T = TypeVar("T")
@@ -53,7 +54,15 @@ class Namespace:
     members: Mapping[str, Shape] = field(default_factory=dict)
 
 
-Kind = Shape | Group | Namespace
+@dataclass(frozen=True)
+class Table:
+    """A lookup table's name (the problem's `tables:`), read only by ``interp(name, x)``:
+    ``shape`` is what one lookup gives, ``()`` or ``(n,)``."""
+
+    shape: Shape = ()
+
+
+Kind = Shape | Group | Namespace | Table
 
 BUILTIN_CONSTANTS: dict[str, Shape] = {"pi": (), "e1": (3,), "e2": (3,), "e3": (3,)}
 ELEMENTWISE = frozenset(
@@ -69,6 +78,7 @@ FUNCTIONS: dict[str, int] = {f: 1 for f in ELEMENTWISE} | {
     "cross": 2,
     "hat": 1,
     "diag": 1,
+    "interp": 2,
 }
 GROUP_ATTRS: dict[str, dict[str, Shape]] = {
     "SO2": {"R": (2, 2), "theta": ()},
@@ -153,6 +163,15 @@ class Index:
 
 
 @dataclass(frozen=True)
+class Lookup:
+    """``interp(table, x)``: the table's value at the scalar x (col is the call's)."""
+
+    table: Name
+    arg: Node
+    col: int | None = None
+
+
+@dataclass(frozen=True)
 class Vector:
     items: tuple[Node, ...]
     col: int | None = None
@@ -164,11 +183,14 @@ class Matrix:
     col: int | None = None
 
 
-Node = Num | Name | Attr | Transpose | Unary | Binary | Call | Index | Vector | Matrix
+Node = Num | Name | Attr | Transpose | Unary | Binary | Call | Lookup | Index | Vector | Matrix
 
 
 def children(node: Node) -> tuple[Node, ...]:
-    """Sub-expressions in evaluation order (Attr has none: its name is resolved with it)."""
+    """Sub-expressions in evaluation order (Attr has none: its name is resolved with it; a
+    Lookup only its argument: the table's name is resolved with it)."""
+    if isinstance(node, Lookup):
+        return (node.arg,)
     if isinstance(node, Transpose | Index):
         return (node.value,)
     if isinstance(node, Unary):
@@ -333,6 +355,11 @@ class _Source:
                 args = [args[0], self.exponent(node.right)]
             return Binary(sym, args[0], args[1], self.operator(node, sym))
         if isinstance(node, ast.Call):
+            if node.func.id == "interp":
+                if not isinstance(args[0], Name):
+                    msg = "interp() takes a table's name first, e.g. interp(curvature, s)"
+                    raise ExpressionError(msg, args[0].col or col)
+                return Lookup(args[0], args[1], col)
             return Call(node.func.id, tuple(args), col)
         if isinstance(node, ast.Attribute):
             at = self.col(node.end_col_offset or 0) - len(node.attr)
@@ -377,6 +404,21 @@ def _count(node: Node) -> int:
     return fold(node, lambda _n, kids: 1 + sum(kids))
 
 
+def _check_nodes(body: ast.expr) -> None:
+    """The node limit holds per row (each element of a top-level [...] literal) and the rows
+    together are bounded by MAX_TOTAL_NODES: a model of many rows needs no slicing tricks."""
+    rows = body.elts if isinstance(body, ast.List) else [body]
+    total = 1 if isinstance(body, ast.List) else 0
+    for i, row in enumerate(rows):
+        n = sum(isinstance(x, ast.expr) for x in ast.walk(row))
+        if n > MAX_NODES:
+            where = "expression" if len(rows) == 1 and row is body else f"row {i}"
+            raise ExpressionError(f"{where} has {n} nodes; at most {MAX_NODES}")
+        total += n
+    if total > MAX_TOTAL_NODES:
+        raise ExpressionError(f"expression has {total} nodes; at most {MAX_TOTAL_NODES} in all")
+
+
 def _parse_text(source: str) -> Node:
     if len(source) > MAX_LENGTH:
         raise ExpressionError(f"expression is {len(source)} characters; at most {MAX_LENGTH}")
@@ -401,9 +443,7 @@ def _parse_text(source: str) -> Node:
         raise ExpressionError(f"not a valid expression: {e.msg}", col) from None
     except Exception as e:  # ValueError (int digits), RecursionError, MemoryError, ...
         raise ExpressionError(f"not a valid expression: {str(e)[:200]}") from None
-    n = sum(isinstance(x, ast.expr) for x in ast.walk(tree))
-    if n > MAX_NODES:
-        raise ExpressionError(f"expression has {n} nodes; at most {MAX_NODES}")
+    _check_nodes(tree.body)
     src = _Source(body, lead)
     return fold(tree.body, src.build, src.kids)
 
@@ -426,9 +466,9 @@ def parse(source: str | int | float | list) -> Node:
             if isinstance(x, list) and any(isinstance(y, list) for y in x):
                 raise ExpressionError("lists nest at most two levels (a matrix)")
             items.append(parse(x))
-        out = _literal(items, nested, None)
-        if _count(out) > MAX_NODES:
-            raise ExpressionError(f"expression has more than {MAX_NODES} nodes")
+        out = _literal(items, nested, None)  # each item had the per-row limit in _parse_text
+        if _count(out) > MAX_TOTAL_NODES:
+            raise ExpressionError(f"expression has more than {MAX_TOTAL_NODES} nodes in all")
         return out
     return _number(source, None)
 
@@ -564,6 +604,9 @@ def infer_node(node: Node, kids: list[Shape], env: Mapping[str, Kind]) -> Shape:
         if isinstance(kind, Namespace):
             options = ", ".join(f"{node.id}.{m}" for m in sorted(kind.members))
             raise ExpressionError(f"{node.id!r} is a namespace; use {options}", node.col)
+        if isinstance(kind, Table):
+            msg = f"{node.id!r} is a lookup table; read it as interp({node.id}, x)"
+            raise ExpressionError(msg, node.col)
         return kind
     if isinstance(node, Attr):
         return _kind_attr(node, env)
@@ -579,15 +622,39 @@ def infer_node(node: Node, kids: list[Shape], env: Mapping[str, Kind]) -> Shape:
         return _broadcast(kids[0], kids[1], _VERBS[node.op], node.col)
     if isinstance(node, Call):
         return _call_shape(node, kids)
+    if isinstance(node, Lookup):
+        return _lookup_shape(node, kids[0], env)
     if isinstance(node, Index):
         return index_plan(node, kids[0])[2]
+    if isinstance(node, Vector):
+        return _canon((sum(stacked_rows(kids, node.items)),))
     for s, x in zip(kids, children(node), strict=True):
         if s != ():
-            msg = f"elements of a [...] literal must be scalars, got {format_shape(s)}"
+            msg = f"elements of a [[...]] matrix literal must be scalars, got {format_shape(s)}"
             raise ExpressionError(msg, x.col)
-    if isinstance(node, Vector):
-        return _canon((len(node.items),))
     return (len(node.rows), len(node.rows[0]))
+
+
+def stacked_rows(shapes: list[Shape], items: tuple[Node, ...]) -> list[int]:
+    """Rows each element of a vector literal contributes: a scalar 1, an (n,) vector n (the
+    literal stacks them, so ``[p, v]`` of two 3-vectors is a 6-vector)."""
+    out = []
+    for s, x in zip(shapes, items, strict=True):
+        if len(s) > 1:
+            msg = f"elements of a [...] literal must be scalars or vectors, got {format_shape(s)}"
+            raise ExpressionError(msg, x.col)
+        out.append(s[0] if s else 1)
+    return out
+
+
+def _lookup_shape(node: Lookup, arg: Shape, env: Mapping[str, Kind]) -> Shape:
+    name = node.table.id
+    kind = _lookup(name, env, node.table.col)
+    if not isinstance(kind, Table):
+        raise ExpressionError(f"{name!r} is not a lookup table (the problem's tables:)", node.col)
+    if arg != ():
+        raise ExpressionError(f"interp() looks up a scalar, got {format_shape(arg)}", node.col)
+    return _canon(kind.shape)
 
 
 def infer(node: Node, env: Mapping[str, Kind]) -> Shape:
@@ -610,8 +677,8 @@ def free_names(node: Node) -> set[str]:
         out = set().union(*kids)
         if isinstance(n, Name):
             out.add(n.id)
-        elif isinstance(n, Attr):
-            out.add(n.value.id)
+        elif isinstance(n, Attr | Lookup):
+            out.add(n.value.id if isinstance(n, Attr) else n.table.id)
         return out
 
     return fold(node, names)

@@ -21,6 +21,36 @@ Hard = Annotated[
     ),
 ]
 
+# The L1 (exact penalty) option of a soft hinge (docs/constraints.md, "L1 rows"): with s the
+# row's violation, the cost gains w delta (sqrt(1 + (s/delta)^2) - 1), ~ w s beyond delta
+L1 = Annotated[
+    float | None,
+    Field(
+        gt=0.0,
+        description="soft rows only: adds an exact (L1) penalty of this weight per unit of "
+        "violation (acados' zl), smoothed within l1_width of the boundary; none: the plain "
+        "(s / sigma)^2 hinge only",
+    ),
+]
+L1Width = Annotated[
+    float,
+    Field(
+        gt=0.0,
+        description="the violation, in the row's units, below which the L1 term is quadratic "
+        "(w s^2 / (2 l1_width)) and beyond which it grows as w s",
+    ),
+]
+
+
+class _HingeRows(Strict):
+    """What every soft-or-hard hinge factor shares: its l1 option is for soft rows."""
+
+    @model_validator(mode="after")
+    def _l1_soft(self) -> _HingeRows:
+        if getattr(self, "l1", None) is not None and getattr(self, "hard", False):
+            raise ValueError("l1 is a soft row's penalty; a hard: true row is enforced instead")
+        return self
+
 
 class DynamicsFactor(Strict):
     """Eq. (10). Noise from eq. (11) through sigma_acc/sigma_omega, or explicit per-row sigmas."""
@@ -82,15 +112,17 @@ class ControlRateFactor(Strict):
     sigma: SigmaSpec = Field(description="one, or one per control element (per step change)")
 
 
-class ControlBoundsFactor(Strict):
+class ControlBoundsFactor(_HingeRows):
     """Eq. (12): hinge on the controls' min/max."""
 
     type: Literal["control_bounds"]
     sigma: Sigma = Field(description="of the hinge row, in the control's unit: small = stiff")
     hard: Hard = False
+    l1: L1 = None
+    l1_width: L1Width = 1e-3
 
 
-class CbfFactor(Strict):
+class CbfFactor(_HingeRows):
     """Eq. (19): distance CBF, max(-(dh + alpha h), 0) with h = 1/d_safe - 1/d."""
 
     type: Literal["cbf"]
@@ -99,9 +131,11 @@ class CbfFactor(Strict):
     sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
     hard: Hard = False
+    l1: L1 = None
+    l1_width: L1Width = 1e-3
 
 
-class VcbfFactor(Strict):
+class VcbfFactor(_HingeRows):
     """Eqs. (20)-(22): velocity-extended CBF with the obstacle's velocity."""
 
     type: Literal["vcbf"]
@@ -111,9 +145,11 @@ class VcbfFactor(Strict):
     sigma: Sigma = Field(description="of each obstacle's hinge row")
     obstacles: list[str] | None = Field(None, description="names; default all obstacles")
     hard: Hard = False
+    l1: L1 = None
+    l1_width: L1Width = 1e-3
 
 
-class GeofenceFactor(Strict):
+class GeofenceFactor(_HingeRows):
     """Fig. 3b: a CBF per half-space of the problem's geofence."""
 
     type: Literal["geofence"]
@@ -125,6 +161,8 @@ class GeofenceFactor(Strict):
     )
     sigma: Sigma = Field(description="of each half-space's hinge row")
     hard: Hard = False
+    l1: L1 = None
+    l1_width: L1Width = 1e-3
 
 
 Steps = (
@@ -152,7 +190,7 @@ class ExpressionFactor(Strict):
     )
 
 
-class InequalityFactor(Strict):
+class InequalityFactor(_HingeRows):
     """A hinge: max(expr - upper, 0) and/or max(lower - expr, 0), element-wise."""
 
     type: Literal["inequality"]
@@ -163,6 +201,8 @@ class InequalityFactor(Strict):
     sigma: SigmaSpec = Field(description="one, or one per row, in the expression's unit")
     steps: Steps = Field("all", description=STEPS_HELP)
     hard: Hard = False
+    l1: L1 = None
+    l1_width: L1Width = 1e-3
 
     @model_validator(mode="after")
     def _a_bound(self) -> InequalityFactor:
@@ -171,7 +211,7 @@ class InequalityFactor(Strict):
         return self
 
 
-class BarrierFactor(Strict):
+class BarrierFactor(_HingeRows):
     """A CBF on any h(x) >= 0: max(-(dh/dt + alpha h), 0), dh/dt by automatic differentiation
     along the model's dynamics."""
 
@@ -181,6 +221,8 @@ class BarrierFactor(Strict):
     alpha: float = Field(gt=0.0, description="1/s, class-K gain")
     sigma: Sigma = Field(description="of the hinge row")
     hard: Hard = False
+    l1: L1 = None
+    l1_width: L1Width = 1e-3
 
 
 Factor = Annotated[

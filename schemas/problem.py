@@ -92,6 +92,7 @@ __all__ = [
     "HoverReference",
     "InequalityFactor",
     "LineReference",
+    "LookupTable",
     "Model",
     "Motion",
     "Obstacle",
@@ -157,6 +158,56 @@ class ControlSpec(Strict):
 class Horizon(Strict):
     steps: int = Field(ge=1, le=400, description="N: controls u_0..u_{N-1}, states x_0..x_N")
     dt: float = Field(gt=0.0, le=1.0, description="s between states")
+    # acados' convention (docs/problem.md, "Porting from acados"): stage costs times dt
+    cost_scaling: Literal["none", "dt"] = Field(
+        "none",
+        description="dt: every soft cost row at a step k < N counts dt times (sigma_eff = "
+        "sigma / sqrt(dt)), as acados' default cost_scaling does; the terminal step, the "
+        "dynamics, x_0's prior and hard rows keep their sigma; none: every row as written",
+    )
+
+
+MAX_TABLE_KNOTS = 10000
+MAX_TABLE_OUTPUTS = 12
+
+
+class LookupTable(Strict):
+    """A 1-D lookup table (interp1d-style), read in expressions as ``interp(name, x)``."""
+
+    method: Literal["linear", "bspline"] = Field(
+        "linear",
+        description="linear: piecewise linear; bspline: CasADi's cubic B-spline through the "
+        "knots (needs 4 or more); outside [x_0, x_n] the table holds its end values",
+    )
+    x: list[float] = Field(
+        min_length=2, max_length=MAX_TABLE_KNOTS, description="knots, strictly increasing"
+    )
+    values: list[float] | list[list[float]] = Field(
+        description="the value at each knot (one number per knot), or one such list per output "
+        "for a vector-valued table (as scipy's interp1d takes y: the last axis runs along x)"
+    )
+
+    @model_validator(mode="after")
+    def _sizes(self) -> LookupTable:
+        if any(b <= a for a, b in zip(self.x, self.x[1:], strict=False)):
+            i = next(i for i, (a, b) in enumerate(zip(self.x, self.x[1:], strict=False)) if b <= a)
+            raise ValueError(f"x must be strictly increasing: x[{i + 1}] <= x[{i}]")
+        if self.method == "bspline" and len(self.x) < 4:
+            raise ValueError(f"a bspline table needs at least 4 knots, got {len(self.x)}")
+        rows = self.values if self.values and isinstance(self.values[0], list) else [self.values]
+        if not 1 <= len(rows) <= MAX_TABLE_OUTPUTS:
+            raise ValueError(f"values: 1 to {MAX_TABLE_OUTPUTS} outputs, got {len(rows)}")
+        for j, row in enumerate(rows):
+            if len(row) != len(self.x):  # type: ignore[arg-type]
+                which = f"values[{j}]" if rows is self.values else "values"
+                raise ValueError(f"{which}: needs {len(self.x)} numbers (one per knot in x)")
+        return self
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """What one lookup gives: () or (outputs,)."""
+        vector = self.values and isinstance(self.values[0], list) and len(self.values) > 1
+        return (len(self.values),) if vector else ()
 
 
 class Solver(Strict):
@@ -247,6 +298,9 @@ class Problem(Strict):
         "the simulator"
     )
     solver: Solver = Field(default_factory=Solver, description="defaults if omitted")
+    tables: dict[Name, LookupTable] = Field(
+        default_factory=dict, description="lookup tables the expressions read as interp(name, x)"
+    )
 
     @field_validator("state")
     @classmethod
@@ -269,6 +323,7 @@ class Problem(Strict):
         self._check_world()
         self._check_reference()
         self._check_factors()
+        self._check_cost_scaling()
         return self
 
     # ------------------------------------------------------------------------- views
@@ -320,6 +375,8 @@ class Problem(Strict):
         env: dict[str, ex.Kind] = {"t": ()}
         for name, value in self.expression_model.parameters.items():
             env[name] = _value_shape(value)
+        for name, tab in self.tables.items():  # a clash is _check_names' error, not a shape's
+            env.setdefault(name, ex.Table(tab.shape))
         for name, man in self.state.items():
             s = manifolds.spec(man)
             env[name] = ex.Group(man) if man in manifolds.GROUPS else _vector(s.dim)
@@ -375,6 +432,7 @@ class Problem(Strict):
             ("state", self.state),
             ("controls", self.controls),
             ("model.parameters", params),
+            ("tables", set(self.tables)),
         ):
             for n in names:
                 if n in RESERVED or n in ex.FUNCTIONS:
@@ -514,6 +572,15 @@ class Problem(Strict):
                     raise ValueError(f"{where}.name: {f.name!r} is already a factor's name")
                 generic_names.add(f.name)
                 self._check_generic(where, f)
+
+    def _check_cost_scaling(self) -> None:
+        # control_rate is gtsam's own C++ factor (service/graph.py), built from its sigma as
+        # written: scaling it belongs there; until then the combination is refused, not ignored
+        if self.horizon.cost_scaling == "dt" and self.factor("control_rate") is not None:
+            raise ValueError(
+                "horizon.cost_scaling: dt does not scale a control_rate factor yet; write its "
+                "sigma as sigma / sqrt(dt) with cost_scaling: none"
+            )
 
     def _check_eq11(self, where: str) -> None:
         # a position/velocity pair: an R<n> component whose derivative is another R<n> one

@@ -24,6 +24,32 @@ from service.compiler.family_base import BIG, Family, FamilyBuilder, _sigmas
 
 
 class ConstraintFamilies(FamilyBuilder):
+    def l1_rows(self, hinge: Family, weight: float, width: float) -> Family:
+        """A soft hinge family's L1 (exact penalty) companion: per row of violation s (the
+        hinge's own unwhitened rows, evaluated through its function) the least-squares row
+
+            r = s sqrt(2 w / (delta (1 + sqrt(1 + (s/delta)^2)))),
+            r^2 / 2 = w delta (sqrt(1 + (s/delta)^2) - 1),
+
+        w s - w delta beyond delta (the exact penalty: a multiplier below w holds the row at
+        the boundary, up to the smoothing) and w s^2 / (2 delta) inside it. Gauss-Newton needs a
+        residual whose square is the cost: sqrt(2 w s) is one, but its slope is infinite at the
+        boundary s = 0; this one's is sqrt(w / delta) there and shrinks as 1/sqrt(s) beyond.
+        Its own family (kind "l1", whitening 1, not a hinge), so violations stay the hinge's
+        rows; names "<hinge name>.l1[k]"."""
+        cols, u, t = self._step_symbols((0, 1))
+        params = ca.SX.sym("p", hinge.params)
+        args = [u if v.component is None else cols[v.offset][v.component] for v in hinge.variables]
+        s = ca.fmax(hinge.fn(*args, params)[0], 0)  # a soft hinge's rows are its violations
+        q = ca.sqrt(1 + (s / width) ** 2)
+        r = s * ca.sqrt(2 * weight / (width * (1 + q)))
+        names = [(tpl.replace("[{k}]", ".l1[{k}]"), sl) for tpl, sl in hinge.names]
+        return self._family(
+            "l1", r, cols, u, params, hinge.steps, gtsam.noiseModel.Unit.Create(hinge.rows),
+            names, param_kind=hinge.param_kind, targets=list(hinge.targets),
+            obstacles=list(hinge.obstacles), margins=list(hinge.margins),
+        )  # fmt: skip
+
     def control_bounds(self, spec: ControlBoundsFactor) -> Family:
         cols, u, t = self._step_symbols()
         m = self.model.m

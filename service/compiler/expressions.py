@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from schemas.expressions import (
     Attr,
@@ -19,12 +20,14 @@ from schemas.expressions import (
     Group,
     Index,
     Kind,
+    Lookup,
     Matrix,
     Name,
     Namespace,
     Node,
     Num,
     Shape,
+    Table,
     Transpose,
     Unary,
     Vector,
@@ -47,7 +50,33 @@ class GroupValue:
         return self.theta if self.theta is not None else ca.atan2(self.R[1, 0], self.R[0, 0])
 
 
-Value = ca.SX | GroupValue | Mapping[str, ca.SX]
+@dataclass
+class TableValue:
+    """A lookup table as CasADi: an interpolant over a sorted grid [lo, hi] giving `shape`."""
+
+    fn: ca.Function
+    lo: float
+    hi: float
+    shape: Shape
+
+    def __call__(self, x: ca.SX) -> ca.SX:
+        # held at its end values outside the grid: CasADi's bspline is 0 there and its linear
+        # table extrapolates, neither what a track or a map means past its last knot
+        return self.fn(ca.fmin(ca.fmax(x, self.lo), self.hi))
+
+
+def table(name: str, method: str, x: list[float], values: list) -> TableValue:
+    """The interpolant of one `tables:` entry (validated by the schema: x strictly increasing,
+    values one list per output or one list of numbers, each as long as x)."""
+    rows = values if values and isinstance(values[0], list) else [values]
+    data = np.asarray(rows, dtype=float)  # outputs x knots
+    # CasADi's interpolant takes the outputs of each knot together (column-major over outputs)
+    fn = ca.interpolant(f"table_{name}", method, [list(map(float, x))], data.T.ravel().tolist())
+    shape = (len(rows),) if len(rows) > 1 else ()
+    return TableValue(fn, float(x[0]), float(x[-1]), shape)
+
+
+Value = ca.SX | GroupValue | TableValue | Mapping[str, ca.SX]
 
 _UNARY = {
     "sin": ca.sin,
@@ -84,6 +113,8 @@ def _shape(x: ca.SX) -> Shape:
 def _kind(value: object) -> Kind:
     if isinstance(value, GroupValue):
         return Group(value.kind)
+    if isinstance(value, TableValue):
+        return Table(value.shape)
     if isinstance(value, Mapping):
         return Namespace({k: _shape(_sx(v)) for k, v in value.items()})
     return _shape(_sx(value))
@@ -164,12 +195,14 @@ def _lower_node(node: Node, a: list[ca.SX], s: list[Shape], env: Mapping[str, Va
         return _BINARY[node.op](a[0], a[1])
     if isinstance(node, Call):
         return _call(node.func, a, s)
+    if isinstance(node, Lookup):
+        return ca.reshape(env[node.table.id](a[0]), -1, 1)
     if isinstance(node, Index):
         rows, cols, out = index_plan(node, s[0])
         sub = a[0][rows, cols]
         return sub if len(out) == 2 else ca.reshape(sub, sub.numel(), 1)  # a row -> a column
     if isinstance(node, Vector):
-        return ca.vertcat(*a)
+        return ca.vertcat(*a)  # scalars and (n,) columns alike: the literal stacks them
     assert isinstance(node, Matrix)
     c = len(node.rows[0])
     return ca.vertcat(*(ca.horzcat(*a[i : i + c]) for i in range(0, len(a), c)))

@@ -30,18 +30,28 @@ class Builder(PriorFamilies, ConstraintFamilies):
 
     def from_factors(self) -> list[Family]:
         """The families of the file's other factors, in the file's order."""
-        out = []
+        out: list[Family] = []
         for spec in self.problem.factors:
+            fam = None
             if isinstance(spec, DynamicsFactor):
-                out.append(self.dynamics(spec))
+                fam = self.dynamics(spec)
             elif isinstance(spec, ControlBoundsFactor):
-                out.append(self.control_bounds(spec))
+                fam = self.control_bounds(spec)
             elif isinstance(spec, CbfFactor | VcbfFactor):
                 fam = self.obstacles(spec)
-                if fam is not None:
-                    out.append(fam)
             elif isinstance(spec, GeofenceFactor):
-                out.append(self.geofence(spec))
+                fam = self.geofence(spec)
             elif isinstance(spec, ExpressionFactor | InequalityFactor | BarrierFactor):
-                out.append(self.generic(spec))
+                fam = self.generic(spec)
+            if fam is None:
+                continue
+            made = [fam]
+            if getattr(spec, "l1", None) is not None:
+                made.append(self.l1_rows(fam, spec.l1, spec.l1_width))
+            for f in made:
+                out.extend(self.cost_scaled(f))
         return out
+
+    def priors(self) -> list[Family]:
+        """The prior families (PriorFamilies.priors), cost-scaled as the file says."""
+        return [f for fam in super().priors() for f in self.cost_scaled(fam)]

@@ -14,7 +14,8 @@ same kernel, no Python per row.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import gtsam
@@ -125,6 +126,26 @@ class FamilyBuilder:
         if ca.depends_on(r, u):
             variables.append(Var(None))
         return variables, by_var
+
+    def cost_scaled(self, fam: Family) -> list[Family]:
+        """acados' cost_scaling (`horizon.cost_scaling: dt`): a soft cost family's rows at the
+        steps k < N weigh dt times (its whitening times sqrt(dt): sigma_eff = sigma /
+        sqrt(dt)), its rows at k = N, the terminal step, as written; a family acting at both
+        is split in two (same function, same names). The dynamics, x_0's prior, the terminal
+        factor and hard rows are constraints or the terminal cost: never scaled."""
+        if (
+            self.problem.horizon.cost_scaling != "dt"
+            or fam.hard
+            or fam.kind in ("dynamics", "initial", "terminal")
+        ):
+            return [fam]
+        out = []
+        stages = range(fam.steps.start, min(fam.steps.stop, self.N))
+        if len(stages):
+            out.append(replace(fam, steps=stages, whiten=fam.whiten * math.sqrt(self.dt)))
+        if self.N in fam.steps:
+            out.append(replace(fam, steps=range(self.N, self.N + 1)))
+        return out
 
     def _steps(self, uses_u: bool, spec_steps: object = "all") -> range:
         N = self.N

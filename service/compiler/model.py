@@ -13,7 +13,7 @@ import numpy as np
 
 from schemas import expressions as ex
 from schemas.problem import Problem
-from service.compiler.expressions import lower
+from service.compiler.expressions import lower, table
 from service.manifolds import Manifold, manifold
 
 
@@ -24,6 +24,9 @@ class SymbolicModel:
         self.integrator = spec.integrator
         self.manifolds: dict[str, Manifold] = {c: manifold(m) for c, m in problem.state.items()}
         self.parameters = {n: ca.DM(np.array(v, dtype=float)) for n, v in spec.parameters.items()}
+        self.tables = {
+            n: table(n, tab.method, tab.x, tab.values) for n, tab in problem.tables.items()
+        }
         self.nodes = {c: ex.parse(spec.dynamics[c]) for c in problem.state}
         self.control_slices: dict[str, slice] = {}
         i = 0
@@ -48,6 +51,7 @@ class SymbolicModel:
 
     def env(self, points: dict[str, object], u: ca.SX, t: ca.SX, ref: dict | None = None):
         env: dict[str, object] = dict(self.parameters)
+        env.update(self.tables)
         env["t"] = t
         env.update(points)
         for name, sl in self.control_slices.items():

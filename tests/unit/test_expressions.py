@@ -173,7 +173,8 @@ def test_builtin_constants_can_be_shadowed() -> None:
         ("cross(v, p)", "cross() needs two 3-vectors or two 2-vectors, got (3,), (2,)", 1),
         ("hat(p)", "hat() needs a 3-vector or a scalar, got (2,)", 1),
         ("diag(M)", "diag() needs a vector or a square matrix, got (3, 4)", 1),
-        ("[v, s]", "elements of a [...] literal must be scalars, got (3,)", 2),
+        ("[A, s]", "elements of a [...] literal must be scalars or vectors, got (3, 3)", 2),
+        ("[[v, s]]", "elements of a [[...]] matrix literal must be scalars, got (3,)", 3),
         ("atan2(v, p)", "cannot apply atan2 to (3,) and (2,)", 1),
     ],
 )
