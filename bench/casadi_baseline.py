@@ -22,7 +22,9 @@ What differs, on purpose (this is the textbook NMPC transcription):
     inequality a <= 0 where graphmpc penalises (max(a, 0) / sigma)^2 (or, `hard: true`, enforces
     it by augmented Lagrangian); `a` is read off the family's own expression graph (its top node
     is fmax(a, 0): the families are built without their multiplier parameters); a `hard: true`
-    expression factor is the equality r = 0;
+    expression factor is the equality r = 0; a hinge with an `l1` option is soft by the file's
+    word: always slacked as `soft_barriers` does, its L1 cost w delta (sqrt(1 + (s/delta)^2) - 1)
+    on the slack (acados' slacked constraint), and its L1 family (kind "l1") left out;
   * states live on their manifolds through tangent increments: X_k = X̄_k ⊞ δ_k with X̄_k, the
     linearisation point, a parameter (the shifted previous solution or the cold-start rollout)
     and δ_k the decision variable, via each manifold's exact `sym_retract`. Any group works
@@ -286,8 +288,8 @@ class CasadiMpc:
         g_keys: list[tuple[object, int]] = []  # per row: (what, step), for the dual shift
         slacks, slack_keys, slack_cost = [], [], 0
         for i, fam in enumerate(fams):
-            if fam.kind == "control_bounds":
-                continue  # box bounds on u
+            if fam.kind in ("control_bounds", "l1"):
+                continue  # box bounds on u; an L1 row is its hinge's slack cost (below)
             W = np.asarray(fam.whiten)
             row_names = ["?"] * fam.rows
             for k in fam.steps:
@@ -319,11 +321,16 @@ class CasadiMpc:
                         if a is None:  # not a plain hinge: graphmpc's penalty itself
                             penalty += 0.5 * (W[j, j] * r[j]) ** 2
                             continue
-                        if soft_barriers and not fam.hard:
+                        # a hinge with an l1 option is soft by the file's word: slacked,
+                        # with its L1 cost on the slack (acados' soft constraint, zl and Zl)
+                        if (soft_barriers and not fam.hard) or fam.l1 is not None:
                             s = ca.SX.sym(f"s{i}_{j}_{k}")
                             slacks.append(s)
                             slack_keys.append(((i, j), k))
                             slack_cost += 0.5 * (W[j, j] * s) ** 2
+                            if fam.l1 is not None:
+                                l1w, l1d = fam.l1
+                                slack_cost += l1w * l1d * (ca.sqrt(1 + (s / l1d) ** 2) - 1)
                             a = a - s
                         g.append(a)
                         lbg.append(-math.inf)

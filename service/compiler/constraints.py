@@ -47,7 +47,7 @@ class ConstraintFamilies(FamilyBuilder):
         return self._family(
             "l1", r, cols, u, params, hinge.steps, gtsam.noiseModel.Unit.Create(hinge.rows),
             names, param_kind=hinge.param_kind, targets=list(hinge.targets),
-            obstacles=list(hinge.obstacles), margins=list(hinge.margins),
+            obstacles=list(hinge.obstacles), margins=list(hinge.margins), l1=(weight, width),
         )  # fmt: skip
 
     def control_bounds(self, spec: ControlBoundsFactor) -> Family:

@@ -47,6 +47,7 @@ class Builder(PriorFamilies, ConstraintFamilies):
                 continue
             made = [fam]
             if getattr(spec, "l1", None) is not None:
+                fam.l1 = (spec.l1, spec.l1_width)
                 made.append(self.l1_rows(fam, spec.l1, spec.l1_width))
             for f in made:
                 out.extend(self.cost_scaled(f))

@@ -58,6 +58,9 @@ class Family:
     hard: bool = False
     equality: bool = False
     al_offset: int = 0
+    # a soft hinge with an L1 row (and that row's family): (w, delta) of its l1 option, w
+    # times the family's cost scaling; the NLP baseline slacks such a hinge with this cost
+    l1: tuple[float, float] | None = None
 
 
 def _whitening(noise: gtsam.noiseModel.Base) -> np.ndarray:
@@ -142,7 +145,8 @@ class FamilyBuilder:
         out = []
         stages = range(fam.steps.start, min(fam.steps.stop, self.N))
         if len(stages):
-            out.append(replace(fam, steps=stages, whiten=fam.whiten * math.sqrt(self.dt)))
+            l1 = None if fam.l1 is None else (fam.l1[0] * self.dt, fam.l1[1])
+            out.append(replace(fam, steps=stages, whiten=fam.whiten * math.sqrt(self.dt), l1=l1))
         if self.N in fam.steps:
             out.append(replace(fam, steps=range(self.N, self.N + 1)))
         return out

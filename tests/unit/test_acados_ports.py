@@ -151,6 +151,21 @@ def test_l1_rows_are_their_own_named_family_and_never_count_as_violations() -> N
     assert r[0] == pytest.approx(math.sqrt(2 * w * delta * (math.sqrt(1 + (s / delta) ** 2) - 1)))
 
 
+@pytest.mark.parametrize("scaling", ["none", "dt"])
+def test_the_nlp_baseline_slacks_an_l1_hinge_with_the_same_cost(scaling: str) -> None:
+    from bench.casadi_baseline import CasadiMpc
+
+    # an l1 weight below the target's pull: the wall gives way, by as much in both solvers
+    problem = _scalar(**{"factors.3.l1": 10.0, "horizon.cost_scaling": scaling})
+    ours = Solver(problem).solve({"x": [0.5]}, 0.0)
+    theirs = CasadiMpc(problem).solve({"x": [0.5]}, 0.0)
+    assert theirs.status == "converged"
+    xa = [float(np.ravel(s["x"])[0]) for s in ours.states]
+    xb = [float(np.ravel(s["x"])[0]) for s in theirs.states]
+    assert max(xa) - 0.5 > 0.1  # crossed: a hard wall in the baseline would give 0
+    np.testing.assert_allclose(xa, xb, atol=1e-4)
+
+
 def test_l1_is_refused_on_a_hard_row() -> None:
     with pytest.raises(ValidationError, match="l1 is a soft row's penalty"):
         _scalar(**{"factors.3.l1": 1.0, "factors.3.hard": True})
