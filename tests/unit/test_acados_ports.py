@@ -300,3 +300,29 @@ def test_a_table_name_is_a_name_of_the_problem() -> None:
     data["model"]["dynamics"]["v"] = "a + interp(curv, s)"
     with pytest.raises(ValidationError, match="unknown name 'curv'"):
         Problem.model_validate(data)
+
+
+def test_a_bspline_table_is_generated_into_the_native_kernel() -> None:
+    import casadi as ca
+
+    data = yaml.safe_load(RACE)
+    knots = np.linspace(0.0, 12.0, 25)
+    curvature = 0.1 + 0.4 * np.exp(-(((knots - 6.5) / 1.5) ** 2))  # a smooth bend
+    data["tables"]["kappa"] = {
+        "method": "bspline",
+        "x": knots.tolist(),
+        "values": curvature.tolist(),
+    }
+    problem = Problem.model_validate(data)
+    program = Program(problem)
+    ref = ca.interpolant("ref", "bspline", [knots.tolist()], curvature.tolist())
+    x = {"s": np.array([6.1]), "e": np.array([0.1, 0.05]), "v": np.array([2.0])}
+    xi = program.continuous(x, np.array([0.0, 0.1]), 0.0)
+    kappa = float(ref(6.1))
+    assert 0.4 < kappa < 0.5 and float(ref(12.0)) > 0.09
+    assert float(xi["s"][0]) == pytest.approx(2.0 * math.cos(0.05) / (1 - 0.1 * kappa), rel=1e-12)
+    # past the last knot the table holds its end value (CasADi's own bspline gives 0 there)
+    x["s"] = np.array([20.0])
+    end = float(ref(12.0))
+    xi = program.continuous(x, np.array([0.0, 0.1]), 0.0)
+    assert float(xi["s"][0]) == pytest.approx(2.0 * math.cos(0.05) / (1 - 0.1 * end), rel=1e-12)
