@@ -5,8 +5,10 @@ parsed with ``ast.parse`` and every node is checked against a whitelist; nothing
 Pure stdlib on purpose: clients import this module to validate files without casadi or numpy.
 
 Shapes: ``()`` scalar, ``(n,)`` vector, ``(r, c)`` matrix. ``(1,)`` is canonicalised to ``()``
-everywhere (a dim-1 control is a scalar), so ``u[0]`` on a scalar is fine. Error columns are
-1-based character positions in the expression text.
+everywhere (a dim-1 control is a scalar), so ``u[0]`` on a scalar is fine. A ``[...]`` literal
+stacks its elements, scalars and vectors alike (``[p, v]``); a ``[[...], [...]]`` matrix takes
+scalars. ``interp(name, x)`` reads a lookup table (a ``Table`` name, the problem's ``tables:``)
+at a scalar x. Error columns are 1-based character positions in the expression text.
 """
 
 from __future__ import annotations
