@@ -326,3 +326,24 @@ def test_a_bspline_table_is_generated_into_the_native_kernel() -> None:
     end = float(ref(12.0))
     xi = program.continuous(x, np.array([0.0, 0.1]), 0.0)
     assert float(xi["s"][0]) == pytest.approx(2.0 * math.cos(0.05) / (1 - 0.1 * end), rel=1e-12)
+
+
+def test_every_soft_hinge_kind_takes_an_l1_row() -> None:
+    data = load_problem("problems/rover.yaml").model_dump(mode="json", exclude_unset=True)
+    data["factors"].append({"type": "barrier", "name": "lane", "h": "2 - pose.y", "alpha": 1.0})
+    data["factors"][-1]["sigma"] = 0.01
+    for f in data["factors"]:
+        if f["type"] in ("control_bounds", "cbf", "barrier"):
+            f["l1"] = 2.0
+    problem = Problem.model_validate(data)
+    solver = Solver(problem)
+    l1 = [f for f in solver.program.families if f.kind == "l1"]
+    assert sorted(t for f in l1 for t, _ in f.names) == [
+        "cbf[bush].l1[{k}]",
+        "cbf[rock].l1[{k}]",
+        "control_bounds.l1[{k}]",
+        "lane.l1[{k}]",
+    ]
+    sol = solver.solve(problem.initial_state, 0.0)
+    assert sol.status in ("ok", "converged", "max_iterations", "constraint_violation")
+    assert "cbf[rock].l1[3]" in sol.residuals
