@@ -629,7 +629,7 @@ def infer_node(node: Node, kids: list[Shape], env: Mapping[str, Kind]) -> Shape:
     if isinstance(node, Index):
         return index_plan(node, kids[0])[2]
     if isinstance(node, Vector):
-        return _canon((sum(stacked_rows(kids, node.items)),))
+        return _canon((sum(_stacked_rows(kids, node.items)),))
     for s, x in zip(kids, children(node), strict=True):
         if s != ():
             msg = f"elements of a [[...]] matrix literal must be scalars, got {format_shape(s)}"
@@ -637,7 +637,7 @@ def infer_node(node: Node, kids: list[Shape], env: Mapping[str, Kind]) -> Shape:
     return (len(node.rows), len(node.rows[0]))
 
 
-def stacked_rows(shapes: list[Shape], items: tuple[Node, ...]) -> list[int]:
+def _stacked_rows(shapes: list[Shape], items: tuple[Node, ...]) -> list[int]:
     """Rows each element of a vector literal contributes: a scalar 1, an (n,) vector n (the
     literal stacks them, so ``[p, v]`` of two 3-vectors is a 6-vector)."""
     out = []
