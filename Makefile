@@ -74,7 +74,7 @@ bench: $(STAMP)
 	$(VENV)/bin/graphmpc bench problems/pendulum_on_cart.yaml --baseline casadi --ticks 100 --prepare
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100 --prepare
-	$(VENV)/bin/graphmpc bench problems/chain_mass_5.yaml --baseline casadi --ticks 100
+	$(VENV)/bin/graphmpc bench examples/acados/chain_mass_5.yaml --baseline casadi --ticks 100
 	$(PY) -m bench.scenarios
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 1
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 4

@@ -27,7 +27,7 @@ reference:
     p: [0.198, 0.0, 0.0, 0.396, 0.0, 0.0]
     v: [0.0, 0.0, 0.0]
 factors:
-  - {type: dynamics, sigma: {p: 0.001, v: 0.001}}
+  - {type: dynamics}   # held exactly, as acados does (multiple shooting)
   # W = 2 q: q = 1 -> sigma 0.7071, the end mass q = M + 1 = 2 -> 0.5; R = 2e-2 -> 7.071
   - type: reference
     sigma: {p: [0.7071, 0.7071, 0.7071, 0.5, 0.5, 0.5], v: 0.7071}

@@ -25,7 +25,7 @@ reference:
   type: setpoint
   state: {q: [0.0, 0.0], dq: [0.0, 0.0]}
 factors:
-  - {type: dynamics, sigma: {q: 0.001, dq: 0.001}}
+  - {type: dynamics}   # held exactly, as acados does (multiple shooting)
   # W = 2e3 -> sigma 0.02236, W = 2e-2 -> 7.071 (stages: sigma_eff = sigma / sqrt(dt))
   - {type: reference, sigma: {q: [0.02236, 0.02236], dq: [7.071, 7.071]}}
   - {type: terminal, sigma: {q: [0.02236, 0.02236], dq: [7.071, 7.071]}}

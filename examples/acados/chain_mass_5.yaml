@@ -24,7 +24,7 @@ reference:
     p: [0.198, 0.0, 0.0, 0.396, 0.0, 0.0, 0.594, 0.0, 0.0, 0.792, 0.0, 0.0]
     v: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 factors:
-  - {type: dynamics, sigma: {p: 0.001, v: 0.001}}
+  - {type: dynamics}   # held exactly, as acados does (multiple shooting)
   # W = 2 q: q = 1 -> sigma 0.7071, the end mass q = M + 1 = 4 -> 0.3536; R = 2e-2 -> 7.071
   - type: reference
     sigma:
