@@ -129,7 +129,9 @@ def test_iteration_sweep_sets_the_realtime_iterations(tmp_path) -> None:
     data = _bench(tmp_path, "problems/circle.yaml", "--sweep", "iterations=1,3")
     levels = data["results"]
     assert [r["sweep"]["iterations"] for r in levels] == [1, 3]
-    assert [r["graphmpc"]["iterations"]["median"] for r in levels] == [1, 3]
+    one, three = (r["graphmpc"]["iterations"]["median"] for r in levels)
+    # a tick adds iterations (constraint_iterations) only while its plan is off the model
+    assert 1 <= one < three and three >= 3
 
 
 def test_dfbc_baseline_tracks_the_figure_eight() -> None:
