@@ -144,6 +144,12 @@ class Solution(Message):
         default_factory=list, description="every hard constraint (hard: true), in factor order"
     )
     message: str = ""
+    catalogue_id: str = Field(
+        "",
+        description="ProblemInfo.catalogue_id of the compiled problem that computed it (set by "
+        "the solver that solved, never looked up after the solve): a client re-reads "
+        "ProblemInfo when it changes (a swap); empty for a solver no service labelled",
+    )
 
 
 class SolveReply(Solution):
@@ -155,11 +161,6 @@ class Plan(SolveReply):
     and a solve query's (seq 0, published after the reply)."""
 
     seq: int = 0
-    catalogue_id: str = Field(
-        "",
-        description="ProblemInfo.catalogue_id of the problem that produced it: a client "
-        "re-reads ProblemInfo when it changes (a swap)",
-    )
 
 
 ErrorCode = Literal[
@@ -264,6 +265,11 @@ class Setpoint(Message):
     yaw_deg: float | None = None
     projected: bool = Field(
         False, description="the control was outside the problem's bounds and was clipped"
+    )
+    catalogue_id: str = Field(
+        "",
+        description="source plan/playback: the catalogue_id of the plan whose control this is; "
+        "attitude_hold/failsafe: empty (no plan's control)",
     )
 
 

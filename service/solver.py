@@ -51,6 +51,9 @@ class Solver:
         self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
         # prepare(): (t, the Solution's reference and obstacles, the multipliers before)
         self._prepared: tuple | None = None
+        # ProblemInfo.catalogue_id of this compiled problem, set by whoever serves it: every
+        # Solution carries it, so an answer names the problem that computed it (issue 23)
+        self.catalogue_id = ""
 
     # ----------------------------------------------------------------------------- inputs
     def set_obstacles(self, updates: list[ObstacleUpdate]) -> None:
@@ -157,6 +160,7 @@ class Solver:
         values, status, iterations, message = run
         report = time.perf_counter()
         sol = self._reporter.solution(values, status, iterations, t, context, start, message)
+        sol.catalogue_id = self.catalogue_id
         # the report left the kernel's columns at the solution: the next tick's warm start
         prog = self.program
         self._previous = None
@@ -267,4 +271,5 @@ class Solver:
             solve_ms=(time.perf_counter() - start) * 1000.0,
             residuals={},
             message=message,
+            catalogue_id=self.catalogue_id,
         )

@@ -93,6 +93,7 @@ class Bridge:
         self._action: Any = None
         self._was_offboard = False
         self._looping = False
+        self._flown_id = ""  # catalogue_id of the plan adopted last: what plan/playback fly
 
     # ------------------------------------------------------------------------- plumbing
 
@@ -316,6 +317,8 @@ class Bridge:
             return
         if cmd is None or self.machine.latched is not None:
             return  # latched (a watchdog fired while we solved): the failsafe owns the stream
+        if step.adopted is not None:
+            self._flown_id = step.adopted.catalogue_id
         await self._send(cmd, self.clock.elapsed(now))
         sol = step.adopted
         if sol is None:
@@ -360,7 +363,7 @@ class Bridge:
         self._last_sent = time.monotonic()
         self.guard.sent("rates" if isinstance(sp, RateSetpoint) else "attitude")
         self.stats.setpoints_sent += 1
-        self._put("setpoint", setpoint_message(sp, t))
+        self._put("setpoint", setpoint_message(sp, t, self._flown_id))
         return True
 
     # ------------------------------------------------------------------------ failsafe

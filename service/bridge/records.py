@@ -91,8 +91,11 @@ def tick_record(t: float, wall: float, p_enu: Sequence[float], sol: Solution) ->
     return TickRecord(t, wall, p.tolist(), ref_p, err, clearance, sol.solve_ms, sol.status)
 
 
-def setpoint_message(sp: RateSetpoint | AttitudeSetpoint, t: float) -> Setpoint:
-    """The Setpoint published for what was sent (t on the plan clock)."""
+def setpoint_message(
+    sp: RateSetpoint | AttitudeSetpoint, t: float, catalogue_id: str = ""
+) -> Setpoint:
+    """The Setpoint published for what was sent (t on the plan clock); catalogue_id is that of
+    the plan whose control a plan/playback setpoint is."""
     if isinstance(sp, RateSetpoint):
         r = sp.rates_deg
         return Setpoint(
@@ -103,6 +106,7 @@ def setpoint_message(sp: RateSetpoint | AttitudeSetpoint, t: float) -> Setpoint:
             thrust=sp.thrust,
             source=sp.source,  # type: ignore[arg-type]
             projected=sp.projected,
+            catalogue_id=catalogue_id if sp.source in ("plan", "playback") else "",
         )
     return Setpoint(
         t=t,

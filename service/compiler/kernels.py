@@ -8,7 +8,17 @@ CasADi FunctionBuffer evaluation (casadi backend, the fallback when no C compile
 One Kernel must not be called from two threads at once: it owns its work arrays and buffers.
 Build one library per thread instead (a cache hit costs a dlopen and a few allocations).
 
-Function names are exported C symbols; the .so stays loaded for the life of the process.
+Function names are exported C symbols, looked up per library (each is its own RTLD_LOCAL
+dlopen). A library is unloaded (dlclose) once its last Kernel is garbage, where ctypes offers it.
+
+The cache (docs/security.md, "What the kernel cache trusts"): a directory only this user can
+write (created 0700; another one is refused for a private temporary directory, with a warning),
+holding `<key>.so` and `<key>.so.sha256` (its size and digest, written after it, each by an
+atomic rename). The key hashes the generated C, the compiler and its flags, nothing else. A
+library is loaded only if it is a regular file of this user that nobody else can write, whose
+size and digest match and which has every expected symbol; anything else is stale: one log
+line, rebuilt, never a crash. The cache is bounded: least recently used libraries are removed
+beyond GRAPHMPC_CACHE_MAX_MB (default 256).
 """
 
 from __future__ import annotations
@@ -21,9 +31,12 @@ import os
 import secrets
 import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
+import threading
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +56,14 @@ _CODEGEN = {"with_header": False, "casadi_int": "long long int", "casadi_real": 
 _CINT = ctypes.c_longlong
 _DPTR = ctypes.POINTER(ctypes.c_double)
 _warned = False  # the fallback warning is logged once per process
+# RTLD_NOW: a library with an unresolved symbol fails at dlopen, not at its first call
+_DLOPEN_MODE = getattr(os, "RTLD_NOW", 0) | getattr(os, "RTLD_LOCAL", 0)
+_DIGEST = ".sha256"  # beside <key>.so: "graphmpc-kernel <sha256 hex> <size>\n"
+_DIGEST_TAG = "graphmpc-kernel"
+_MAX_CACHE_MB = 256  # default size bound of the cache directory; GRAPHMPC_CACHE_MAX_MB
+_TMP_MAX_AGE_S = 3600.0  # a builder's temp file older than this was left by a killed process
+_private: Path | None = None  # this process's own cache dir once the shared one was refused
+_private_lock = threading.Lock()
 
 
 class Kernel:
@@ -88,7 +109,7 @@ class _NativeKernel(Kernel):
         # of `mem`) through a partial was the fastest variant measured: ~0.4 us vs ~1.2 us with
         # argtypes set, ~0.8 us via a CFUNCTYPE prototype.
         self._eval = functools.partial(getattr(lib, self.name), arg, res, iw, w, mem)
-        self._lib = lib
+        self._lib = lib  # the library stays loaded while a kernel of it lives (see _release)
 
     def __call__(self) -> None:
         if self._eval():
@@ -166,9 +187,106 @@ def _warn_once(message: str) -> None:
         log.warning(message)
 
 
+class _StaleError(Exception):
+    """A cached library that must not be loaded (why, in one line): it is rebuilt."""
+
+
+def _trusted_dir(cache_dir: Path) -> Path:
+    """cache_dir (created 0700) if only this user can write it, else this process's private
+    directory, with one warning: a directory others can write could hold their code."""
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        reason = _untrusted(os.stat(cache_dir), "directory")
+    except OSError as e:
+        reason = f"cannot be created or read ({e.strerror})"
+    if reason is None:
+        return cache_dir
+    global _private
+    with _private_lock:
+        if _private is None:
+            _private = Path(tempfile.mkdtemp(prefix="graphmpc-kernels-"))  # 0700, unique
+            log.warning(
+                "kernel cache %s refused: %s; kernels are built in %s for this process",
+                cache_dir,
+                reason,
+                _private,
+            )
+        return _private
+
+
+def _untrusted(st: os.stat_result, what: str) -> str | None:
+    """Why a cache directory or file with this stat may hold someone else's code, or None."""
+    if what == "directory" and not stat.S_ISDIR(st.st_mode):
+        return "not a directory"
+    if what == "file" and not stat.S_ISREG(st.st_mode):
+        return "not a regular file"
+    if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
+        return f"{what} owned by uid {st.st_uid}, not this user ({os.geteuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"{what} writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _file_digest(f) -> str:
+    h = hashlib.sha256()
+    for chunk in iter(lambda: f.read(1 << 20), b""):
+        h.update(chunk)
+    return h.hexdigest()
+
+
+def _read_digest(path: Path) -> tuple[str, int]:
+    """(sha256 hex, size) from the digest file beside a library; _StaleError if unusable."""
+    side = path.with_name(path.name + _DIGEST)
+    try:
+        fd = os.open(side, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except FileNotFoundError:
+        raise _StaleError("no digest file beside it") from None
+    except OSError as e:
+        raise _StaleError(f"its digest file cannot be read ({e.strerror})") from None
+    with os.fdopen(fd, "rb") as f:
+        if reason := _untrusted(os.fstat(f.fileno()), "digest file"):
+            raise _StaleError(reason)
+        words = f.read(200).decode("ascii", "replace").split()
+    if len(words) != 3 or words[0] != _DIGEST_TAG or not words[2].isdigit():
+        raise _StaleError("its digest file is malformed")
+    return words[1], int(words[2])
+
+
+def _verify(path: Path) -> bool:
+    """True: the library may be loaded; False: there is none. _StaleError: one that must not be."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except FileNotFoundError:
+        return False
+    except OSError as e:  # ELOOP: a symbolic link
+        raise _StaleError(f"cannot be opened as a plain file ({e.strerror})") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if reason := _untrusted(st, "file"):
+            raise _StaleError(reason)
+        digest, size = _read_digest(path)
+        if st.st_size != size:
+            raise _StaleError(f"{st.st_size} bytes where its digest file says {size}")
+        if _file_digest(f) != digest:
+            raise _StaleError("its content does not match its sha256 digest")
+    return True
+
+
+def _discard(path: Path) -> None:
+    for p in (path, path.with_name(path.name + _DIGEST)):
+        try:
+            p.unlink(missing_ok=True)
+        except OSError as e:
+            log.debug("kernel cache: cannot remove %s: %s", p, e)
+
+
 def _compile(cc: list[str], src: Path, out: Path) -> float:
-    """Compile src to out atomically (concurrent builders each write a private temp file)."""
-    tmp = out.with_name(f"{out.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    """Compile src to out and write its digest beside it, each by an atomic rename (concurrent
+    builders each write private temp files; a reader between the renames sees a mismatch,
+    which is stale, never an unverified load)."""
+    token = f"{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    tmp = out.with_name(f"{out.name}.{token}")
+    side_tmp = out.with_name(f"{out.name}{_DIGEST}.{token}")
     cmd = [*cc, *_FLAGS, "-o", str(tmp), str(src), "-lm"]
     try:
         t0 = time.perf_counter()
@@ -181,30 +299,134 @@ def _compile(cc: list[str], src: Path, out: Path) -> float:
             tail = (proc.stderr or proc.stdout).strip()[-2000:]
             msg = f"compiling factor kernels failed (exit {proc.returncode}): {shlex.join(cmd)}"
             raise RuntimeError(f"{msg}\n{tail}")
+        os.chmod(tmp, 0o700)  # the compiler's mode follows the umask
+        with open(tmp, "rb") as f:
+            digest = _file_digest(f)
+        size = tmp.stat().st_size
+        fd = os.open(side_tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{_DIGEST_TAG} {digest} {size}\n")
         os.replace(tmp, out)
+        os.replace(side_tmp, out.with_name(out.name + _DIGEST))
         return seconds
     finally:
         tmp.unlink(missing_ok=True)
+        side_tmp.unlink(missing_ok=True)
+
+
+def _release(handle: int) -> None:
+    """dlclose a library no Kernel uses any more (glibc unmaps it at its last reference)."""
+    try:
+        from _ctypes import dlclose  # POSIX CPython; absent elsewhere: the library stays
+    except ImportError:
+        return
+    try:
+        dlclose(handle)
+    except OSError as e:
+        log.debug("kernel cache: dlclose: %s", e)
+
+
+def _load(path: Path, fns: list[ca.Function]) -> ctypes.CDLL:
+    """dlopen a verified library and check it has what the kernels call; _StaleError otherwise."""
+    try:
+        lib = ctypes.CDLL(str(path), mode=_DLOPEN_MODE)
+    except OSError as e:
+        raise _StaleError(f"dlopen failed: {str(e)[:300]}") from None
+    try:
+        want = [f"{_SOURCE}_casadi_int_size"]
+        want += [n for fn in fns for n in (fn.name(), f"{fn.name()}_work")]
+        missing = [n for n in want if not hasattr(lib, n)]  # AttributeError: undefined symbol
+        if missing:
+            names = ", ".join(missing[:3])
+            raise _StaleError(f"it lacks {len(missing)} expected symbols ({names})")
+        if getattr(lib, want[0])() != ctypes.sizeof(_CINT):
+            raise _StaleError(f"its casadi_int is not {ctypes.sizeof(_CINT)} bytes")
+    except BaseException:
+        _release(lib._handle)
+        raise
+    weakref.finalize(lib, _release, lib._handle)
+    return lib
+
+
+def _max_cache_bytes() -> int:
+    try:
+        mb = float(os.environ.get("GRAPHMPC_CACHE_MAX_MB", _MAX_CACHE_MB))
+    except ValueError:
+        mb = _MAX_CACHE_MB
+    return int(max(mb, 0.0) * (1 << 20))  # 0: only the library just built stays
+
+
+def clean(cache_dir: Path, keep: Path | None = None, limit: int | None = None) -> int:
+    """Remove the least recently used libraries (by mtime: a hit touches its library) until the
+    directory holds at most `limit` bytes (GRAPHMPC_CACHE_MAX_MB), and temp files a killed
+    builder left. Never `keep`; a library removed while another process has it loaded stays
+    mapped there (unlink). Returns the bytes removed."""
+    limit = _max_cache_bytes() if limit is None else limit
+    now, removed = time.time(), 0
+    libs: list[tuple[float, int, Path]] = []
+    try:
+        entries = list(os.scandir(cache_dir))
+    except OSError:
+        return 0
+    for e in entries:
+        try:
+            st = e.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if e.name.endswith(".tmp") and now - st.st_mtime > _TMP_MAX_AGE_S:
+            Path(e.path).unlink(missing_ok=True)
+        elif e.name.endswith(".so"):
+            libs.append((st.st_mtime, st.st_size, Path(e.path)))
+    total = sum(size for _, size, _ in libs)
+    for _, size, path in sorted(libs):
+        if total <= limit:
+            break
+        if keep is not None and path == keep:
+            continue
+        _discard(path)
+        total -= size
+        removed += size
+    return removed
 
 
 def _native(fns: list[ca.Function], cc: list[str], cache_dir: Path) -> KernelLibrary:
     gen = ca.CodeGenerator(f"{_SOURCE}.c", _CODEGEN)
     for fn in fns:
         gen.add(fn)
-    cache_dir.mkdir(parents=True, exist_ok=True)
+    cache_dir = _trusted_dir(cache_dir)
     with tempfile.TemporaryDirectory(prefix="graphmpc-kernels-") as tmp:
         gen.generate(f"{tmp}{os.sep}")
         src = Path(tmp) / f"{_SOURCE}.c"
         h = hashlib.sha256(src.read_bytes())
         h.update("\0".join(["", *cc, *_FLAGS, "-lm"]).encode())
         path = cache_dir / f"{h.hexdigest()}.so"
-        cache_hit = path.exists()
-        seconds = 0.0 if cache_hit else _compile(cc, src, path)
-    lib = ctypes.CDLL(str(path))
-    if getattr(lib, f"{_SOURCE}_casadi_int_size")() != ctypes.sizeof(_CINT):
-        raise RuntimeError(f"{path}: casadi_int is not {ctypes.sizeof(_CINT)} bytes")
+        seconds, cache_hit = 0.0, False
+        for attempt in range(2):
+            built = False
+            try:
+                cache_hit = _verify(path)
+                if not cache_hit:
+                    seconds, built = _compile(cc, src, path), True
+                lib = _load(path, fns)
+                break
+            except _StaleError as e:
+                if built or attempt:  # what was just built does not load: no retry
+                    raise RuntimeError(f"kernel library {path} does not load: {e}") from None
+                log.warning("kernel cache: %s is stale (%s): rebuilding it", path, e)
+                _discard(path)
+    if cache_hit:
+        try:
+            os.utime(path)  # most recently used, for clean()
+        except OSError:
+            pass
+    else:
+        clean(cache_dir, keep=path)
     kernels: dict[str, Kernel] = {fn.name(): _NativeKernel(fn, lib) for fn in fns}
-    return KernelLibrary("native", kernels, path, cache_hit, seconds, path.stat().st_size)
+    try:
+        size = path.stat().st_size
+    except OSError:  # another process's clean() removed it meanwhile: it stays mapped here
+        size = 0
+    return KernelLibrary("native", kernels, path, cache_hit, seconds, size)
 
 
 def build(

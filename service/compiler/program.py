@@ -10,7 +10,6 @@ continuous dynamics and discrete step (warm starts, the bench plant).
 
 from __future__ import annotations
 
-import hashlib
 import time
 
 import casadi as ca
@@ -34,8 +33,11 @@ class Program:
         self.families = sorted(
             self._families(Builder(problem, model)), key=lambda f: (f.steps.start, f.steps.stop)
         )
-        tag = hashlib.sha256(problem.model_dump_json().encode()).hexdigest()[:10]
-        self._prefix = f"gm{tag}"
+        # One fixed prefix: the cache key is the generated C, so a problem that only differs
+        # in what compiles to nothing (description, solver.iterations) reuses its kernel. The
+        # names never clash: each library is its own dlopen (RTLD_LOCAL, no soname) whose
+        # exported wrappers call static code, and ctypes looks names up per handle.
+        self._prefix = "gm"
         functions = [self._all(), self._continuous(), self._discrete()]
         for i, f in enumerate(self.families):
             functions.append(_renamed(f.fn, self._single(i)))

@@ -127,6 +127,7 @@ class Instance:
         self, problem: Problem, yaml_text: str, solver, info: ProblemInfo | None = None
     ) -> None:
         info = info or self._describe(problem, yaml_text, solver)
+        solver.catalogue_id = info.catalogue_id
         self._problem, self._yaml, self._solver = problem, yaml_text, solver
         self._obstacle_names = {o.name for o in problem.obstacles}
         self._info = info
@@ -163,9 +164,9 @@ class Instance:
         return self._info
 
     def plan(self, reply: SolveReply, seq: int = 0) -> Plan:
-        """A reply as the Plan to publish, tagged with the catalogue in force."""
-        cid = self._info.catalogue_id
-        return reply_from(reply, self.name, cls=Plan, seq=seq, catalogue_id=cid)
+        """A reply as the Plan to publish. Its catalogue_id is the reply's own, the one of the
+        solver that computed it: a swap between the solve and this call must not relabel it."""
+        return reply_from(reply, self.name, cls=Plan, seq=seq)
 
     # -------------------------------------------------------------------------------- solve
 
@@ -266,6 +267,7 @@ class Instance:
             raise RuntimeError(f"instance {self.name} is already owned by {self.owner}")
         with self._swap_lock:  # a swap in progress installs both solvers, or neither
             external = _Slot(_compile(self.limits.with_deadline(self._problem)))
+            external.solver.catalogue_id = self._info.catalogue_id
             with self._slot_lock:
                 self.owner, self._external = owner, external
         log.info("instance %s: owned by %s (network solves use their own solver)", self.name, owner)
@@ -343,6 +345,9 @@ class Instance:
                 main = _Slot(_compile(deadlined))
                 external = _Slot(_compile(deadlined)) if self.owner is not None else None
                 info = self._describe(problem, yaml_text, main.solver)
+                for slot in (main, external):
+                    if slot is not None:  # labelled before any solve can reach them
+                        slot.solver.catalogue_id = info.catalogue_id
             with self._slot_lock, self._obstacle_lock:
                 # pending updates named the old problem's obstacles: the new slots start empty
                 self._main, self._external = main, external
@@ -361,12 +366,10 @@ class Instance:
     def publish(self, suffix: str, msg: BaseModel) -> None:
         """Put msg as JSON on graphmpc/@v1/<instance>/<suffix>.
 
-        A Plan from outside the service (the MAVSDK bridge publishes the plan it flies) is tagged
-        with the catalogue in force, as the service's own plans are, so a client can tell which
-        ProblemInfo describes it.
+        A Plan from outside the service (the MAVSDK bridge publishes the plan it flies) carries
+        the catalogue_id its solver gave it; it is never filled in from the problem in force at
+        publish time, which may be a newer one than the plan's (issue 23, D1).
         """
         if self._publish is None:
             raise RuntimeError(f"instance {self.name}: the service is not started")
-        if isinstance(msg, Plan) and not msg.catalogue_id:
-            msg = msg.model_copy(update={"catalogue_id": self._info.catalogue_id})
         self._publish(suffix, msg)

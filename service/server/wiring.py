@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
+
+from pydantic import BaseModel
 
 from schemas.keys import ALIVE, ERROR, JSON, PLAN, PROBLEM, SOLVE, SWAP, key
 from schemas.load import ProblemError
@@ -21,9 +23,17 @@ from service.server.workers import Mailbox, QueryQueue
 if TYPE_CHECKING:
     import zenoh
 
-    from service.server.service import Service
-
 log = logging.getLogger("graphmpc.server")
+
+
+class Host(Protocol):
+    """What a Wiring needs of the service that owns it (service.server.service.Service is one;
+    naming it here instead would make the two modules import each other)."""
+
+    session: zenoh.Session | None
+    stats: dict[str, int]
+
+    def publish(self, instance: str, suffix: str, msg: BaseModel) -> None: ...
 
 
 def _payload(query: zenoh.Query) -> bytes:
@@ -41,7 +51,7 @@ def reply_error(query: zenoh.Query, err: ErrorReply) -> None:
 class Wiring:
     """The Zenoh side of one Instance: its declarations, queue and mailbox."""
 
-    def __init__(self, service: Service, inst: Instance, max_queue: int):
+    def __init__(self, service: Host, inst: Instance, max_queue: int):
         self.inst = inst
         self.service = service
         self.solves: QueryQueue[zenoh.Query] = QueryQueue(

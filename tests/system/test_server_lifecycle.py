@@ -186,7 +186,7 @@ def test_in_process_publish_and_bridge_hookup(monkeypatch):
             assert Status.model_validate_json(got[0]) == status
             sub.undeclare()
 
-            # A plan the bridge publishes is tagged with the catalogue in force.
+            # A plan the bridge publishes carries the catalogue of the solver that computed it.
             plans, seen = [], threading.Event()
             sub = c.session.declare_subscriber(
                 key("local", "plan"), lambda s: (plans.append(s.payload.to_bytes()), seen.set())
@@ -195,11 +195,11 @@ def test_in_process_publish_and_bridge_hookup(monkeypatch):
             inst = svc.instances["local"]
             reply = inst.solve(SolveRequest(state=X0))
             flown = Plan.model_validate(reply.model_dump() | {"seq": 3})
-            assert flown.catalogue_id == ""
+            cid = c.get_problem("local").catalogue_id
+            assert cid and flown.catalogue_id == cid
             inst.publish("plan", flown)
             assert seen.wait(10)
-            cid = c.get_problem("local").catalogue_id
-            assert cid and Plan.model_validate_json(plans[-1]).catalogue_id == cid
+            assert Plan.model_validate_json(plans[-1]).catalogue_id == cid
             sub.undeclare()
 
         calls = {}

@@ -103,7 +103,9 @@ def test_cache(tmp_path: Path) -> None:
     check(again, small(), np.random.default_rng(2))
     other = build([mapped()], backend="native", cache_dir=tmp_path)
     assert not other.cache_hit and other.path != first.path
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([first.path.name, other.path.name])
+    libs = [first.path.name, other.path.name]
+    want = sorted(libs + [f"{name}.sha256" for name in libs])  # each with its digest beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == want
 
 
 def test_cache_dir_resolution(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
