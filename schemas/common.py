@@ -10,10 +10,11 @@ quantity in SI units a vehicle problem needs (a million km, 30 years in seconds)
 
 from __future__ import annotations
 
+import keyword
 import math
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
 MAX_MAGNITUDE = 1e9
@@ -29,7 +30,23 @@ Sigma = Annotated[float, Field(gt=0.0, description="standard deviation")]
 SigmaSpec = Sigma | list[Annotated[float, Field(gt=0.0)]]
 # an expression of the safe language (schemas/expressions.py): text, a number or a list of them
 Expr = str | float | list[str | float | list[str | float]]
-Name = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)]
+RESERVED_NAMES = frozenset(keyword.kwlist)  # None, True, False and the keywords: never a name
+
+
+def _not_reserved(name: str) -> str:
+    if name in RESERVED_NAMES:
+        # an expression would read `None` as the constant, `lambda` as syntax, not the name
+        raise ValueError(
+            f"{name!r} is reserved (a Python keyword or constant): choose another name"
+        )
+    return name
+
+
+Name = Annotated[
+    str,
+    Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64),
+    AfterValidator(_not_reserved),
+]
 
 # the pydantic error type of a number out of range; its ctx names the field below the model
 OUT_OF_RANGE = "out_of_range"

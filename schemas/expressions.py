@@ -380,6 +380,11 @@ def _count(node: Node) -> int:
 def _parse_text(source: str) -> Node:
     if len(source) > MAX_LENGTH:
         raise ExpressionError(f"expression is {len(source)} characters; at most {MAX_LENGTH}")
+    if not source.isascii():
+        # Python folds identifiers to NFKC (`ｐｉ` would silently mean `pi`): what a reviewer
+        # reads in the YAML must be what compiles, so only ASCII gets that far
+        i, ch = next((i, c) for i, c in enumerate(source) if not c.isascii())
+        raise ExpressionError(f"non-ASCII character {ch!r} (U+{ord(ch):04X}); use ASCII", i + 1)
     if "#" in source:
         raise ExpressionError("comments are not allowed", source.index("#") + 1)
     # YAML block scalars keep newlines; as spaces they keep columns and need no continuation

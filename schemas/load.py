@@ -59,8 +59,8 @@ def field_path(loc: tuple[Any, ...], data: Any) -> str:
             tag_dropped = True
             continue
         tag_dropped = False
-        if part in ("function-after", "function-before", "function-wrap"):
-            continue
+        if part in ("function-after", "function-before", "function-wrap", "[key]"):
+            continue  # [key]: the error is the mapping key's, which the path already names
         out += f".{part}" if out else str(part)
         node = node.get(part) if isinstance(node, dict) else None
     return out
@@ -126,14 +126,15 @@ _Loader.add_implicit_resolver(
 )
 
 
-class _RecursiveAliasError(Exception):
-    pass
+class RecursiveAliasError(Exception):
+    """A YAML node that contains itself (`a: &a [*a]`)."""
 
 
-def _expanded_size(data: Any) -> int:
-    """Nodes of the tree with every alias expanded (memoised per shared object: linear time).
+def expanded_size(data: Any, cap: int = MAX_NODES) -> int:
+    """Nodes of the tree with every alias expanded (memoised per shared object: linear time),
+    counting stopped past cap.
 
-    _RecursiveAliasError for a node that contains itself (YAML allows `a: &a [*a]`).
+    RecursiveAliasError for a node that contains itself (YAML allows `a: &a [*a]`).
     """
     sizes: dict[int, int] = {}
     open_nodes: set[int] = set()
@@ -146,10 +147,10 @@ def _expanded_size(data: Any) -> int:
         if children_done:
             open_nodes.discard(id(node))
             total = 1 + sum(sizes.get(id(k), 1) for k in kids)
-            sizes[id(node)] = min(total, MAX_NODES + 1)
+            sizes[id(node)] = min(total, cap + 1)
             continue
         if id(node) in open_nodes:
-            raise _RecursiveAliasError
+            raise RecursiveAliasError
         if id(node) in sizes:
             continue
         open_nodes.add(id(node))
@@ -179,8 +180,8 @@ def parse_problem(text: str, source: str = "<problem>") -> Problem:
     if not isinstance(data, dict):
         raise ProblemError(source, ["the file must hold a mapping (name: ..., model: ..., ...)"])
     try:
-        size = _expanded_size(data)
-    except _RecursiveAliasError:
+        size = expanded_size(data)
+    except RecursiveAliasError:
         raise ProblemError(source, ["an alias refers to a node that contains it"]) from None
     if size > MAX_NODES:
         raise ProblemError(source, [f"more than {MAX_NODES} values once aliases are expanded"])

@@ -94,6 +94,18 @@ class SolveRequest(Inbound):
     def _finite(cls, v: Components) -> Components:
         return _finite_components(v)
 
+    @field_validator("obstacles")
+    @classmethod
+    def _one_override_each(cls, v: list[ObstacleUpdate] | None) -> list[ObstacleUpdate] | None:
+        # each names one of the problem's obstacles (the service also bounds their number by
+        # the problem's): a repeated name is a mistake or an attempt to make the solve costly
+        seen: set[str] = set()
+        for u in v or []:
+            if u.name in seen:
+                raise ValueError(f"obstacle {u.name!r} is overridden more than once")
+            seen.add(u.name)
+        return v
+
     @field_validator("t")
     @classmethod
     def _finite_t(cls, v: float) -> float:

@@ -188,6 +188,15 @@ class Instance:
 
     def _solve(self, slot: _Slot, request: SolveRequest) -> SolveReply:
         solver = slot.solver
+        overrides = request.obstacles or []
+        if len(overrides) > len(solver.problem.obstacles):
+            # before the lock: the names (unique, SolveRequest checks) cannot all be known
+            raise InputError(
+                "invalid_request",
+                f"{len(overrides)} obstacle overrides; the problem has "
+                f"{len(solver.problem.obstacles)} obstacles",
+                "obstacles",
+            )
         with slot.lock:
             with self._obstacle_lock:
                 pending, slot.pending = list(slot.pending.values()), {}

@@ -18,12 +18,14 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas import manifolds
+from schemas.load import RecursiveAliasError, expanded_size
 from schemas.problem import Problem
 from service.errors import InputError
 
-_TOKEN = re.compile(r"[A-Za-z_]\w*|\d+\.?\d*(?:[eE][-+]?\d+)?|\*\*|[-+*/^()\[\],<>=]")
+# a name in any script (Python reads `ｐｉ` as `pi`), a number, `**`, or any other character:
+# whatever a string holds is counted, not only what the expression language would accept
+_TOKEN = re.compile(r"[^\W\d]\w*|\d+\.?\d*(?:[eE][-+]?\d+)?|\*\*|\S")
 _NOT_EXPRESSIONS = frozenset({"description", "name"})  # free text, not expression source
-_MAX_WALK_DEPTH = 64
 _Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when installed: 10x faster
 
 
@@ -56,7 +58,19 @@ class Limits(BaseModel):
         "horizon.steps x (state dimension + control dimension)",
     )
     max_expression_tokens: int = Field(
-        5000, ge=1, description="tokens (names, numbers, operators) of all the problem's strings"
+        5000,
+        ge=1,
+        description="tokens (names in any script, numbers, operators, any other character) of "
+        "all the problem's strings, a string an alias repeats counted each time",
+    )
+    max_expanded_values: int = Field(
+        50000,
+        ge=100,
+        description="values of a swap's YAML once its aliases are expanded (the largest shipped "
+        "problem has 170): checked before validation, which costs about 0.3 us per value",
+    )
+    max_parameter_values: int = Field(
+        10000, ge=1, description="numbers in one model parameter (a matrix counts rows x cols)"
     )
     compile_timeout_s: float = Field(
         30.0, gt=0.0, description="validating and compiling a swap (native kernel build included)"
@@ -116,7 +130,15 @@ class Limits(BaseModel):
             return  # parse_problem reports the syntax error or the nesting with its line
         if not isinstance(data, dict):
             return
-        self._walk(data)
+        try:
+            values = expanded_size(data, self.max_expanded_values)
+        except RecursiveAliasError:
+            return  # parse_problem names it
+        if values > self.max_expanded_values:
+            what = f"more than {self.max_expanded_values} values once aliases are expanded"
+            _refuse("yaml", what, self.max_expanded_values, "max_expanded_values")
+        self._check_parameters(data.get("model"))
+        self._count_tokens(data)
         for key, limit, name in (
             ("obstacles", self.max_obstacles, "max_obstacles"),
             ("factors", self.max_factors, "max_factors"),
@@ -197,41 +219,96 @@ class Limits(BaseModel):
                 "max_horizon_states",
             )
 
-    def _walk(self, data: Any) -> None:
-        """Expression tokens, iteratively; YAML aliases are counted once. The nesting depth is
-        schemas/load.py's to refuse (invalid_problem); this walk just stops below it."""
-        seen: set[int] = set()
-        tokens = 0
-        stack: list[tuple[Any, int, str]] = [(data, 0, "")]
-        while stack:
-            node, depth, where = stack.pop()
-            if depth > _MAX_WALK_DEPTH:
-                continue
-            if isinstance(node, dict | list):
-                if id(node) in seen:
-                    continue
-                seen.add(id(node))
-                items = node.items() if isinstance(node, dict) else enumerate(node)
-                for k, v in items:
-                    if isinstance(node, dict) and k in _NOT_EXPRESSIONS:
-                        continue
-                    path = (
-                        f"{where}[{k}]"
-                        if isinstance(node, list)
-                        else f"{where}.{k}"
-                        if where
-                        else str(k)
+    def _check_parameters(self, model: Any) -> None:
+        params = model.get("parameters") if isinstance(model, dict) else None
+        if not isinstance(params, dict):
+            return
+        for name, value in params.items():
+            n = _numbers(value, self.max_parameter_values)
+            if n > self.max_parameter_values:
+                _refuse(
+                    f"model.parameters.{name}",
+                    f"more than {self.max_parameter_values} numbers",
+                    self.max_parameter_values,
+                    "max_parameter_values",
+                )
+
+    def _count_tokens(self, data: dict) -> None:
+        """Expression tokens of the document with every alias expanded (a shared node's count is
+        worked out once and added at each use: linear time). Over the limit: refused with the
+        path of the string at which the count passes it, in document order."""
+        limit = self.max_expression_tokens
+        counts = _token_counts(data, limit)
+        if counts.get(id(data), 0) <= limit:
+            return
+        node, where, before = data, "", 0
+        while isinstance(node, dict | list):
+            for k, v in _children(node):
+                n = counts.get(id(v), 0) if isinstance(v, dict | list) else _tokens(v)
+                if before + n > limit:
+                    node = v
+                    where = (
+                        f"{where}[{k}]" if isinstance(k, int) else f"{where}.{k}" if where else k
                     )
-                    stack.append((v, depth + 1, path))
-            elif isinstance(node, str):
-                tokens += len(_TOKEN.findall(node))
-                if tokens > self.max_expression_tokens:
-                    _refuse(
-                        where,
-                        f"more than {tokens - 1} tokens",
-                        self.max_expression_tokens,
-                        "max_expression_tokens",
-                    )
+                    break
+                before += n
+            else:  # unreachable: the children add up to the total
+                break
+        _refuse(where, f"more than {limit} tokens", limit, "max_expression_tokens")
+
+
+def _children(node: dict | list) -> list[tuple[Any, Any]]:
+    if isinstance(node, list):
+        return list(enumerate(node))
+    return [(str(k), v) for k, v in node.items() if k not in _NOT_EXPRESSIONS]
+
+
+def _tokens(value: Any) -> int:
+    return len(_TOKEN.findall(value)) if isinstance(value, str) else 0
+
+
+def _token_counts(data: Any, cap: int) -> dict[int, int]:
+    """Per container (by id): its tokens with aliases expanded, capped at cap + 1. Iterative;
+    a node inside itself (a recursive alias, which parse_problem refuses) counts 0 there."""
+    counts: dict[int, int] = {}
+    open_nodes: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(data, False)]
+    while stack:
+        node, done = stack.pop()
+        if not isinstance(node, dict | list) or (id(node) in counts and not done):
+            continue
+        kids = [v for _, v in _children(node)]
+        if done:
+            open_nodes.discard(id(node))
+            total = sum(
+                counts.get(id(v), 0) if isinstance(v, dict | list) else _tokens(v) for v in kids
+            )
+            counts[id(node)] = min(total, cap + 1)
+            continue
+        if id(node) in open_nodes:
+            continue
+        open_nodes.add(id(node))
+        stack.append((node, True))
+        stack.extend((v, False) for v in kids if isinstance(v, dict | list))
+    return counts
+
+
+def _numbers(value: Any, cap: int) -> int:
+    """Scalars of a (nested) list, aliases expanded, counting stopped past cap."""
+    if not isinstance(value, list):
+        return 1
+    sizes: dict[int, int] = {}
+    stack: list[tuple[list, bool]] = [(value, False)]
+    while stack:
+        node, done = stack.pop()
+        if done:
+            total = sum(sizes.get(id(x), 0) if isinstance(x, list) else 1 for x in node)
+            sizes[id(node)] = min(total, cap + 1)
+        elif id(node) not in sizes:
+            sizes[id(node)] = 0  # a list inside itself counts 0 there
+            stack.append((node, True))
+            stack.extend((x, False) for x in node if isinstance(x, list) and id(x) not in sizes)
+    return sizes[id(value)]
 
 
 def _dim(manifold: Any) -> int:

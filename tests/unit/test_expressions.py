@@ -327,9 +327,10 @@ def test_long_flat_expressions_need_no_recursion() -> None:
     assert lower(parse(text), {"s": ca.SX.sym("s")}).shape == (1, 1)
 
 
-def test_non_ascii_columns_count_characters() -> None:
-    e = error("θ + v + p", {"θ": (), "v": (3,), "p": (2,)})
-    assert (e.message, e.col) == ("cannot add (3,) and (2,)", 7)
+def test_non_ascii_is_refused_at_its_column() -> None:
+    # Python would fold `ｐ` to `p` (NFKC): expressions are ASCII (issue 23, D7)
+    e = error("v + θ + ｐ", {"θ": (), "v": (3,), "p": (2,)})
+    assert (e.message, e.col) == ("non-ASCII character 'θ' (U+03B8); use ASCII", 5)
 
 
 # ------------------------------------------------------------------------------------ lowering

@@ -89,7 +89,8 @@ def test_another_problems_kernel_under_the_expected_name_is_rebuilt(tmp_path, ca
     del ours
     gc.collect()
     replace(path, other.path.read_bytes())
-    shutil.copyfile(other.path.with_name(other.path.name + ".sha256"), f"{path}.sha256")
+    if (side := other.path.with_name(other.path.name + ".sha256")).exists():
+        shutil.copyfile(side, f"{path}.sha256")
     with caplog.at_level(logging.WARNING, "graphmpc"):
         again = build([fn()], backend="native", cache_dir=tmp_path)
     assert again.backend == "native" and not again.cache_hit and works(again)
@@ -134,7 +135,7 @@ def test_a_cache_directory_others_can_write_is_refused(tmp_path, caplog, monkeyp
     marker = tmp_path / "ran"
     _plant(path, marker, tmp_path)  # its digest file is still the good one's: no matter
     os.chmod(shared, 0o777)
-    monkeypatch.setattr(kernels, "_private", None)
+    monkeypatch.setattr(kernels, "_private", None, raising=False)  # no private dir made yet
     with caplog.at_level(logging.WARNING, "graphmpc"):
         lib = build([fn()], backend="native", cache_dir=shared)
     assert not marker.exists() and works(lib)
