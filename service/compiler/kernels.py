@@ -23,6 +23,7 @@ beyond GRAPHMPC_CACHE_MAX_MB (default 256).
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import functools
 import hashlib
@@ -58,8 +59,9 @@ _DPTR = ctypes.POINTER(ctypes.c_double)
 _warned = False  # the fallback warning is logged once per process
 # RTLD_NOW: a library with an unresolved symbol fails at dlopen, not at its first call
 _DLOPEN_MODE = getattr(os, "RTLD_NOW", 0) | getattr(os, "RTLD_LOCAL", 0)
-_DIGEST = ".sha256"  # beside <key>.so: "graphmpc-kernel <sha256 hex> <size>\n"
+_DIGEST = ".sha256"  # beside <key>.so: "graphmpc-kernel <key> <sha256 hex> <size>\n"
 _DIGEST_TAG = "graphmpc-kernel"
+_KEY_SYMBOL = f"{_SOURCE}_key"  # the cache key, compiled into the library after the hashed C
 _MAX_CACHE_MB = 256  # default size bound of the cache directory; GRAPHMPC_CACHE_MAX_MB
 _TMP_MAX_AGE_S = 3600.0  # a builder's temp file older than this was left by a killed process
 _private: Path | None = None  # this process's own cache dir once the shared one was refused
@@ -205,6 +207,9 @@ def _trusted_dir(cache_dir: Path) -> Path:
     with _private_lock:
         if _private is None:
             _private = Path(tempfile.mkdtemp(prefix="graphmpc-kernels-"))  # 0700, unique
+            # removed at exit (what is loaded stays mapped until then); a killed process
+            # leaves it in the temp directory
+            atexit.register(shutil.rmtree, _private, True)
             log.warning(
                 "kernel cache %s refused: %s; kernels are built in %s for this process",
                 cache_dir,
@@ -246,10 +251,12 @@ def _read_digest(path: Path) -> tuple[str, int]:
     with os.fdopen(fd, "rb") as f:
         if reason := _untrusted(os.fstat(f.fileno()), "digest file"):
             raise _StaleError(reason)
-        words = f.read(200).decode("ascii", "replace").split()
-    if len(words) != 3 or words[0] != _DIGEST_TAG or not words[2].isdigit():
+        words = f.read(300).decode("ascii", "replace").split()
+    if len(words) != 4 or words[0] != _DIGEST_TAG or not words[3].isdigit():
         raise _StaleError("its digest file is malformed")
-    return words[1], int(words[2])
+    if words[1] != path.stem:
+        raise _StaleError(f"its digest file is that of another kernel ({words[1][:12]}...)")
+    return words[2], int(words[3])
 
 
 def _verify(path: Path) -> bool:
@@ -305,7 +312,7 @@ def _compile(cc: list[str], src: Path, out: Path) -> float:
         size = tmp.stat().st_size
         fd = os.open(side_tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as f:
-            f.write(f"{_DIGEST_TAG} {digest} {size}\n")
+            f.write(f"{_DIGEST_TAG} {out.stem} {digest} {size}\n")
         os.replace(tmp, out)
         os.replace(side_tmp, out.with_name(out.name + _DIGEST))
         return seconds
@@ -341,6 +348,14 @@ def _load(path: Path, fns: list[ca.Function]) -> ctypes.CDLL:
             raise _StaleError(f"it lacks {len(missing)} expected symbols ({names})")
         if getattr(lib, want[0])() != ctypes.sizeof(_CINT):
             raise _StaleError(f"its casadi_int is not {ctypes.sizeof(_CINT)} bytes")
+        # every kernel has the same symbol names: only the key built into it tells another
+        # problem's library (same names, other sizes: it would write past our buffers) apart
+        try:
+            key = (ctypes.c_char * (len(path.stem) + 1)).in_dll(lib, _KEY_SYMBOL).value
+        except ValueError:
+            key = b""
+        if key.decode("ascii", "replace") != path.stem:
+            raise _StaleError("it was built from other code (its built-in key differs)")
     except BaseException:
         _release(lib._handle)
         raise
@@ -400,6 +415,8 @@ def _native(fns: list[ca.Function], cc: list[str], cache_dir: Path) -> KernelLib
         h = hashlib.sha256(src.read_bytes())
         h.update("\0".join(["", *cc, *_FLAGS, "-lm"]).encode())
         path = cache_dir / f"{h.hexdigest()}.so"
+        with open(src, "a") as f:  # after hashing: the key names the code above it
+            f.write(f'\nconst char {_KEY_SYMBOL}[] = "{path.stem}";\n')
         seconds, cache_hit = 0.0, False
         for attempt in range(2):
             built = False
@@ -412,7 +429,7 @@ def _native(fns: list[ca.Function], cc: list[str], cache_dir: Path) -> KernelLib
             except _StaleError as e:
                 if built or attempt:  # what was just built does not load: no retry
                     raise RuntimeError(f"kernel library {path} does not load: {e}") from None
-                log.warning("kernel cache: %s is stale (%s): rebuilding it", path, e)
+                log.warning("kernel cache: %s is stale (%s): rebuilding it", path, str(e))
                 _discard(path)
     if cache_hit:
         try:

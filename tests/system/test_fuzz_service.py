@@ -398,3 +398,175 @@ def test_fuzz_then_same_answer():
             assert same_solution(before, after), (before.cost, after.cost)
         assert proc.popen.poll() is None, proc.log()  # still up
         assert not any("Traceback" in line for line in proc.stderr), proc.log()
+
+
+# ------------------------------------------------------------------- swaps racing solves
+
+N_SWAPS = int(os.environ.get("GRAPHMPC_FUZZ_SWAPS", "4"))
+BALL2 = "  - {name: ball2, shape: sphere, center: [-2.0, 0.0, 1.0], radius: 0.3}\n"
+TWO_BALLS = YAML.replace("initial_state:", BALL2 + "initial_state:", 1)
+
+
+def test_swaps_racing_a_state_stream_and_queries_mislabel_no_plan():
+    """Issue 23, D1: while circle and circle-plus-ball2 are swapped back and forth, a 100 Hz
+    state stream and back-to-back solve queries run; every plan and reply must name the problem
+    that computed it: its residual names are that problem's factors."""
+    assert TWO_BALLS != YAML
+    port = free_port()
+    with serve(str(CIRCLE), "--listen", endpoint(port), "--log", "warning") as proc:
+        with Client(endpoint(port), timeout=60) as client:
+            client.wait_for("circle")
+            factors = {}  # catalogue_id -> the factor names of that problem
+            info = client.get_problem("circle")
+            factors[info.catalogue_id] = set(info.factors)
+            answers: list[tuple[str, str, set[str], str]] = []  # (what, id, names, status)
+            lock, stop = threading.Lock(), threading.Event()
+
+            def keep(what: str, reply) -> None:
+                with lock:
+                    answers.append((what, reply.catalogue_id, set(reply.residuals), reply.status))
+
+            def stream() -> None:
+                with client.stream_state("circle") as states:
+                    seq = 0
+                    while not stop.is_set():
+                        seq += 1
+                        states.send(X0, t=0.01 * seq, seq=seq)
+                        time.sleep(0.01)
+
+            def query() -> None:
+                while not stop.is_set():
+                    try:
+                        keep("reply", client.solve("circle", X0, t=0.0))
+                    except Exception as e:  # noqa: BLE001 - counted: none is expected
+                        with lock:
+                            answers.append(("error", str(e), set(), ""))
+
+            with client.subscribe_plan("circle", lambda plan: keep("plan", plan)):
+                threads = [threading.Thread(target=f, daemon=True) for f in (stream, query)]
+                for th in threads:
+                    th.start()
+                try:
+                    for i in range(N_SWAPS):
+                        info = client.swap_problem("circle", TWO_BALLS if i % 2 == 0 else YAML)
+                        factors[info.catalogue_id] = set(info.factors)
+                        time.sleep(0.3)
+                finally:
+                    stop.set()
+                    for th in threads:
+                        th.join(10)
+                time.sleep(1.0)  # the last plans
+        assert len(factors) == 2 and proc.popen.poll() is None, proc.log()
+    errors = [a for a in answers if a[0] == "error"]
+    assert not errors, errors[:3]
+    bad = [
+        (what, cid, sorted(names ^ factors.get(cid, set()))[:3], status)
+        for what, cid, names, status in answers
+        if cid not in factors
+        or (status != "diverged" and names != factors[cid])
+        or not names <= factors[cid]
+    ]
+    plans = sum(1 for a in answers if a[0] == "plan")
+    print(f"\nswap race: {N_SWAPS} swaps, {plans} plans, {len(answers) - plans} replies checked")
+    assert plans > 200 and len(answers) - plans > 20, (plans, len(answers))
+    assert not bad, (len(bad), bad[:3])
+
+
+# ------------------------------------------------------------------------ the kernel cache
+
+
+def _kernel_path(text: str):
+    """Where the service's kernel of this problem lives in the cache ($GRAPHMPC_CACHE_DIR)."""
+    from schemas.load import parse_problem
+    from service.compiler.program import Program
+
+    return Program(parse_problem(text)).library.path
+
+
+def _replace(path: Path, data: bytes) -> None:
+    path.unlink()  # a new file: this process may have the old one mapped
+    path.write_bytes(data)
+
+
+def _plant(path: Path, marker: Path) -> None:
+    """A library whose constructor writes `marker` when loaded, under `path`."""
+    src = path.with_name("evil.c")
+    src.write_text(
+        "#include <stdio.h>\n__attribute__((constructor)) static void run(void) {\n"
+        f'  FILE *f = fopen("{marker}", "w"); if (f) {{ fputs("ran", f); fclose(f); }}\n}}\n'
+    )
+    path.unlink()
+    import subprocess
+
+    from service.compiler.kernels import find_compiler
+
+    subprocess.run([*find_compiler(), "-shared", "-fPIC", "-o", str(path), str(src)], check=True)
+    src.unlink()
+
+
+def test_a_damaged_or_planted_kernel_cache_never_crashes_or_runs_foreign_code(
+    tmp_path, monkeypatch
+):
+    """Issue 23, D2-D4 against a live service: circle's cached kernel truncated to 1,000 bytes
+    (it was SIGBUS at start), the swapped-in problem's replaced by another problem's valid kernel
+    and its digest (AttributeError, exit 1), and another's by a library with a constructor (it
+    ran inside the service). Each is rebuilt with one log line; every answer is a good one."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(cache))
+    steps12 = YAML.replace("steps: 20", "steps: 12")
+    circle, two, twelve = (_kernel_path(t) for t in (YAML, TWO_BALLS, steps12))
+    assert len({circle, two, twelve}) == 3
+    _replace(circle, circle.read_bytes()[:1000])
+    _replace(two, twelve.read_bytes())
+    (two.parent / f"{two.name}.sha256").write_text(
+        (twelve.parent / f"{twelve.name}.sha256").read_text()
+    )
+    marker = tmp_path / "ran"
+    _plant(twelve, marker)
+    port = free_port()
+    with serve(str(CIRCLE), "--listen", endpoint(port)) as proc:
+        with Client(endpoint(port), timeout=60) as client:
+            client.wait_for("circle")
+            assert client.solve("circle", X0).status in ("ok", "converged")
+            for text in (TWO_BALLS, steps12, YAML):
+                info = client.swap_problem("circle", text)
+                reply = client.solve("circle", X0)
+                assert reply.catalogue_id == info.catalogue_id
+                assert set(reply.residuals) == set(info.factors)
+        assert proc.popen.poll() is None, proc.log()
+    assert not marker.exists(), "a planted library's constructor ran in the service"
+    log = proc.log()
+    assert "Traceback" not in log, log
+    stale = [line for line in proc.stderr if "is stale" in line]
+    assert any(circle.name in line for line in stale), log  # the swaps' are the child's
+    assert all(_verified(p) for p in (circle, two, twelve))
+
+
+def _verified(path: Path) -> bool:
+    import hashlib
+
+    tag, key, digest, size = path.with_name(path.name + ".sha256").read_text().split()
+    data = path.read_bytes()
+    return len(data) == int(size) and hashlib.sha256(data).hexdigest() == digest
+
+
+def test_a_cache_directory_others_can_write_is_not_used(tmp_path, monkeypatch):
+    """Issue 23, D4: a world-writable cache directory was accepted without a word. Now nothing
+    in it is loaded (a planted library there never runs) and the service says so once."""
+    cache = tmp_path / "shared"
+    monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(cache))
+    circle = _kernel_path(YAML)
+    marker = tmp_path / "ran"
+    _plant(circle, marker)
+    cache.chmod(0o777)
+    port = free_port()
+    with serve(str(CIRCLE), "--listen", endpoint(port)) as proc:
+        with Client(endpoint(port), timeout=60) as client:
+            client.wait_for("circle")
+            assert client.solve("circle", X0).status in ("ok", "converged")
+            info = client.swap_problem("circle", TWO_BALLS)
+            assert client.solve("circle", X0).catalogue_id == info.catalogue_id
+        assert proc.popen.poll() is None, proc.log()
+    assert not marker.exists(), "a library in a world-writable cache ran in the service"
+    refused = [line for line in proc.stderr if "refused" in line and str(cache) in line]
+    assert len(refused) == 1 and "writable by group or others" in refused[0], proc.log()

@@ -50,8 +50,9 @@ def stale_lines(caplog: pytest.LogCaptureFixture) -> list[str]:
 def test_a_library_is_written_with_its_size_and_digest_beside_it(tmp_path: Path) -> None:
     lib = build([fn()], backend="native", cache_dir=tmp_path / "new")
     assert lib.path is not None and not lib.cache_hit
-    tag, digest, size = lib.path.with_name(lib.path.name + ".sha256").read_text().split()
-    assert tag == "graphmpc-kernel" and int(size) == lib.path.stat().st_size
+    tag, key, digest, size = lib.path.with_name(lib.path.name + ".sha256").read_text().split()
+    assert tag == "graphmpc-kernel" and key == lib.path.stem
+    assert int(size) == lib.path.stat().st_size
     import hashlib
 
     assert digest == hashlib.sha256(lib.path.read_bytes()).hexdigest()
@@ -81,20 +82,28 @@ def test_a_library_without_its_digest_is_rebuilt(tmp_path, caplog) -> None:
 
 
 def test_another_problems_kernel_under_the_expected_name_is_rebuilt(tmp_path, caplog) -> None:
-    """D3: a valid library (and its own digest) of other functions: the symbols are missing,
-    which is stale, not an AttributeError."""
-    ours = build([fn()], backend="native", cache_dir=tmp_path)
-    other = build([fn("other", 2.0)], backend="native", cache_dir=tmp_path / "o")
-    path = ours.path
+    """D3: a valid library of other functions under our name. Its own digest file names its
+    own key; rewritten to name ours, the key compiled into the library still tells it apart
+    (every kernel exports the same symbol names): stale, never an AttributeError or a load."""
+    ours = build([fn(k=2.0)], backend="native", cache_dir=tmp_path)
+    other = build([fn(k=3.0)], backend="native", cache_dir=tmp_path / "o")
+    path, side = ours.path, Path(f"{ours.path}.sha256")
     del ours
     gc.collect()
-    replace(path, other.path.read_bytes())
-    if (side := other.path.with_name(other.path.name + ".sha256")).exists():
-        shutil.copyfile(side, f"{path}.sha256")
-    with caplog.at_level(logging.WARNING, "graphmpc"):
-        again = build([fn()], backend="native", cache_dir=tmp_path)
-    assert again.backend == "native" and not again.cache_hit and works(again)
-    assert "expected symbols" in " ".join(stale_lines(caplog))
+    other_side = other.path.with_name(other.path.name + ".sha256")
+    for forged in (False, True):
+        replace(path, other.path.read_bytes())
+        if other_side.exists():
+            text = other_side.read_text()
+            side.write_text(text.replace(other.path.stem, path.stem) if forged else text)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, "graphmpc"):
+            again = build([fn(k=2.0)], backend="native", cache_dir=tmp_path)
+        assert again.backend == "native" and not again.cache_hit and works(again, k=2.0)
+        why = "built from other code" if forged else "that of another kernel"
+        assert len(stale_lines(caplog)) == 1 and why in stale_lines(caplog)[0]
+        del again
+        gc.collect()
 
 
 def _plant(path: Path, marker: Path, tmp_path: Path) -> None:
