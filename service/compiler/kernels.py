@@ -87,11 +87,21 @@ class Kernel:
         raise NotImplementedError
 
 
+def _symbol(lib: ctypes.CDLL, name: str):
+    """lib's function `name`, None if it has none (dlsym: AttributeError). Not getattr(lib,
+    name): that caches the function on the library, and the function refers back to it, a
+    cycle that only the cyclic GC frees, so a library no kernel uses stayed loaded until then."""
+    try:
+        return lib[name]
+    except AttributeError:
+        return None
+
+
 class _NativeKernel(Kernel):
-    def __init__(self, fn: ca.Function, lib: ctypes.CDLL):
+    def __init__(self, fn: ca.Function, lib: ctypes.CDLL, loaded: _Loaded):
         super().__init__(fn)
         sizes = [_CINT() for _ in range(4)]
-        if getattr(lib, f"{self.name}_work")(*map(ctypes.byref, sizes)):
+        if _symbol(lib, f"{self.name}_work")(*map(ctypes.byref, sizes)):
             raise RuntimeError(f"{self.name}_work failed")
         n_arg, n_res, n_iw, n_w = (s.value for s in sizes)
         # arg/res may be longer than n_in/n_out: the callee uses the tail as scratch pointers.
@@ -103,15 +113,15 @@ class _NativeKernel(Kernel):
         )
         iw = (_CINT * max(n_iw, 1))()
         w = (ctypes.c_double * max(n_w, 1))()
-        if (incref := getattr(lib, f"{self.name}_incref", None)) is not None:
+        if (incref := _symbol(lib, f"{self.name}_incref")) is not None:
             incref()
-        checkout = getattr(lib, f"{self.name}_checkout", None)
+        checkout = _symbol(lib, f"{self.name}_checkout")
         mem = checkout() if checkout is not None else 0  # 0 unless fn has per-call memory
         # No argtypes: passing ctypes arrays (as pointers) and a Python int (as C int, the type
         # of `mem`) through a partial was the fastest variant measured: ~0.4 us vs ~1.2 us with
         # argtypes set, ~0.8 us via a CFUNCTYPE prototype.
-        self._eval = functools.partial(getattr(lib, self.name), arg, res, iw, w, mem)
-        self._lib = lib  # the library stays loaded while a kernel of it lives (see _release)
+        self._eval = functools.partial(_symbol(lib, self.name), arg, res, iw, w, mem)
+        self._lib, self._loaded = lib, loaded  # loaded while a kernel of it lives (_Loaded)
 
     def __call__(self) -> None:
         if self._eval():
@@ -333,6 +343,18 @@ def _release(handle: int) -> None:
         log.debug("kernel cache: dlclose: %s", e)
 
 
+class _Loaded:
+    """One dlopen of a library, closed when the last kernel holding this is garbage.
+
+    Not tied to the CDLL object: ctypes' function pointers and the CDLL refer to each other, so
+    the CDLL lives until a cyclic GC pass (a swapped-out problem's kernel stayed mapped until
+    then); every Kernel holds this instead, which nothing else refers to.
+    """
+
+    def __init__(self, handle: int):
+        weakref.finalize(self, _release, handle)
+
+
 def _load(path: Path, fns: list[ca.Function]) -> ctypes.CDLL:
     """dlopen a verified library and check it has what the kernels call; _StaleError otherwise."""
     try:
@@ -342,11 +364,11 @@ def _load(path: Path, fns: list[ca.Function]) -> ctypes.CDLL:
     try:
         want = [f"{_SOURCE}_casadi_int_size"]
         want += [n for fn in fns for n in (fn.name(), f"{fn.name()}_work")]
-        missing = [n for n in want if not hasattr(lib, n)]  # AttributeError: undefined symbol
+        missing = [n for n in want if _symbol(lib, n) is None]
         if missing:
             names = ", ".join(missing[:3])
             raise _StaleError(f"it lacks {len(missing)} expected symbols ({names})")
-        if getattr(lib, want[0])() != ctypes.sizeof(_CINT):
+        if _symbol(lib, want[0])() != ctypes.sizeof(_CINT):
             raise _StaleError(f"its casadi_int is not {ctypes.sizeof(_CINT)} bytes")
         # every kernel has the same symbol names: only the key built into it tells another
         # problem's library (same names, other sizes: it would write past our buffers) apart
@@ -359,7 +381,6 @@ def _load(path: Path, fns: list[ca.Function]) -> ctypes.CDLL:
     except BaseException:
         _release(lib._handle)
         raise
-    weakref.finalize(lib, _release, lib._handle)
     return lib
 
 
@@ -438,7 +459,8 @@ def _native(fns: list[ca.Function], cc: list[str], cache_dir: Path) -> KernelLib
             pass
     else:
         clean(cache_dir, keep=path)
-    kernels: dict[str, Kernel] = {fn.name(): _NativeKernel(fn, lib) for fn in fns}
+    loaded = _Loaded(lib._handle)
+    kernels: dict[str, Kernel] = {fn.name(): _NativeKernel(fn, lib, loaded) for fn in fns}
     try:
         size = path.stat().st_size
     except OSError:  # another process's clean() removed it meanwhile: it stays mapped here

@@ -533,6 +533,11 @@ def test_a_damaged_or_planted_kernel_cache_never_crashes_or_runs_foreign_code(
                 reply = client.solve("circle", X0)
                 assert reply.catalogue_id == info.catalogue_id
                 assert set(reply.residuals) == set(info.factors)
+            # D5: the swapped-out problems' kernels are unloaded (was one more per swap)
+            maps = Path(f"/proc/{proc.popen.pid}/maps")
+            if maps.exists():
+                mapped = {line.split()[-1] for line in maps.read_text().splitlines()}
+                assert {m for m in mapped if m.startswith(str(cache))} == {str(circle)}
         assert proc.popen.poll() is None, proc.log()
     assert not marker.exists(), "a planted library's constructor ran in the service"
     log = proc.log()
