@@ -36,9 +36,10 @@ unit: $(STAMP)
 	$(PY) -m pytest -q tests/unit
 
 # Reliability (docs/reliability.md): the issue-11 fuzz (10,000 wire messages, 2,000 problem
-# files), a 10-minute soak at 50 Hz and a load run of 8 clients against 4 services.
+# files) with issue 23's swap race (16 swaps) and kernel-cache cases, a 10-minute soak at 50 Hz
+# and a load run of 8 clients against 4 services.
 fuzz: $(STAMP)
-	GRAPHMPC_FUZZ_MESSAGES=10000 GRAPHMPC_FUZZ_PROBLEMS=2000 $(PY) -m pytest -q -s tests/system/test_fuzz_service.py
+	GRAPHMPC_FUZZ_MESSAGES=10000 GRAPHMPC_FUZZ_PROBLEMS=2000 GRAPHMPC_FUZZ_SWAPS=16 $(PY) -m pytest -q -s tests/system/test_fuzz_service.py
 
 soak: $(STAMP)
 	$(PY) -m bench.soak --duration 600 --rate 50 --json soak.json

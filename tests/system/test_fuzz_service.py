@@ -11,6 +11,10 @@ swap changes the problem itself). Instead of bending the service, the test uses 
 protocol already offers: swapping in the original YAML compiles a fresh solver, and a fresh
 solver's first answer is deterministic. So: reset, solve, fuzz, reset, solve, and the two
 answers (and an in-process fresh Solver's) must agree to 1e-9.
+
+Issue 23 adds swaps racing a state stream and queries (every plan and reply must name the
+problem that computed it; GRAPHMPC_FUZZ_SWAPS, 4 by default, 16 in `make fuzz`) and a damaged,
+foreign, planted or world-writable kernel cache under a live service.
 """
 
 from __future__ import annotations
