@@ -61,6 +61,8 @@ _warned = False  # the fallback warning is logged once per process
 _DLOPEN_MODE = getattr(os, "RTLD_NOW", 0) | getattr(os, "RTLD_LOCAL", 0)
 _DIGEST = ".sha256"  # beside <key>.so: "graphmpc-kernel <key> <sha256 hex> <size>\n"
 _DIGEST_TAG = "graphmpc-kernel"
+# never follow a link, never block on a FIFO planted under a cache name
+_OPEN_FLAGS = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
 _KEY_SYMBOL = f"{_SOURCE}_key"  # the cache key, compiled into the library after the hashed C
 _MAX_CACHE_MB = 256  # default size bound of the cache directory; GRAPHMPC_CACHE_MAX_MB
 _TMP_MAX_AGE_S = 3600.0  # a builder's temp file older than this was left by a killed process
@@ -231,10 +233,11 @@ def _trusted_dir(cache_dir: Path) -> Path:
 
 def _untrusted(st: os.stat_result, what: str) -> str | None:
     """Why a cache directory or file with this stat may hold someone else's code, or None."""
-    if what == "directory" and not stat.S_ISDIR(st.st_mode):
-        return "not a directory"
-    if what == "file" and not stat.S_ISREG(st.st_mode):
-        return "not a regular file"
+    if what == "directory":
+        if not stat.S_ISDIR(st.st_mode):
+            return "not a directory"
+    elif not stat.S_ISREG(st.st_mode):
+        return f"{what}: not a regular file"
     if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
         return f"{what} owned by uid {st.st_uid}, not this user ({os.geteuid()})"
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
@@ -253,7 +256,7 @@ def _read_digest(path: Path) -> tuple[str, int]:
     """(sha256 hex, size) from the digest file beside a library; _StaleError if unusable."""
     side = path.with_name(path.name + _DIGEST)
     try:
-        fd = os.open(side, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        fd = os.open(side, _OPEN_FLAGS)
     except FileNotFoundError:
         raise _StaleError("no digest file beside it") from None
     except OSError as e:
@@ -272,7 +275,7 @@ def _read_digest(path: Path) -> tuple[str, int]:
 def _verify(path: Path) -> bool:
     """True: the library may be loaded; False: there is none. _StaleError: one that must not be."""
     try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        fd = os.open(path, _OPEN_FLAGS)
     except FileNotFoundError:
         return False
     except OSError as e:  # ELOOP: a symbolic link
