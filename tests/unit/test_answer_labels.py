@@ -47,3 +47,14 @@ def test_a_solver_nobody_labelled_answers_with_an_empty_id():
     nan = {"R": [1, 0, 0, 0], "p": [float("nan"), 0, 1], "v": [0, 0, 0]}
     invalid = bad.solve(nan)
     assert invalid.status == "invalid_state" and invalid.catalogue_id == "abc"
+
+
+def test_a_setpoint_names_the_plan_whose_control_it_flies():
+    from service.bridge.records import setpoint_message
+    from service.bridge.setpoint import AttitudeSetpoint, RateSetpoint
+
+    for source in ("plan", "playback"):
+        sp = setpoint_message(RateSetpoint((1.0, 2.0, 3.0), 0.5, source), 1.0, "abc")
+        assert (sp.source, sp.catalogue_id) == (source, "abc")
+    level = setpoint_message(AttitudeSetpoint(0.0, 0.0, 90.0, 0.45, "attitude_hold"), 1.0, "abc")
+    assert level.catalogue_id == ""  # no plan's control
