@@ -225,3 +225,20 @@ def test_a_swapped_out_problems_kernel_is_unloaded(tmp_path, monkeypatch) -> Non
     gc.collect()
     assert inst.solver.program.library.path != old
     assert _mapped(inst.solver.program.library.path) and not _mapped(old)
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="chown needs root")
+def test_a_library_or_directory_of_another_user_is_not_trusted(tmp_path, caplog, monkeypatch):
+    first = build([fn(k=5.0)], backend="native", cache_dir=tmp_path / "c")
+    os.chown(first.path, 65534, -1)
+    with caplog.at_level(logging.WARNING, "graphmpc"):
+        again = build([fn(k=5.0)], backend="native", cache_dir=tmp_path / "c")
+    assert not again.cache_hit and works(again, k=5.0) and again.path.stat().st_uid == 0
+    assert "owned by uid 65534" in stale_lines(caplog)[0]
+    os.chown(tmp_path / "c", 65534, -1)
+    monkeypatch.setattr(kernels, "_private", None, raising=False)
+    with caplog.at_level(logging.WARNING, "graphmpc"):
+        lib = build([fn(k=5.0)], backend="native", cache_dir=tmp_path / "c")
+    assert lib.path.parent != tmp_path / "c" and works(lib, k=5.0)
+    assert any("directory owned by uid 65534" in r.getMessage() for r in caplog.records)
+    shutil.rmtree(lib.path.parent, ignore_errors=True)
