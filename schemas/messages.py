@@ -94,6 +94,18 @@ class SolveRequest(Inbound):
     def _finite(cls, v: Components) -> Components:
         return _finite_components(v)
 
+    @field_validator("obstacles")
+    @classmethod
+    def _one_override_each(cls, v: list[ObstacleUpdate] | None) -> list[ObstacleUpdate] | None:
+        # each names one of the problem's obstacles (the service also bounds their number by
+        # the problem's): a repeated name is a mistake or an attempt to make the solve costly
+        seen: set[str] = set()
+        for u in v or []:
+            if u.name in seen:
+                raise ValueError(f"obstacle {u.name!r} is overridden more than once")
+            seen.add(u.name)
+        return v
+
     @field_validator("t")
     @classmethod
     def _finite_t(cls, v: float) -> float:
@@ -152,6 +164,12 @@ class Solution(Message):
         None, description="the step k of dynamics_defect (dynamics[k])"
     )
     message: str = ""
+    catalogue_id: str = Field(
+        "",
+        description="ProblemInfo.catalogue_id of the compiled problem that computed it (set by "
+        "the solver that solved, never looked up after the solve): a client re-reads "
+        "ProblemInfo when it changes (a swap); empty for a solver no service labelled",
+    )
 
 
 class SolveReply(Solution):
@@ -163,11 +181,6 @@ class Plan(SolveReply):
     and a solve query's (seq 0, published after the reply)."""
 
     seq: int = 0
-    catalogue_id: str = Field(
-        "",
-        description="ProblemInfo.catalogue_id of the problem that produced it: a client "
-        "re-reads ProblemInfo when it changes (a swap)",
-    )
 
 
 ErrorCode = Literal[
@@ -272,6 +285,11 @@ class Setpoint(Message):
     yaw_deg: float | None = None
     projected: bool = Field(
         False, description="the control was outside the problem's bounds and was clipped"
+    )
+    catalogue_id: str = Field(
+        "",
+        description="source plan/playback: the catalogue_id of the plan whose control this is; "
+        "attitude_hold/failsafe: empty (no plan's control)",
     )
 
 
