@@ -81,9 +81,13 @@ class CompiledProblem:
     rate_weights: np.ndarray | None = None  # the control rate's 1/sigma (m x 1), None: no rate
     # per component, its keys over the steps (made once: values_from runs every tick)
     _keys: list[list[int]] = field(init=False, repr=False)
+    _control_set: set[int] = field(init=False, repr=False)
+    _component_of: dict[int, str] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._keys = [[k[c] for k in self.state_keys] for c in self.problem.state]
+        self._control_set = set(self.control_keys)
+        self._component_of = {key: c for keys in self.state_keys for c, key in keys.items()}
 
     @property
     def steps(self) -> int:
@@ -136,6 +140,12 @@ class CompiledProblem:
     def snapshot(self) -> tuple[list[np.ndarray], np.ndarray]:
         """Copies of the kernel's input columns (the point they were last filled at)."""
         return [c.copy() for c in self.program.columns], self.program.controls.copy()
+
+    def variable_dim(self, key: int) -> int:
+        """The tangent dimension of the variable with this key."""
+        if key in self._control_set:
+            return self.problem.control_dim
+        return self.manifolds[self._component_of[key]].dim
 
     def point(self) -> Point:
         """The kernel's point now, copied."""

@@ -81,7 +81,7 @@ class LevenbergMarquardt:
             trials, self.steps = 0, self.steps + 1
             previous, error, values = error, trial_error, trial
             lam = max(lam - 1, lo)
-            if not realtime and self._converged(previous, error) and self._constraints_met():
+            if not realtime and self._converged(previous, error) and self._constraints_met(True):
                 status = "converged"
                 break
             more = iterations < budget

@@ -224,9 +224,13 @@ class Optimizer(LevenbergMarquardt):
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 
-    def _constraints_met(self) -> bool:
-        """The model held and the hard factors within tolerance at the kernel's point."""
-        if self.merit.defect() > self.cfg.dynamics_tolerance:
+    def _constraints_met(self, converged: bool = False) -> bool:
+        """The model held and the hard factors within tolerance at the kernel's point;
+        `converged`: the model held to a hundredth of its tolerance (1e-6 by default), as a
+        converged solve holds it (Newton on the model converges quadratically: one more
+        iteration, if any)."""
+        tol = self.cfg.dynamics_tolerance * (0.01 if converged else 1.0)
+        if self.merit.defect() > tol:
             return False
         al = self.multipliers
         return al is None or al.measure(self.compiled.program.residual) <= al.tolerance
@@ -349,7 +353,7 @@ class Optimizer(LevenbergMarquardt):
                 return best_values, "diverged", iterations, "cost became non-finite", error
             if error <= best_error:
                 best_values, best_error, best_point = values, error, self.merit.at
-            if not realtime and self._converged(previous, error) and self._constraints_met():
+            if not realtime and self._converged(previous, error) and self._constraints_met(True):
                 status = "converged"
                 break
             more = iterations < budget

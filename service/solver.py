@@ -40,7 +40,6 @@ class Solver:
         self.reference = ReferenceTrajectory(problem)
         self.obstacles = ObstacleField(problem.obstacles)
         self._previous: tuple[float, dict, np.ndarray] | None = None  # t, columns, controls
-        self._off_model = False  # the previous plan broke its model (see _finish)
         self.factor_names = self.compiled.factor_names()
         self._position_dim = problem.position_dim  # a property that rebuilds the model
         # the hard factors' multipliers and penalties (empty without any: soft mode)
@@ -168,10 +167,6 @@ class Solver:
         if sol.status != "diverged":
             cols = {c: col.copy() for c, col in zip(self.problem.state, prog.columns, strict=True)}
             self._previous = (t, cols, prog.controls.copy())
-            # a plan off its model (a wild state it could not recover from in one tick) is no
-            # guess to shift: the next tick starts cold, from a rollout of the reference
-            tol = self.problem.solver.dynamics_tolerance
-            self._off_model = sol.dynamics_defect is not None and sol.dynamics_defect > tol
         end = time.perf_counter()
         # per phase, ms: what `graphmpc bench --profile` prints
         phases = {k: v * 1e3 for k, v in self._optimizer.timings.items()}
@@ -244,10 +239,9 @@ class Solver:
 
     def _warm_shift(self, t: float) -> int | None:
         """Steps the previous solution shifts by for a solve at t; None: a cold start (no
-        previous solution, `warm_start: none`, a previous plan off its model, or t not within
-        the horizon after it)."""
+        previous solution, `warm_start: none`, or t not within the horizon after it)."""
         p = self.problem
-        if self._previous is None or p.solver.warm_start != "shift" or self._off_model:
+        if self._previous is None or p.solver.warm_start != "shift":
             return None
         steps = (t - self._previous[0]) / p.horizon.dt
         if not math.isfinite(steps) or not 0 <= round(steps) <= p.horizon.steps:

@@ -387,7 +387,8 @@ def test_a_realtime_levenberg_marquardt_tick_retries_a_rejected_step() -> None:
     for i in range(40):  # the ball is met around tick 17
         sol = solver.solve(state, i * dt)
         assert sol.status in ("ok", "constraint_violation")
-        assert sol.iterations == lm.solver.iterations
+        # its iterations, and constraint iterations while the plan is off its model
+        assert sol.iterations >= lm.solver.iterations
         state = sol.states[1]
         steps += solver._optimizer.steps
         rejected += solver._optimizer.rejected
