@@ -2,16 +2,28 @@
 
 `pytest tests/unit` is the fast loop (library code in this process, no sockets); `tests/system`
 starts real processes, Zenoh sessions, MAVSDK links and a browser, on 127.0.0.1 only.
+
+Every kernel a test compiles, here or in a process it starts, goes to build/test-kernels (git
+ignores build/), never the user's ~/.cache/graphmpc.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
+# In the repository, not a pytest tmp dir: a fresh clone (CI) compiles each kernel once per run
+# and reuses it from then on, and a development checkout stays warm from one run to the next.
+KERNEL_CACHE = ROOT / "build" / "test-kernels"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # set before any test module is imported, and inherited by every process a test starts
+    os.environ["GRAPHMPC_CACHE_DIR"] = str(KERNEL_CACHE)
 
 
 @pytest.fixture(scope="session")

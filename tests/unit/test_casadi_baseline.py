@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from bench.casadi_baseline import CasadiMpc, closed_loop
+from bench.casadi_baseline import CasadiMpc
+from bench.casadi_loop import closed_loop
 from schemas.load import load_problem
 from schemas.problem import Problem
 from service.compiler.program import Program

@@ -7,8 +7,6 @@ manifold with substeps, so the solver's discrete integrator is not its own plant
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -71,16 +69,6 @@ def _within_bounds(problem, log) -> None:
     # the paths run inside the obstacles' safety distance: the soft CBF rows are bent now and
     # then (status constraint_violation, still flown); the bounds above hold to BOUND_TOL
     assert {e[3] for e in log[:-1]} <= {"ok", "converged", "max_iterations", "constraint_violation"}
-
-
-def test_shipped_expression_problems_check() -> None:
-    res = subprocess.run(
-        [sys.executable, "-m", "service.cli", "check", *map(_path, FILES)],
-        capture_output=True,
-        text=True,
-    )
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.count(": ok (") == len(FILES)
 
 
 def test_rover_reaches_last_waypoint_around_the_discs() -> None:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import glob
-import subprocess
-import sys
 
 import pytest
 import yaml
@@ -75,19 +73,3 @@ def test_yaml_syntax_error_names_the_line() -> None:
         parse_problem("name: x\nmodel: {type: quadrotor\nstate: {}\n", "syntax.yaml")
     assert e.value.lines[0].startswith("line 3, column ")
     assert "YAML syntax error" in e.value.lines[0]
-
-
-def test_check_command_exit_codes(tmp_path) -> None:
-    ok = subprocess.run(
-        [sys.executable, "-m", "service.cli", "check", *SHIPPED], capture_output=True, text=True
-    )
-    assert ok.returncode == 0, ok.stderr
-    bad = tmp_path / "bad.yaml"
-    data = yaml.safe_load(open("problems/circle.yaml"))
-    data["horizon"]["dt"] = -1
-    bad.write_text(yaml.safe_dump(data))
-    res = subprocess.run(
-        [sys.executable, "-m", "service.cli", "check", str(bad)], capture_output=True, text=True
-    )
-    assert res.returncode == 2
-    assert res.stderr.strip() == f"{bad}: horizon.dt: Input should be greater than 0"

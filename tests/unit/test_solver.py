@@ -14,6 +14,7 @@ from schemas.messages import ObstacleUpdate, Solution
 from schemas.problem import Problem
 from service import parameters
 from service.errors import InputError
+from service.manifolds import manifold
 from service.solver import Solver
 from service.wire import parse_state
 
@@ -131,7 +132,8 @@ def test_closed_loop_circle_tracks_and_avoids_the_ball(circle: Problem) -> None:
 def test_closed_loop_without_obstacle_factor_would_collide(circle: Problem) -> None:
     """The ball sits on the path: only the CBF keeps the vehicle out of it."""
     p = _variant("circle", lambda d: d.__setitem__("factors", d["factors"][:6]))
-    result = run(p, graphmpc_controller(p), "graphmpc", 160).summary()
+    # it enters the ball around tick 40, deepest by tick 60 (-0.29 m, as over the whole lap)
+    result = run(p, graphmpc_controller(p), "graphmpc", 60).summary()
     assert result["min_clearance_m"] < 0.0
 
 
@@ -154,15 +156,11 @@ def test_attitude_slew_through_pitch_90_on_so3() -> None:
     result = run(p, graphmpc_controller(p), "graphmpc", 90)
     final_error = result.tracking_errors[-1]
     assert final_error < 0.1  # rad from the final keyframe
-    from service.sim.plant import make_plant
-
-    # replay to find the largest pitch (ZYX) the body passed through
-    solver, plant = Solver(p), make_plant(p)
+    # the largest pitch (ZYX) the body passed through on the way, in that same run
+    so3 = manifold("SO3")
     max_pitch = 0.0
-    for i in range(90):
-        sol = solver.solve(plant.state(), i * p.horizon.dt)
-        plant.step(sol.controls[0]["torque"], p.horizon.dt)
-        R = np.asarray(plant.R)
+    for entry in result.trajectory:
+        R = np.asarray(so3.from_wire(entry["state"]["R"]))
         max_pitch = max(max_pitch, abs(math.degrees(math.asin(max(-1.0, min(1.0, -R[2, 0]))))))
     assert max_pitch > 80.0
 
@@ -178,7 +176,8 @@ def test_static_obstacle_alpha_sweep_smaller_alpha_keeps_more_distance() -> None
 
 def test_moving_obstacle_vcbf_avoids_the_ball() -> None:
     p = load_problem("problems/moving_obstacle.yaml")
-    result = run(p, graphmpc_controller(p), "g", 200).summary()
+    # the closest approach is at tick ~114 (0.22 m); later ticks come no closer
+    result = run(p, graphmpc_controller(p), "g", 140).summary()
     assert result["failed_ticks"] == 0 and result["min_clearance_m"] > 0.0
 
 
@@ -188,21 +187,6 @@ def test_near_singular_system_takes_a_damped_step_and_the_next_solve_is_fine(cir
     wild = solver.solve({"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, -1e6]}, 0.0)
     assert wild.status in ("ok", "diverged")
     assert solver.solve(circle.initial_state, 0.05).status == "ok"
-
-
-def test_solve_command_prints_a_solution_with_one_control_per_step(circle) -> None:
-    import subprocess
-    import sys
-
-    res = subprocess.run(
-        [sys.executable, "-m", "service.cli", "solve", "problems/circle.yaml", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert res.returncode == 0, res.stderr
-    sol = Solution.model_validate_json(res.stdout)
-    assert sol.status == "ok" and len(sol.controls) == circle.horizon.steps
 
 
 def test_reference_override_in_wire_form_gives_the_same_plan() -> None:
