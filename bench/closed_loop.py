@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bench.casadi_baseline import CasadiMpc
 from bench.plant import Plant, position_of
 from schemas.messages import USABLE_STATUSES, Solution
 from schemas.problem import TRANSLATION_REFERENCES, Problem, SetpointReference
@@ -241,8 +242,6 @@ def graphmpc_hard_controller(
 
 
 def casadi_controller(problem: Problem) -> Controller:
-    from bench.casadi_baseline import CasadiMpc
-
     mpc = CasadiMpc(problem)
 
     def control(state: dict, t: float) -> tuple[np.ndarray | None, int, str]:
