@@ -4,13 +4,24 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test unit bench lint format schema clean system dashboard report fuzz soak load
+.PHONY: run test unit bench lint format schema clean system dashboard report fuzz soak load acados
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
+
+# acados (`bench --baseline acados`, tests/system/test_acados_baseline.py): its wheel vendors a
+# casadi of its own, so it goes into a directory of its own, $(VENV)/acados-wheel, never into the
+# venv's site-packages, where it would replace casadi==3.8.2 (bench/acados_env.py pins it).
+ACADOS := $(VENV)/acados-wheel/.installed
+
+$(ACADOS): $(STAMP) bench/acados_env.py
+	$(PY) -m bench.acados_env
+	touch $(ACADOS)
+
+acados: $(ACADOS)
 
 # Debian packages the browser test needs (chromium); a no-op when present.
 system:
@@ -27,7 +38,7 @@ format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-test: $(STAMP) system lint
+test: $(STAMP) $(ACADOS) system lint
 	$(VENV)/bin/graphmpc check problems/*.yaml
 	$(PY) -m pytest -q
 
@@ -46,8 +57,8 @@ soak: $(STAMP)
 load: $(STAMP)
 	$(PY) -m bench.load --duration 60 --clients 8 --instances 4 --rate 100 --json load.json
 
-bench: $(STAMP)
-	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --profile --json bench.json
+bench: $(STAMP) $(ACADOS)
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --baseline acados --baseline acados-sqp --ticks 200 --profile --json bench.json
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --profile --prepare
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --prepare --hard
 	$(PY) -m bench.solver_modes problems/circle.yaml --ticks 200

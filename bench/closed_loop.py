@@ -265,12 +265,21 @@ def graphmpc_rti_controller(problem: Problem, profile: list[dict] | None = None)
     return graphmpc_controller(problem, profile, prepare=True)
 
 
+def acados_controller(problem: Problem, mode: str = "realtime") -> Controller:
+    """acados SQP-RTI (mode realtime) or full SQP (converge): bench/acados_baseline.py."""
+    from bench.acados_baseline import controller
+
+    return controller(problem, mode)
+
+
 CONTROLLERS = {
     "graphmpc": graphmpc_controller,
     "graphmpc-rti": graphmpc_rti_controller,
     "graphmpc-hard": graphmpc_hard_controller,
     "casadi": casadi_controller,
     "dfbc": dfbc_controller,
+    "acados": acados_controller,
+    "acados-sqp": lambda problem: acados_controller(problem, "converge"),
 }
 
 

@@ -20,9 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--baseline",
         action="append",
-        choices=["casadi", "dfbc"],
-        help="also run CasADi+IPOPT NMPC (casadi) or the differential-flatness controller (dfbc); "
-        "repeatable",
+        choices=["casadi", "dfbc", "acados", "acados-sqp"],
+        help="also run CasADi+IPOPT NMPC (casadi), the differential-flatness controller (dfbc), "
+        "acados SQP-RTI (acados) or full SQP (acados-sqp; `make acados` installs it); repeatable",
     )
     p.add_argument("--json", metavar="OUT", help="write the results as JSON")
     p.add_argument(
@@ -93,10 +93,13 @@ def _one(problem, args, label: str) -> dict:
     profiles: dict[str, list[dict]] = {n: [] for n in names}
     prepare = getattr(args, "prepare", False)
 
+    made: dict = {}  # the baselines' controllers, for what they measure themselves
+
     def controller(name: str):
         if name.startswith("graphmpc"):
             return CONTROLLERS[name](problem, profiles[name] if args.profile else None, prepare)
-        return CONTROLLERS[name](problem)
+        made[name] = CONTROLLERS[name](problem)
+        return made[name]
 
     if args.hard:
         # soft and hard graphmpc tick by tick in turn: their ratio is measured under the same
@@ -118,6 +121,13 @@ def _one(problem, args, label: str) -> dict:
             out[name]["profile_ms"] = {
                 k: float(np.median([p[k] for p in profile])) for k in profile[0]
             }
+    for name, ctl in made.items():  # acados' own solve time, inside the wall-clock tick
+        if getattr(ctl, "solver_ms", None):
+            ms = np.asarray(ctl.solver_ms)
+            out[name]["solver_ms"] = {
+                "median": float(np.median(ms)),
+                "p99": float(np.percentile(ms, 99)),
+            }
     out["tracking"] = out["graphmpc"]["tracking"]
     bar.close()
     if "graphmpc-hard" in out:
@@ -131,6 +141,10 @@ def _one(problem, args, label: str) -> dict:
                 "p99_vs_casadi_median": g["p99"] / c["median"],
             }
         )
+    for peer in ("acados", "acados-sqp"):
+        if peer in out:
+            g, a = out["graphmpc"]["tick_ms"], out[peer]["tick_ms"]
+            out.setdefault("ratios", {})[f"median_vs_{peer}_median"] = g["median"] / a["median"]
     return out
 
 
@@ -165,7 +179,7 @@ def _print(result: dict, label: str = "") -> None:
         f"  {'controller':<13} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
         f"{'rmse':>8} {'clear m':>8} {'failed':>6} {'viol':>9} {'u viol':>9}"
     )
-    for name in ("graphmpc", "graphmpc-hard", "casadi", "dfbc"):
+    for name in ("graphmpc", "graphmpc-hard", "casadi", "dfbc", "acados", "acados-sqp"):
         if name not in result:
             continue
         r = result[name]
@@ -205,6 +219,14 @@ def _print(result: dict, label: str = "") -> None:
             f"  graphmpc median / casadi median = {q['median_vs_casadi_median']:.2f}; "
             f"graphmpc p99 / casadi median = {q['p99_vs_casadi_median']:.2f}"
         )
+    for peer in ("acados", "acados-sqp"):
+        if peer in result:
+            q = result[peer].get("solver_ms", {})
+            ratio = result["ratios"][f"median_vs_{peer}_median"]
+            print(
+                f"  graphmpc median / {peer} median = {ratio:.2f}; {peer}'s own solve time "
+                f"(inside its tick) median {q.get('median', float('nan')):.3f} ms"
+            )
 
 
 def main(args: argparse.Namespace) -> int:

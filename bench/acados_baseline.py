@@ -1,0 +1,301 @@
+"""acados (SQP-RTI or full SQP, HPIPM) on the very same problem as graphmpc (`graphmpc bench
+--baseline acados` / `acados-sqp`), for the ratio to the fastest peer within one run.
+
+The OCP is bench/acados_ocp.py's mapping of the problem (the same symbolic model and factor
+families graphmpc compiles); the wheel is found and imported by bench/acados_env.py. The
+generated C and its shared library are cached by a hash of the problem, the mode, the wheel and
+the mapping's source (`GRAPHMPC_CACHE_DIR`'s sibling `acados/`), so only a first run pays the
+code generation and the gcc build.
+
+Each tick: X̄ (the stage parameters X̄_k) is the previous plan shifted by round((t - t_prev) /
+dt) steps with X̄_0 = x_0 and the tail rolled on under the held last control, or, first, the
+rollout of the reference's feed-forward controls (as graphmpc and the IPOPT baseline do); δ
+restarts at 0 and u at the shifted controls; acados keeps its own multipliers. realtime: one
+SQP-RTI iteration (preparation and feedback in one call, both timed); converge: SQP to tol 1e-4
+(at most 50 iterations). The tick time is the wall clock of the whole call, Python interface
+included; `solver_ms` is acados' own time_tot.
+
+Run `python -m bench.acados_baseline problems/circle.yaml --ticks 200` for a closed-loop timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import io
+import subprocess
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from bench import acados_env, acados_ocp
+from bench.acados_io import SolverIO
+from bench.acados_ocp import AcadosProblem, UnsupportedError
+from bench.casadi_baseline import BaselineResult
+from schemas.problem import Problem
+from service.compiler.kernels import default_cache_dir
+from service.obstacles import ObstacleField
+from service.reference import ReferenceTrajectory
+from service.wire import parse_state
+
+__all__ = ["AcadosMpc", "UnsupportedError", "controller"]
+
+# acados' status codes (acados/utils/types.h)
+STATUS = {0: "converged", 1: "failed", 2: "max_iterations", 3: "failed", 4: "failed"}
+OK_STATUSES = ("converged", "max_iterations")
+# HPIPM's own defaults (1e-8 and tighter) are not reached with a one-sided nonlinear row: its
+# absent side is acados' ±1e9, whose complementarity gap stalls the QP at its 50-iteration cap
+# (measured on circle.yaml's vCBF: 50 QP iterations every tick, 7 with these)
+QP_TOLERANCES = {f"qp_solver_tol_{k}": 1e-6 for k in ("stat", "eq", "ineq", "comp")}
+
+
+def cache_dir() -> Path:
+    """Beside the kernel cache: GRAPHMPC_CACHE_DIR/../acados, else ~/.cache/graphmpc/acados."""
+    return default_cache_dir().parent / "acados"
+
+
+class AcadosMpc:
+    """One acados solver of a graphmpc Problem, built (or loaded from the cache) once."""
+
+    def __init__(self, problem: Problem, mode: str = "realtime", options: dict | None = None):
+        if mode not in ("realtime", "converge"):
+            raise ValueError(f"mode: realtime or converge, got {mode!r}")
+        self.problem, self.mode = problem, mode
+        self.options = {**QP_TOLERANCES, **(options or {})}
+        self.spec = spec = AcadosProblem(problem)  # raises UnsupportedError naming the factor
+        self.N, self.dt, self.m = spec.N, spec.dt, spec.m
+        self.components, self.manifolds = spec.components, spec.manifolds
+        self.control_names = [(name, c.dim) for name, c in problem.controls.items()]
+        self.reference = ReferenceTrajectory(problem)
+        self.obstacles = ObstacleField(problem.obstacles)
+        solver, self.build_s, self.cache_hit = self._solver()
+        self.solver = solver  # kept alive: the IO below points into its memory
+        self.io = SolverIO(solver, spec.nx, spec.m, spec.layout.size, quiet=mode == "converge")
+        self._previous: dict | None = None
+        self._params = self._static_parameters()
+        self._barrier_rows = np.array(spec.stage.barrier, dtype=int)
+        self._first: tuple | None = None  # stage 0's x, u, p of the last solve (figures)
+        self.plan: np.ndarray | None = None  # (N + 1) x D data columns of the last plan
+
+    # ------------------------------------------------------------------------ build
+    def _solver(self):
+        at = acados_env.acados_template()
+        h = hashlib.sha256()
+        for part in (
+            self.problem.model_dump_json(),
+            self.mode,
+            repr(sorted(self.options.items())),
+            acados_env.WHEEL,
+            ca.__version__,
+            Path(acados_ocp.__file__).read_text(),
+        ):
+            h.update(part.encode())
+        key = h.hexdigest()[:16]
+        name = f"gm{'rti' if self.mode == 'realtime' else 'sqp'}_{key}"
+        out = cache_dir() / name
+        json_file = str(out / "acados_ocp.json")
+        lib = out / f"libacados_ocp_solver_{name}.so"
+        ocp = self.spec.ocp(at, name, self.mode, str(out), self.options)
+        start = time.perf_counter()
+        hit = lib.exists()
+        with contextlib.redirect_stdout(io.StringIO()):  # acados_template's chatter
+            if not hit:
+                out.mkdir(parents=True, exist_ok=True)
+                at.AcadosOcpSolver.generate(ocp, json_file=json_file)
+                res = subprocess.run(
+                    ["make", "ocp_shared_lib"], cwd=out, capture_output=True, text=True
+                )
+                if res.returncode != 0:
+                    raise RuntimeError(f"acados build failed in {out}:\n{res.stderr[-2000:]}")
+            solver = at.AcadosOcpSolver(ocp, json_file=json_file, build=False, generate=False)
+        return solver, time.perf_counter() - start, hit
+
+    def _static_parameters(self) -> np.ndarray:
+        """Per stage k = 0..N the parameter vector's parts that never change: the gates."""
+        P = np.zeros((self.N + 1, self.spec.layout.size))
+        sl = self.spec.layout.slices
+        for fam, j in self.spec.gates:
+            for k in fam.steps:
+                P[k, j] = 1.0
+        if "rate_on" in sl:
+            P[1:, sl["rate_on"]] = 1.0
+        return P
+
+    # ----------------------------------------------------------------------- numeric
+    def _data(self, x: dict[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([self.manifolds[c].to_data(x[c]) for c in self.components])
+
+    def reset(self) -> None:
+        """Forget the warm start: the next solve starts from a rollout of the reference."""
+        self._previous = None
+
+    def _guess(self, x0: np.ndarray, t: float, ref_controls: np.ndarray):
+        """X̄_0..X̄_N (data columns, (N + 1) x D) and u_0..u_{N-1}: the shifted previous plan
+        with X̄_0 = x_0, else the rollout of the feed-forward controls."""
+        prev, N = self._previous, self.N
+        shift = None
+        if prev is not None and self.problem.solver.warm_start == "shift":
+            s = round((t - prev["t"]) / self.dt)
+            if 0 <= s < N:
+                shift = s
+        xbar = np.empty((N + 1, self.spec.D))
+        xbar[0] = x0
+        if shift is None:
+            U, first = np.asarray(ref_controls[:N], float), 1
+        else:
+            U = prev["u"][np.minimum(np.arange(N) + shift, N - 1)]
+            xbar[1 : N + 1 - shift] = prev["plan"][1 + shift :]
+            first = N + 1 - shift
+        for k in range(first, N + 1):  # the new tail: roll the model on
+            tk = t + (k - 1) * self.dt
+            xbar[k] = np.asarray(self.spec.step(xbar[k - 1], U[k - 1], tk)).ravel()
+        return xbar, U
+
+    def _parameters(self, t: float, xbar: np.ndarray, targets: dict, ref_controls) -> np.ndarray:
+        P = self._params.copy()
+        sl, N, mans = self.spec.layout.slices, self.N, self.manifolds
+        P[:, sl["t"]] = (t + self.dt * np.arange(N + 1))[:, None]
+        P[:, sl["xbar"]] = xbar
+        P[:N, sl["xnext"]] = xbar[1:]
+        P[N, sl["xnext"]] = xbar[N]
+        for c in self.spec.targeted:
+            P[:, sl[("target", c)]] = mans[c].to_data_many(targets[c]).T
+        if self.spec.has_uref:
+            P[:N, sl["uref"]] = ref_controls[:N]
+        if "ctx" in sl:
+            P[:, sl["ctx"]] = self.reference.context(t, self.dt, N + 1).T
+        if self.spec.obstacle_blocks:
+            predicted = self.obstacles.predict(t, self.dt, N + 1)
+            d = self.problem.position_dim
+            for i in self.spec.obstacle_blocks:
+                fam = self.spec.families[i]
+                block = P[:, sl[("obs", i)]]
+                for j, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+                    pos, vel = predicted[name]
+                    base = j * (2 * d + 1)
+                    block[:, base : base + d] = pos[: N + 1]
+                    block[:, base + d : base + 2 * d] = vel[: N + 1]
+                    block[:, base + 2 * d] = self.obstacles.tracks[name].radius + margin
+                P[:, sl[("obs", i)]] = block
+        return P
+
+    # ------------------------------------------------------------------------- solve
+    def solve(self, state: dict[str, list[float]], t: float = 0.0) -> BaselineResult:
+        """One tick from x_0 = state at t. The plan's states stay numeric (`plan`, data
+        columns) and `states` is left empty: the closed loop flies u_0 only."""
+        start = time.perf_counter()
+        N, nd, spec = self.N, self.spec.ndelta, self.spec
+        x0 = self._data(parse_state(self.problem, state))
+        targets = self.reference.window_arrays(t, self.dt, N + 1)
+        ref_controls = self.reference.controls_array(targets, N + 1, self.dt)
+        xbar, U = self._guess(x0, t, ref_controls)
+        P = self._parameters(t, xbar, targets, ref_controls)
+        X = np.zeros((N + 1, spec.nx))
+        if spec.rate is not None:  # u_{k-1} as state; at k = 0 the rate row is gated off
+            X[1:, nd:] = U
+            X[0, nd:] = U[0]
+        self.io.set_parameters(P)
+        self.io.set_guess(X, U)
+        self.io.set_initial_state(X[0])
+        code = self.io.solve()
+        status = STATUS.get(code, "failed")
+        X, U = self.io.solution()
+        if not (np.all(np.isfinite(U)) and np.all(np.isfinite(X))):
+            status = "failed"
+        ok = status in OK_STATUSES
+        if ok:
+            plan = np.asarray(spec.retract(xbar.T, X[:, :nd].T)).T
+            plan[0] = x0
+            self.plan = plan
+            self._previous = {"t": t, "plan": plan, "u": U.copy()}
+            self._first = (X[0], U[0], P[0])
+        else:
+            self._previous, self._first = None, None
+            self.io.reset()
+        return BaselineResult(
+            controls=U,
+            states=[],
+            status=status,
+            iterations=self.io.iterations(),
+            solve_ms=(time.perf_counter() - start) * 1000.0,
+            ipopt_ms=self.io.time_tot_ms(),
+            message=f"acados status {code}",
+            control_names=self.control_names,
+        )
+
+    def plan_states(self) -> list[dict[str, list[float]]]:
+        """The last plan x_0..x_N in wire form."""
+        if self.plan is None:
+            return []
+        out = []
+        for row in self.plan:
+            x = {}
+            for c, sl in self.spec.data_slices.items():
+                man = self.manifolds[c]
+                x[c] = man.to_wire(man.from_data(row[sl]))
+            out.append(x)
+        return out
+
+    def first_step_barrier(self) -> float:
+        """The largest barrier row a (a <= 0 wanted) at step 0 of the last solve, positive part."""
+        if self._first is None or not self._barrier_rows.size:
+            return 0.0
+        h = np.asarray(self.spec.h_fn(*self._first)).ravel()
+        return float(max(np.max(h[self._barrier_rows]), 0.0))
+
+
+# ------------------------------------------------------------------------- closed-loop hooks
+
+
+class _Controller:
+    """bench.closed_loop's Controller over an AcadosMpc; `solver_ms` collects acados' own time."""
+
+    def __init__(self, mpc: AcadosMpc):
+        self.mpc = mpc
+        self.solver_ms: list[float] = []
+        self._idx, self._lo, self._hi = mpc.spec.control_bounds()
+
+    def __call__(self, state: dict, t: float) -> tuple:
+        res = self.mpc.solve(state, t)
+        self.solver_ms.append(res.ipopt_ms)
+        u = np.asarray(res.controls[0], float) if res.ok else None
+
+        def figures() -> dict:  # after the timing: as graphmpc's ConstraintFigures
+            plan = res.controls[:, self._idx] if res.controls.size else np.zeros((0, 0))
+            over = np.maximum(plan - self._hi, self._lo - plan)
+            return {
+                "barrier": self.mpc.first_step_barrier(),
+                "bounds": float(np.max(over, initial=0.0)),
+            }
+
+        return u, res.iterations, res.status, figures
+
+
+def controller(problem: Problem, mode: str = "realtime") -> _Controller:
+    return _Controller(AcadosMpc(problem, mode))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench.closed_loop import run
+    from schemas.load import load_problem
+
+    ap = argparse.ArgumentParser(description="closed-loop timing of the acados baseline")
+    ap.add_argument("problem", nargs="?", default="problems/circle.yaml")
+    ap.add_argument("--ticks", type=int, default=200)
+    ap.add_argument("--mode", choices=["realtime", "converge"], default="realtime")
+    args = ap.parse_args(argv)
+    problem = load_problem(args.problem)
+    ctl = controller(problem, args.mode)
+    print(f"build {ctl.mpc.build_s:.2f} s (cache {'hit' if ctl.mpc.cache_hit else 'miss'})")
+    r = run(problem, ctl, f"acados-{args.mode}", args.ticks).summary(trajectory=False)
+    for k, v in r.items():
+        print(f"{k}: {v}")
+    print(f"acados time_tot median {np.median(ctl.solver_ms):.3f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
