@@ -69,18 +69,22 @@ bench: $(STAMP) $(ACADOS)
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep horizon=10,20,40,80,100 --prepare
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32 --prepare
-	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
+	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --baseline acados --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
 	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0 --prepare
-	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220
+	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --baseline acados --ticks 220
 	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220 --prepare
-	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --ticks 120 --prepare
-	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --ticks 120 --prepare
-	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --ticks 120 --prepare
-	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --ticks 200
+	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --baseline acados --ticks 200
 	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --ticks 200 --prepare
+	$(VENV)/bin/graphmpc bench problems/attitude.yaml --baseline casadi --baseline acados --ticks 120
+	$(VENV)/bin/graphmpc bench problems/hover.yaml --baseline casadi --baseline acados --ticks 120
+	$(VENV)/bin/graphmpc bench problems/moving_obstacle.yaml --baseline casadi --baseline acados --ticks 200
+	$(VENV)/bin/graphmpc bench problems/static_obstacle.yaml --baseline casadi --baseline acados --ticks 200
 	$(PY) -m bench.scenarios
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 1
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 4

@@ -15,7 +15,8 @@ SQP-RTI iteration (preparation and feedback in one call, both timed); converge: 
 (at most 50 iterations). The tick time is the wall clock of the whole call, Python interface
 included; `solver_ms` is acados' own time_tot.
 
-Run `python -m bench.acados_baseline problems/circle.yaml --ticks 200` for a closed-loop timing.
+`python -m bench.acados_baseline problems/circle.yaml --ticks 200` runs graphmpc, IPOPT, acados
+SQP-RTI and full SQP interleaved tick by tick (the same load on each) and prints their ratios.
 """
 
 from __future__ import annotations
@@ -244,7 +245,7 @@ class AcadosMpc:
         if self._first is None or not self._barrier_rows.size:
             return 0.0
         h = np.asarray(self.spec.h_fn(*self._first)).ravel()
-        return float(max(np.max(h[self._barrier_rows]), 0.0))
+        return float(max(0.0, np.max(h[self._barrier_rows])))
 
 
 # ------------------------------------------------------------------------- closed-loop hooks
@@ -279,21 +280,43 @@ def controller(problem: Problem, mode: str = "realtime") -> _Controller:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench.closed_loop import run
+    """The controllers tick by tick in turn (closed_loop.run_interleaved): on a shared, loaded
+    machine their ratios are then measured under the same load, which one controller after
+    the other (as `graphmpc bench` runs them) is not."""
+    from bench.closed_loop import CONTROLLERS, Loop, run_interleaved
     from schemas.load import load_problem
 
-    ap = argparse.ArgumentParser(description="closed-loop timing of the acados baseline")
+    ap = argparse.ArgumentParser(description="acados beside graphmpc and IPOPT, interleaved")
     ap.add_argument("problem", nargs="?", default="problems/circle.yaml")
     ap.add_argument("--ticks", type=int, default=200)
-    ap.add_argument("--mode", choices=["realtime", "converge"], default="realtime")
+    ap.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["graphmpc", "casadi", "acados", "acados-sqp"],
+        choices=sorted(CONTROLLERS),
+    )
     args = ap.parse_args(argv)
     problem = load_problem(args.problem)
-    ctl = controller(problem, args.mode)
-    print(f"build {ctl.mpc.build_s:.2f} s (cache {'hit' if ctl.mpc.cache_hit else 'miss'})")
-    r = run(problem, ctl, f"acados-{args.mode}", args.ticks).summary(trajectory=False)
-    for k, v in r.items():
-        print(f"{k}: {v}")
-    print(f"acados time_tot median {np.median(ctl.solver_ms):.3f} ms")
+    made = {name: CONTROLLERS[name](problem) for name in args.controllers}
+    loops = [Loop(problem, ctl, name) for name, ctl in made.items()]
+    runs = run_interleaved(loops, args.ticks)
+    print(f"{problem.name}, {args.ticks} ticks, interleaved")
+    head = f"{'median ms':>9} {'p99 ms':>8} {'own ms':>7} {'rmse':>7} {'clear':>6}"
+    print(f"  {'controller':<12} {head}")
+    first = None
+    for name, r in zip(made, runs, strict=True):
+        q = r.summary(trajectory=False)
+        own = getattr(made[name], "solver_ms", None)
+        own_s = f"{np.median(own):7.3f}" if own else f"{'-':>7}"
+        clear = q["min_clearance_m"]
+        print(
+            f"  {name:<12} {q['tick_ms']['median']:9.3f} {q['tick_ms']['p99']:8.3f} {own_s} "
+            f"{q['tracking_rmse_m']:7.3f} {'-' if clear is None else f'{clear:.3f}':>6}"
+        )
+        first = first or (name, q["tick_ms"]["median"])
+    for name, r in zip(made, runs, strict=True):
+        med = float(np.median([t.ms for t in r.ticks]))
+        print(f"  {first[0]} median / {name} median = {first[1] / med:.2f}")
     return 0
 
 

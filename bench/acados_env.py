@@ -47,9 +47,9 @@ def missing() -> str | None:
     for rel in [*(f"lib/{n}" for n in _LIBS), "bin/t_renderer", "include/acados_c"]:
         if not (root / rel).exists():
             return (
-                f"acados is not installed: {root / rel} is missing (run `make acados`, which "
-                f"installs {WHEEL} with pip --target {wheel_dir()}; GRAPHMPC_ACADOS_DIR points "
-                "elsewhere)"
+                f"acados is not installed: {root / rel} is missing (`make acados` installs "
+                f"{WHEEL} with pip --target {wheel_dir()}; or set GRAPHMPC_ACADOS_DIR to where "
+                "it is installed)"
             )
     if not os.access(root / "bin" / "t_renderer", os.X_OK):
         return f"{root / 'bin' / 't_renderer'} is not executable"

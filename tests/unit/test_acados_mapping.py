@@ -81,3 +81,12 @@ def test_circle_rows_weights_and_bounds() -> None:
     dv = np.zeros(spec.ndelta)
     dv[6] = 0.5  # δ of v (R, p, v in state order)
     assert np.linalg.norm(np.asarray(y(np.concatenate([dv, u]), u, p))) == pytest.approx(1.0)
+
+
+def test_a_missing_wheel_is_named_with_its_fix(tmp_path: Path, monkeypatch) -> None:
+    from bench import acados_env
+
+    monkeypatch.setenv("GRAPHMPC_ACADOS_DIR", str(tmp_path))
+    why = acados_env.missing()
+    assert why is not None and "make acados" in why and str(tmp_path) in why
+    assert acados_env.WHEEL in why
