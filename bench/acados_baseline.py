@@ -37,6 +37,7 @@ from bench.acados_io import SolverIO
 from bench.acados_ocp import AcadosProblem, UnsupportedError
 from bench.casadi_baseline import BaselineResult
 from schemas.problem import Problem
+from service.compiler import kernels
 from service.compiler.kernels import default_cache_dir
 from service.obstacles import ObstacleField
 from service.reference import ReferenceTrajectory
@@ -78,6 +79,10 @@ class AcadosMpc:
         self._previous: dict | None = None
         self._params = self._static_parameters()
         self._barrier_rows = np.array(spec.stage.barrier, dtype=int)
+        # the per-tick numeric maps as native kernels (one ctypes call each, in place): through
+        # CasADi's virtual machine the quadrotor's step and retraction cost ~0.3 ms a tick
+        lib = kernels.build([spec.step, spec.retract])
+        self._step_k, self._retract_k = lib["acados_step"], lib["acados_retract"]
         self._first: tuple | None = None  # stage 0's x, u, p of the last solve (figures)
         self.plan: np.ndarray | None = None  # (N + 1) x D data columns of the last plan
 
@@ -151,8 +156,11 @@ class AcadosMpc:
             xbar[1 : N + 1 - shift] = prev["plan"][1 + shift :]
             first = N + 1 - shift
         for k in range(first, N + 1):  # the new tail: roll the model on
-            tk = t + (k - 1) * self.dt
-            xbar[k] = np.asarray(self.spec.step(xbar[k - 1], U[k - 1], tk)).ravel()
+            step = self._step_k
+            step.inputs[0][:, 0], step.inputs[1][:, 0] = xbar[k - 1], U[k - 1]
+            step.inputs[2][...] = t + (k - 1) * self.dt
+            step()
+            xbar[k] = step.outputs[0][:, 0]
         return xbar, U
 
     def _parameters(self, t: float, xbar: np.ndarray, targets: dict, ref_controls) -> np.ndarray:
@@ -208,7 +216,10 @@ class AcadosMpc:
             status = "failed"
         ok = status in OK_STATUSES
         if ok:
-            plan = np.asarray(spec.retract(xbar.T, X[:, :nd].T)).T
+            r = self._retract_k
+            r.inputs[0][...], r.inputs[1][...] = xbar.T, X[:, :nd].T
+            r()
+            plan = r.outputs[0].T.copy()
             plan[0] = x0
             self.plan = plan
             self._previous = {"t": t, "plan": plan, "u": U.copy()}

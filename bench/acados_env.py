@@ -53,6 +53,9 @@ def missing() -> str | None:
             )
     if not os.access(root / "bin" / "t_renderer", os.X_OK):
         return f"{root / 'bin' / 't_renderer'} is not executable"
+    name, version = WHEEL.split("==")
+    if not (wheel_dir() / f"{name.replace('-', '_')}-{version}.dist-info").is_dir():
+        return f"{wheel_dir()} holds another version than {WHEEL} (`make acados` replaces it)"
     return None
 
 

@@ -126,12 +126,18 @@ class AcadosProblem:
         # numeric maps on stacked data columns: X̄ ⊞ δ for all N + 1 stages at once, one step
         dvec = ca.vertcat(*delta.values())
         moved = ca.Function("retract", [xbar_all, dvec], [ca.vertcat(*cols.values())])
-        self.retract = moved.map(self.N + 1)
+        bars, deltas = (
+            ca.SX.sym("xbars", self.D, self.N + 1),
+            ca.SX.sym("ds", dvec.shape[0], self.N + 1),
+        )
+        self.retract = ca.Function(
+            "acados_retract", [bars, deltas], [moved.map(self.N + 1)(bars, deltas)]
+        )
         xs = ca.SX.sym("xs", self.D)
         pts = {c: mans[c].value(xs[sl]) for c, sl in self.data_slices.items()}
         after = model.step(pts, u, t, self.dt)
         stepped = ca.vertcat(*[mans[c].sym_data(after[c]) for c in comps])
-        self.step = ca.Function("step", [xs, u, t], [stepped])
+        self.step = ca.Function("acados_step", [xs, u, t], [stepped])
         y, y_e = self._least_squares(points, u, uprev)
         self.stage, self.terminal = Rows(), Rows()
         self.gates: list[tuple[Family, int]] = []  # (family, its gate's index in p)
