@@ -4,8 +4,8 @@
 The OCP is bench/acados_ocp.py's mapping of the problem (the same symbolic model and factor
 families graphmpc compiles); the wheel is found and imported by bench/acados_env.py. The
 generated C and its shared library are cached by a hash of the problem, the mode, the wheel and
-the mapping's source (`GRAPHMPC_CACHE_DIR`'s sibling `acados/`), so only a first run pays the
-code generation and the gcc build.
+the mapping's source (in the kernel cache's `acados/`, service/compiler/kernels.py), so only a
+first run pays the code generation and the gcc build (3-17 s per shipped problem, measured).
 
 Each tick: X̄ (the stage parameters X̄_k) is the previous plan shifted by round((t - t_prev) /
 dt) steps with X̄_0 = x_0 and the tail rolled on under the held last control, or, first, the
@@ -25,7 +25,10 @@ import argparse
 import contextlib
 import hashlib
 import io
+import json
+import shutil
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -55,8 +58,8 @@ QP_TOLERANCES = {f"qp_solver_tol_{k}": 1e-6 for k in ("stat", "eq", "ineq", "com
 
 
 def cache_dir() -> Path:
-    """Beside the kernel cache: GRAPHMPC_CACHE_DIR/../acados, else ~/.cache/graphmpc/acados."""
-    return default_cache_dir().parent / "acados"
+    """In the kernel cache: GRAPHMPC_CACHE_DIR/acados, else ~/.cache/graphmpc/kernels/acados."""
+    return default_cache_dir() / "acados"
 
 
 class AcadosMpc:
@@ -102,22 +105,45 @@ class AcadosMpc:
         key = h.hexdigest()[:16]
         name = f"gm{'rti' if self.mode == 'realtime' else 'sqp'}_{key}"
         out = cache_dir() / name
-        json_file = str(out / "acados_ocp.json")
         lib = out / f"libacados_ocp_solver_{name}.so"
-        ocp = self.spec.ocp(at, name, self.mode, str(out), self.options)
         start = time.perf_counter()
         hit = lib.exists()
         with contextlib.redirect_stdout(io.StringIO()):  # acados_template's chatter
             if not hit:
-                out.mkdir(parents=True, exist_ok=True)
-                at.AcadosOcpSolver.generate(ocp, json_file=json_file)
-                res = subprocess.run(
-                    ["make", "ocp_shared_lib"], cwd=out, capture_output=True, text=True
-                )
-                if res.returncode != 0:
-                    raise RuntimeError(f"acados build failed in {out}:\n{res.stderr[-2000:]}")
+                self._generate(at, name, out)
+            ocp = self.spec.ocp(at, name, self.mode, str(out), self.options)
+            json_file = str(out / "acados_ocp.json")
             solver = at.AcadosOcpSolver(ocp, json_file=json_file, build=False, generate=False)
         return solver, time.perf_counter() - start, hit
+
+    def _generate(self, at, name: str, out: Path) -> None:
+        """Generate and build into a private directory, then move it into place: a concurrent
+        build of the same problem (a test beside a bench) never sees a half-written one."""
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f"{name}.", dir=out.parent))
+        try:
+            ocp = self.spec.ocp(at, name, self.mode, str(tmp), self.options)
+            json_file = tmp / "acados_ocp.json"
+            at.AcadosOcpSolver.generate(ocp, json_file=str(json_file))
+            res = subprocess.run(
+                ["make", "ocp_shared_lib"], cwd=tmp, capture_output=True, text=True
+            )
+            if res.returncode != 0:
+                raise RuntimeError(f"acados build failed in {tmp}:\n{res.stderr[-2000:]}")
+            data = json.loads(json_file.read_text())
+            data["code_export_directory"] = str(out)  # where the solver will load it from
+            json_file.write_text(json.dumps(data))
+            lib = f"libacados_ocp_solver_{name}.so"
+            if out.exists() and not (out / lib).exists():  # a build that died half-way
+                shutil.rmtree(out, ignore_errors=True)
+            try:
+                tmp.rename(out)
+            except OSError:  # another process put it there first: use theirs
+                if not (out / lib).exists():
+                    raise
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
 
     def _static_parameters(self) -> np.ndarray:
         """Per stage k = 0..N the parameter vector's parts that never change: the gates."""
