@@ -48,9 +48,10 @@ from service.wire import parse_state
 
 __all__ = ["AcadosMpc", "UnsupportedError", "controller"]
 
-# acados' status codes (acados/utils/types.h)
-STATUS = {0: "converged", 1: "failed", 2: "max_iterations", 3: "failed", 4: "failed"}
-OK_STATUSES = ("converged", "max_iterations")
+# acados' return codes (acados/utils/types.h: success, NaN detected, max iterations, min step,
+# QP failure) as graphmpc's statuses; success is "ok" for one realtime iteration, as graphmpc's
+STATUS = {1: "failed", 2: "max_iterations", 3: "failed", 4: "failed"}
+OK_STATUSES = ("converged", "ok", "max_iterations")
 # HPIPM's own defaults (1e-8 and tighter) are not reached with a one-sided nonlinear row: its
 # absent side is acados' ±1e9, whose complementarity gap stalls the QP at its 50-iteration cap
 # (measured on circle.yaml's vCBF: 50 QP iterations every tick, 7 with these)
@@ -81,12 +82,11 @@ class AcadosMpc:
         self.io = SolverIO(solver, spec.nx, spec.m, spec.layout.size, quiet=mode == "converge")
         self._previous: dict | None = None
         self._params = self._static_parameters()
-        self._barrier_rows = np.array(spec.stage.barrier, dtype=int)
         # the per-tick numeric maps as native kernels (one ctypes call each, in place): through
         # CasADi's virtual machine the quadrotor's step and retraction cost ~0.3 ms a tick
         lib = kernels.build([spec.step, spec.retract])
         self._step_k, self._retract_k = lib["acados_step"], lib["acados_retract"]
-        self._first: tuple | None = None  # stage 0's x, u, p of the last solve (figures)
+        self._last: tuple | None = None  # X, U, P of the last usable solve (figures)
         self.plan: np.ndarray | None = None  # (N + 1) x D data columns of the last plan
 
     # ------------------------------------------------------------------------ build
@@ -236,7 +236,8 @@ class AcadosMpc:
         self.io.set_guess(X, U)
         self.io.set_initial_state(X[0])
         code = self.io.solve()
-        status = STATUS.get(code, "failed")
+        success = "ok" if self.mode == "realtime" else "converged"
+        status = success if code == 0 else STATUS.get(code, "failed")
         X, U = self.io.solution()
         if not (np.all(np.isfinite(U)) and np.all(np.isfinite(X))):
             status = "failed"
@@ -249,9 +250,9 @@ class AcadosMpc:
             plan[0] = x0
             self.plan = plan
             self._previous = {"t": t, "plan": plan, "u": U.copy()}
-            self._first = (X[0], U[0], P[0])
+            self._last = (X, U, P)
         else:
-            self._previous, self._first = None, None
+            self._previous, self._last = None, None
             self.io.reset()
         return BaselineResult(
             controls=U,
@@ -278,11 +279,23 @@ class AcadosMpc:
         return out
 
     def first_step_barrier(self) -> float:
-        """The largest barrier row a (a <= 0 wanted) at step 0 of the last solve, positive part."""
-        if self._first is None or not self._barrier_rows.size:
+        """The largest barrier row a (a <= 0 wanted) of the last solve, each at its family's
+        first step (as bench.closed_loop.ConstraintFigures reads graphmpc's), positive part."""
+        if self._last is None:
             return 0.0
-        h = np.asarray(self.spec.h_fn(*self._first)).ravel()
-        return float(max(0.0, np.max(h[self._barrier_rows])))
+        X, U, P = self._last
+        worst, h = 0.0, {}
+        for rows, terminal in ((self.spec.stage, False), (self.spec.terminal, True)):
+            for j, k in rows.barrier:
+                if (terminal, k) not in h:
+                    fn = (
+                        self.spec.h_e_fn(X[k], P[k])
+                        if terminal
+                        else self.spec.h_fn(X[k], U[k], P[k])
+                    )
+                    h[terminal, k] = np.asarray(fn).ravel()
+                worst = max(worst, float(h[terminal, k][j]))
+        return worst
 
 
 # ------------------------------------------------------------------------- closed-loop hooks
@@ -299,7 +312,8 @@ class _Controller:
     def __call__(self, state: dict, t: float) -> tuple:
         res = self.mpc.solve(state, t)
         self.solver_ms.append(res.ipopt_ms)
-        u = np.asarray(res.controls[0], float) if res.ok else None
+        # BaselineResult.ok is IPOPT's list; a realtime iteration's "ok" is usable here too
+        u = np.asarray(res.controls[0], float) if res.status in OK_STATUSES else None
 
         def figures() -> dict:  # after the timing: as graphmpc's ConstraintFigures
             plan = res.controls[:, self._idx] if res.controls.size else np.zeros((0, 0))
@@ -338,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     loops = [Loop(problem, ctl, name) for name, ctl in made.items()]
     runs = run_interleaved(loops, args.ticks)
     print(f"{problem.name}, {args.ticks} ticks, interleaved")
-    head = f"{'median ms':>9} {'p99 ms':>8} {'own ms':>7} {'rmse':>7} {'clear':>6}"
+    head = f"{'median ms':>9} {'p99 ms':>8} {'own ms':>7} {'rmse':>7} {'clear':>6} {'failed':>6}"
     print(f"  {'controller':<12} {head}")
     first = None
     for name, r in zip(made, runs, strict=True):
@@ -348,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
         clear = q["min_clearance_m"]
         print(
             f"  {name:<12} {q['tick_ms']['median']:9.3f} {q['tick_ms']['p99']:8.3f} {own_s} "
-            f"{q['tracking_rmse_m']:7.3f} {'-' if clear is None else f'{clear:.3f}':>6}"
+            f"{q['tracking_rmse_m']:7.3f} {'-' if clear is None else f'{clear:.3f}':>6} "
+            f"{q['failed_ticks']:>6}"
         )
         first = first or (name, q["tick_ms"]["median"])
     for name, r in zip(made, runs, strict=True):

@@ -74,13 +74,14 @@ class Rows:
     lower: list[float] = field(default_factory=list)
     upper: list[float] = field(default_factory=list)
     soft: list[tuple[int, float]] = field(default_factory=list)  # (row, 1/σ²)
-    barrier: list[int] = field(default_factory=list)  # rows of barrier families (figures)
+    # barrier families' rows and their family's first step (the bench's violation figure)
+    barrier: list[tuple[int, int]] = field(default_factory=list)
 
-    def add(self, h: ca.SX, lo: float, hi: float, weight: float | None, barrier: bool) -> None:
+    def add(self, h: ca.SX, lo: float, hi: float, weight: float | None, first: int | None) -> None:
         if weight is not None:
             self.soft.append((len(self.h), weight))
-        if barrier:
-            self.barrier.append(len(self.h))
+        if first is not None:
+            self.barrier.append((len(self.h), first))
         self.h.append(h)
         self.lower.append(lo)
         self.upper.append(hi)
@@ -175,9 +176,11 @@ class AcadosProblem:
                 self._family_rows(fam, r, gate, rows, lsq, u, rows is self.terminal)
         self.y, self.y_e = ca.vertcat(*y), ca.vertcat(*y_e)
         self.p = P.vector()
-        # numeric helpers: the barrier rows' values (the bench's first-step violation figure)
+        # the constraint rows' values, numerically (the bench's first-step violation figure)
         h = ca.vertcat(*self.stage.h) if self.stage.h else ca.SX(0, 1)
         self.h_fn = ca.Function("h", [self.x, u, self.p], [h])
+        h_e = ca.vertcat(*self.terminal.h) if self.terminal.h else ca.SX(0, 1)
+        self.h_e_fn = ca.Function("h_e", [self.x, self.p], [h_e])
 
     # ------------------------------------------------------------------- least squares
     def _least_squares(self, points, u, uprev) -> tuple[list[ca.SX], list[ca.SX]]:
@@ -208,7 +211,9 @@ class AcadosProblem:
         W = np.asarray(fam.whiten, dtype=float)
         if terminal:  # the terminal stage has no u: every row here reads states only
             r = ca.substitute(r, u, ca.DM.zeros(u.shape[0]))
-        barrier = fam.kind in BARRIER_KINDS
+        # a family's first step is on the terminal stage only if it has no other
+        on_first = not terminal or fam.steps.start == self.N
+        barrier = fam.steps.start if fam.kind in BARRIER_KINDS and on_first else None
         if fam.hard and fam.equality:
             for j in range(fam.rows):
                 rows.add(gate * r[j], 0.0, 0.0, None, barrier)

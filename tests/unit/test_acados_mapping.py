@@ -59,7 +59,7 @@ def test_circle_rows_weights_and_bounds() -> None:
     assert len(spec.stage.h) == 1 and spec.stage.lower == [-INF] and spec.stage.upper == [0.0]
     vcbf = next(f for f in problem.factors if f.type == "vcbf")
     assert spec.stage.soft == [(0, pytest.approx(1.0 / vcbf.sigma**2))]
-    assert spec.stage.barrier == [0]
+    assert spec.stage.barrier == [(0, 0)]  # row 0, the vCBF's first step k = 0
     idx, lo, hi = spec.control_bounds()
     mins = np.concatenate([c.min for c in problem.controls.values()])
     maxs = np.concatenate([c.max for c in problem.controls.values()])
