@@ -79,7 +79,7 @@ class AcadosMpc:
         self.obstacles = ObstacleField(problem.obstacles)
         solver, self.build_s, self.cache_hit = self._solver()
         self.solver = solver  # kept alive: the IO below points into its memory
-        self.io = SolverIO(solver, spec.nx, spec.m, spec.layout.size, quiet=mode == "converge")
+        self.io = SolverIO(solver, spec.nx, spec.m, spec.layout.size, quiet=True)
         self._previous: dict | None = None
         self._params = self._static_parameters()
         # the per-tick numeric maps as native kernels (one ctypes call each, in place): through

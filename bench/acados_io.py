@@ -38,8 +38,9 @@ class SolverIO:
         self._solve = getattr(lib, f"{name}_acados_solve")
         self._solve.argtypes, self._solve.restype = [c_void_p], c_int
         self._reset = getattr(lib, f"{name}_acados_reset", None)
-        # full SQP printf()s "maximum iterations reached" whatever print_level says: `quiet`
-        # points fd 1 at /dev/null around the call (two dup2s, ~µs), where the status says it
+        # acados printf()s "maximum iterations reached" and QP errors whatever print_level
+        # says: `quiet` points fd 1 at /dev/null around the call (two dup2s, ~µs); the return
+        # code says the same
         self._quiet = (os.dup(1), os.open(os.devnull, os.O_WRONLY)) if quiet else None
         self._double = np.zeros(1)
         self._int = np.zeros(1, dtype=np.int64)
