@@ -52,10 +52,18 @@ __all__ = ["AcadosMpc", "UnsupportedError", "controller"]
 # QP failure) as graphmpc's statuses; success is "ok" for one realtime iteration, as graphmpc's
 STATUS = {1: "failed", 2: "max_iterations", 3: "failed", 4: "failed"}
 OK_STATUSES = ("converged", "ok", "max_iterations")
-# HPIPM's own defaults (1e-8 and tighter) are not reached with a one-sided nonlinear row: its
-# absent side is acados' ±1e9, whose complementarity gap stalls the QP at its 50-iteration cap
-# (measured on circle.yaml's vCBF: 50 QP iterations every tick, 7 with these)
-QP_TOLERANCES = {f"qp_solver_tol_{k}": 1e-6 for k in ("stat", "eq", "ineq", "comp")}
+# The QP as a speed-minded acados user sets it. Tolerances: HPIPM's own (1e-8 and tighter) are
+# not reached with a one-sided nonlinear row, whose absent side is acados' ±1e9 (its
+# complementarity gap stalls the QP at its 50-iteration cap: on circle.yaml's vCBF 50 QP
+# iterations every tick, 7 with 1e-6). HPIPM's SPEED mode, its warm start from the previous
+# QP's primal-dual solution (2) and partial condensing to N/4 blocks (qp_solver_cond_N, set per
+# problem) together halved acados' own time on circle, rover, multi_ and moving_obstacle (0.65
+# -> 0.31 ms, 0.70 -> 0.29, 1.45 -> 0.94, 1.05 -> 0.40; same RMSE and clearance to 1e-6)
+QP_OPTIONS = {
+    **{f"qp_solver_tol_{k}": 1e-6 for k in ("stat", "eq", "ineq", "comp")},
+    "hpipm_mode": "SPEED",
+    "qp_solver_warm_start": 2,
+}
 
 
 def cache_dir() -> Path:
@@ -70,8 +78,9 @@ class AcadosMpc:
         if mode not in ("realtime", "converge"):
             raise ValueError(f"mode: realtime or converge, got {mode!r}")
         self.problem, self.mode = problem, mode
-        self.options = {**QP_TOLERANCES, **(options or {})}
         self.spec = spec = AcadosProblem(problem)  # raises UnsupportedError naming the factor
+        cond = {"qp_solver_cond_N": max(1, spec.N // 4)}
+        self.options = {**QP_OPTIONS, **cond, **(options or {})}
         self.N, self.dt, self.m = spec.N, spec.dt, spec.m
         self.components, self.manifolds = spec.components, spec.manifolds
         self.control_names = [(name, c.dim) for name, c in problem.controls.items()]
