@@ -4,13 +4,24 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test unit bench lint format schema clean system dashboard report fuzz soak load
+.PHONY: run test unit bench lint format schema clean system dashboard report fuzz soak load acados
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
+
+# acados (`bench --baseline acados`, tests/system/test_acados_baseline.py): its wheel vendors a
+# casadi of its own, so it goes into a directory of its own, $(VENV)/acados-wheel, never into the
+# venv's site-packages, where it would replace casadi==3.8.2 (bench/acados_env.py pins it).
+ACADOS := $(VENV)/acados-wheel/.installed
+
+$(ACADOS): $(STAMP) bench/acados_env.py
+	$(PY) -m bench.acados_env
+	touch $(ACADOS)
+
+acados: $(ACADOS)
 
 # Debian packages the browser test needs (chromium); a no-op when present.
 system:
@@ -27,8 +38,9 @@ format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-test: $(STAMP) system lint
-	$(VENV)/bin/graphmpc check problems/*.yaml
+# the suite's kernels compile into build/test-kernels (tests/conftest.py); check shares them
+test: $(STAMP) $(ACADOS) system lint
+	GRAPHMPC_CACHE_DIR=build/test-kernels $(VENV)/bin/graphmpc check problems/*.yaml
 	$(PY) -m pytest -q
 
 # The fast loop: library tests only (no processes, sockets or browser), in seconds.
@@ -47,8 +59,8 @@ soak: $(STAMP)
 load: $(STAMP)
 	$(PY) -m bench.load --duration 60 --clients 8 --instances 4 --rate 100 --json load.json
 
-bench: $(STAMP)
-	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --profile --json bench.json
+bench: $(STAMP) $(ACADOS)
+	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --baseline acados --baseline acados-sqp --ticks 200 --profile --json bench.json
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --profile --prepare
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --prepare --hard
 	$(PY) -m bench.solver_modes problems/circle.yaml --ticks 200
@@ -59,23 +71,27 @@ bench: $(STAMP)
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep horizon=10,20,40,80,100 --prepare
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --baseline casadi --ticks 200 --sweep obstacles=0,1,4,16,32 --prepare
-	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
+	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --baseline acados --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0
 	$(VENV)/bin/graphmpc bench problems/figure_eight.yaml --baseline casadi --baseline dfbc --ticks 320 --rate-lag 0.05 --wind 1.0 0.5 0 --prepare
-	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220
+	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --baseline acados --ticks 220
 	$(VENV)/bin/graphmpc bench problems/multi_obstacle.yaml --baseline casadi --ticks 220 --prepare
-	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/rover.yaml --baseline casadi --ticks 120 --prepare
-	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/cartpole.yaml --baseline casadi --ticks 120 --prepare
-	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --ticks 120
+	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/car.yaml --baseline casadi --ticks 120 --prepare
-	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --ticks 200
+	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --baseline acados --ticks 200
 	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --ticks 200 --prepare
 	$(VENV)/bin/graphmpc bench problems/pendulum_on_cart.yaml --baseline casadi --ticks 100
 	$(VENV)/bin/graphmpc bench problems/pendulum_on_cart.yaml --baseline casadi --ticks 100 --prepare
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100 --prepare
 	$(VENV)/bin/graphmpc bench examples/acados/chain_mass_5.yaml --baseline casadi --ticks 100
+	$(VENV)/bin/graphmpc bench problems/attitude.yaml --baseline casadi --baseline acados --ticks 120
+	$(VENV)/bin/graphmpc bench problems/hover.yaml --baseline casadi --baseline acados --ticks 120
+	$(VENV)/bin/graphmpc bench problems/moving_obstacle.yaml --baseline casadi --baseline acados --ticks 200
+	$(VENV)/bin/graphmpc bench problems/static_obstacle.yaml --baseline casadi --baseline acados --ticks 200
 	$(PY) -m bench.scenarios
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 1
 	$(VENV)/bin/graphmpc bench problems/circle.yaml --zenoh --ticks 300 --clients 4
