@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml
 system:
 	bash scripts/install-system.sh
 
+PROBLEM ?= problems/circle.yaml
 run: $(STAMP)
-	$(VENV)/bin/graphmpc run problems/circle.yaml
+	$(VENV)/bin/graphmpc run $(PROBLEM)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

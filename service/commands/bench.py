@@ -43,8 +43,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         nargs="+",
         metavar="W",
-        help="wind, m/s, one number per position dimension (2 or 3): the velocity's derivative "
-        "sees the air-relative velocity (models whose position's derivative is a state)",
+        help="wind or current, m/s ENU, one number per position dimension (2 or 3): a velocity "
+        "state's derivative sees the air-relative velocity (p: v); a kinematic model (a rover's "
+        "or boat's body twist) is carried along (any model with a position)",
+    )
+    p.add_argument(
+        "--plant",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a model parameter in the plant only (the solver keeps the file's), e.g. "
+        "m=12 or current=0.3,0; repeatable",
     )
     p.add_argument(
         "--hard",
@@ -77,7 +86,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _one(problem, args, label: str) -> dict:
     from tqdm import tqdm
 
-    from bench.closed_loop import CONTROLLERS, Loop, run
+    from bench.closed_loop import CONTROLLERS, Loop
 
     names = ["graphmpc"] + (["graphmpc-hard"] if args.hard else [])
     names += list(dict.fromkeys(args.baseline or []))
@@ -88,6 +97,10 @@ def _one(problem, args, label: str) -> dict:
         plant["rate_time_constant"] = args.rate_lag
     if args.wind:
         plant["wind"] = list(args.wind)
+    if getattr(args, "plant", None):
+        from bench.plant import parse_parameter
+
+        plant["parameters"] = dict(parse_parameter(text) for text in args.plant)
     if plant:
         out["plant"] = plant
     profiles: dict[str, list[dict]] = {n: [] for n in names}
@@ -108,11 +121,15 @@ def _one(problem, args, label: str) -> dict:
                 loop.tick(i)
             bar.update()
         for n, loop in zip(names[:2], pair, strict=True):
-            out[n] = loop.result.summary()
+            out[n] = _summary(loop)
     for name in names[2 if args.hard else 0 :]:
         bar.reset(total=args.ticks)  # one bar of --ticks per controller
         bar.set_description(f"{label} {name}")
-        out[name] = run(problem, controller(name), name, args.ticks, bar.update, plant).summary()
+        loop = Loop(problem, controller(name), name, plant)
+        for i in range(args.ticks):
+            loop.tick(i)
+            bar.update()
+        out[name] = _summary(loop)
     for name, profile in profiles.items():
         if profile:
             out[name]["profile_ms"] = {
@@ -131,6 +148,13 @@ def _one(problem, args, label: str) -> dict:
                 "p99_vs_casadi_median": g["p99"] / c["median"],
             }
         )
+    return out
+
+
+def _summary(loop) -> dict:  # noqa: ANN001 - a bench.closed_loop.Loop
+    """The run's summary with the plant's actuator count: commands clipped into the bounds."""
+    out = loop.result.summary()
+    out["clipped_ticks"] = loop.plant.clipped
     return out
 
 
@@ -163,7 +187,7 @@ def _print(result: dict, label: str = "") -> None:
     print(head)
     print(
         f"  {'controller':<13} {'median ms':>10} {'p95 ms':>8} {'p99 ms':>8} {'iters':>6} "
-        f"{'rmse':>8} {'clear m':>8} {'failed':>6} {'viol':>9} {'u viol':>9}"
+        f"{'rmse':>8} {'clear m':>8} {'failed':>6} {'viol':>9} {'u viol':>9} {'clipped':>7}"
     )
     for name in ("graphmpc", "graphmpc-hard", "casadi", "dfbc"):
         if name not in result:
@@ -176,15 +200,18 @@ def _print(result: dict, label: str = "") -> None:
             f"  {name:<13} {t['median']:>10.3f} {t['p95']:>8.3f} {t['p99']:>8.3f} "
             f"{r['iterations']['median']:>6.0f} {rmse:>8} {clear:>8} {r['failed_ticks']:>6} "
             f"{_sci(r.get('max_first_step_barrier_violation')):>9} "
-            f"{_sci(r.get('max_control_bound_violation')):>9}"
+            f"{_sci(r.get('max_control_bound_violation')):>9} {r.get('clipped_ticks', 0):>7}"
         )
     unit = {"attitude": "rad, rotation angle", "setpoint": "|x ⊟ x_ref|"}
     kind = result.get("tracking", "position")
     print(f"  rmse: {kind} error ({unit.get(kind, 'm')})")
     print(
         "  viol: largest barrier violation at the first step over all ticks (CBF condition "
-        "units); u viol: largest control-bound violation of any plan"
+        "units); u viol: largest control-bound violation of any plan; clipped: ticks whose "
+        "control the plant's actuators clipped into the bounds"
     )
+    if "plant" in result:
+        print(f"  plant: {result['plant']} (the solver keeps the file's model)")
     for name in ("graphmpc", "graphmpc-hard"):
         if "prepare_ms" in result.get(name, {}):
             q = result[name]["prepare_ms"]
@@ -259,7 +286,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         try:
             output = _one(problem, args, problem.name)
-        except ValueError as e:  # plant options the model cannot take (wind without velocity)
+        except ValueError as e:  # plant options the model cannot take (wind without position)
             print(f"graphmpc bench: {e}", file=sys.stderr)
             return 2
         _print(output)

@@ -1,8 +1,11 @@
-"""graphmpc run [FILE]: the one-command demo on the SIMULATED vehicle.
+"""graphmpc run [FILE]: the one-command demo on a SIMULATED vehicle, for any model.
 
-Starts the MAVLink quadrotor simulator (a thread), the graphmpc service with its Zenoh endpoint,
-the MAVSDK bridge (takeoff, offboard) and the dashboard; prints one live status line; on Ctrl-C,
-SIGTERM or --duration it lands the vehicle and shuts everything down.
+Starts the graphmpc service with its Zenoh endpoint and the dashboard, and a simulated vehicle:
+for a model PX4 flies (the quadrotor preset) the MAVLink simulator (a thread) and the MAVSDK
+bridge (takeoff, offboard); for any other model the in-process vehicle (service.sim.inprocess:
+the problem's own dynamics, solved by the same service). Prints one live status line; on Ctrl-C,
+SIGTERM or --duration it lands the vehicle (or stops it) and shuts everything down, printing the
+tracking error at the end.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import sys
 
 from service.commands.serve import add_late_solve_arguments
 
-HELP = "demo: simulated PX4-like vehicle + service + MAVSDK bridge + dashboard, flies FILE"
+HELP = "demo: a simulated vehicle for FILE's model + service + (MAVSDK bridge) + dashboard"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,8 +70,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="also send the vehicle's MAVLink here, e.g. QGroundControl at 127.0.0.1:14550",
     )
     p.add_argument("--sim-rate", type=float, default=250.0, help="simulator physics rate, Hz")
-    p.add_argument("--wind", type=float, nargs=3, metavar=("E", "N", "U"), help="wind, m/s ENU")
+    p.add_argument(
+        "--wind",
+        type=float,
+        nargs="+",
+        metavar="W",
+        help="wind or current, m/s ENU, one number per position dimension (any model with a "
+        "position; see `graphmpc bench --help`)",
+    )
     p.add_argument("--noise", type=float, default=0.0, help="process noise, m/s^2 std")
+    p.add_argument(
+        "--plant",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a model parameter in the simulated vehicle only, e.g. m=1.3 (repeatable)",
+    )
 
 
 class StatusLine:
@@ -114,16 +131,12 @@ def main(args: argparse.Namespace) -> int:
     import logging
     import signal
     import threading
-    import time
     from pathlib import Path
 
     from schemas.load import ProblemError, parse_problem
-    from schemas.problem import QuadrotorModel
     from schemas.session import DEFAULT_ENDPOINT
-    from service.bridge import start_bridge
-    from service.processes import free_udp_port, stop_process
     from service.server import Service
-    from service.sim.vehicle import SIM_LABEL, SimVehicle
+    from service.sim.model_plant import parse_parameter
 
     # Warnings (failsafes) go to stderr; the status line owns stdout.
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s", stream=sys.stderr)
@@ -136,37 +149,160 @@ def main(args: argparse.Namespace) -> int:
     except ProblemError as e:
         print(e, file=sys.stderr)
         return 2
-    if not isinstance(problem.model, QuadrotorModel):
-        print(f"graphmpc run: the simulator flies quadrotor problems, not {problem.model.type}")
+    try:
+        parameters = dict(parse_parameter(p) for p in args.plant)
+        mavlink = _flies_over_mavlink(problem)
+        if mavlink:
+            _preset_overrides(problem, parameters)  # validated before anything starts
+            if args.wind is not None and len(args.wind) != 3:
+                raise ValueError(f"--wind: model {problem.model.type} needs 3 numbers (E N U)")
+        else:
+            _check_inprocess(problem, args, parameters)
+    except ValueError as e:
+        print(f"graphmpc run: {e}", file=sys.stderr)
         return 2
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     name = problem.name
-    port = free_udp_port()
     listen = args.listen or (
         DEFAULT_ENDPOINT.replace("tcp/", "tls/", 1) if args.secure else DEFAULT_ENDPOINT
     )
-    vehicle = service = handle = dash = None
-    code = 0
+    dash = service = None
     try:
         if not args.no_dashboard:
             # First, while this process has no threads yet (it forks); it retries until the
             # service is up.
             dash = _start_dashboard(listen, name, args.dashboard_port, args.secure)
+        try:
+            service = Service([(name, problem, text)], listen=[listen], secure=args.secure).start()
+        except Exception as e:  # noqa: BLE001 - zenoh reports a taken port as a generic error
+            print(f"graphmpc run: cannot serve on {listen}: {e} (try --listen)", file=sys.stderr)
+            return 2
+        if mavlink:
+            return _fly_mavlink(args, problem, service, listen, parameters, stop)
+        return _fly_inprocess(args, problem, service, listen, parameters, stop)
+    finally:
+        if dash is not None:
+            from service.processes import stop_process
+
+            stop_process(dash)
+        if service is not None:
+            service.close()
+
+
+def _flies_over_mavlink(problem) -> bool:  # noqa: ANN001 - a Problem
+    """The model is one the MAVLink simulator flies (a multicopter with PX4's setpoints)."""
+    from schemas.problem import QuadrotorModel
+
+    return isinstance(problem.model, QuadrotorModel)
+
+
+# The quadrotor preset's expansion names its parameters m, g, D (schemas/model.py)
+PRESET_PARAMETERS = {"m": "mass", "g": "gravity", "D": "drag"}
+
+
+def _preset_overrides(problem, parameters: dict):  # noqa: ANN001, ANN202 - Problem -> model
+    """The preset model with --plant's overrides (by the expansion's names), for the simulator."""
+    update = {}
+    for name, value in parameters.items():
+        if name not in PRESET_PARAMETERS:
+            raise ValueError(
+                f"--plant {name}: model {problem.model.type} has no parameter {name!r} "
+                f"(its parameters: {', '.join(PRESET_PARAMETERS)})"
+            )
+        update[PRESET_PARAMETERS[name]] = value
+    data = problem.model.model_dump() | update
+    return type(problem.model).model_validate(data)
+
+
+def _check_inprocess(problem, args: argparse.Namespace, parameters: dict) -> None:  # noqa: ANN001
+    """What the in-process vehicle cannot take, as a ValueError (before anything starts)."""
+    from service.sim.model_plant import Plant
+
+    if args.gcs:
+        raise ValueError(
+            f"--gcs: model {problem.model.type} is flown in-process (no MAVLink to forward); "
+            "QGroundControl needs a model the MAVLink simulator flies (quadrotor preset)"
+        )
+    Plant(problem, wind=args.wind, noise_std=args.noise, parameters=parameters)
+
+
+def _fly_inprocess(args, problem, service, listen: str, parameters: dict, stop) -> int:  # noqa: ANN001
+    import time
+
+    from service.sim.inprocess import INPROCESS_LABEL, InProcessVehicle
+
+    name = problem.name
+    inst = service.instances[name]
+    vehicle = InProcessVehicle(
+        problem,
+        inst.claim("sim"),  # network solves get their own solver, network state refused
+        instance=name,
+        rate_hz=args.rate,
+        publish=service.publisher(name),
+        plan_of=inst.plan,
+        wind=args.wind,
+        noise_std=args.noise,
+        parameters=parameters,
+    )
+    print(
+        f"graphmpc run: {INPROCESS_LABEL} for {name} (no PX4 mapping the MAVLink simulator "
+        f"flies); service {name} on {listen}",
+        flush=True,
+    )
+    line = StatusLine(sys.stdout)
+    t_start = time.monotonic()
+    code = 0
+    vehicle.start()
+    try:
+        while not stop.wait(0.2):
+            line.show(vehicle.status, vehicle.snapshot(), time.monotonic() - t_start)
+            if args.duration is not None and vehicle.sim_time >= args.duration:
+                break
+            if not vehicle.running:
+                code = 1
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        vehicle.stop()
+    line.show(vehicle.status, vehicle.snapshot(), time.monotonic() - t_start, final=True)
+    snap = vehicle.snapshot()
+    error = _error_text(vehicle.tracking_error_m)
+    line.note(
+        f"stopped at t = {snap['sim_time']:.1f} s (simulated); {error}; "
+        f"{snap['failures']} failed ticks, {snap['clipped']} clipped controls"
+    )
+    return code
+
+
+def _error_text(err: float | None) -> str:
+    return "no position reference" if err is None else f"tracking error {err:.2f} m"
+
+
+def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) -> int:  # noqa: ANN001
+    import time
+
+    from service.bridge import start_bridge
+    from service.processes import free_udp_port
+    from service.sim.vehicle import SIM_LABEL, SimVehicle
+
+    name = problem.name
+    port = free_udp_port()
+    vehicle = handle = None
+    code = 0
+    try:
+        model = _preset_overrides(problem, parameters)
         vehicle = SimVehicle.from_problem(
             problem,
+            model=model,
             target=f"127.0.0.1:{port}",
             extra_targets=args.gcs,
             rate_hz=args.sim_rate,
             wind=args.wind,
             noise_std=args.noise,
         ).start()
-        try:
-            service = Service([(name, problem, text)], listen=[listen], secure=args.secure).start()
-        except Exception as e:  # noqa: BLE001 - zenoh reports a taken port as a generic error
-            print(f"graphmpc run: cannot serve on {listen}: {e} (try --listen)", file=sys.stderr)
-            return 2
         inst = service.instances[name]
         print(f"graphmpc run: {SIM_LABEL} on udp {port}; service {name} on {listen}", flush=True)
         handle = start_bridge(
@@ -197,6 +333,7 @@ def main(args: argparse.Namespace) -> int:
                     break
         except KeyboardInterrupt:
             pass
+        final_error, final_t = handle.status.tracking_error_m, handle.status.t
         # Land, and wait (bounded) for the touchdown so the demo ends on the ground.
         line.note("landing and shutting down")
         handle.stop(failsafe="land")
@@ -208,13 +345,13 @@ def main(args: argparse.Namespace) -> int:
             except KeyboardInterrupt:
                 break
         line.show(handle.status, vehicle.snapshot(), time.monotonic() - t_start, final=True)
+        line.note(
+            f"stopped at t = {final_t:.1f} s (the plan clock, before landing); "
+            f"{_error_text(final_error)}"
+        )
     finally:
         if handle is not None:
             handle.stop()
-        if dash is not None:
-            stop_process(dash)
-        if service is not None:
-            service.close()
         if vehicle is not None:
             vehicle.stop()
     return code

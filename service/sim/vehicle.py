@@ -165,15 +165,22 @@ class SimVehicle:
     # ---------------------------------------------------------------------- lifecycle
 
     @classmethod
-    def from_problem(cls, problem: Problem, **kw: object) -> SimVehicle:
-        """A vehicle with the problem's mass, drag and hover thrust, under its initial position."""
+    def from_problem(
+        cls, problem: Problem, model: QuadrotorModel | None = None, **kw: object
+    ) -> SimVehicle:
+        """A vehicle with the problem's mass, drag and hover thrust (or `model`'s: a plant that
+        differs from the solver's), under its initial position."""
         if not isinstance(problem.model, QuadrotorModel):
-            raise ValueError(f"the simulator flies quadrotor problems, not {problem.model.type}")
+            raise ValueError(
+                f"the MAVLink simulator flies the quadrotor preset, not model "
+                f"{problem.model.type}; `graphmpc run {problem.name}.yaml` flies any model "
+                f"(in-process where the simulator cannot)"
+            )
         x0 = problem.initial_state
         R0 = quat_to_matrix(x0["R"])
         kw.setdefault("position", x0["p"])
         kw.setdefault("yaw", yaw_of(R0))
-        return cls(problem.model, **kw)  # type: ignore[arg-type]
+        return cls(model or problem.model, **kw)  # type: ignore[arg-type]
 
     @property
     def port(self) -> int:

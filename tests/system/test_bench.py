@@ -103,14 +103,27 @@ def test_prepare_reports_the_preparation_beside_the_feedback_tick(tmp_path) -> N
         assert set(r["profile_ms"]) >= {"kernel", "linearize", "elimination", "report"}
 
 
-def test_wind_needs_a_velocity_state(tmp_path) -> None:
-    path = tmp_path / "rover.yaml"
-    path.write_text(yaml.safe_dump(ROVER))
-    cmd = [sys.executable, "-m", "service.cli", "bench", str(path), "--ticks", "2"]
+def test_a_current_acts_on_a_kinematic_rover(tmp_path) -> None:
+    calm = _bench(tmp_path, "problems/rover.yaml")
+    windy = _bench(tmp_path, "problems/rover.yaml", "--wind", "0.4", "0")
+    assert windy["plant"] == {"wind": [0.4, 0.0]}
+    assert windy["graphmpc"]["tracking_rmse_m"] > calm["graphmpc"]["tracking_rmse_m"]
+
+
+def test_plant_parameter_mismatch_shows_in_the_boat_rmse(tmp_path) -> None:
+    own = _bench(tmp_path, "problems/boat.yaml", "--ticks", "120")
+    heavy = _bench(tmp_path, "problems/boat.yaml", "--ticks", "120", "--plant", "m=12")
+    assert heavy["plant"] == {"parameters": {"m": 12.0}}
+    assert heavy["graphmpc"]["tracking_rmse_m"] > own["graphmpc"]["tracking_rmse_m"]
+    assert "clipped_ticks" in heavy["graphmpc"]
+
+
+def test_plant_refuses_an_unknown_parameter(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "service.cli", "bench", "problems/boat.yaml", "--ticks", "2"]
     res = subprocess.run(
-        [*cmd, "--no-progress", "--wind", "1", "0"], capture_output=True, text=True
+        [*cmd, "--no-progress", "--plant", "mass=3"], capture_output=True, text=True
     )
-    assert res.returncode == 2 and "wind needs a model" in res.stderr
+    assert res.returncode == 2 and "no parameter 'mass'" in res.stderr
 
 
 def test_horizon_sweep_runs_each_level(tmp_path) -> None:

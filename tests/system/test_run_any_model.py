@@ -1,0 +1,58 @@
+"""`graphmpc run` flies every shipped kind of model, not just the quadrotor preset: the rover,
+the car, the quadrotor written as expressions and a user-written boat (problems/boat.yaml),
+each for 15 s, ending near its reference."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+
+import pytest
+
+from service.processes import endpoint, free_port, python_cli
+
+pytestmark = pytest.mark.timeout(150)
+MAX_END_ERROR_M = 1.5
+
+
+def _run(path: str, *extra: str, duration: float = 15.0) -> tuple[int, str, str]:
+    cmd = [*python_cli(), "run", path, "--duration", str(duration), "--no-dashboard"]
+    cmd += ["--listen", endpoint(free_port()), *extra]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    return res.returncode, res.stdout, res.stderr
+
+
+def _end_error(out: str) -> float:
+    found = re.findall(r"tracking error (\d+\.\d+) m", out)
+    assert found, out
+    return float(found[-1])
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "problems/rover.yaml",
+        "problems/car.yaml",
+        "problems/quadrotor_expression.yaml",
+        "problems/boat.yaml",
+    ],
+)
+def test_run_flies_the_model_for_15_s_and_ends_near_the_reference(path: str) -> None:
+    code, out, err = _run(path)
+    assert code == 0, out[-2000:] + err[-2000:]
+    assert "SIMULATOR" in out
+    t_end = re.findall(r"stopped at t = (\d+\.\d+) s", out)
+    assert t_end and float(t_end[-1]) >= 14.5, out[-2000:]
+    assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
+
+
+def test_run_boat_with_a_heavier_plant_and_a_current_still_arrives() -> None:
+    code, out, err = _run("problems/boat.yaml", "--plant", "m=10", "--wind", "0.1", "0.05")
+    assert code == 0, err[-2000:]
+    assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
+
+
+def test_run_refuses_a_parameter_the_model_does_not_have() -> None:
+    code, _, err = _run("problems/rover.yaml", "--plant", "mass=3", duration=1)
+    assert code == 2
+    assert "--plant mass" in err and "no parameter" in err
