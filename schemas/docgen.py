@@ -24,6 +24,7 @@ from pydantic_core import PydanticUndefined
 from schemas import factors as fa
 from schemas import model as mo
 from schemas import problem as pr
+from schemas import px4 as px
 from schemas import reference as re_
 from schemas import world as wo
 
@@ -306,6 +307,41 @@ SECTIONS: list[tuple[str, str, list[Block]]] = [
                 "solver",
                 pr.Solver,
                 "solver: {type: gauss_newton, mode: realtime, iterations: 2}",
+                "",
+            ),
+        ],
+    ),
+    (
+        "px4",
+        "`px4:` (optional) maps the plan onto one MAVSDK offboard setpoint, with expressions over "
+        "the state, the controls and the model's parameters (world ENU, body FLU; the bridge "
+        "converts to NED/FRD). The quadrotor and universal presets, and an expression model "
+        "written as the quadrotor (`R: omega`, `p: v`, a `thrust` control with parameters m and "
+        "g) map to `attitude_rate` without it. docs/px4.md says which ones the bridge flies.",
+        [
+            (
+                "px4: attitude_rate",
+                px.AttitudeRateMapping,
+                "px4:\n  setpoint: attitude_rate\n  body_rate: omega\n"
+                "  thrust: 'thrust / (m * g) * 0.5'",
+                "Multicopters: PX4's body rates and collective thrust.",
+            ),
+            (
+                "px4: velocity_body",
+                px.VelocityBodyMapping,
+                "px4: {setpoint: velocity_body, velocity: '[v, 0, 0]', yaw_rate: w}",
+                "Rovers and boats: PX4's body velocity and yaw rate.",
+            ),
+            (
+                "px4: velocity_ned",
+                px.VelocityNedMapping,
+                "px4: {setpoint: velocity_ned, velocity: v}",
+                "",
+            ),
+            (
+                "px4: position_ned",
+                px.PositionNedMapping,
+                "px4: {setpoint: position_ned, position: p}",
                 "",
             ),
         ],

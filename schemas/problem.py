@@ -41,6 +41,8 @@ from schemas.model import (
     RigidBodyAttitudeModel,
     UniversalModel,
 )
+from schemas.px4 import SHAPES as PX4_SHAPES
+from schemas.px4 import Px4Mapping
 from schemas.reference import (
     TRANSLATION_REFERENCES,
     AttitudeKeyframe,
@@ -247,6 +249,11 @@ class Problem(Strict):
         "the simulator"
     )
     solver: Solver = Field(default_factory=Solver, description="defaults if omitted")
+    px4: Px4Mapping | None = Field(
+        None,
+        description="how the plan becomes one MAVSDK offboard setpoint (docs/px4.md); presets "
+        "and multicopter expression models have one without it",
+    )
 
     @field_validator("state")
     @classmethod
@@ -269,6 +276,23 @@ class Problem(Strict):
         self._check_world()
         self._check_reference()
         self._check_factors()
+        return self
+
+    @model_validator(mode="after")
+    def _px4_expressions(self) -> Problem:
+        if self.px4 is None:
+            return self
+        kinds = self.expression_kinds(with_ref=False)
+        for name, allowed in PX4_SHAPES[self.px4.setpoint].items():
+            source = getattr(self.px4, name)
+            if source is None:
+                continue
+            shape = _check_expr(f"px4.{name}", source, kinds, None)
+            if tuple(shape) not in allowed:
+                want = " or ".join(ex.format_shape(a) for a in allowed)
+                raise ValueError(
+                    f"px4.{name}: shape {ex.format_shape(shape)} where {want} is needed"
+                )
         return self
 
     # ------------------------------------------------------------------------- views

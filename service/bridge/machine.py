@@ -75,6 +75,7 @@ class HeldPlan:
     t0: float
     dt: float
     offboard: bool  # adopted while the vehicle flew offboard (its prediction is meaningful)
+    states: list[Mapping[str, Sequence[float]]] | None = None  # x_0..x_N, for the px4 mapping
 
     def age(self, now: float) -> float:
         return now - self.t0
@@ -196,7 +197,7 @@ class Machine:
         if sol.status not in USABLE_STATUSES:
             return self._bad(obs, f"solve status {sol.status}: {sol.message}".rstrip(": "))
         try:
-            sp = self.edge.rates(sol.controls[0], "plan")
+            sp = self.edge.rates(sol.controls[0], "plan", sol.states[0] if sol.states else None)
         except (ValueError, KeyError, IndexError, TypeError) as e:
             return self._bad(obs, f"unusable control: {e}")
         self.bad_in_row = 0
@@ -208,7 +209,12 @@ class Machine:
         if sp.projected:
             self.stats.projected += 1
         self.plan = HeldPlan(
-            list(sol.controls), _positions(sol), outcome.measured_at, self.policy.dt, obs.offboard
+            list(sol.controls),
+            _positions(sol),
+            outcome.measured_at,
+            self.policy.dt,
+            obs.offboard,
+            list(sol.states) if sol.states else None,
         )
         return Step(sp, "", sol)
 
@@ -287,7 +293,8 @@ class Machine:
             k = plan.step(obs.now)
             if k < len(plan.controls):
                 try:
-                    sp = self.edge.rates(plan.controls[k], "playback")
+                    x = plan.states[k] if plan.states and k < len(plan.states) else None
+                    sp = self.edge.rates(plan.controls[k], "playback", x)
                 except (ValueError, KeyError, IndexError, TypeError):
                     sp = None
                 if sp is not None:

@@ -11,7 +11,9 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from schemas.problem import Problem, QuadrotorModel, UniversalModel
+from schemas.problem import Problem
+from schemas.px4 import HOW_TO_ADD, mapping_for
+from service.bridge.mapping import SetpointMap
 from service.frames import flu_to_frd
 
 # A component outside its bound by more than this counts as projected (solver round-off does not).
@@ -102,11 +104,26 @@ class Edge:
     gravity: float
     hover: float  # PX4's normalised hover thrust (MPC_THR_HOVER)
     bounds: Bounds = field(default_factory=dict)
+    # The problem's px4 attitude_rate mapping; None: the presets' omega/thrust form above
+    mapping: SetpointMap | None = None
+    thrust_scale: float = 1.0  # a hover thrust given to the bridge over the mapping's own
 
-    def rates(self, u: Mapping[str, Sequence[float]], source: str = "plan") -> RateSetpoint:
-        """Control -> rate setpoint, projected into the bounds; ValueError if not finite."""
+    def rates(
+        self,
+        u: Mapping[str, Sequence[float]],
+        source: str = "plan",
+        x: Mapping[str, Sequence[float]] | None = None,
+    ) -> RateSetpoint:
+        """Control (at state x, if the mapping reads it) -> rate setpoint, projected into the
+        bounds; ValueError if not finite."""
         clipped, moved = project_control(u, self.bounds)
-        rates, thrust = attitude_rate_setpoint(clipped, self.mass, self.gravity, self.hover)
+        if self.mapping is None:
+            rates, thrust = attitude_rate_setpoint(clipped, self.mass, self.gravity, self.hover)
+        else:
+            values = self.mapping(clipped, x)
+            omega, t01 = values["body_rate"], float(values["thrust"][0]) * self.thrust_scale
+            rates = [math.degrees(v) for v in flu_to_frd([float(w) for w in omega])]
+            thrust = float(min(1.0, max(0.0, t01)))
         return RateSetpoint((rates[0], rates[1], rates[2]), thrust, source, moved)
 
     def level(self, yaw_deg: float, source: str = "attitude_hold") -> AttitudeSetpoint:
@@ -116,24 +133,45 @@ class Edge:
 
 
 def edge_from_problem(problem: Problem, hover_thrust: float | None = None) -> Edge:
-    """The Edge of a problem's model and controls (hover_thrust overrides the model's)."""
-    model = problem.model
-    hover = hover_thrust or getattr(model, "hover_thrust", None) or 0.5
+    """The Edge of a problem's px4 mapping and controls (hover_thrust overrides the mapping's:
+    the thrust is rescaled by their ratio). ValueError when the bridge cannot fly it."""
+    refusal = px4_refusal(problem)
+    if refusal is not None:
+        raise ValueError(refusal)
+    mapping = mapping_for(problem)
+    assert mapping is not None and mapping.setpoint == "attitude_rate"
+    own = float(mapping.hover_thrust)
+    hover = float(hover_thrust or own)
+    params = problem.expression_model.parameters
+    mass = float(getattr(problem.model, "mass", params.get("m", 1.0)))  # type: ignore[arg-type]
+    gravity = float(getattr(problem.model, "gravity", params.get("g", 9.81)))  # type: ignore[arg-type]
     bounds: Bounds = {
         name: (None if c.min is None else list(c.min), None if c.max is None else list(c.max))
         for name, c in problem.controls.items()
     }
-    return Edge(float(model.mass), float(model.gravity), float(hover), bounds)
+    return Edge(mass, gravity, hover, bounds, SetpointMap(problem, mapping), hover / own)
+
+
+# What the bridge reads back from PX4's telemetry: the solver's state must be exactly this.
+TELEMETRY_STATE = {"R": "SO3", "p": "R3", "v": "R3"}
 
 
 def px4_refusal(problem: Problem) -> str | None:
-    """Why the bridge cannot fly `problem`, or None: PX4's offboard setpoints are body rates and
-    collective thrust, which only the multirotor presets' controls map onto."""
-    model = problem.model
-    if isinstance(model, QuadrotorModel | UniversalModel):
-        return None
-    return (
-        f"the MAVSDK bridge maps body rates and thrust to PX4 offboard setpoints, which only the "
-        f"quadrotor and universal presets have; model {model.type!r} "
-        f"(controls {', '.join(problem.controls)}) cannot be flown through PX4"
-    )
+    """Why the bridge cannot fly `problem`, or None, saying what to do instead."""
+    mapping = mapping_for(problem)
+    if mapping is None:
+        return (
+            f"problem {problem.name}: no px4 mapping: the MAVSDK bridge sends one PX4 offboard "
+            f"setpoint per tick, and model {problem.model.type!r} (controls "
+            f"{', '.join(problem.controls)}) has none it implies; {HOW_TO_ADD}; or fly it "
+            f"without PX4: `graphmpc run FILE` flies it in the in-process simulator"
+        )
+    if mapping.setpoint != "attitude_rate" or problem.state != TELEMETRY_STATE:
+        return (
+            f"problem {problem.name}: px4.setpoint {mapping.setpoint} with state "
+            f"{{{', '.join(f'{k}: {v}' for k, v in problem.state.items())}}}: the MAVSDK bridge "
+            f"flies attitude_rate setpoints of a state {{R: SO3, p: R3, v: R3}} it reads back "
+            f"from PX4's telemetry (docs/px4.md); fly this model with `graphmpc run FILE` "
+            f"(the in-process simulator) or `graphmpc bench FILE`"
+        )
+    return None

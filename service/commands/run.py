@@ -192,28 +192,33 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _flies_over_mavlink(problem) -> bool:  # noqa: ANN001 - a Problem
-    """The model is one the MAVLink simulator flies (a multicopter with PX4's setpoints)."""
-    from schemas.problem import QuadrotorModel
+    """The bridge can fly the problem (its px4 mapping) and the MAVLink simulator's vehicle is
+    the problem's own model (service.sim.vehicle.simulated_model)."""
+    from service.bridge import px4_refusal
+    from service.sim.vehicle import simulated_model
 
-    return isinstance(problem.model, QuadrotorModel)
+    return px4_refusal(problem) is None and simulated_model(problem) is not None
 
 
-# The quadrotor preset's expansion names its parameters m, g, D (schemas/model.py)
+# The quadrotor model's expansion names its parameters m, g, D (schemas/model.py)
 PRESET_PARAMETERS = {"m": "mass", "g": "gravity", "D": "drag"}
 
 
 def _preset_overrides(problem, parameters: dict):  # noqa: ANN001, ANN202 - Problem -> model
-    """The preset model with --plant's overrides (by the expansion's names), for the simulator."""
+    """The simulator's quadrotor model with --plant's overrides (by the expression names)."""
+    from service.sim.vehicle import simulated_model
+
+    model = simulated_model(problem)
+    assert model is not None
     update = {}
     for name, value in parameters.items():
         if name not in PRESET_PARAMETERS:
             raise ValueError(
-                f"--plant {name}: model {problem.model.type} has no parameter {name!r} "
+                f"--plant {name}: model {problem.name} has no parameter {name!r} "
                 f"(its parameters: {', '.join(PRESET_PARAMETERS)})"
             )
         update[PRESET_PARAMETERS[name]] = value
-    data = problem.model.model_dump() | update
-    return type(problem.model).model_validate(data)
+    return type(model).model_validate(model.model_dump() | update)
 
 
 def _check_inprocess(problem, args: argparse.Namespace, parameters: dict) -> None:  # noqa: ANN001

@@ -25,7 +25,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from schemas.model import PRESET_STATE
 from schemas.problem import Problem, QuadrotorModel
+from schemas.px4 import mapping_for
 from service.rotations import euler_to_matrix, matrix_to_quat, quat_to_matrix
 from service.sim.autopilot import PX4_MODES, yaw_of
 from service.sim.commands import MessageHandler
@@ -46,6 +48,33 @@ from service.sim.plant import QuadrotorPlant
 from service.sim.setpoints import Setpoint
 
 log = logging.getLogger("graphmpc.sim")
+
+
+def simulated_model(problem: Problem) -> QuadrotorModel | None:
+    """The eq. (24) model this simulator integrates, when it is the problem's own: the
+    quadrotor preset, or an expression model whose dynamics are the preset's expansion (same
+    expressions over parameters m, g, D), mapped to PX4 as the preset is; else None."""
+    if isinstance(problem.model, QuadrotorModel):
+        return problem.model
+    mapping = mapping_for(problem)
+    spec = problem.expression_model
+    params = spec.parameters
+    if mapping is None or mapping.setpoint != "attitude_rate" or problem.model.type != "expression":
+        return None
+    try:
+        candidate = QuadrotorModel(
+            type="quadrotor",
+            mass=params["m"],  # type: ignore[arg-type]
+            gravity=params["g"],  # type: ignore[arg-type]
+            drag=params.get("D", [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
+            hover_thrust=mapping.hover_thrust,
+        )
+    except (KeyError, ValueError):
+        return None
+    same = {c: "".join(f.split()) for c, f in candidate.expression().dynamics.items()}
+    mine = {c: "".join(str(f).split()) for c, f in spec.dynamics.items()}
+    return candidate if mine == same and problem.state == PRESET_STATE["quadrotor"] else None
+
 
 SIM_LABEL = "graphmpc SIMULATOR (not PX4)"
 BEHIND_WARNING_PERIOD_S = 1.0  # at most one "behind real time" warning per period
@@ -170,17 +199,19 @@ class SimVehicle:
     ) -> SimVehicle:
         """A vehicle with the problem's mass, drag and hover thrust (or `model`'s: a plant that
         differs from the solver's), under its initial position."""
-        if not isinstance(problem.model, QuadrotorModel):
+        own = simulated_model(problem)
+        if own is None:
             raise ValueError(
-                f"the MAVLink simulator flies the quadrotor preset, not model "
-                f"{problem.model.type}; `graphmpc run {problem.name}.yaml` flies any model "
-                f"(in-process where the simulator cannot)"
+                f"the MAVLink simulator flies multicopters whose model is eq. (24) (the "
+                f"quadrotor preset, or its expansion as in problems/quadrotor_expression.yaml), "
+                f"not {problem.name}'s; `graphmpc run FILE` flies any model "
+                f"(in-process where the MAVLink simulator cannot)"
             )
         x0 = problem.initial_state
         R0 = quat_to_matrix(x0["R"])
         kw.setdefault("position", x0["p"])
         kw.setdefault("yaw", yaw_of(R0))
-        return cls(model or problem.model, **kw)  # type: ignore[arg-type]
+        return cls(model or own, **kw)  # type: ignore[arg-type]
 
     @property
     def port(self) -> int:

@@ -115,5 +115,6 @@ def test_a_model_px4_cannot_fly_is_refused_before_anything_starts():
         timeout=60,
     )
     assert out.returncode == 2
-    assert "cannot be flown through PX4" in out.stderr and "controls v, w" in out.stderr
+    assert "no px4 mapping" in out.stderr and "controls v, w" in out.stderr
+    assert "add a `px4:` block" in out.stderr and "graphmpc run FILE" in out.stderr
     assert "Traceback" not in out.stderr

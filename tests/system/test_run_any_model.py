@@ -42,7 +42,10 @@ def test_run_flies_the_model_for_15_s_and_ends_near_the_reference(path: str) -> 
     assert code == 0, out[-2000:] + err[-2000:]
     assert "SIMULATOR" in out
     t_end = re.findall(r"stopped at t = (\d+\.\d+) s", out)
-    assert t_end and float(t_end[-1]) >= 14.5, out[-2000:]
+    bridge = "vehicle OFFBOARD" in out  # over MAVLink: the takeoff is part of the 15 s
+    assert t_end and float(t_end[-1]) >= (11.0 if bridge else 14.5), out[-2000:]
+    # quadrotor_expression is the quadrotor preset written out: PX4 flies it, the rest in-process
+    assert bridge == path.endswith("quadrotor_expression.yaml"), out[-2000:]
     assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
 
 

@@ -1,0 +1,99 @@
+"""The `px4:` block: validated by the problem schema, implied for multicopters, and the same
+setpoints for the quadrotor preset and its expansion as an expression model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from pydantic import ValidationError
+
+from schemas.load import load_problem
+from schemas.problem import Problem
+from schemas.px4 import mapping_for
+from service.bridge.setpoint import edge_from_problem, px4_refusal
+from service.sim.vehicle import simulated_model
+
+
+def _rover(px4: dict) -> dict:
+    data = yaml.safe_load(open("problems/rover.yaml"))
+    data["px4"] = px4
+    return data
+
+
+def test_quadrotor_expression_sends_the_setpoints_of_circle_yaml_s_preset() -> None:
+    preset = edge_from_problem(load_problem("problems/circle.yaml"))
+    written = edge_from_problem(load_problem("problems/quadrotor_expression.yaml"))
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        u = {"omega": list(rng.uniform(-4.0, 4.0, 3)), "thrust": [float(rng.uniform(-2, 30))]}
+        a, b = preset.rates(u), written.rates(u)
+        np.testing.assert_allclose(a.rates_deg, b.rates_deg, atol=1e-12)
+        assert a.thrust == pytest.approx(b.thrust, abs=1e-12)
+        assert a.projected == b.projected
+    assert preset.level(30.0) == written.level(30.0)
+
+
+def test_the_simulator_flies_the_expansion_with_the_preset_s_vehicle() -> None:
+    preset = simulated_model(load_problem("problems/circle.yaml"))
+    written = simulated_model(load_problem("problems/quadrotor_expression.yaml"))
+    assert preset is not None and written is not None
+    assert written.model_dump() == preset.model_dump()
+
+
+def test_a_rover_has_no_implied_mapping_and_the_refusal_says_what_to_add() -> None:
+    rover = load_problem("problems/rover.yaml")
+    assert mapping_for(rover) is None
+    msg = px4_refusal(rover)
+    assert msg is not None and "px4:" in msg and "graphmpc run" in msg
+
+
+def test_a_written_mapping_is_checked_for_names_and_shapes() -> None:
+    ok = Problem.model_validate(
+        _rover({"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "w"})
+    )
+    assert ok.px4 is not None and ok.px4.setpoint == "velocity_body"
+    with pytest.raises(ValidationError, match=r"px4.velocity: shape \(2,\)"):
+        Problem.model_validate(
+            _rover({"setpoint": "velocity_body", "velocity": "[v, 0]", "yaw_rate": "w"})
+        )
+    with pytest.raises(ValidationError, match="px4.yaw_rate"):
+        Problem.model_validate(
+            _rover({"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "speed"})
+        )
+    with pytest.raises(ValidationError, match="px4.velocity: unknown function"):
+        Problem.model_validate(
+            _rover({"setpoint": "velocity_body", "velocity": "__import__('os')", "yaw_rate": "w"})
+        )
+    with pytest.raises(ValidationError, match="setpoint"):
+        Problem.model_validate(_rover({"setpoint": "motors", "velocity": "v"}))
+
+
+def test_the_bridge_refuses_a_mapping_it_cannot_fly_yet_and_says_why() -> None:
+    rover = Problem.model_validate(
+        _rover({"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "w"})
+    )
+    msg = px4_refusal(rover)
+    assert msg is not None and "px4.setpoint velocity_body" in msg and "graphmpc run" in msg
+
+
+def test_a_written_attitude_rate_mapping_reads_state_and_controls() -> None:
+    data = yaml.safe_load(open("problems/quadrotor_expression.yaml"))
+    # a thrust scaled by the body z's vertical part: reads the state R as well as the controls
+    data["px4"] = {
+        "setpoint": "attitude_rate",
+        "body_rate": "omega",
+        "thrust": "thrust / (m * g) * 0.4 * dot(R @ e3, e3)",
+        "hover_thrust": 0.4,
+    }
+    edge = edge_from_problem(Problem.model_validate(data))
+    u = {"omega": [0.1, 0.0, 0.0], "thrust": [9.81]}
+    level = {"R": [1.0, 0.0, 0.0, 0.0], "p": [0.0, 0.0, 1.0], "v": [0.0, 0.0, 0.0]}
+    c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)  # a 60 degree roll: body z's vertical part 1/2
+    tilted = dict(level, R=[c, s, 0.0, 0.0])
+    assert edge.rates(u, x=level).thrust == pytest.approx(0.4)
+    assert edge.rates(u, x=tilted).thrust == pytest.approx(0.2)
+    assert edge.rates(u, x=level).rates_deg[0] == pytest.approx(np.degrees(0.1))
+    assert edge.level(0.0).thrust == 0.4
+    with pytest.raises(ValueError, match="reads the state"):
+        edge.rates(u)  # a playback step without its state is no setpoint
