@@ -7,18 +7,43 @@ PX4's parameter protocol is served from `Params` (integers bytewise); setpoints 
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
+import threading
 import time
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from service.sim.autopilot import px4_mode_name
-from service.sim.setpoints import decode_attitude_target, decode_position_target
+from service.sim.encode import Encoder
+from service.sim.link import UdpLink
+from service.sim.modes import ModeMachine
+from service.sim.params import Params
+from service.sim.setpoints import Setpoint, decode_attitude_target, decode_position_target
 
-if TYPE_CHECKING:
-    from service.sim.vehicle import SimVehicle
+
+class Vehicle(Protocol):
+    """What the handler needs of the vehicle (service.sim.vehicle.SimVehicle is one): declared
+    here, so this module does not import the vehicle that imports it."""
+
+    lock: threading.RLock
+    sysid: int
+    modes: ModeMachine
+    link: UdpLink
+    encoder: Encoder
+    params: Params
+    setpoint: Setpoint | None
+    unknown_messages: collections.Counter[str]
+
+    def accept_setpoint(self, sp: Setpoint, content: tuple) -> None: ...
+    def on_armed(self) -> None: ...
+    def event(self, text: str, severity: int = ...) -> None: ...
+    def send_heartbeat(self) -> None: ...
+    def send_fast_telemetry(self) -> None: ...
+    def send_slow_telemetry(self) -> None: ...
+
 
 log = logging.getLogger("graphmpc.sim")
 
@@ -34,7 +59,7 @@ def _int(x: float) -> int:
 class MessageHandler:
     """Dispatches each received MAVLink message to what the vehicle does with it."""
 
-    def __init__(self, vehicle: SimVehicle) -> None:
+    def __init__(self, vehicle: Vehicle) -> None:
         self.v = vehicle
 
     def _for_me(self, msg: mavlink.MAVLink_message) -> bool:
