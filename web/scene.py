@@ -19,6 +19,7 @@ import viser
 from schemas.messages import ObstaclePrediction, Plan, Setpoint
 from schemas.problem import BoxGeofence, Problem
 from service.rotations import quat_to_matrix
+from web.framing import Frame, frame_problem
 from web.geometry import (
     Body,
     attitude,
@@ -108,7 +109,7 @@ class Scene:
         self.server = server
         s = server.scene
         s.set_up_direction("+z")
-        s.add_grid("/ground", width=12.0, height=12.0, cell_size=0.5, plane="xy")
+        self.grid = s.add_grid("/ground", width=12.0, height=12.0, cell_size=0.5, plane="xy")
         self.reference = s.add_line_segments(
             "/reference", np.zeros((1, 2, 3)), REFERENCE, thickness=0.02
         )
@@ -148,6 +149,7 @@ class Scene:
         self.body: Body | None = None  # None until the problem is known: the quadrotor layout
         self._z_range = Z_RANGE
         self.following = False
+        self.framed: Frame | None = None
         server.initial_camera.position = (3.2, -4.4, 3.4)
         server.initial_camera.look_at = (0.0, 0.3, 0.6)
 
@@ -177,6 +179,8 @@ class Scene:
                 view.remove()
             self.obstacles.clear()  # redrawn at the next plan with the new height
         self._draw_problem_world(problem)
+        if problem is not None:
+            self.frame_problem(problem, planar or problem.position_dim == 2)
         if fence is None:
             return
         if isinstance(fence, BoxGeofence):
@@ -228,6 +232,30 @@ class Scene:
                 for o in problem.obstacles
             ]
         )
+
+    def frame_problem(self, problem: Problem, planar: bool) -> None:
+        """Camera and grid on what the file places (web.framing): for browsers that connect
+        later (the initial camera) and for those already looking."""
+        f = frame_problem(problem, planar, self._z_range)
+        self.framed = f
+        self.grid.remove()
+        self.grid = self.server.scene.add_grid(
+            "/ground",
+            width=f.grid_size,
+            height=f.grid_size,
+            cell_size=f.cell,
+            section_size=f.cell * 5,
+            plane="xy",
+            position=tuple(f.grid_center),
+        )
+        cam = self.server.initial_camera
+        cam.position, cam.look_at = tuple(f.position), tuple(f.look_at)
+        for client in self.server.get_clients().values():
+            try:
+                client.camera.look_at = f.look_at
+                client.camera.position = f.position
+            except AssertionError:
+                pass  # this browser has not reported its camera yet: the initial one applies
 
     def follow(self, p: np.ndarray) -> None:
         """Keep every browser's camera on p at the distance and angle its user chose: a
