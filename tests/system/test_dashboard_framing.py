@@ -55,15 +55,20 @@ def test_the_default_view_shows_the_obstacles(name: str, obstacles: int) -> None
                 if name == "boat":
                     assert np.linalg.norm(framed.look_at[:2]) > 8.0  # not the origin
                 canvas = wait_for(lambda: three_canvas(page), 90, "the three.js canvas")
-                wait_for(lambda: image_stats(canvas.screenshot())[1] > 50, 30, "a drawn scene")
+                box = wait_for(lambda: canvas.bounding_box(), 90, "the canvas box")
                 hide_notifications(page)
-                shot = wait_for(
-                    lambda: (
-                        (s := canvas.screenshot()) and red_mask(s).sum() >= MIN_RED_PIXELS and s
-                    ),
-                    30,
-                    "the obstacles' red on screen",
-                )
+
+                def view() -> bytes:
+                    # The page clipped to the canvas: an element screenshot waits for the
+                    # canvas to be "stable", which a live scene on a loaded machine may not be.
+                    return page.screenshot(clip=box, timeout=60_000)
+
+                def red_view() -> bytes | None:
+                    s = view()
+                    return s if red_mask(s).sum() >= MIN_RED_PIXELS else None
+
+                wait_for(lambda: image_stats(view())[1] > 50, 60, "a drawn scene")
+                shot = wait_for(red_view, 60, "the obstacles' red on screen", every=1.0)
                 save_screenshot(page, f"{name}_default_view.png")
                 mask = red_mask(shot)
                 ys, xs = np.nonzero(mask)
