@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from service.bridge.setpoint import AttitudeSetpoint
+from service.bridge.setpoint import AttitudeSetpoint, VelocityBodySetpoint
 
 log = logging.getLogger("graphmpc.bridge")
 
@@ -42,7 +42,7 @@ class LoopGuard:
         self._level: Callable[[], object] | None = None
 
     def sent(self, kind: str) -> None:
-        """The loop sent a setpoint of `kind` (rates | attitude) just now."""
+        """The loop sent a setpoint of `kind` (rates | velocity | attitude) just now."""
         self._last_sent, self._last_kind = time.monotonic(), kind
 
     def stand_down(self) -> None:
@@ -50,7 +50,7 @@ class LoopGuard:
         self._done = True
 
     def start(self, offboard: object, action: object, level: Callable[[], object]) -> None:
-        """offboard/action: MAVSDK's synchronous plugins; level(): the Attitude to send."""
+        """offboard/action: MAVSDK's synchronous plugins; level(): sends the safe setpoint."""
         self._offboard, self._action, self._level = offboard, action, level
         self._last_sent = (
             time.monotonic()
@@ -58,18 +58,26 @@ class LoopGuard:
         self._thread = threading.Thread(target=self._run, name="graphmpc-bridge-guard", daemon=True)
         self._thread.start()
 
-    def start_mavsdk(self, system: Any, level: Callable[[], AttitudeSetpoint]) -> None:
-        """Start on a connected mavsdk.asyncio System; level() is the setpoint to send."""
+    def start_mavsdk(
+        self, system: Any, level: Callable[[], AttitudeSetpoint | VelocityBodySetpoint]
+    ) -> None:
+        """Start on a connected mavsdk.asyncio System; level() is the setpoint to send (a level
+        attitude, or standing still for a vehicle flown by body velocity)."""
         from mavsdk.plugins.action import Action
-        from mavsdk.plugins.offboard import Attitude, Offboard
+        from mavsdk.plugins.offboard import Attitude, Offboard, VelocityBodyYawspeed
 
-        def attitude() -> Attitude:
+        offboard = Offboard(system._system)
+
+        def send() -> object:
             sp = level()
-            return Attitude(sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.thrust)
+            if isinstance(sp, VelocityBodySetpoint):
+                v = VelocityBodyYawspeed(sp.forward, sp.right, sp.down, sp.yawspeed_deg)
+                return offboard.set_velocity_body(v)
+            return offboard.set_attitude(Attitude(sp.roll_deg, sp.pitch_deg, sp.yaw_deg, sp.thrust))
 
         # The synchronous plugins call MAVSDK's C library directly: they work while the loop
         # that owns the async ones is stalled.
-        self.start(Offboard(system._system), Action(system._system), attitude)
+        self.start(offboard, Action(system._system), send)
 
     def close(self) -> None:
         self._stop.set()
@@ -91,13 +99,13 @@ class LoopGuard:
             polled = now
             if self.tripped is None:
                 age = now - self._last_sent
-                if self._last_kind == "rates" and age > self.limit_s and now > grace_until:
-                    self.tripped = f"bridge loop stalled (last body rate {age:.2f} s old)"
+                moving = self._last_kind in ("rates", "velocity")
+                if moving and age > self.limit_s and now > grace_until:
+                    what = "body rate" if self._last_kind == "rates" else "velocity"
+                    self.tripped = f"bridge loop stalled (last {what} {age:.2f} s old)"
                     tripped_at = now
-                    log.warning("bridge: %s: level attitude sent by the guard", self.tripped)
-                    self._call("set_attitude (guard)", lambda: self._offboard.set_attitude(
-                        self._level()
-                    ))  # fmt: skip
+                    log.warning("bridge: %s: safe setpoint sent by the guard", self.tripped)
+                    self._call("safe setpoint (guard)", self._level)  # type: ignore[arg-type]
             elif not escalated and tripped_at is not None and now - tripped_at > self.escalate_s:
                 escalated = True
                 log.warning("bridge: loop still stalled: guard commands %s", self.policy)

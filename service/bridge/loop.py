@@ -32,10 +32,16 @@ from service.bridge.machine import (
     Step,
 )
 from service.bridge.records import Telemetry, setpoint_message, status_message, tick_record
-from service.bridge.setpoint import AttitudeSetpoint, RateSetpoint, edge_from_problem
+from service.bridge.setpoint import (
+    AttitudeSetpoint,
+    RateSetpoint,
+    VelocityBodySetpoint,
+    edge_from_problem,
+    telemetry_state,
+)
 from service.bridge.subscribe import subscribe
 from service.bridge.worker import Prepare, SolveWorker
-from service.frames import quat_to_yaw_ned, state_from_ned
+from service.frames import ned_to_enu, quat_to_yaw_ned, state_from_ned
 
 log = logging.getLogger("graphmpc.bridge")
 
@@ -219,9 +225,16 @@ class Bridge:
         if self.offboard and self.takeoff_altitude is not None:
             await self._takeoff()
         # PX4 needs a setpoint streaming before it accepts offboard: a neutral one.
-        await self._call(
-            "set_attitude_rate", self._offboard_plugin.set_attitude_rate(AttitudeRate(0, 0, 0, 0))
-        )
+        if self.machine.edge.ground:
+            from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
+
+            stand = VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0)
+            await self._call("set_velocity_body", self._offboard_plugin.set_velocity_body(stand))
+        else:
+            await self._call(
+                "set_attitude_rate",
+                self._offboard_plugin.set_attitude_rate(AttitudeRate(0, 0, 0, 0)),
+            )
         if self.offboard and not self._stop_event.is_set():
             # The first plan control replaces the neutral setpoint before the switch.
             await self._tick(worker)
@@ -295,8 +308,7 @@ class Bridge:
         mode_state = self._mode_state()
         state = p = None
         if age <= self.machine.policy.telemetry_timeout_s:
-            state = state_from_ned(self.tel.position, self.tel.velocity, self.tel.q)  # type: ignore[arg-type]
-            p = state["p"]
+            state, p = self._state()
         obs = Observation(now, age, p, self._yaw_deg(), mode_state == "offboard")
         # The state is measured about now, at grid time t; the plan is indexed from there.
         t, at = self.clock.tick(now)
@@ -308,6 +320,18 @@ class Bridge:
         await self._carry_out(step, now, state, mode_state, t)
         if state is not None:  # the next grid tick's solve, after this one's setpoint is out
             worker.prepare(self.clock.next_t(t, self.problem.horizon.dt))
+
+    def _state(self) -> tuple[dict[str, list[float]], list[float]]:
+        """The solver's state from the telemetry, and the position (ENU) in it."""
+        tel = self.tel
+        if telemetry_state(self.problem) == "planar_pose":
+            # One SE2 pose: the position on the ground and the heading (ENU, from east).
+            p = ned_to_enu(tel.position)  # type: ignore[arg-type]
+            yaw = math.pi / 2 - quat_to_yaw_ned(tel.q)  # type: ignore[arg-type]
+            yaw = math.atan2(math.sin(yaw), math.cos(yaw))
+            return {next(iter(self.problem.state)): [p[0], p[1], yaw]}, p
+        state = state_from_ned(tel.position, tel.velocity, tel.q)  # type: ignore[arg-type]
+        return state, state["p"]
 
     async def _carry_out(self, step: Step, now: float, state: Any, mode: str, t: float) -> None:
         cmd = step.command
@@ -324,7 +348,8 @@ class Bridge:
             self._set_status(state_name, step.reason)
             return
         assert state is not None
-        rec = tick_record(t, now, state["p"], sol)
+        pos = self.problem.position or "p"
+        rec = tick_record(t, now, self._position_of(state), sol, pos, self.problem.position_dim)
         self.stats.history.append(rec)
         reason = "" if mode == "offboard" else f"vehicle in {self.tel.mode}"
         if self._was_offboard and mode != "offboard":
@@ -342,10 +367,24 @@ class Bridge:
             data.update(instance=self.instance, seq=self.stats.solves_ok)
             self._put("plan", Plan.model_construct(**data))
 
-    async def _send(self, sp: RateSetpoint | AttitudeSetpoint, t: float) -> bool:
-        from mavsdk.asyncio.plugins.offboard import Attitude, AttitudeRate
+    def _position_of(self, state: dict[str, list[float]]) -> list[float]:
+        if telemetry_state(self.problem) == "planar_pose":
+            return list(next(iter(state.values()))[:2]) + [0.0]
+        return state["p"]
 
-        if isinstance(sp, RateSetpoint):
+    async def _send(
+        self, sp: RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint, t: float
+    ) -> bool:
+        from mavsdk.asyncio.plugins.offboard import Attitude, AttitudeRate, VelocityBodyYawspeed
+
+        if isinstance(sp, VelocityBodySetpoint):
+            if self.guard.tripped is not None and sp.source in ("plan", "playback"):
+                return False  # the guard stopped the vehicle: never overwrite that with a plan
+            v = VelocityBodyYawspeed(sp.forward, sp.right, sp.down, sp.yawspeed_deg)
+            ok = await self._call(
+                f"set_velocity_body ({sp.source})", self._offboard_plugin.set_velocity_body(v)
+            )
+        elif isinstance(sp, RateSetpoint):
             if self.guard.tripped is not None:
                 return False  # the guard leveled the vehicle: never overwrite that with a rate
             coro = self._offboard_plugin.set_attitude_rate(AttitudeRate(*sp.rates_deg, sp.thrust))
@@ -358,9 +397,15 @@ class Bridge:
         if not ok:
             return False
         self._last_sent = time.monotonic()
-        self.guard.sent("rates" if isinstance(sp, RateSetpoint) else "attitude")
+        moving = sp.source in ("plan", "playback")
+        kind = "rates" if isinstance(sp, RateSetpoint) else "attitude"
+        if isinstance(sp, VelocityBodySetpoint):
+            kind = "velocity" if moving else "attitude"  # a stop is the safe setpoint
+        self.guard.sent(kind)
         self.stats.setpoints_sent += 1
-        self._put("setpoint", setpoint_message(sp, t))
+        message = setpoint_message(sp, t)
+        if message is not None:
+            self._put("setpoint", message)
         return True
 
     # ------------------------------------------------------------------------ failsafe

@@ -13,7 +13,9 @@ plan's control for the current time: the plan is time-indexed, control k applies
 [t0 + k dt, t0 + (k+1) dt)), an `AttitudeSetpoint` (level, current heading, hover thrust) once
 the previous plan is older than `plan_max_age_s`, or a `Failsafe` (latched: the machine never
 resumes a plan by itself). A late plan is never the reason a body rate is held: either the plan
-says what the rate is for now, or the vehicle is told to level out.
+says what the rate is for now, or the vehicle is told to level out. A vehicle flown by body
+velocity (a rover, a boat: `px4: {setpoint: velocity_body}`) gets `VelocityBodySetpoint`s
+instead, and standing still where the others level out.
 
 States: no plan yet -> flying (fresh plans) <-> bridging (a late/failed solve: playback, then
 the level attitude) -> failsafe (latched) on K bad solves in a row, stale telemetry, the
@@ -29,7 +31,7 @@ from dataclasses import dataclass, field
 
 from schemas.messages import USABLE_STATUSES, Solution
 from service.bridge.records import BridgeStats
-from service.bridge.setpoint import AttitudeSetpoint, Edge, RateSetpoint
+from service.bridge.setpoint import AttitudeSetpoint, Edge, RateSetpoint, VelocityBodySetpoint
 
 FAILSAFES = ("hover", "hold", "land")
 
@@ -135,7 +137,7 @@ class Failsafe:
     reason: str
 
 
-Command = RateSetpoint | AttitudeSetpoint | Failsafe | None
+Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | Failsafe | None
 
 
 @dataclass(frozen=True)

@@ -30,12 +30,47 @@ class SetpointMap:
         env = model.env(model.points(cols), u, ca.SX.sym("t"))
         outputs = [ca.vec(lower(ex.parse(getattr(mapping, f)), env)) for f in self.fields]
         self._fn = ca.Function("px4_map", [*cols.values(), u], outputs)
+        stacked = ca.vertcat(*outputs)
+        self._jac = ca.Function(
+            "px4_map_du", [*cols.values(), u], [stacked, ca.jacobian(stacked, u)]
+        )
+        self.m = model.m
         self._comps = list(problem.state)
         self._mans = [manifold(problem.state[c]) for c in self._comps]
         self._controls = list(problem.controls)
         # A mapping of the controls alone needs no state (a playback step has none at hand).
         xs = ca.vertcat(*cols.values())
         self.uses_state = any(bool(ca.depends_on(o, xs)) for o in outputs)
+
+    def _data(self, x: Mapping[str, Sequence[float]]) -> list[np.ndarray]:
+        pairs = zip(self._comps, self._mans, strict=True)
+        return [m.to_data(m.from_wire(x[c])) for c, m in pairs]
+
+    def controls_for(
+        self,
+        target: Mapping[str, Sequence[float]],
+        x: Mapping[str, Sequence[float]],
+        lo: np.ndarray,
+        hi: np.ndarray,
+        start: np.ndarray | None = None,
+        iterations: int = 5,
+    ) -> np.ndarray:
+        """The controls, inside [lo, hi], whose setpoint is closest to `target` at state x: what
+        a vehicle's own controller (PX4's rover velocity loop) makes of a setpoint, for the
+        simulator. Damped Gauss-Newton on the mapping's CasADi Jacobian; exact in one step
+        for a mapping linear in the controls (a rover's [v, 0, 0], w)."""
+        want = np.concatenate([np.ravel(np.asarray(target[f], dtype=float)) for f in self.fields])
+        data = self._data(x)
+        u = np.clip(np.zeros(self.m) if start is None else np.asarray(start, float), lo, hi)
+        for _ in range(iterations):
+            y, J = (np.asarray(v, dtype=float) for v in self._jac(*data, u))
+            r = y.ravel() - want
+            if not np.all(np.isfinite(r)) or np.linalg.norm(r) < 1e-10:
+                break
+            J = J.reshape(r.size, self.m)
+            step = np.linalg.solve(J.T @ J + 1e-9 * np.eye(self.m), J.T @ r)
+            u = np.clip(u - step, lo, hi)
+        return u
 
     def __call__(
         self, u: Mapping[str, Sequence[float]], x: Mapping[str, Sequence[float]] | None = None

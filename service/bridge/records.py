@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from schemas.messages import Setpoint, Solution, Status
-from service.bridge.setpoint import AttitudeSetpoint, RateSetpoint
+from service.bridge.setpoint import AttitudeSetpoint, RateSetpoint, VelocityBodySetpoint
 
 
 @dataclass
@@ -76,14 +76,25 @@ class BridgeStats:
     )
 
 
-def tick_record(t: float, wall: float, p_enu: Sequence[float], sol: Solution) -> TickRecord:
-    """The record of a tick that flew `sol`: tracking error and nearest obstacle clearance."""
+def tick_record(
+    t: float,
+    wall: float,
+    p_enu: Sequence[float],
+    sol: Solution,
+    position: str = "p",
+    dim: int = 3,
+) -> TickRecord:
+    """The record of a tick that flew `sol`: tracking error and nearest obstacle clearance.
+    `position` names the state component the reference's position is in (dim 2: a planar
+    pose, whose wire form starts with x, y)."""
     p = np.asarray(p_enu, dtype=float)
-    ref_p = sol.reference[0].get("p") if sol.reference else None
-    err = float(np.linalg.norm(p - np.asarray(ref_p))) if ref_p is not None else None
+    ref = sol.reference[0].get(position) if sol.reference else None
+    ref_p = list(ref[:dim]) if ref is not None else None
+    err = float(np.linalg.norm(p[:dim] - np.asarray(ref_p))) if ref_p is not None else None
     clearance = None
     for ob in sol.obstacles:
-        d = p - np.asarray(ob.positions[0], dtype=float)
+        c = np.asarray(ob.positions[0], dtype=float)
+        d = p[: c.size] - c
         if ob.shape == "cylinder":
             d = d[:2]
         gap = float(np.linalg.norm(d)) - ob.radius
@@ -91,8 +102,13 @@ def tick_record(t: float, wall: float, p_enu: Sequence[float], sol: Solution) ->
     return TickRecord(t, wall, p.tolist(), ref_p, err, clearance, sol.solve_ms, sol.status)
 
 
-def setpoint_message(sp: RateSetpoint | AttitudeSetpoint, t: float) -> Setpoint:
-    """The Setpoint published for what was sent (t on the plan clock)."""
+def setpoint_message(
+    sp: RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint, t: float
+) -> Setpoint | None:
+    """The Setpoint published for what was sent (t on the plan clock); None for a body
+    velocity, which the Setpoint message (rates, thrust, attitude) does not describe."""
+    if isinstance(sp, VelocityBodySetpoint):
+        return None
     if isinstance(sp, RateSetpoint):
         r = sp.rates_deg
         return Setpoint(

@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from schemas.problem import Problem
-from schemas.px4 import HOW_TO_ADD, mapping_for
+from schemas.px4 import DEFAULT_HOVER_THRUST, HOW_TO_ADD, mapping_for
 from service.bridge.mapping import SetpointMap
 from service.frames import flu_to_frd
 
@@ -97,6 +97,22 @@ class AttitudeSetpoint:
 
 
 @dataclass(frozen=True)
+class VelocityBodySetpoint:
+    """An offboard body-velocity setpoint (PX4's rover and boat offboard input): FRD m/s and
+    the yaw rate in deg/s, as MAVSDK's VelocityBodyYawspeed takes them."""
+
+    forward: float
+    right: float
+    down: float
+    yawspeed_deg: float
+    source: str = "plan"  # plan | playback | attitude_hold (stop) | failsafe (stop)
+    projected: bool = False
+
+
+Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint
+
+
+@dataclass(frozen=True)
 class Edge:
     """The vehicle constants the setpoint conversion needs."""
 
@@ -113,10 +129,15 @@ class Edge:
         u: Mapping[str, Sequence[float]],
         source: str = "plan",
         x: Mapping[str, Sequence[float]] | None = None,
-    ) -> RateSetpoint:
-        """Control (at state x, if the mapping reads it) -> rate setpoint, projected into the
-        bounds; ValueError if not finite."""
+    ) -> RateSetpoint | VelocityBodySetpoint:
+        """Control (at state x, if the mapping reads it) -> the mapping's setpoint (body rates,
+        or a body velocity), projected into the bounds; ValueError if not finite."""
         clipped, moved = project_control(u, self.bounds)
+        if self.mapping is not None and self.mapping.setpoint == "velocity_body":
+            values = self.mapping(clipped, x)
+            fwd, right, down = flu_to_frd([float(v) for v in values["velocity"]])
+            yaw_rate = -math.degrees(float(values["yaw_rate"][0]))  # FLU z up -> FRD z down
+            return VelocityBodySetpoint(fwd, right, down, yaw_rate, source, moved)
         if self.mapping is None:
             rates, thrust = attitude_rate_setpoint(clipped, self.mass, self.gravity, self.hover)
         else:
@@ -126,8 +147,18 @@ class Edge:
             thrust = float(min(1.0, max(0.0, t01)))
         return RateSetpoint((rates[0], rates[1], rates[2]), thrust, source, moved)
 
-    def level(self, yaw_deg: float, source: str = "attitude_hold") -> AttitudeSetpoint:
-        """Level attitude at hover thrust, keeping the heading: the safe setpoint."""
+    @property
+    def ground(self) -> bool:
+        """A vehicle flown by body velocity (a rover, a boat): its safe setpoint is a stop."""
+        return self.mapping is not None and self.mapping.setpoint == "velocity_body"
+
+    def level(
+        self, yaw_deg: float, source: str = "attitude_hold"
+    ) -> AttitudeSetpoint | VelocityBodySetpoint:
+        """The safe setpoint: level attitude at hover thrust keeping the heading; for a
+        vehicle flown by body velocity, standing still."""
+        if self.ground:
+            return VelocityBodySetpoint(0.0, 0.0, 0.0, 0.0, source)
         yaw = yaw_deg if math.isfinite(yaw_deg) else 0.0
         return AttitudeSetpoint(0.0, 0.0, yaw, self.hover, source)
 
@@ -139,8 +170,8 @@ def edge_from_problem(problem: Problem, hover_thrust: float | None = None) -> Ed
     if refusal is not None:
         raise ValueError(refusal)
     mapping = mapping_for(problem)
-    assert mapping is not None and mapping.setpoint == "attitude_rate"
-    own = float(mapping.hover_thrust)
+    assert mapping is not None
+    own = float(getattr(mapping, "hover_thrust", DEFAULT_HOVER_THRUST))
     hover = float(hover_thrust or own)
     params = problem.expression_model.parameters
     mass = float(getattr(problem.model, "mass", params.get("m", 1.0)))  # type: ignore[arg-type]
@@ -156,6 +187,16 @@ def edge_from_problem(problem: Problem, hover_thrust: float | None = None) -> Ed
 TELEMETRY_STATE = {"R": "SO3", "p": "R3", "v": "R3"}
 
 
+def telemetry_state(problem: Problem) -> str | None:
+    """How the bridge builds the solver's state from PX4's telemetry: "rigid_body" (R, p, v),
+    "planar_pose" (one SE2 pose: x, y and the heading), or None (it cannot)."""
+    if problem.state == TELEMETRY_STATE:
+        return "rigid_body"
+    if len(problem.state) == 1 and list(problem.state.values()) == ["SE2"]:
+        return "planar_pose"
+    return None
+
+
 def px4_refusal(problem: Problem) -> str | None:
     """Why the bridge cannot fly `problem`, or None, saying what to do instead."""
     mapping = mapping_for(problem)
@@ -166,12 +207,14 @@ def px4_refusal(problem: Problem) -> str | None:
             f"{', '.join(problem.controls)}) has none it implies; {HOW_TO_ADD}; or fly it "
             f"without PX4: `graphmpc run FILE` flies it in the in-process simulator"
         )
-    if mapping.setpoint != "attitude_rate" or problem.state != TELEMETRY_STATE:
+    flies = {"attitude_rate": "rigid_body", "velocity_body": "planar_pose"}
+    if flies.get(mapping.setpoint) != telemetry_state(problem):
         return (
             f"problem {problem.name}: px4.setpoint {mapping.setpoint} with state "
             f"{{{', '.join(f'{k}: {v}' for k, v in problem.state.items())}}}: the MAVSDK bridge "
-            f"flies attitude_rate setpoints of a state {{R: SO3, p: R3, v: R3}} it reads back "
-            f"from PX4's telemetry (docs/px4.md); fly this model with `graphmpc run FILE` "
-            f"(the in-process simulator) or `graphmpc bench FILE`"
+            f"flies attitude_rate setpoints of a state {{R: SO3, p: R3, v: R3}} and "
+            f"velocity_body setpoints of a state that is one SE2 pose, both read back from PX4's "
+            f"telemetry (docs/px4.md); fly this model with `graphmpc run FILE` (the in-process "
+            f"simulator) or `graphmpc bench FILE`"
         )
     return None

@@ -289,6 +289,13 @@ def main(args: argparse.Namespace) -> int:
         except ValueError as e:  # plant options the model cannot take (wind without position)
             print(f"graphmpc bench: {e}", file=sys.stderr)
             return 2
+        except NotImplementedError as e:  # a baseline that flies one model only (dfbc)
+            print(
+                f"graphmpc bench: {e}; problem {problem.name} is model {problem.model.type}: "
+                "--baseline casadi runs any model",
+                file=sys.stderr,
+            )
+            return 2
         _print(output)
     if args.json:
         with open(args.json, "w") as f:

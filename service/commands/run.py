@@ -152,7 +152,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         parameters = dict(parse_parameter(p) for p in args.plant)
         mavlink = _flies_over_mavlink(problem)
-        if mavlink:
+        if mavlink and _on_the_ground(problem):
+            _check_inprocess(problem, args, parameters, gcs=True)  # the same plant checks
+        elif mavlink:
             _preset_overrides(problem, parameters)  # validated before anything starts
             if args.wind is not None and len(args.wind) != 3:
                 raise ValueError(f"--wind: model {problem.model.type} needs 3 numbers (E N U)")
@@ -197,7 +199,15 @@ def _flies_over_mavlink(problem) -> bool:  # noqa: ANN001 - a Problem
     from service.bridge import px4_refusal
     from service.sim.vehicle import simulated_model
 
-    return px4_refusal(problem) is None and simulated_model(problem) is not None
+    if px4_refusal(problem) is not None:
+        return False
+    return simulated_model(problem) is not None or _on_the_ground(problem)
+
+
+def _on_the_ground(problem) -> bool:  # noqa: ANN001 - a Problem
+    from service.sim.ground import flies_on_the_ground
+
+    return flies_on_the_ground(problem)
 
 
 # The quadrotor model's expansion names its parameters m, g, D (schemas/model.py)
@@ -221,14 +231,18 @@ def _preset_overrides(problem, parameters: dict):  # noqa: ANN001, ANN202 - Prob
     return type(model).model_validate(model.model_dump() | update)
 
 
-def _check_inprocess(problem, args: argparse.Namespace, parameters: dict) -> None:  # noqa: ANN001
-    """What the in-process vehicle cannot take, as a ValueError (before anything starts)."""
+def _check_inprocess(  # noqa: ANN001 - a Problem
+    problem, args: argparse.Namespace, parameters: dict, gcs: bool = False
+) -> None:
+    """What the in-process vehicle (or the ground simulator's plant) cannot take, as a
+    ValueError (before anything starts)."""
     from service.sim.model_plant import Plant
 
-    if args.gcs:
+    if args.gcs and not gcs:
         raise ValueError(
             f"--gcs: model {problem.model.type} is flown in-process (no MAVLink to forward); "
-            "QGroundControl needs a model the MAVLink simulator flies (quadrotor preset)"
+            "QGroundControl needs a model the MAVLink simulator flies (the quadrotor, or a rover "
+            "with a `px4: {setpoint: velocity_body}` block; docs/px4.md)"
         )
     Plant(problem, wind=args.wind, noise_std=args.noise, parameters=parameters)
 
@@ -298,16 +312,28 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
     vehicle = handle = None
     code = 0
     try:
-        model = _preset_overrides(problem, parameters)
-        vehicle = SimVehicle.from_problem(
-            problem,
-            model=model,
-            target=f"127.0.0.1:{port}",
-            extra_targets=args.gcs,
-            rate_hz=args.sim_rate,
-            wind=args.wind,
-            noise_std=args.noise,
-        ).start()
+        ground = _on_the_ground(problem)
+        if ground:
+            from service.sim.ground import GROUND_LABEL as SIM_LABEL  # noqa: N811
+            from service.sim.ground import GroundVehicle
+
+            vehicle = GroundVehicle(
+                problem,
+                target=f"127.0.0.1:{port}",
+                extra_targets=args.gcs,
+                wind=args.wind,
+                parameters=parameters,
+            ).start()
+        else:
+            vehicle = SimVehicle.from_problem(
+                problem,
+                model=_preset_overrides(problem, parameters),
+                target=f"127.0.0.1:{port}",
+                extra_targets=args.gcs,
+                rate_hz=args.sim_rate,
+                wind=args.wind,
+                noise_std=args.noise,
+            ).start()
         inst = service.instances[name]
         print(f"graphmpc run: {SIM_LABEL} on udp {port}; service {name} on {listen}", flush=True)
         handle = start_bridge(
@@ -319,7 +345,7 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
             rate_hz=args.rate,
             failsafe=args.failsafe,
             publish=service.publisher(name),
-            takeoff_altitude=float(problem.initial_state["p"][2]),
+            takeoff_altitude=None if ground else float(problem.initial_state["p"][2]),
             telemetry_timeout_s=args.telemetry_timeout,
             max_failures=args.max_failures,
             plan_max_age_s=args.plan_max_age,

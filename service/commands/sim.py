@@ -7,7 +7,10 @@ import signal
 import sys
 import threading
 
-HELP = "run the simulated PX4-like MAVLink quadrotor (a simulator, not PX4) for MAVSDK/QGC"
+HELP = (
+    "run the simulated PX4-like MAVLink vehicle (a simulator, not PX4) for MAVSDK/QGC: the "
+    "quadrotor, or a rover with a px4 velocity_body block"
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,33 +56,49 @@ def main(args: argparse.Namespace) -> int:
     import logging
 
     from schemas.load import ProblemError, load_problem
+    from service.sim.ground import GROUND_LABEL, GroundVehicle, flies_on_the_ground
     from service.sim.vehicle import SIM_LABEL, SimVehicle
 
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     try:
         problem = load_problem(args.problem)
-        vehicle = SimVehicle.from_problem(
-            problem,
-            target=args.target,
-            extra_targets=args.gcs,
-            bind=args.bind,
-            rate_hz=args.rate,
-            airborne=args.airborne,
-            com_of_loss_t=args.com_of_loss_t,
-            wind=args.wind,
-            noise_std=args.noise,
-            trace_s=120.0 if args.trace else 0.0,
-        )
     except ProblemError as e:
         print(e, file=sys.stderr)
         return 2
+    vehicle: SimVehicle | GroundVehicle
+    label = GROUND_LABEL if flies_on_the_ground(problem) else SIM_LABEL
+    try:
+        if flies_on_the_ground(problem):
+            if args.trace or args.airborne:
+                raise ValueError("--trace and --airborne are the quadrotor's; a rover has neither")
+            vehicle = GroundVehicle(
+                problem,
+                target=args.target,
+                extra_targets=args.gcs,
+                bind=args.bind,
+                com_of_loss_t=args.com_of_loss_t,
+                wind=args.wind,
+            )
+        else:
+            vehicle = SimVehicle.from_problem(
+                problem,
+                target=args.target,
+                extra_targets=args.gcs,
+                bind=args.bind,
+                rate_hz=args.rate,
+                airborne=args.airborne,
+                com_of_loss_t=args.com_of_loss_t,
+                wind=args.wind,
+                noise_std=args.noise,
+                trace_s=120.0 if args.trace else 0.0,
+            )
     except ValueError as e:
         print(f"graphmpc sim: {e}", file=sys.stderr)
         return 2
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     vehicle.start()
-    print(f"{SIM_LABEL}: udp port {vehicle.port}, sending to {args.target}", flush=True)
+    print(f"{label}: udp port {vehicle.port}, sending to {args.target}", flush=True)
     elapsed = 0.0
     try:
         while not done.wait(1.0):

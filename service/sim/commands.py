@@ -19,9 +19,17 @@ from pymavlink.dialects.v20 import common as mavlink
 from service.sim.autopilot import px4_mode_name
 from service.sim.encode import Encoder
 from service.sim.link import UdpLink
-from service.sim.modes import ModeMachine
 from service.sim.params import Params
 from service.sim.setpoints import Setpoint, decode_attitude_target, decode_position_target
+
+
+class Modes(Protocol):
+    """Arming and mode requests (service.sim.modes.ModeMachine, service.sim.ground's)."""
+
+    def request_mode(
+        self, mode: str | None, source: str, sp: Setpoint | None, now: float
+    ) -> int: ...
+    def request_arm(self, arm: bool, force: bool) -> int: ...
 
 
 class Vehicle(Protocol):
@@ -30,7 +38,7 @@ class Vehicle(Protocol):
 
     lock: threading.RLock
     sysid: int
-    modes: ModeMachine
+    modes: Modes
     link: UdpLink
     encoder: Encoder
     params: Params

@@ -92,6 +92,7 @@ class Encoder:
     def __init__(self, link: UdpLink, home: tuple[float, float, float]) -> None:
         self.link = link
         self.home = home
+        self.mav_type = mavlink.MAV_TYPE_QUADROTOR  # a ground vehicle says MAV_TYPE_GROUND_ROVER
         self.home_enu = np.zeros(3)  # the local position of home (set when arming)
         self.boot = time.monotonic()
 
@@ -118,7 +119,7 @@ class Encoder:
         status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
         self.link.send(
             self.link.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_QUADROTOR,
+                self.mav_type,
                 mavlink.MAV_AUTOPILOT_PX4,
                 base,
                 px4_custom_mode(mode),

@@ -163,6 +163,12 @@ class ModeMachine:
             err = log_so3(plant.R.T @ sp.R)
             omega = np.clip(k * err, -MAX_ATTITUDE_RATE, MAX_ATTITUDE_RATE) + sp.omega
             return omega, thrust_n
+        if sp.kind == "velocity_body":
+            # PX4's body frame for velocities is the heading's (yaw-rotated, level) frame.
+            yaw = yaw_of(plant.R)
+            c, s = np.cos(yaw), np.sin(yaw)
+            v = np.array([c * sp.v[0] - s * sp.v[1], s * sp.v[0] + c * sp.v[1], sp.v[2]])
+            return self.controller(plant.R, plant.p, plant.v, None, yaw, v)  # type: ignore[index]
         yaw = sp.yaw if sp.yaw is not None else self.hold_yaw
         p_sp = None if sp.p is None else sp.p.copy()
         return self.controller(plant.R, plant.p, plant.v, p_sp, yaw, sp.v)

@@ -26,7 +26,7 @@ IGNORE_THRUST, IGNORE_ATTITUDE = 64, 128
 class Setpoint:
     """The latest offboard setpoint, already in ENU/FLU."""
 
-    kind: str  # "rates" | "attitude" | "position"
+    kind: str  # "rates" | "attitude" | "position" | "velocity_body"
     received: float  # monotonic s
     omega: np.ndarray = field(default_factory=lambda: np.zeros(3))
     thrust: float = 0.0  # normalised 0..1
@@ -34,6 +34,7 @@ class Setpoint:
     p: np.ndarray | None = None
     v: np.ndarray | None = None
     yaw: float | None = None
+    yaw_rate: float | None = None  # velocity_body: FLU rad/s (counter-clockwise from above)
 
 
 def decode_attitude_target(
@@ -64,7 +65,16 @@ def decode_attitude_target(
 def decode_position_target(
     msg: mavlink.MAVLink_message, now: float
 ) -> tuple[Setpoint, tuple] | None:
-    """(setpoint, content key) of a SET_POSITION_TARGET_LOCAL_NED, or None if unusable."""
+    """(setpoint, content key) of a SET_POSITION_TARGET_LOCAL_NED, or None if unusable.
+    In a body frame (MAVSDK's set_velocity_body: BODY_NED) it is a body velocity (FRD) and a
+    yaw rate, the rover and boat offboard input; decoded as kind velocity_body, FLU."""
+    if msg.coordinate_frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_FRD):
+        vel = [msg.vx, msg.vy, msg.vz]
+        if msg.type_mask & 0b111000 or not all(math.isfinite(x) for x in (*vel, msg.yaw_rate)):
+            return None
+        sp = Setpoint(kind="velocity_body", received=now, v=np.array(frd_to_flu(vel)))
+        sp.yaw_rate = 0.0 if msg.type_mask & 2048 else -float(msg.yaw_rate)
+        return sp, (msg.coordinate_frame, *vel, msg.yaw_rate, msg.type_mask)
     if msg.coordinate_frame not in (
         mavlink.MAV_FRAME_LOCAL_NED,
         mavlink.MAV_FRAME_LOCAL_OFFSET_NED,

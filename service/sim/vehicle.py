@@ -203,8 +203,9 @@ class SimVehicle:
         if own is None:
             raise ValueError(
                 f"the MAVLink simulator flies multicopters whose model is eq. (24) (the "
-                f"quadrotor preset, or its expansion as in problems/quadrotor_expression.yaml), "
-                f"not {problem.name}'s; `graphmpc run FILE` flies any model "
+                f"quadrotor preset, or its expansion as in problems/quadrotor_expression.yaml) "
+                f"and, on the ground, one SE2 pose with a `px4: {{setpoint: velocity_body}}` "
+                f"block (docs/px4.md); not {problem.name}. `graphmpc run FILE` flies any model "
                 f"(in-process where the MAVLink simulator cannot)"
             )
         x0 = problem.initial_state

@@ -8,6 +8,7 @@ import re
 import subprocess
 
 import pytest
+import yaml
 
 from service.processes import endpoint, free_port, python_cli
 
@@ -46,6 +47,19 @@ def test_run_flies_the_model_for_15_s_and_ends_near_the_reference(path: str) -> 
     assert t_end and float(t_end[-1]) >= (11.0 if bridge else 14.5), out[-2000:]
     # quadrotor_expression is the quadrotor preset written out: PX4 flies it, the rest in-process
     assert bridge == path.endswith("quadrotor_expression.yaml"), out[-2000:]
+    assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
+
+
+def test_a_rover_with_a_px4_block_drives_through_the_mavsdk_bridge(tmp_path) -> None:
+    """A velocity_body mapping: the ground simulator on MAVLink, PX4's body-velocity setpoints."""
+    data = yaml.safe_load(open("problems/rover.yaml"))
+    data["px4"] = {"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "w"}
+    path = tmp_path / "rover_px4.yaml"
+    path.write_text(yaml.safe_dump(data))
+    code, out, err = _run(str(path))
+    assert code == 0, out[-2000:] + err[-2000:]
+    assert "ground vehicle" in out and "vehicle OFFBOARD" in out, out[-2000:]
+    assert "FAILSAFE" not in err, err[-2000:]
     assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
 
 

@@ -11,7 +11,8 @@ from pydantic import ValidationError
 from schemas.load import load_problem
 from schemas.problem import Problem
 from schemas.px4 import mapping_for
-from service.bridge.setpoint import edge_from_problem, px4_refusal
+from service.bridge.mapping import SetpointMap
+from service.bridge.setpoint import VelocityBodySetpoint, edge_from_problem, px4_refusal
 from service.sim.vehicle import simulated_model
 
 
@@ -69,12 +70,42 @@ def test_a_written_mapping_is_checked_for_names_and_shapes() -> None:
         Problem.model_validate(_rover({"setpoint": "motors", "velocity": "v"}))
 
 
-def test_the_bridge_refuses_a_mapping_it_cannot_fly_yet_and_says_why() -> None:
-    rover = Problem.model_validate(
-        _rover({"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "w"})
-    )
-    msg = px4_refusal(rover)
+ROVER_PX4 = {"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "w"}
+
+
+def test_a_rover_with_a_velocity_body_block_is_flown_by_body_velocity() -> None:
+    rover = Problem.model_validate(_rover(ROVER_PX4))
+    assert px4_refusal(rover) is None
+    edge = edge_from_problem(rover)
+    sp = edge.rates({"v": [0.8], "w": [0.5]})
+    assert isinstance(sp, VelocityBodySetpoint)
+    # FLU -> FRD: forward stays, a counter-clockwise yaw rate is negative about FRD's z (down)
+    assert (sp.forward, sp.right, sp.down) == pytest.approx((0.8, 0.0, 0.0))
+    assert sp.yawspeed_deg == pytest.approx(-np.degrees(0.5))
+    assert edge.rates({"v": [3.0], "w": [0.0]}).projected  # v max is 1.2: clipped
+    stop = edge.level(45.0, "failsafe")
+    assert isinstance(stop, VelocityBodySetpoint) and stop.forward == 0.0 == stop.yawspeed_deg
+
+
+def test_the_simulator_inverts_the_mapping_into_the_rover_s_controls() -> None:
+    rover = Problem.model_validate(_rover(ROVER_PX4))
+    m = SetpointMap(rover, rover.px4)
+    lo, hi = np.array([-0.3, -1.5]), np.array([1.2, 1.5])
+    x = {"pose": [1.0, 2.0, 0.3]}
+    u = m.controls_for({"velocity": [0.7, 0.0, 0.0], "yaw_rate": [-0.4]}, x, lo, hi)
+    np.testing.assert_allclose(u, [0.7, -0.4], atol=1e-9)
+    fast = m.controls_for({"velocity": [5.0, 0.0, 0.0], "yaw_rate": [0.0]}, x, lo, hi)
+    np.testing.assert_allclose(fast, [1.2, 0.0], atol=1e-9)  # the actuator's limit
+
+
+def test_the_bridge_refuses_a_mapping_it_cannot_read_the_state_of() -> None:
+    data = yaml.safe_load(open("problems/car.yaml"))
+    data["px4"] = {"setpoint": "velocity_body", "velocity": "[v, 0, 0]", "yaw_rate": "0"}
+    car = Problem.model_validate(data)  # its steering angle is no PX4 telemetry
+    msg = px4_refusal(car)
     assert msg is not None and "px4.setpoint velocity_body" in msg and "graphmpc run" in msg
+    with pytest.raises(ValueError, match="px4.setpoint velocity_body"):
+        edge_from_problem(car)
 
 
 def test_a_written_attitude_rate_mapping_reads_state_and_controls() -> None:
