@@ -126,6 +126,15 @@ def test_plant_refuses_an_unknown_parameter(tmp_path) -> None:
     assert res.returncode == 2 and "no parameter 'mass'" in res.stderr
 
 
+def test_a_baseline_that_cannot_fly_the_model_says_which_can(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "service.cli", "bench", "problems/rover.yaml", "--ticks", "2"]
+    res = subprocess.run(
+        [*cmd, "--no-progress", "--baseline", "dfbc"], capture_output=True, text=True
+    )
+    assert res.returncode == 2 and "--baseline casadi runs any model" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
 def test_horizon_sweep_runs_each_level(tmp_path) -> None:
     data = _bench(tmp_path, "problems/circle.yaml", "--sweep", "horizon=5,10")
     assert [r["sweep"]["horizon"] for r in data["results"]] == [5, 10]

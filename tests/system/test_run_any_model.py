@@ -73,3 +73,10 @@ def test_run_refuses_a_parameter_the_model_does_not_have() -> None:
     code, _, err = _run("problems/rover.yaml", "--plant", "mass=3", duration=1)
     assert code == 2
     assert "--plant mass" in err and "no parameter" in err
+
+
+def test_the_mavlink_simulator_points_a_model_it_cannot_fly_to_run() -> None:
+    cmd = [*python_cli(), "sim", "--problem", "problems/boat.yaml", "--duration", "1"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert "graphmpc run FILE" in res.stderr and "velocity_body" in res.stderr
