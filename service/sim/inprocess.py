@@ -169,7 +169,7 @@ class InProcessVehicle:
         self.u_last = u
         now = time.monotonic()
         self._tick_walls = [w for w in self._tick_walls if now - w < 1.0] + [now]
-        if reply is not None and u is not None and not reason:
+        if reply is not None and not reason:
             self.solves_ok += 1
             self.tracking_error_m = position_error(problem, x, reply)
             clearance = nearest_clearance(problem, x, reply)
