@@ -34,6 +34,7 @@ from service.bridge.machine import (
 from service.bridge.records import Telemetry, setpoint_message, status_message, tick_record
 from service.bridge.setpoint import (
     AttitudeSetpoint,
+    NedSetpoint,
     RateSetpoint,
     VelocityBodySetpoint,
     edge_from_problem,
@@ -330,6 +331,15 @@ class Bridge:
             yaw = math.pi / 2 - quat_to_yaw_ned(tel.q)  # type: ignore[arg-type]
             yaw = math.atan2(math.sin(yaw), math.cos(yaw))
             return {next(iter(self.problem.state)): [p[0], p[1], yaw]}, p
+        if telemetry_state(self.problem) == "point":
+            pos = self.problem.position
+            assert pos is not None
+            p = ned_to_enu(tel.position)  # type: ignore[arg-type]
+            state = {pos: p}
+            vel = self.problem.velocity_component(pos)
+            if vel is not None:
+                state[vel] = ned_to_enu(tel.velocity)  # type: ignore[arg-type]
+            return state, p
         state = state_from_ned(tel.position, tel.velocity, tel.q)  # type: ignore[arg-type]
         return state, state["p"]
 
@@ -370,14 +380,30 @@ class Bridge:
     def _position_of(self, state: dict[str, list[float]]) -> list[float]:
         if telemetry_state(self.problem) == "planar_pose":
             return list(next(iter(state.values()))[:2]) + [0.0]
-        return state["p"]
+        return state[self.problem.position or "p"]
 
     async def _send(
-        self, sp: RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint, t: float
+        self, sp: RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | NedSetpoint, t: float
     ) -> bool:
-        from mavsdk.asyncio.plugins.offboard import Attitude, AttitudeRate, VelocityBodyYawspeed
+        from mavsdk.asyncio.plugins.offboard import (
+            Attitude,
+            AttitudeRate,
+            PositionNedYaw,
+            VelocityBodyYawspeed,
+            VelocityNedYaw,
+        )
 
-        if isinstance(sp, VelocityBodySetpoint):
+        if isinstance(sp, NedSetpoint):
+            if self.guard.tripped is not None:
+                return False  # the guard leveled the vehicle: never overwrite that with a plan
+            if sp.kind == "velocity":
+                v = VelocityNedYaw(sp.north, sp.east, sp.down, sp.yaw_deg)
+                coro = self._offboard_plugin.set_velocity_ned(v)
+            else:
+                pos = PositionNedYaw(sp.north, sp.east, sp.down, sp.yaw_deg)
+                coro = self._offboard_plugin.set_position_ned(pos)
+            ok = await self._call(f"set_{sp.kind}_ned ({sp.source})", coro)
+        elif isinstance(sp, VelocityBodySetpoint):
             if self.guard.tripped is not None and sp.source in ("plan", "playback"):
                 return False  # the guard stopped the vehicle: never overwrite that with a plan
             v = VelocityBodyYawspeed(sp.forward, sp.right, sp.down, sp.yawspeed_deg)
@@ -399,6 +425,8 @@ class Bridge:
         self._last_sent = time.monotonic()
         moving = sp.source in ("plan", "playback")
         kind = "rates" if isinstance(sp, RateSetpoint) else "attitude"
+        if isinstance(sp, NedSetpoint):
+            kind = "velocity"  # a plan's: the guard levels the vehicle if it stands too long
         if isinstance(sp, VelocityBodySetpoint):
             kind = "velocity" if moving else "attitude"  # a stop is the safe setpoint
         self.guard.sent(kind)

@@ -31,7 +31,13 @@ from dataclasses import dataclass, field
 
 from schemas.messages import USABLE_STATUSES, Solution
 from service.bridge.records import BridgeStats
-from service.bridge.setpoint import AttitudeSetpoint, Edge, RateSetpoint, VelocityBodySetpoint
+from service.bridge.setpoint import (
+    AttitudeSetpoint,
+    Edge,
+    NedSetpoint,
+    RateSetpoint,
+    VelocityBodySetpoint,
+)
 
 FAILSAFES = ("hover", "hold", "land")
 
@@ -137,7 +143,7 @@ class Failsafe:
     reason: str
 
 
-Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | Failsafe | None
+Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | NedSetpoint | Failsafe | None
 
 
 @dataclass(frozen=True)

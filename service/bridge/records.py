@@ -15,7 +15,12 @@ from typing import Any
 import numpy as np
 
 from schemas.messages import Setpoint, Solution, Status
-from service.bridge.setpoint import AttitudeSetpoint, RateSetpoint, VelocityBodySetpoint
+from service.bridge.setpoint import (
+    AttitudeSetpoint,
+    NedSetpoint,
+    RateSetpoint,
+    VelocityBodySetpoint,
+)
 
 
 @dataclass
@@ -103,11 +108,11 @@ def tick_record(
 
 
 def setpoint_message(
-    sp: RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint, t: float
+    sp: RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | NedSetpoint, t: float
 ) -> Setpoint | None:
-    """The Setpoint published for what was sent (t on the plan clock); None for a body
-    velocity, which the Setpoint message (rates, thrust, attitude) does not describe."""
-    if isinstance(sp, VelocityBodySetpoint):
+    """The Setpoint published for what was sent (t on the plan clock); None for a velocity or
+    position setpoint, which the Setpoint message (rates, thrust, attitude) does not describe."""
+    if isinstance(sp, VelocityBodySetpoint | NedSetpoint):
         return None
     if isinstance(sp, RateSetpoint):
         r = sp.rates_deg

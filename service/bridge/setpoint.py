@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from schemas.problem import Problem
 from schemas.px4 import DEFAULT_HOVER_THRUST, HOW_TO_ADD, mapping_for
 from service.bridge.mapping import SetpointMap
-from service.frames import flu_to_frd
+from service.frames import enu_to_ned, flu_to_frd
 
 # A component outside its bound by more than this counts as projected (solver round-off does not).
 PROJECTION_EPS = 1e-9
@@ -109,7 +109,22 @@ class VelocityBodySetpoint:
     projected: bool = False
 
 
-Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint
+@dataclass(frozen=True)
+class NedSetpoint:
+    """An offboard world setpoint: a NED velocity (m/s) or position (m) and a heading (deg from
+    north, NaN: keep it), as MAVSDK's VelocityNedYaw / PositionNedYaw take them. PX4's own
+    position controller flies it."""
+
+    kind: str  # velocity | position
+    north: float
+    east: float
+    down: float
+    yaw_deg: float
+    source: str = "plan"
+    projected: bool = False
+
+
+Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | NedSetpoint
 
 
 @dataclass(frozen=True)
@@ -129,7 +144,7 @@ class Edge:
         u: Mapping[str, Sequence[float]],
         source: str = "plan",
         x: Mapping[str, Sequence[float]] | None = None,
-    ) -> RateSetpoint | VelocityBodySetpoint:
+    ) -> RateSetpoint | VelocityBodySetpoint | NedSetpoint:
         """Control (at state x, if the mapping reads it) -> the mapping's setpoint (body rates,
         or a body velocity), projected into the bounds; ValueError if not finite."""
         clipped, moved = project_control(u, self.bounds)
@@ -138,6 +153,14 @@ class Edge:
             fwd, right, down = flu_to_frd([float(v) for v in values["velocity"]])
             yaw_rate = -math.degrees(float(values["yaw_rate"][0]))  # FLU z up -> FRD z down
             return VelocityBodySetpoint(fwd, right, down, yaw_rate, source, moved)
+        if self.mapping is not None and self.mapping.setpoint in ("velocity_ned", "position_ned"):
+            values = self.mapping(clipped, x)
+            kind = self.mapping.setpoint.split("_")[0]
+            n, e, d = enu_to_ned([float(v) for v in values[kind]])
+            yaw = values.get("yaw")
+            # ENU heading from east, counter-clockwise -> NED from north, clockwise
+            yaw_deg = math.nan if yaw is None else 90.0 - math.degrees(float(yaw[0]))
+            return NedSetpoint(kind, n, e, d, yaw_deg, source, moved)
         if self.mapping is None:
             rates, thrust = attitude_rate_setpoint(clipped, self.mass, self.gravity, self.hover)
         else:
@@ -189,11 +212,18 @@ TELEMETRY_STATE = {"R": "SO3", "p": "R3", "v": "R3"}
 
 def telemetry_state(problem: Problem) -> str | None:
     """How the bridge builds the solver's state from PX4's telemetry: "rigid_body" (R, p, v),
-    "planar_pose" (one SE2 pose: x, y and the heading), or None (it cannot)."""
+    "planar_pose" (one SE2 pose: x, y and the heading), "point" (a 3-D position, and its
+    velocity if the state has one: p: v), or None (it cannot)."""
     if problem.state == TELEMETRY_STATE:
         return "rigid_body"
     if len(problem.state) == 1 and list(problem.state.values()) == ["SE2"]:
         return "planar_pose"
+    pos = problem.position
+    if pos is not None and problem.state.get(pos) == "R3":
+        vel = problem.velocity_component(pos)
+        rest = set(problem.state) - {pos, vel}
+        if not rest and (vel is None or problem.state[vel] == "R3"):
+            return "point"
     return None
 
 
@@ -207,14 +237,34 @@ def px4_refusal(problem: Problem) -> str | None:
             f"{', '.join(problem.controls)}) has none it implies; {HOW_TO_ADD}; or fly it "
             f"without PX4: `graphmpc run FILE` flies it in the in-process simulator"
         )
-    flies = {"attitude_rate": "rigid_body", "velocity_body": "planar_pose"}
-    if flies.get(mapping.setpoint) != telemetry_state(problem):
+    flies = {
+        "attitude_rate": ("rigid_body",),
+        "velocity_body": ("planar_pose",),
+        "velocity_ned": ("point", "rigid_body"),
+        "position_ned": ("point", "rigid_body"),
+    }
+    if telemetry_state(problem) not in flies[mapping.setpoint]:
         return (
             f"problem {problem.name}: px4.setpoint {mapping.setpoint} with state "
             f"{{{', '.join(f'{k}: {v}' for k, v in problem.state.items())}}}: the MAVSDK bridge "
-            f"flies attitude_rate setpoints of a state {{R: SO3, p: R3, v: R3}} and "
-            f"velocity_body setpoints of a state that is one SE2 pose, both read back from PX4's "
-            f"telemetry (docs/px4.md); fly this model with `graphmpc run FILE` (the in-process "
-            f"simulator) or `graphmpc bench FILE`"
+            f"flies attitude_rate setpoints of a state {{R: SO3, p: R3, v: R3}}, velocity_body "
+            f"setpoints of a state that is one SE2 pose, and velocity_ned / position_ned "
+            f"setpoints of a 3-D position (and its velocity), all read back from PX4's telemetry "
+            f"(docs/px4.md); fly this model with `graphmpc run FILE` (the in-process simulator) "
+            f"or `graphmpc bench FILE`"
         )
+    if mapping.setpoint in ("velocity_ned", "position_ned"):
+        field = mapping.setpoint.split("_")[0]
+        if _shape_len(problem, getattr(mapping, field)) != 3:
+            return (
+                f"problem {problem.name}: px4.{field}: the bridge sends 3-D NED setpoints; "
+                f"give all three ENU components (a 2-D one leaves the altitude to nobody)"
+            )
     return None
+
+
+def _shape_len(problem: Problem, source: object) -> int:
+    from schemas import expressions as ex
+
+    shape = ex.infer(ex.parse(source), problem.expression_kinds(with_ref=False))  # type: ignore[arg-type]
+    return int(shape[0]) if shape else 1

@@ -154,6 +154,15 @@ def main(args: argparse.Namespace) -> int:
         mavlink = _flies_over_mavlink(problem)
         if mavlink and _on_the_ground(problem):
             _check_inprocess(problem, args, parameters, gcs=True)  # the same plant checks
+        elif mavlink and _by_position(problem):
+            if parameters:
+                raise ValueError(
+                    f"--plant: {problem.name} is flown by PX4's position controller on the "
+                    "simulated quadrotor, not by its own model: there is no model parameter to "
+                    "change in the plant (use --wind for a mismatch)"
+                )
+            if args.wind is not None and len(args.wind) != 3:
+                raise ValueError("--wind: the simulated quadrotor needs 3 numbers (E N U)")
         elif mavlink:
             _preset_overrides(problem, parameters)  # validated before anything starts
             if args.wind is not None and len(args.wind) != 3:
@@ -201,7 +210,16 @@ def _flies_over_mavlink(problem) -> bool:  # noqa: ANN001 - a Problem
 
     if px4_refusal(problem) is not None:
         return False
-    return simulated_model(problem) is not None or _on_the_ground(problem)
+    return simulated_model(problem) is not None or _on_the_ground(problem) or _by_position(problem)
+
+
+def _by_position(problem) -> bool:  # noqa: ANN001 - a Problem
+    """A velocity_ned / position_ned mapping: PX4's position controller flies it, so the
+    simulated vehicle is the quadrotor (the problem's model is the planner's, not the plant)."""
+    from schemas.px4 import mapping_for
+
+    mapping = mapping_for(problem)
+    return mapping is not None and mapping.setpoint in ("velocity_ned", "position_ned")
 
 
 def _on_the_ground(problem) -> bool:  # noqa: ANN001 - a Problem
@@ -324,6 +342,18 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
                 wind=args.wind,
                 parameters=parameters,
             ).start()
+        elif _by_position(problem):
+            from schemas.problem import QuadrotorModel
+
+            vehicle = SimVehicle(
+                QuadrotorModel(type="quadrotor"),
+                position=problem.initial_state[problem.position or "p"],
+                target=f"127.0.0.1:{port}",
+                extra_targets=args.gcs,
+                rate_hz=args.sim_rate,
+                wind=args.wind,
+                noise_std=args.noise,
+            ).start()
         else:
             vehicle = SimVehicle.from_problem(
                 problem,
@@ -345,7 +375,9 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
             rate_hz=args.rate,
             failsafe=args.failsafe,
             publish=service.publisher(name),
-            takeoff_altitude=None if ground else float(problem.initial_state["p"][2]),
+            takeoff_altitude=None
+            if ground
+            else float(problem.initial_state[problem.position or "p"][2]),
             telemetry_timeout_s=args.telemetry_timeout,
             max_failures=args.max_failures,
             plan_max_age_s=args.plan_max_age,

@@ -63,6 +63,34 @@ def test_a_rover_with_a_px4_block_drives_through_the_mavsdk_bridge(tmp_path) -> 
     assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
 
 
+POINT = """
+name: point
+description: A 3-D point mass on a circle, flown by PX4's position controller.
+model: {type: expression, position: p, dynamics: {p: v, v: a}, integrator: rk4}
+state: {p: R3, v: R3}
+controls: {a: {dim: 3, min: [-3.0, -3.0, -3.0], max: [3.0, 3.0, 3.0]}}
+horizon: {steps: 20, dt: 0.05}
+reference: {type: circle, radius: 2.0, speed: 1.0, height: 1.0}
+factors:
+  - {type: dynamics, sigma: {p: 0.01, v: 0.01}}
+  - {type: reference, sigma: {p: 0.1, v: 0.5}}
+  - {type: control_reference, sigma: 2.0}
+  - {type: control_bounds, sigma: 0.01}
+initial_state: {p: [2.0, 0.0, 1.0], v: [0.0, 0.0, 0.0]}
+px4: {setpoint: velocity_ned, velocity: "v + 0.3 * a"}
+"""
+
+
+def test_a_point_mass_with_velocity_ned_flies_through_the_bridge(tmp_path) -> None:
+    """Anything with a 3-D position: velocity setpoints, PX4's position loop on the quadrotor."""
+    path = tmp_path / "point.yaml"
+    path.write_text(POINT)
+    code, out, err = _run(str(path))
+    assert code == 0, out[-2000:] + err[-2000:]
+    assert "vehicle OFFBOARD" in out and "FAILSAFE" not in err, out[-2000:] + err[-2000:]
+    assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
+
+
 def test_run_boat_with_a_heavier_plant_and_a_current_still_arrives() -> None:
     code, out, err = _run("problems/boat.yaml", "--plant", "m=10", "--wind", "0.1", "0.05")
     assert code == 0, err[-2000:]

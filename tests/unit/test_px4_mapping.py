@@ -12,7 +12,12 @@ from schemas.load import load_problem
 from schemas.problem import Problem
 from schemas.px4 import mapping_for
 from service.bridge.mapping import SetpointMap
-from service.bridge.setpoint import VelocityBodySetpoint, edge_from_problem, px4_refusal
+from service.bridge.setpoint import (
+    NedSetpoint,
+    VelocityBodySetpoint,
+    edge_from_problem,
+    px4_refusal,
+)
 from service.sim.vehicle import simulated_model
 
 
@@ -128,3 +133,38 @@ def test_a_written_attitude_rate_mapping_reads_state_and_controls() -> None:
     assert edge.level(0.0).thrust == 0.4
     with pytest.raises(ValueError, match="reads the state"):
         edge.rates(u)  # a playback step without its state is no setpoint
+
+
+POINT = {
+    "name": "point",
+    "model": {"type": "expression", "position": "p", "dynamics": {"p": "v", "v": "a"}},
+    "state": {"p": "R3", "v": "R3"},
+    "controls": {"a": {"dim": 3, "min": [-3.0] * 3, "max": [3.0] * 3}},
+    "horizon": {"steps": 10, "dt": 0.1},
+    "reference": {"type": "hover", "position": [0.0, 0.0, 1.0]},
+    "factors": [{"type": "dynamics", "sigma": {"p": 0.01, "v": 0.01}}],
+    "initial_state": {"p": [0.0, 0.0, 1.0], "v": [0.0, 0.0, 0.0]},
+}
+
+
+def test_a_velocity_ned_mapping_of_a_point_is_a_ned_setpoint_px4_flies() -> None:
+    data = dict(POINT, px4={"setpoint": "velocity_ned", "velocity": "v + 0.5 * a", "yaw": "0.5"})
+    point = Problem.model_validate(data)
+    assert px4_refusal(point) is None
+    edge = edge_from_problem(point)
+    x = {"p": [0.0, 0.0, 1.0], "v": [1.0, 2.0, 0.5]}
+    sp = edge.rates({"a": [2.0, 0.0, -1.0]}, x=x)
+    assert isinstance(sp, NedSetpoint) and sp.kind == "velocity"
+    # ENU (2, 2, 0) -> NED (north 2, east 2, down 0); heading 0.5 rad from east
+    assert (sp.north, sp.east, sp.down) == pytest.approx((2.0, 2.0, 0.0))
+    assert sp.yaw_deg == pytest.approx(90.0 - np.degrees(0.5))
+    keep = dict(POINT, px4={"setpoint": "position_ned", "position": "p"})
+    sp = edge_from_problem(Problem.model_validate(keep)).rates({"a": [0.0] * 3}, x=x)
+    assert sp.kind == "position" and np.isnan(sp.yaw_deg)  # no yaw: PX4 keeps the heading
+    assert sp.down == pytest.approx(-1.0)
+
+
+def test_a_two_dimensional_ned_setpoint_is_refused_naming_the_field() -> None:
+    data = dict(POINT, px4={"setpoint": "velocity_ned", "velocity": "[v[0], v[1]]"})
+    msg = px4_refusal(Problem.model_validate(data))
+    assert msg is not None and "px4.velocity" in msg and "3-D" in msg
