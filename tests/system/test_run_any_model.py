@@ -108,3 +108,14 @@ def test_the_mavlink_simulator_points_a_model_it_cannot_fly_to_run() -> None:
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert "graphmpc run FILE" in res.stderr and "velocity_body" in res.stderr
+
+
+def test_check_names_a_bad_px4_field(tmp_path) -> None:
+    data = yaml.safe_load(open("problems/rover.yaml"))
+    data["px4"] = {"setpoint": "velocity_body", "velocity": "[v, 0]", "yaw_rate": "w"}
+    path = tmp_path / "rover.yaml"
+    path.write_text(yaml.safe_dump(data))
+    res = subprocess.run(
+        [*python_cli(), "check", str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode != 0 and "px4.velocity" in res.stdout + res.stderr
