@@ -13,7 +13,9 @@ plan's control for the current time: the plan is time-indexed, control k applies
 [t0 + k dt, t0 + (k+1) dt)), an `AttitudeSetpoint` (level, current heading, hover thrust) once
 the previous plan is older than `plan_max_age_s`, or a `Failsafe` (latched: the machine never
 resumes a plan by itself). A late plan is never the reason a body rate is held: either the plan
-says what the rate is for now, or the vehicle is told to level out.
+says what the rate is for now, or the vehicle is told to level out. A vehicle flown by body
+velocity (a rover, a boat: `px4: {setpoint: velocity_body}`) gets `VelocityBodySetpoint`s
+instead, and standing still where the others level out.
 
 States: no plan yet -> flying (fresh plans) <-> bridging (a late/failed solve: playback, then
 the level attitude) -> failsafe (latched) on K bad solves in a row, stale telemetry, the
@@ -29,7 +31,13 @@ from dataclasses import dataclass, field
 
 from schemas.messages import USABLE_STATUSES, Solution
 from service.bridge.records import BridgeStats
-from service.bridge.setpoint import AttitudeSetpoint, Edge, RateSetpoint
+from service.bridge.setpoint import (
+    AttitudeSetpoint,
+    Edge,
+    NedSetpoint,
+    RateSetpoint,
+    VelocityBodySetpoint,
+)
 
 FAILSAFES = ("hover", "hold", "land")
 
@@ -75,6 +83,7 @@ class HeldPlan:
     t0: float
     dt: float
     offboard: bool  # adopted while the vehicle flew offboard (its prediction is meaningful)
+    states: list[Mapping[str, Sequence[float]]] | None = None  # x_0..x_N, for the px4 mapping
 
     def age(self, now: float) -> float:
         return now - self.t0
@@ -134,7 +143,7 @@ class Failsafe:
     reason: str
 
 
-Command = RateSetpoint | AttitudeSetpoint | Failsafe | None
+Command = RateSetpoint | AttitudeSetpoint | VelocityBodySetpoint | NedSetpoint | Failsafe | None
 
 
 @dataclass(frozen=True)
@@ -196,7 +205,7 @@ class Machine:
         if sol.status not in USABLE_STATUSES:
             return self._bad(obs, f"solve status {sol.status}: {sol.message}".rstrip(": "))
         try:
-            sp = self.edge.rates(sol.controls[0], "plan")
+            sp = self.edge.rates(sol.controls[0], "plan", sol.states[0] if sol.states else None)
         except (ValueError, KeyError, IndexError, TypeError) as e:
             return self._bad(obs, f"unusable control: {e}")
         self.bad_in_row = 0
@@ -208,7 +217,12 @@ class Machine:
         if sp.projected:
             self.stats.projected += 1
         self.plan = HeldPlan(
-            list(sol.controls), _positions(sol), outcome.measured_at, self.policy.dt, obs.offboard
+            list(sol.controls),
+            _positions(sol),
+            outcome.measured_at,
+            self.policy.dt,
+            obs.offboard,
+            list(sol.states) if sol.states else None,
         )
         return Step(sp, "", sol)
 
@@ -287,7 +301,8 @@ class Machine:
             k = plan.step(obs.now)
             if k < len(plan.controls):
                 try:
-                    sp = self.edge.rates(plan.controls[k], "playback")
+                    x = plan.states[k] if plan.states and k < len(plan.states) else None
+                    sp = self.edge.rates(plan.controls[k], "playback", x)
                 except (ValueError, KeyError, IndexError, TypeError):
                     sp = None
                 if sp is not None:
