@@ -178,7 +178,7 @@ def test_pendulum_on_cart_with_acados_weights_swings_up_within_bounds() -> None:
     problem = load_problem("problems/pendulum_on_cart.yaml")
     assert problem.horizon.cost_scaling == "dt"
     solver = Solver(problem)
-    plant = cl.Plant(problem, program=solver.program)
+    plant = cl.Plant(problem)
     dt, up_at, forces = problem.horizon.dt, None, []
     for i in range(40):
         sol = solver.solve(plant.state(), i * dt)
@@ -199,7 +199,7 @@ def test_chain_with_vector_row_dynamics_settles_its_end_mass() -> None:
     problem = load_problem("problems/chain_mass_3.yaml")
     assert problem.expression_model.dynamics["p"] == "[v, u]"  # rows of 3-vectors, stacked
     solver = Solver(problem)
-    plant = cl.Plant(problem, program=solver.program)
+    plant = cl.Plant(problem)
     dt, flown = problem.horizon.dt, []
     for i in range(20):
         sol = solver.solve(plant.state(), i * dt)
@@ -255,7 +255,7 @@ solver: {type: gauss_newton, mode: realtime, iterations: 2}
 def test_a_race_car_follows_a_track_whose_curvature_is_a_lookup_table() -> None:
     problem = Problem.model_validate(yaml.safe_load(RACE))
     solver = Solver(problem)
-    plant = cl.Plant(problem, program=solver.program)
+    plant = cl.Plant(problem)
     dt, log = problem.horizon.dt, []
     for i in range(55):
         sol = solver.solve(plant.state(), i * dt)

@@ -551,12 +551,13 @@ def test_expression_residual_reads_the_reference_and_time() -> None:
 
 
 def test_unicycle_euler_dynamics_is_gtsam_between() -> None:
-    """Euler on SE2: r = Log((x_k Exp(dt f))^-1 x_{k+1}), i.e. gtsam's localCoordinates."""
+    """Euler on SE2: r = Log((x_k Exp(dt f))^-1 x_{k+1}), i.e. gtsam's localCoordinates (held
+    exactly, so not whitened: the file's sigma is unused)."""
     s = solver("unicycle_euler")
     compiled = s.compiled
     values = sample("unicycle_euler", 0)
     dt = s.problem.horizon.dt
-    sigma = np.array([0.01, 0.02, 0.03])
+    sigma = np.ones(3)
     for e in compiled.catalogue:
         if e.kind != "dynamics":
             continue
