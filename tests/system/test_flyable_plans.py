@@ -27,6 +27,8 @@ CASES = [  # problem file, ticks (each flies past its obstacles)
     ("problems/multi_obstacle.yaml", 220),
     ("problems/circle.yaml", 120),
     ("problems/rover.yaml", 120),
+    ("problems/quadrotor_expression.yaml", 120),
+    ("problems/boat.yaml", 150),
     (str(BOAT), 160),
 ]
 
