@@ -308,6 +308,12 @@ class Status(Message):
     constraint_violations: int = Field(
         0, ge=0, description="flown plans whose status was constraint_violation, since the start"
     )
+    max_dynamics_defect: float = Field(
+        0.0,
+        ge=0.0,
+        description="the largest dynamics defect (Solution.dynamics_defect) of a flown plan, "
+        "since the start",
+    )
     projected: int = Field(
         0, ge=0, description="setpoints whose control was outside the bounds and was clipped"
     )

@@ -53,6 +53,7 @@ def markdown(s: Snapshot) -> str:
         state = "**PAUSED** · " if s.paused else ""
         lines.append(
             f"{state}**solver** {p.status} · seq {p.seq} · t {p.t:.2f} s"
+            + (f" · defect {p.dynamics_defect:.1e}" if p.dynamics_defect is not None else "")
             + (f" · _{p.message}_" if p.message else "")
         )
         lines.append(
@@ -71,6 +72,10 @@ def markdown(s: Snapshot) -> str:
             extra.append(f"tracking error {st.tracking_error_m:.2f} m")
         if st.clearance_m is not None:
             extra.append(f"clearance {st.clearance_m:.2f} m")
+        if st.constraint_violations:
+            extra.append(f"constraint_violation plans flown {st.constraint_violations}")
+        if st.max_dynamics_defect:
+            extra.append(f"largest defect flown {st.max_dynamics_defect:.1e}")
         if extra:
             lines.append(" · ".join(extra))
     sp = s.setpoint

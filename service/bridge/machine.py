@@ -214,6 +214,10 @@ class Machine:
             self.stats.prepared_solves += 1
         if sol.status == "constraint_violation":
             self.stats.constraint_violations += 1
+        if sol.dynamics_defect is not None:
+            self.stats.max_dynamics_defect = max(
+                self.stats.max_dynamics_defect, sol.dynamics_defect
+            )
         if sp.projected:
             self.stats.projected += 1
         self.plan = HeldPlan(

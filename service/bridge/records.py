@@ -70,6 +70,7 @@ class BridgeStats:
     attitude_ticks: int = 0  # ticks that sent the level attitude (the plan too old or absent)
     projected: int = 0  # setpoints whose control was outside the problem's bounds, clipped
     constraint_violations: int = 0  # flown plans whose status was constraint_violation
+    max_dynamics_defect: float = 0.0  # the largest dynamics defect of a flown plan
     failsafes: int = 0  # failsafes taken (latched; a stop after one can add a second)
     max_divergence_m: float = 0.0  # largest |measured p - plan's predicted p| seen in offboard
     setpoints_sent: int = 0
@@ -151,6 +152,7 @@ def status_message(prev: Status, stats: BridgeStats, **kw: Any) -> Status:
     return Status(
         instance=prev.instance,
         constraint_violations=stats.constraint_violations,
+        max_dynamics_defect=stats.max_dynamics_defect,
         projected=stats.projected,
         deadline_misses=stats.deadline_misses,
         playback_ticks=stats.playback_ticks,

@@ -252,6 +252,15 @@ def test_constraint_violation_plans_are_flown_and_counted():
     assert m.stats.constraint_violations == 4 and m.stats.failures == 0
 
 
+def test_the_largest_dynamics_defect_flown_is_kept():
+    m = machine()
+    for i, defect in enumerate((1e-8, 3e-4, 2e-6)):
+        sol = plan(V * i * PERIOD, "constraint_violation" if defect > 1e-4 else "ok")
+        sol.dynamics_defect = defect
+        m.tick(obs(i * PERIOD), Solved(sol, i * PERIOD, 0.005))
+    assert m.stats.max_dynamics_defect == 3e-4
+
+
 def test_controls_outside_the_bounds_are_projected_and_counted():
     m = machine()
     sol = plan(omega0=5.0, thrust=40.0)  # roll rate 5 rad/s > 3; thrust 40 N > 25
