@@ -225,14 +225,15 @@ class Reporter:
             note = f"residuals beyond float range: {', '.join(overflow[:5])}"
             message = f"{message}; {note}" if message else note
         defect = self.defect()
-        if status in OK_STATUSES and defect is not None and self._dynamics[2]:
+        judged = status in OK_STATUSES  # every check below names its rows, whichever fail
+        if judged and defect is not None and self._dynamics[2]:
             # the model held exactly: a plan beyond its tolerance is one the vehicle cannot fly
             tol = p.solver.dynamics_tolerance
             if defect[0] > tol:
                 note = f"dynamics[{defect[1]}] defect {defect[0]:.3g} > dynamics_tolerance {tol:g}"
                 message = f"{message}; {note}" if message else note
                 status = "constraint_violation"
-        if status in OK_STATUSES:
+        if judged:
             # a soft constraint bent beyond the tolerance is not ok, whatever the optimiser says
             tolerance = p.solver.violation_tolerance
             top, worst = self.hinges.worst(prog.residual, tolerance)

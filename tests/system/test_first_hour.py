@@ -116,6 +116,9 @@ def test_a_loose_tolerance_lets_the_same_solve_through() -> None:
     def edit(d):
         _wrong_fence(d)
         d["solver"]["violation_tolerance"] = 1e6
+        # started outside its fence, the tick ends off its model too (0.06, measured): that
+        # check has its own tolerance
+        d["solver"]["dynamics_tolerance"] = 1e6
 
     problem = Problem.model_validate(_circle(edit))
     assert Solver(problem).solve(problem.initial_state, 0.0).status == "ok"
