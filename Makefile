@@ -42,7 +42,7 @@ format: $(STAMP)
 # the suite's kernels compile into build/test-kernels (tests/conftest.py); check shares them
 test: $(STAMP) $(ACADOS) system lint
 	GRAPHMPC_CACHE_DIR=build/test-kernels $(VENV)/bin/graphmpc check problems/*.yaml
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25
 
 # The fast loop: library tests only (no processes, sockets or browser), in seconds.
 unit: $(STAMP)
