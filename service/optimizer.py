@@ -148,12 +148,13 @@ class Optimizer(LevenbergMarquardt):
         self.timings["kernel"] += time.perf_counter() - t
         t = time.perf_counter()
         if self.riccati is not None:
+            # the whole linearised system gets the prior's rows (a later step from this point
+            # solves it again); this step uses the prepared gains, which left them out
+            self.riccati.set_prior(prior.rows, r, J)
             try:
                 delta = self.riccati.forward(prep.bayes, self._damping_value(), (J, r))
             except RuntimeError:  # a singular stage: the damped step from the whole system
-                self.riccati.set_prior(prior.rows, r, J, prior.blocks)
                 delta = self.riccati.solve(1e-3)
-            self.riccati.set_prior(prior.rows, r, J, prior.blocks)
         else:
             factors = prior.factors(r, J)
             root = gtsam.GaussianFactorGraph()

@@ -36,7 +36,7 @@ class Riccati:
             np.copyto(b.inputs[j], prog.jacobian[v])
         np.copyto(b.inputs[-3], prog.controls)
 
-    def set_prior(self, rows: slice, r: np.ndarray, J: np.ndarray, blocks: list) -> None:
+    def set_prior(self, rows: slice, r: np.ndarray, J: np.ndarray) -> None:
         """The x_0 prior's whitened rows at step 0 of the linearised system (after a prepared
         tick's feedback), so a later step from the same point solves the whole system."""
         b = self.back
