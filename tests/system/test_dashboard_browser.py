@@ -68,7 +68,10 @@ def test_status_updates_live(live):
     wait_for(lambda: "problem circle" in body_text(page), 30, "the problem name")
     later = wait_for(lambda: (s := seq_shown(page)) and s > first and s, 20, "seq to advance")
     assert later > first
-    assert re.search(r"solver (ok|converged|max_iterations|deadline)", body_text(page))
+    # any status a flown plan has (a circle tick bends its soft vCBF on ~29 % of ticks and
+    # then says constraint_violation: the panel shows it as it is)
+    status = r"solver (ok|converged|max_iterations|deadline|constraint_violation)"
+    assert re.search(status, body_text(page))
     assert re.search(r"plans \d+\.\d Hz", body_text(page))
     # The graph and the table are drawn from the service's catalogue, the one the plans name.
     wait_for(lambda: dash._catalogue.id, 30, "the catalogue")
