@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test unit bench lint format schema clean system dashboard report fuzz soak load acados
+.PHONY: run test test-all unit bench lint format schema clean system dashboard report fuzz soak load acados
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,14 +39,23 @@ format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-# the suite's kernels compile into build/test-kernels (tests/conftest.py); check shares them
+# The suite's kernels compile into build/test-kernels at -O1 (tests/conftest.py); check shares
+# them, two files at a time. Two pytest workers (the development machine has 2 cores), a test
+# file per worker so module fixtures (a service, a browser) start once. `make test` leaves out
+# the tests marked slow (pyproject.toml); `make test-all` runs every test.
+TEST_ENV := GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=-O1
+PYTEST := $(PY) -m pytest -q -n 2 --dist loadfile --durations=25
 test: $(STAMP) $(ACADOS) system lint
-	GRAPHMPC_CACHE_DIR=build/test-kernels $(VENV)/bin/graphmpc check problems/*.yaml
-	$(PY) -m pytest -q --durations=25
+	ls problems/*.yaml | $(TEST_ENV) xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
+	$(PYTEST) -m "not slow"
+
+test-all: $(STAMP) $(ACADOS) system lint
+	ls problems/*.yaml | $(TEST_ENV) xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
+	$(PYTEST)
 
 # The fast loop: library tests only (no processes, sockets or browser), in seconds.
 unit: $(STAMP)
-	$(PY) -m pytest -q tests/unit
+	$(PY) -m pytest -q -n 2 -m "not slow" tests/unit
 
 # Reliability (docs/reliability.md): the issue-11 fuzz (10,000 wire messages, 2,000 problem
 # files) with issue 23's swap race (16 swaps) and kernel-cache cases, a 10-minute soak at 50 Hz

@@ -4,7 +4,9 @@
 starts real processes, Zenoh sessions, MAVSDK links and a browser, on 127.0.0.1 only.
 
 Every kernel a test compiles, here or in a process it starts, goes to build/test-kernels (git
-ignores build/), never the user's ~/.cache/graphmpc.
+ignores build/), never the user's ~/.cache/graphmpc, and is built at -O1 (GRAPHMPC_KERNEL_OPT):
+on a cold cache the suite compiles ~100 kernels, and -O1 halves gcc's time for kernels ~1.4x
+slower than -O3's, with the same numbers (tests/unit/test_kernels.py holds them to that).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ KERNEL_CACHE = ROOT / "build" / "test-kernels"
 def pytest_configure(config: pytest.Config) -> None:
     # set before any test module is imported, and inherited by every process a test starts
     os.environ["GRAPHMPC_CACHE_DIR"] = str(KERNEL_CACHE)
+    os.environ.setdefault("GRAPHMPC_KERNEL_OPT", "-O1")
 
 
 @pytest.fixture(scope="session")

@@ -294,6 +294,7 @@ def test_dashboard_command_prints_the_real_port():
             taken.close()
 
 
+@pytest.mark.slow
 def test_rover_shows_its_states_and_draws_on_the_ground(live, tmp_path):
     """A model the simulator does not know (a rover on SE2): web.loadgen follows the plan, the
     scene draws the path at z = 0, and a States panel plots pose, v and w over the horizon.

@@ -189,6 +189,7 @@ def test_cpu_hog(tmp_path):
     _check(f, "CPU hog 2 x 4 s")
 
 
+@pytest.mark.slow  # test_limits.py's heavy swap covers the same path in make test
 def test_heavy_swap_mid_flight(tmp_path):
     """A problem that must be compiled afresh (its native kernel is not cached: a new weight)
     and is bigger (two obstacles) swapped in while flying: no deadline missed because of it."""

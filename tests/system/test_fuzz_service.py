@@ -479,6 +479,18 @@ def test_swaps_racing_a_state_stream_and_queries_mislabel_no_plan():
 # ------------------------------------------------------------------------ the kernel cache
 
 
+# The kernel-cache attacks need kernels to damage, not a large one: the rover's compiles in a
+# fifth of circle's time, and the service treats every cached library alike.
+ROVER_FILE = Path(PROBLEMS) / "rover.yaml"
+ROVER = ROVER_FILE.read_text()
+ROVER_X0 = load_problem(ROVER_FILE).initial_state
+ROVER_3 = ROVER.replace(
+    "initial_state:",
+    "  - {name: cone, shape: cylinder, center: [1.0, 3.0], radius: 0.2}\ninitial_state:",
+    1,
+)
+
+
 def _kernel_path(text: str):
     """Where the service's kernel of this problem lives in the cache ($GRAPHMPC_CACHE_DIR)."""
     from schemas.load import parse_problem
@@ -511,16 +523,17 @@ def _plant(path: Path, marker: Path) -> None:
 def test_a_damaged_or_planted_kernel_cache_never_crashes_or_runs_foreign_code(
     tmp_path, monkeypatch
 ):
-    """Issue 23, D2-D4 against a live service: circle's cached kernel truncated to 1,000 bytes
+    """Issue 23, D2-D4 against a live service: the rover's cached kernel truncated to 1,000 bytes
     (it was SIGBUS at start), the swapped-in problem's replaced by another problem's valid kernel
     and its digest (AttributeError, exit 1), and another's by a library with a constructor (it
     ran inside the service). Each is rebuilt with one log line; every answer is a good one."""
     cache = tmp_path / "cache"
     monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(cache))
-    steps12 = YAML.replace("steps: 20", "steps: 12")
-    circle, two, twelve = (_kernel_path(t) for t in (YAML, TWO_BALLS, steps12))
-    assert len({circle, two, twelve}) == 3
-    _replace(circle, circle.read_bytes()[:1000])
+    steps12 = ROVER.replace("steps: 20", "steps: 12")
+    assert steps12 != ROVER
+    rover, two, twelve = (_kernel_path(t) for t in (ROVER, ROVER_3, steps12))
+    assert len({rover, two, twelve}) == 3
+    _replace(rover, rover.read_bytes()[:1000])
     _replace(two, twelve.read_bytes())
     (two.parent / f"{two.name}.sha256").write_text(
         (twelve.parent / f"{twelve.name}.sha256").read_text()
@@ -528,27 +541,27 @@ def test_a_damaged_or_planted_kernel_cache_never_crashes_or_runs_foreign_code(
     marker = tmp_path / "ran"
     _plant(twelve, marker)
     port = free_port()
-    with serve(str(CIRCLE), "--listen", endpoint(port)) as proc:
+    with serve(str(ROVER_FILE), "--listen", endpoint(port)) as proc:
         with Client(endpoint(port), timeout=60) as client:
-            client.wait_for("circle")
-            assert client.solve("circle", X0).status in ("ok", "converged")
-            for text in (TWO_BALLS, steps12, YAML):
-                info = client.swap_problem("circle", text)
-                reply = client.solve("circle", X0)
+            client.wait_for("rover")
+            assert client.solve("rover", ROVER_X0).status in ("ok", "converged")
+            for text in (ROVER_3, steps12, ROVER):
+                info = client.swap_problem("rover", text)
+                reply = client.solve("rover", ROVER_X0)
                 assert reply.catalogue_id == info.catalogue_id
                 assert set(reply.residuals) == set(info.factors)
             # D5: the swapped-out problems' kernels are unloaded (was one more per swap)
             maps = Path(f"/proc/{proc.popen.pid}/maps")
             if maps.exists():
                 mapped = {line.split()[-1] for line in maps.read_text().splitlines()}
-                assert {m for m in mapped if m.startswith(str(cache))} == {str(circle)}
+                assert {m for m in mapped if m.startswith(str(cache))} == {str(rover)}
         assert proc.popen.poll() is None, proc.log()
     assert not marker.exists(), "a planted library's constructor ran in the service"
     log = proc.log()
     assert "Traceback" not in log, log
     stale = [line for line in proc.stderr if "is stale" in line]
-    assert any(circle.name in line for line in stale), log  # the swaps' are the child's
-    assert all(_verified(p) for p in (circle, two, twelve))
+    assert any(rover.name in line for line in stale), log  # the swaps' are the child's
+    assert all(_verified(p) for p in (rover, two, twelve))
 
 
 def _verified(path: Path) -> bool:
@@ -564,17 +577,17 @@ def test_a_cache_directory_others_can_write_is_not_used(tmp_path, monkeypatch):
     in it is loaded (a planted library there never runs) and the service says so once."""
     cache = tmp_path / "shared"
     monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(cache))
-    circle = _kernel_path(YAML)
+    rover = _kernel_path(ROVER)
     marker = tmp_path / "ran"
-    _plant(circle, marker)
+    _plant(rover, marker)
     cache.chmod(0o777)
     port = free_port()
-    with serve(str(CIRCLE), "--listen", endpoint(port)) as proc:
+    with serve(str(ROVER_FILE), "--listen", endpoint(port)) as proc:
         with Client(endpoint(port), timeout=60) as client:
-            client.wait_for("circle")
-            assert client.solve("circle", X0).status in ("ok", "converged")
-            info = client.swap_problem("circle", TWO_BALLS)
-            assert client.solve("circle", X0).catalogue_id == info.catalogue_id
+            client.wait_for("rover")
+            assert client.solve("rover", ROVER_X0).status in ("ok", "converged")
+            info = client.swap_problem("rover", ROVER_3)
+            assert client.solve("rover", ROVER_X0).catalogue_id == info.catalogue_id
         assert proc.popen.poll() is None, proc.log()
     assert not marker.exists(), "a library in a world-writable cache ran in the service"
     refused = [line for line in proc.stderr if "refused" in line and str(cache) in line]

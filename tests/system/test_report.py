@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.slow  # the whole report (~100 s): `make test-all`
 FIGURES = (
     "fig5_static_obstacle",
     "fig6_moving_obstacle",

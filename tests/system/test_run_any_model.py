@@ -32,10 +32,10 @@ def _end_error(out: str) -> float:
 @pytest.mark.parametrize(
     "path",
     [
-        "problems/rover.yaml",
-        "problems/car.yaml",
-        "problems/quadrotor_expression.yaml",
-        "problems/boat.yaml",
+        "problems/rover.yaml",  # make test flies one model in-process; the PX4 path is below
+        pytest.param("problems/car.yaml", marks=pytest.mark.slow),
+        pytest.param("problems/quadrotor_expression.yaml", marks=pytest.mark.slow),
+        pytest.param("problems/boat.yaml", marks=pytest.mark.slow),
     ],
 )
 def test_run_flies_the_model_for_15_s_and_ends_near_the_reference(path: str) -> None:
@@ -91,6 +91,7 @@ def test_a_point_mass_with_velocity_ned_flies_through_the_bridge(tmp_path) -> No
     assert _end_error(out) < MAX_END_ERROR_M, out[-2000:]
 
 
+@pytest.mark.slow
 def test_run_boat_with_a_heavier_plant_and_a_current_still_arrives() -> None:
     code, out, err = _run("problems/boat.yaml", "--plant", "m=10", "--wind", "0.1", "0.05")
     assert code == 0, err[-2000:]

@@ -12,7 +12,7 @@ import pytest
 
 from tests.system.zenoh_helpers import ROOT
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 
 
 def _run(module: str, tmp_path, *args: str) -> dict:

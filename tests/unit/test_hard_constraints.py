@@ -242,6 +242,7 @@ def test_lookahead_linearises_rows_near_their_boundary_as_active() -> None:
     assert min(counts.values()) > 0, counts
 
 
+@pytest.mark.slow
 def test_lookahead_saves_the_iterations_a_step_across_unseen_rows_costs() -> None:
     """multi_obstacle, every barrier hard at sigma 0.5 (issue 10's closed loop): with the
     plain hinge (lookahead 0) a tick's first Gauss-Newton step crosses rows that sat just inside

@@ -203,7 +203,7 @@ def test_editing_what_compiles_to_nothing_builds_nothing(tmp_path, monkeypatch) 
     from service.compiler.program import Program
 
     monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(tmp_path))
-    problem = load_problem(PROBLEMS / "circle.yaml")
+    problem = load_problem(PROBLEMS / "rover.yaml")  # a small kernel: this cache starts empty
     first = Program(problem, backend="native").library
     solver = problem.solver.model_copy(update={"iterations": problem.solver.iterations + 3})
     edited = problem.model_copy(update={"description": "another text", "solver": solver})
@@ -218,9 +218,10 @@ def test_a_swapped_out_problems_kernel_is_unloaded(tmp_path, monkeypatch) -> Non
     from service.server.instance import Instance
 
     monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(tmp_path))
-    text = (PROBLEMS / "circle.yaml").read_text()
-    inst = Instance("circle", parse_problem(text), text)
+    text = (PROBLEMS / "rover.yaml").read_text()  # a small kernel: this cache starts empty
+    inst = Instance("rover", parse_problem(text), text)
     old = inst.solver.program.library.path
+    assert "steps: 20" in text
     inst.swap(text.replace("steps: 20", "steps: 12"))
     gc.collect()
     assert inst.solver.program.library.path != old

@@ -147,3 +147,51 @@ def test_compile_failure(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Non
 def test_duplicate_names_rejected() -> None:
     with pytest.raises(ValueError, match="unique"):
         build([small(), small()], backend="casadi")
+
+
+@needs_cc
+def test_every_optimisation_level_computes_the_same_numbers(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """GRAPHMPC_KERNEL_OPT trades compile time for kernel speed, never results: a rover's stage
+    kernel (RK4 on SE(2), its Jacobians) gives the same outputs at -O0, -O1 and -O3 (none
+    enables fast-math; bit for bit where the target has no fused multiply-add to contract to)."""
+    import platform
+
+    from schemas.problem import Problem
+    from service.compiler.program import Program
+    from tests.conftest import rover_dict
+
+    problem = Problem.model_validate(
+        rover_dict(
+            reference={"type": "setpoint", "state": {"pose": [2.0, 1.0, 0.0]}},
+            factors=[{"type": "dynamics"}, {"type": "reference", "sigma": {"pose": [0.1, 0.1, 0.5]}}],
+        )
+    )
+    outputs, paths = {}, set()
+    for level in ("-O0", "-O1", "-O3"):
+        monkeypatch.setenv("GRAPHMPC_KERNEL_OPT", level)
+        monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(tmp_path))
+        program = Program(problem, backend="native")
+        paths.add(program.library.path)
+        k = program.kernel
+        for i, a in enumerate(k.inputs):
+            a[...] = np.random.default_rng(i).standard_normal(a.shape)
+        k()
+        outputs[level] = [o.copy() for o in k.outputs]
+    assert len(paths) == 3  # the level is part of the cache key
+    exact = platform.machine() in ("x86_64", "AMD64")
+    for level in ("-O0", "-O1"):
+        for got, want in zip(outputs[level], outputs["-O3"], strict=True):
+            if exact:
+                assert np.array_equal(got, want, equal_nan=True), level
+            else:
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+
+
+def test_an_unknown_optimisation_level_is_refused_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GRAPHMPC_KERNEL_OPT", "-O3 -ffast-math")
+    with pytest.raises(ValueError, match="GRAPHMPC_KERNEL_OPT must be one of"):
+        kernels.optimisation_flags()
+    monkeypatch.setenv("GRAPHMPC_KERNEL_OPT", "-O1")
+    assert kernels.optimisation_flags()[0] == "-O1"

@@ -167,6 +167,7 @@ def test_attitude_slew_through_pitch_90_on_so3() -> None:
     assert max_pitch > 80.0
 
 
+@pytest.mark.slow
 def test_static_obstacle_alpha_sweep_smaller_alpha_keeps_more_distance() -> None:
     """Paper Fig. 5: as alpha decreases the vehicle keeps a larger minimum distance."""
     clearances = []
