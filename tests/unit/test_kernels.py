@@ -165,7 +165,10 @@ def test_every_optimisation_level_computes_the_same_numbers(
     problem = Problem.model_validate(
         rover_dict(
             reference={"type": "setpoint", "state": {"pose": [2.0, 1.0, 0.0]}},
-            factors=[{"type": "dynamics"}, {"type": "reference", "sigma": {"pose": [0.1, 0.1, 0.5]}}],
+            factors=[
+                {"type": "dynamics"},
+                {"type": "reference", "sigma": {"pose": [0.1, 0.1, 0.5]}},
+            ],
         )
     )
     outputs, paths = {}, set()
