@@ -22,6 +22,7 @@ from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
 from schemas import factors as fa
+from schemas import fleet as fl
 from schemas import model as mo
 from schemas import problem as pr
 from schemas import px4 as px
@@ -313,6 +314,24 @@ SECTIONS: list[tuple[str, str, list[Block]]] = [
                 "geofence.planes[]",
                 wo.HalfSpace,
                 "planes:\n  - {normal: [1, 0, 0], offset: 4.0}   # x <= 4",
+                "",
+            ),
+        ],
+    ),
+    (
+        "neighbours",
+        "`neighbours:` (optional) other graphmpc instances to avoid through the plans they "
+        "publish on `graphmpc/@v1/<instance>/plan` (docs/fleet.md): each neighbour's latest plan "
+        "is a moving obstacle at this horizon's step times, kept `radius + own_radius + margin` "
+        "away by the distance CBF of `cbf` (hard or soft). `slots` rows are compiled and "
+        "switched on or off per tick, so neighbours come and go without a recompile.",
+        [
+            (
+                "neighbours",
+                fl.Neighbours,
+                'neighbours:\n  instances: ["rover_*"]\n  slots: 3\n  radius: 0.3\n'
+                "  margin: 0.1\n  alpha: 2.0\n  sigma: 0.02\n  hard: true\n"
+                "  speed_bound: 1.5",
                 "",
             ),
         ],

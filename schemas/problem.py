@@ -32,6 +32,7 @@ from schemas.factors import (
     TerminalFactor,
     VcbfFactor,
 )
+from schemas.fleet import Neighbours
 from schemas.model import (
     PRESET_CONTROLS,
     PRESET_STATE,
@@ -116,6 +117,7 @@ __all__ = [
     "Vec3",
     "Waypoint",
     "WaypointsReference",
+    "Neighbours",
     "manifold_dim",
     "manifold_ambient",
     "TRANSLATION_REFERENCES",
@@ -308,6 +310,11 @@ class Problem(Strict):
     factors: list[Factor] = Field(min_length=1, description="the cost: residuals and hinges")
     obstacles: list[Obstacle] = Field(default_factory=list, description="spheres, cylinders")
     geofence: Geofence | None = Field(None, description="box or half-spaces")
+    neighbours: Neighbours | None = Field(
+        None,
+        description="other graphmpc instances whose published plans this one avoids "
+        "(docs/fleet.md)",
+    )
     initial_state: dict[str, list[float]] = Field(
         description="component -> wire value (SO3: quaternion w, x, y, z), used by `solve` and "
         "the simulator"
@@ -503,6 +510,15 @@ class Problem(Strict):
                 )
             if isinstance(o.motion, ConstantVelocityMotion) and len(o.motion.velocity) != d:
                 raise ValueError(f"obstacles[{i}].motion.velocity: needs {d} numbers")
+        if self.neighbours is not None:
+            if d == 0:
+                raise ValueError("neighbours: needs a model with a position")
+            if self.neighbours.gamma > 0 and self.position_velocity_uses_controls():
+                raise ValueError(
+                    f"neighbours.gamma: the velocity-extended barrier needs a position velocity "
+                    f"that is a function of the state; {self.position}'s depends on the controls "
+                    "(use gamma: 0, the distance CBF)"
+                )
         if self.geofence is not None:
             for j, hs in enumerate(self.geofence.halfspaces()):
                 if len(hs.normal) != d:

@@ -1,13 +1,14 @@
 """The per-tick data a compiled program's kernel reads from its parameter buffers: per-step
-times and reference context, the obstacles' predicted centres and velocities, x_0 and the
-reference and control-reference targets of the prior families. Written in place, once per tick
-(the graph's structure never changes)."""
+times and reference context, the obstacles' predicted centres and velocities, the neighbour
+slots (a fleet's plans, service/fleet), x_0 and the reference and control-reference targets of
+the prior families. Written in place, once per tick (the graph's structure never changes)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from schemas.problem import Problem
+from service.compiler.constraints import neighbour_params, obstacle_params
 from service.compiler.program import Program
 from service.reference import ReferenceTrajectory
 
@@ -33,13 +34,38 @@ def set_obstacles(prog: Program, predicted: dict, radii: dict, d: int) -> None:
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind != "obstacles":
             continue
-        steps = fam.steps
         for i, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
             pos, vel = predicted[name]
-            base = i * (2 * d + 1)
-            buf[base : base + d] = pos[steps.start : steps.stop].T
-            buf[base + d : base + 2 * d] = vel[steps.start : steps.stop].T
-            buf[base + 2 * d] = radii[name] + margin
+            _write_obstacle(buf, i * obstacle_params(d), fam.steps, pos, vel, radii[name] + margin)
+
+
+def set_neighbours(prog: Program, windows: list, d: int) -> None:
+    """The neighbour slots (`neighbours:`, service/fleet): per slot None (off) or (positions,
+    velocities, safe distances), (N+1) x d, (N+1) x d and N+1, at this horizon's step times."""
+    for fam, buf in zip(prog.families, prog.params, strict=True):
+        if fam.param_kind != "neighbours":
+            continue
+        if len(windows) != fam.rows:
+            raise ValueError(f"{fam.rows} neighbour slots, {len(windows)} windows given")
+        per = neighbour_params(d)
+        for i, window in enumerate(windows):
+            base = i * per
+            if window is None:
+                buf[base : base + per] = 0.0  # off: the row is exactly zero
+                continue
+            pos, vel, safe = window
+            _write_obstacle(buf, base, fam.steps, pos, vel, safe)
+            buf[base + per - 1] = 1.0
+
+
+def _write_obstacle(buf: np.ndarray, base: int, steps: range, pos, vel, safe) -> None:
+    """One moving obstacle's rows of an obstacle family's parameters (constraints.py's layout:
+    centre, velocity, safe distance); `safe` a number or one per step 0..N."""
+    d = pos.shape[1]
+    a, b = steps.start, steps.stop
+    buf[base : base + d] = pos[a:b].T
+    buf[base + d : base + 2 * d] = vel[a:b].T
+    buf[base + 2 * d] = safe if np.ndim(safe) == 0 else np.asarray(safe)[a:b]
 
 
 def set_targets(

@@ -23,6 +23,16 @@ from service.compiler.expressions import lower
 from service.compiler.family_base import BIG, Family, FamilyBuilder, _sigmas
 
 
+def obstacle_params(d: int) -> int:
+    """Parameters per obstacle of an obstacle family: centre (d), velocity (d), safe distance."""
+    return 2 * d + 1
+
+
+def neighbour_params(d: int) -> int:
+    """Parameters per neighbour slot: an obstacle's, and on (1) or off (0)."""
+    return obstacle_params(d) + 1
+
+
 class ConstraintFamilies(FamilyBuilder):
     def l1_rows(self, hinge: Family, weight: float, width: float) -> Family:
         """A soft hinge family's L1 (exact penalty) companion: per row of violation s (the
@@ -87,45 +97,23 @@ class ConstraintFamilies(FamilyBuilder):
         if not names:
             return None
         by_name = {o.name: o for o in self.problem.obstacles}
-        m = self.model
         cols, u, t = self._step_symbols()
         d = self.problem.position_dim
         n = len(names)
         # per obstacle: centre (d), velocity (d), safe distance
-        params = ca.SX.sym("obstacles", n * (2 * d + 1))
-        pts = m.points(cols[0])
-        p = m.position_point(pts)
-        pdot = m.position_velocity(pts, u, t)
+        params = ca.SX.sym("obstacles", n * obstacle_params(d))
+        motion = self._motion(cols, u, t)
+        gamma = spec.gamma if isinstance(spec, VcbfFactor) else None
         rows = []
         for i, name in enumerate(names):
-            base = i * (2 * d + 1)
+            base = i * obstacle_params(d)
             c, vo, ds = (
                 params[base : base + d],
                 params[base + d : base + 2 * d],
                 params[base + 2 * d],
             )
-            mask = np.ones(d)
-            if by_name[name].shape == "cylinder" and d == 3:
-                mask[2] = 0.0  # a vertical cylinder: distances in the horizontal plane
-            q = (p - c) * ca.DM(mask)
-            w = (pdot - vo) * ca.DM(mask)
-            # h(q, w) = 1/d_s - 1/|q| (eq. 19), + gamma n^T w for the vCBF (eqs. 20-22); dh/dt
-            # by AD along the relative motion q' = w, w' = p'' (p'' by AD along the dynamics;
-            # the obstacle's own acceleration is not predicted)
-            qs, ws = ca.SX.sym("q", d), ca.SX.sym("w", d)
-            ns = ca.fmax(ca.norm_2(qs), 1e-6)
-            hs = 1 / ds - 1 / ns
-            if isinstance(spec, VcbfFactor):
-                hs = hs + spec.gamma * ca.dot(qs / ns, ws)
-            hdot_s = ca.mtimes(ca.jacobian(hs, qs), ws)
-            subs_from, subs_to = [qs, ws], [q, w]
-            if isinstance(spec, VcbfFactor):
-                acs = ca.SX.sym("a", d)
-                hdot_s = hdot_s + ca.mtimes(ca.jacobian(hs, ws), acs)
-                acc = m.time_derivative(pdot, cols[0], u, t) * ca.DM(mask)
-                subs_from, subs_to = [qs, ws, acs], [q, w, acc]
-            h, hdot = ca.substitute([hs, hdot_s], subs_from, subs_to)
-            rows.append(-(hdot + spec.alpha * h))  # g <= 0: the CBF condition
+            cylinder = by_name[name].shape == "cylinder"
+            rows.append(self._barrier_row(motion, c, vo, ds, spec.alpha, gamma, cylinder))
         g = ca.vertcat(*rows)
         steps = range(0, self.N) if isinstance(spec, VcbfFactor) else None
         noise = gtsam.noiseModel.Isotropic.Sigma(n, spec.sigma)
@@ -146,6 +134,76 @@ class ConstraintFamilies(FamilyBuilder):
             obstacles=names,
             margins=[spec.margin] * n,
         )
+
+    def neighbours(self) -> Family | None:
+        """The file's `neighbours:` as an obstacle family of `slots` moving obstacles (the rows
+        of `obstacles`), each slot's centre, velocity and safe distance written per step from a
+        neighbour's plan, and switched on or off by a parameter of its own (service/fleet):
+        an off slot's row is exactly zero, as is one never written (zero parameters)."""
+        spec = self.problem.neighbours
+        if spec is None:
+            return None
+        cols, u, t = self._step_symbols()
+        d = self.problem.position_dim
+        n, per = spec.slots, neighbour_params(d)
+        params = ca.SX.sym("neighbours", n * per)
+        motion = self._motion(cols, u, t)
+        gamma = spec.gamma if spec.gamma > 0 else None
+        rows = []
+        for i in range(n):
+            base = i * per
+            c, vo = params[base : base + d], params[base + d : base + 2 * d]
+            # an unwritten slot's safe distance is 0: bounded away from it so the off row is
+            # 0 * (a finite row), never 0 * inf
+            ds = ca.fmax(params[base + 2 * d], 1e-3)
+            on = params[base + 2 * d + 1]
+            row = self._barrier_row(motion, c, vo, ds, spec.alpha, gamma, False)
+            rows.append(on * row)
+        g = ca.vertcat(*rows)
+        steps = range(0, self.N) if gamma is not None else None
+        noise = gtsam.noiseModel.Isotropic.Sigma(n, spec.sigma)
+        templates = [(f"neighbour[{i}][{{k}}]", slice(i, i + 1)) for i in range(n)]
+        return self._constraint(
+            "neighbour", g, cols, u, params, steps, noise, templates, spec.hard,
+            param_kind="neighbours",
+        )  # fmt: skip
+
+    def _motion(self, cols, u, t) -> tuple:
+        """What every barrier row of a step reads: (columns, u, t, position, its velocity)."""
+        m = self.model
+        pts = m.points(cols[0])
+        return cols, u, t, m.position_point(pts), m.position_velocity(pts, u, t)
+
+    def _barrier_row(
+        self, motion: tuple, c, vo, ds, alpha: float, gamma: float | None, cylinder: bool
+    ):
+        """g <= 0, the CBF condition of one moving obstacle (centre c, velocity vo, safe
+        distance ds) at a step's `motion` (_motion): h(q, w) = 1/d_s - 1/|q| (eq. 19),
+        + gamma n^T w for the vCBF (eqs. 20-22); dh/dt by AD along the relative motion q' = w,
+        w' = p'' (p'' by AD along the dynamics; the obstacle's own acceleration is not
+        predicted)."""
+        m = self.model
+        d = self.problem.position_dim
+        cols, u, t, p, pdot = motion
+        mask = np.ones(d)
+        if cylinder and d == 3:
+            mask[2] = 0.0  # a vertical cylinder: distances in the horizontal plane
+        q = (p - c) * ca.DM(mask)
+        w = (pdot - vo) * ca.DM(mask)
+        qs, ws = ca.SX.sym("q", d), ca.SX.sym("w", d)
+        ns = ca.fmax(ca.norm_2(qs), 1e-6)
+        hs = 1 / ds - 1 / ns
+        if gamma is not None:
+            hs = hs + gamma * ca.dot(qs / ns, ws)
+        hdot_s = ca.mtimes(ca.jacobian(hs, qs), ws)
+        subs_from, subs_to = [qs, ws], [q, w]
+        if gamma is not None:
+            acs = ca.SX.sym("a", d)
+            hdot_s = hdot_s + ca.mtimes(ca.jacobian(hs, ws), acs)
+            acc = m.time_derivative(pdot, cols[0], u, t) * ca.DM(mask)
+            subs_from, subs_to = [qs, ws, acs], [q, w, acc]
+        h, hdot = ca.substitute([hs, hdot_s], subs_from, subs_to)
+        return -(hdot + alpha * h)  # g <= 0: the CBF condition
 
     def geofence(self, spec: GeofenceFactor) -> Family:
         m = self.model

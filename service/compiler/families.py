@@ -29,7 +29,7 @@ class Builder(PriorFamilies, ConstraintFamilies):
     """Builds the families of one problem from its symbolic model."""
 
     def from_factors(self) -> list[Family]:
-        """The families of the file's other factors, in the file's order."""
+        """The families of the file's other factors, in the file's order, then its neighbours'."""
         out: list[Family] = []
         for spec in self.problem.factors:
             fam = None
@@ -51,6 +51,9 @@ class Builder(PriorFamilies, ConstraintFamilies):
                 made.append(self.l1_rows(fam, spec.l1, spec.l1_width))
             for f in made:
                 out.extend(self.cost_scaled(f))
+        fleet = self.neighbours()  # slots service/fleet writes per tick, after the factors
+        if fleet is not None:
+            out.extend(self.cost_scaled(fleet))
         return out
 
     def priors(self) -> list[Family]:

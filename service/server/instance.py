@@ -34,6 +34,7 @@ from schemas.messages import (
 from schemas.problem import Problem
 from service.catalogue import catalogue, catalogue_id
 from service.errors import InputError
+from service.fleet.slots import neighbourhood_for, write_slots
 from service.server.limits import Limits
 from service.server.precompile import precompile
 
@@ -116,6 +117,8 @@ class Instance:
         self.owner: str | None = None
         self.refused_states = 0  # network state puts refused while owned (owned_by_bridge)
         self._external: _Slot | None = None  # the network's solver once a bridge owns this
+        self._listener = None  # service.fleet.listener.NeighbourListener, once listening
+        self._session = None  # the Service's Zenoh session, once started (for the listener)
         # The problem from the command line is trusted (no limits), but solves under a deadline.
         solver = _compile(self.limits.with_deadline(problem))
         self._main = _Slot(solver)
@@ -131,6 +134,8 @@ class Instance:
         self._problem, self._yaml, self._solver = problem, yaml_text, solver
         self._obstacle_names = {o.name for o in problem.obstacles}
         self._info = info
+        # the plans of the vehicles it avoids (docs/fleet.md); a swap starts a new one
+        self.neighbours = neighbourhood_for(self.name, problem)
 
     def _describe(self, problem: Problem, yaml_text: str, solver) -> ProblemInfo:
         """The ProblemInfo of a compiled problem (built before the install's short lock)."""
@@ -202,6 +207,7 @@ class Instance:
                 pending, slot.pending = list(slot.pending.values()), {}
             if pending:
                 solver.set_obstacles(pending)
+            self._write_neighbours(solver, request.t, request.state)
             me = threading.get_ident()
             self._running[me] = time.monotonic()
             try:
@@ -243,6 +249,7 @@ class Instance:
             me = threading.get_ident()
             self._running[me] = time.monotonic()
             try:
+                self._write_neighbours(solver, t, None)
                 return bool(solver.prepare(t))
             except Exception:  # noqa: BLE001 - see the docstring
                 log.exception("instance %s: prepare(%.3f) failed; next solve is cold", self.name, t)
@@ -250,6 +257,27 @@ class Instance:
                 return False
             finally:
                 self._running.pop(me, None)
+
+    def _write_neighbours(self, solver, t: float, state) -> None:  # noqa: ANN001
+        hood = self.neighbours
+        # a solve still running on a swapped-out problem keeps its own slots
+        if hood is not None and solver.problem.neighbours is hood.spec:
+            write_slots(solver, hood, t, state)
+
+    def listen_neighbours(self, session) -> None:  # noqa: ANN001 - a zenoh.Session
+        """Hear the plans of the neighbours the problem declares, now or after a swap (the
+        Service calls it once started)."""
+        from service.fleet.listener import NeighbourListener
+
+        self._session = session
+        if self._listener is None and self.neighbours is not None:
+            self._listener = NeighbourListener(session, lambda: self.neighbours).start()
+
+    def stop_neighbours(self) -> None:
+        self._session = None
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
 
     def stalled_s(self) -> float:
         """How long the longest running solve has run (0 when none runs)."""
@@ -361,6 +389,8 @@ class Instance:
                 # pending updates named the old problem's obstacles: the new slots start empty
                 self._main, self._external = main, external
                 self._install(problem, yaml_text, main.solver, info)
+            if self._session is not None:  # a problem with neighbours: hear them from now on
+                self.listen_neighbours(self._session)
         log.info(
             "instance %s: problem swapped to %s in %.2f s (test compile %.2f s)",
             self.name,

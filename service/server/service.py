@@ -153,6 +153,7 @@ class Service:
                     s.declare_subscriber(key(name, OBSTACLES), w.on_obstacles),
                 ]
                 w.token = s.liveliness().declare_token(key(name, ALIVE))
+                inst.listen_neighbours(s)  # if its problem has neighbours (now or after a swap)
         except BaseException:
             self.close()
             raise
@@ -176,6 +177,8 @@ class Service:
         if self._watchdog is not None:
             self._watchdog.join(2.0)
             self._watchdog = None
+        for inst in self.instances.values():
+            inst.stop_neighbours()
         for w in self._wirings.values():
             w.close()
         self._wirings.clear()

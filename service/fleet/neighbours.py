@@ -1,0 +1,282 @@
+"""What a vehicle believes about its neighbours: their latest plans, checked, and the moving
+obstacles they become in this horizon (docs/fleet.md).
+
+Pure logic, no Zenoh (service/fleet/listener.py feeds it): a plan is read from its JSON (only the
+fields needed: t, status, states), its positions taken from the neighbour's position component
+(known from its ProblemInfo), checked (finite, in time, no faster than `speed_bound`) and kept,
+newest per neighbour. For a solve at t the nearest neighbours fill the compiled slots, each as its
+planned positions at this horizon's step times, interpolated on the plan's own time stamps, with
+the velocity of the plan's segment and a safe distance that grows at `speed_bound` wherever the
+plan is not believed: beyond its last state, and everywhere past `stale_after` once the plan is
+that old. A neighbour whose liveliness token is gone for `drop_after` (wall clock) is dropped.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.fleet import Neighbours
+from schemas.messages import USABLE_STATUSES
+from schemas.problem import Problem
+
+MAX_PLAN_BYTES = 1 << 20  # a plan of 400 steps of a 13-number state is ~100 kB
+MAX_PLAN_STATES = 2000
+# a plan's first time may lead this solve's t by this much (two clocks, one network hop) before
+# it counts as implausible: a plan from the future comes from a clock that disagrees
+FUTURE_SLACK_S = 0.25
+# m/s of slack on the speed check: a plan's finite differences of an exact speed_bound motion
+SPEED_SLACK = 1e-6
+
+Window = tuple[np.ndarray, np.ndarray, np.ndarray]  # positions, velocities, safe distances
+
+
+class BadPlanError(ValueError):
+    """A plan not believed; `reason` is the counter it adds to (Neighbourhood.rejected)."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Shape:
+    """How to read a neighbour's plans: its position component, that component's manifold,
+    and its horizon's dt (the time between a plan's states)."""
+
+    component: str
+    manifold: str
+    dt: float
+
+    @classmethod
+    def of(cls, problem: Problem) -> Shape:
+        if problem.position is None:
+            raise ValueError(f"problem {problem.name} has no position: nothing to avoid")
+        pos = problem.position
+        return cls(pos, problem.state[pos], problem.horizon.dt)
+
+
+@dataclass(frozen=True)
+class NeighbourPlan:
+    instance: str
+    t: float  # the plan's own t: its first state's time
+    times: np.ndarray  # (K,)
+    positions: np.ndarray  # (K, d)
+
+
+def wire_position(manifold: str, value: list[float]) -> list[float]:
+    """The position part of a component's wire value: SE2 [x, y, theta] -> x, y; SE3 [qw, qx,
+    qy, qz, x, y, z] -> x, y, z; R2/R3 itself."""
+    if manifold == "SE2":
+        return value[:2]
+    if manifold == "SE3":
+        return value[4:7]
+    return value
+
+
+def wire_size(manifold: str) -> int:
+    return {"SE2": 3, "SE3": 7}.get(manifold) or int(manifold[1:])
+
+
+def read_plan(instance: str, payload: bytes | str, shape: Shape, d: int) -> NeighbourPlan:
+    """A Plan's JSON as the neighbour's positions over time, in this problem's position
+    dimension d (a 3-D neighbour seen by a 2-D vehicle: its x, y; the other way: z = 0).
+    BadPlanError `malformed`, `non_finite` or `unusable` (a failed solve's plan)."""
+    if len(payload) > MAX_PLAN_BYTES:
+        raise BadPlanError("malformed", f"plan of {len(payload)} bytes > {MAX_PLAN_BYTES}")
+    try:
+        msg = json.loads(payload)  # Python's json reads NaN/Infinity: counted as non_finite
+    except (ValueError, RecursionError) as e:
+        raise BadPlanError("malformed", f"not JSON: {e}") from None
+    if not isinstance(msg, dict):
+        raise BadPlanError("malformed", "a plan is a JSON object")
+    t, states, status = msg.get("t"), msg.get("states"), msg.get("status")
+    if not isinstance(t, int | float) or isinstance(t, bool):
+        raise BadPlanError("malformed", "t: a number is needed")
+    if not math.isfinite(t):
+        raise BadPlanError("non_finite", "t is not finite")
+    if status not in USABLE_STATUSES:
+        raise BadPlanError("unusable", f"status {status!r}: not a plan to fly")
+    if not isinstance(states, list) or not 2 <= len(states) <= MAX_PLAN_STATES:
+        raise BadPlanError("malformed", f"states: 2 to {MAX_PLAN_STATES} states are needed")
+    n = wire_size(shape.manifold)
+    rows = []
+    for k, st in enumerate(states):
+        value = st.get(shape.component) if isinstance(st, dict) else None
+        if (
+            not isinstance(value, list)
+            or len(value) != n
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
+        ):
+            raise BadPlanError(
+                "malformed", f"states[{k}].{shape.component}: {n} numbers ({shape.manifold})"
+            )
+        rows.append(wire_position(shape.manifold, value))
+    pos = np.asarray(rows, dtype=float)
+    if not np.all(np.isfinite(pos)):
+        raise BadPlanError("non_finite", "a planned position is not finite")
+    if pos.shape[1] >= d:
+        pos = pos[:, :d]
+    else:
+        pos = np.hstack([pos, np.zeros((pos.shape[0], d - pos.shape[1]))])
+    times = float(t) + np.arange(pos.shape[0]) * shape.dt
+    return NeighbourPlan(instance, float(t), times, pos)
+
+
+def check_plausible(plan: NeighbourPlan, now: float, spec: Neighbours) -> None:
+    """BadPlanError `implausible`: a plan that starts in this vehicle's future (a clock that
+    disagrees) or moves faster than speed_bound between two of its states."""
+    if plan.t > now + FUTURE_SLACK_S:
+        raise BadPlanError(
+            "implausible", f"plan t {plan.t:.3f} s is ahead of this solve's {now:.3f} s"
+        )
+    step = np.linalg.norm(np.diff(plan.positions, axis=0), axis=1)
+    speed = step / np.diff(plan.times)
+    k = int(np.argmax(speed))
+    if speed[k] > spec.speed_bound + SPEED_SLACK:
+        raise BadPlanError(
+            "implausible",
+            f"{speed[k]:.2f} m/s between states {k} and {k + 1} > speed_bound "
+            f"{spec.speed_bound:g} m/s",
+        )
+
+
+def window(plan: NeighbourPlan, t: float, dt: float, count: int, spec: Neighbours) -> Window:
+    """The neighbour as a moving obstacle at t + k dt, k < count: its planned positions
+    (linear between the plan's states, held before its first and after its last), the velocity
+    of the plan's segment there (zero where held) and the safe distance, grown by speed_bound
+    times the time since the plan stopped being believed (its end; t_plan + stale_after once it
+    is stale)."""
+    taus = t + np.arange(count) * dt
+    times, pts = plan.times, plan.positions
+    pos = np.column_stack([np.interp(taus, times, pts[:, j]) for j in range(pts.shape[1])])
+    seg_vel = np.diff(pts, axis=0) / np.diff(times)[:, None]
+    j = np.searchsorted(times, taus, side="right") - 1
+    inside = (j >= 0) & (j < len(times) - 1)
+    vel = np.zeros_like(pos)
+    vel[inside] = seg_vel[j[inside]]
+    believed_until = times[-1]
+    if t - plan.t > spec.stale_after:
+        believed_until = min(believed_until, plan.t + spec.stale_after)
+    growth = spec.speed_bound * np.maximum(taus - believed_until, 0.0)
+    return pos, vel, spec.safe_distance + growth
+
+
+@dataclass
+class _Neighbour:
+    plan: NeighbourPlan | None = None
+    gone_since: float | None = None  # wall clock when its liveliness token went away
+
+
+class Neighbourhood:
+    """The neighbours one vehicle avoids: safe from any thread (Zenoh callbacks offer plans and
+    liveliness, the solve thread asks for windows)."""
+
+    def __init__(
+        self,
+        spec: Neighbours,
+        own_instance: str,
+        d: int,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self.spec, self.own, self.d, self.clock = spec, own_instance, d, clock
+        self._lock = threading.Lock()
+        self._known: dict[str, _Neighbour] = {}
+        self._shapes: dict[str, Shape] = {}
+        self._raw: dict[str, bytes | str] = {}  # the latest plan heard before its shape
+        self.rejected: Counter[str] = Counter()  # reason -> plans ignored
+        self.accepted = 0
+        self.own_shape: Shape | None = None  # this vehicle's position component (slots.py)
+        self.last_position: np.ndarray | None = None  # its latest, to order the slots by
+
+    def matches(self, instance: str) -> bool:
+        return instance != self.own and any(
+            fnmatch.fnmatchcase(instance, pat) for pat in self.spec.instances
+        )
+
+    def needs_shape(self) -> list[str]:
+        """Instances heard from whose shape is not known yet (their ProblemInfo to fetch)."""
+        with self._lock:
+            return [i for i in self._raw if i not in self._shapes]
+
+    def set_shape(self, instance: str, shape: Shape) -> None:
+        with self._lock:
+            self._shapes[instance] = shape
+            raw = self._raw.pop(instance, None)
+        if raw is not None:
+            self.offer(instance, raw)
+
+    def offer(self, instance: str, payload: bytes | str, now: float | None = None) -> bool:
+        """A plan heard from `instance`: kept if believed (True), else counted in `rejected`.
+        `now`: the plan clock's time, for the future check (default: the plan's own t, which
+        only the solve's later check_plausible can refuse as ahead)."""
+        if not self.matches(instance):
+            return False
+        with self._lock:
+            shape = self._shapes.get(instance)
+            if shape is None:
+                self._raw[instance] = payload  # read once its ProblemInfo arrives
+                return False
+        try:
+            plan = read_plan(instance, payload, shape, self.d)
+            check_plausible(plan, plan.t if now is None else now, self.spec)
+        except BadPlanError as e:
+            with self._lock:
+                self.rejected[e.reason] += 1
+            return False
+        with self._lock:
+            entry = self._known.setdefault(instance, _Neighbour())
+            if entry.plan is None or plan.t >= entry.plan.t:  # an older plan arriving late: not
+                entry.plan = plan
+            self.accepted += 1
+        return True
+
+    def alive(self, instance: str, present: bool) -> None:
+        """A liveliness token of `instance` appeared (present) or went away."""
+        if not self.matches(instance):
+            return
+        with self._lock:
+            entry = self._known.setdefault(instance, _Neighbour())
+            entry.gone_since = None if present else self.clock()
+
+    def plans(self) -> dict[str, NeighbourPlan]:
+        """The believed plans, the dropped neighbours removed."""
+        now = self.clock()
+        with self._lock:
+            for name in [
+                n
+                for n, e in self._known.items()
+                if e.gone_since is not None and now - e.gone_since > self.spec.drop_after
+            ]:
+                del self._known[name]
+                self._raw.pop(name, None)
+            return {n: e.plan for n, e in self._known.items() if e.plan is not None}
+
+    def windows(
+        self, t: float, dt: float, count: int, own_position: np.ndarray | None = None
+    ) -> list[Window | None]:
+        """One entry per compiled slot: the nearest neighbours (to own_position, at their first
+        window point) as windows, None for an unused slot. A plan ahead of t (check_plausible)
+        is skipped and counted."""
+        found = []
+        for name, plan in self.plans().items():
+            try:
+                check_plausible(plan, t, self.spec)
+            except BadPlanError as e:
+                with self._lock:
+                    self.rejected[e.reason] += 1
+                continue
+            found.append((name, window(plan, t, dt, count, self.spec)))
+        if own_position is not None:
+            p = np.asarray(own_position, dtype=float)[: self.d]
+            found.sort(key=lambda nw: float(np.linalg.norm(nw[1][0][0] - p)))
+        slots: list[Window | None] = [w for _, w in found[: self.spec.slots]]
+        return slots + [None] * (self.spec.slots - len(slots))
