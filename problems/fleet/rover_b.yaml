@@ -29,7 +29,7 @@ neighbours:
   margin: 0.1
   alpha: 2.0
   sigma: 0.02
-  hard: true
+  hard: false
   stale_after: 0.5     # s
   speed_bound: 1.5     # m/s: a plan faster than this is refused (top speed 1.0, soft bounds)
   drop_after: 1.0      # s without a liveliness token

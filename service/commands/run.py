@@ -21,9 +21,10 @@ HELP = "demo: a simulated vehicle for FILE's model + service + (MAVSDK bridge) +
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "file",
-        nargs="?",
-        default="problems/circle.yaml",
-        help="problem YAML (default problems/circle.yaml)",
+        nargs="*",
+        default=["problems/circle.yaml"],
+        help="problem YAML (default problems/circle.yaml); several: a fleet, one simulated "
+        "vehicle and service each, avoiding each other by their `neighbours:` (docs/fleet.md)",
     )
     p.add_argument("--duration", type=float, metavar="S", help="land and stop after S seconds")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the Viser page")
@@ -79,6 +80,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "position; see `graphmpc bench --help`)",
     )
     p.add_argument("--noise", type=float, default=0.0, help="process noise, m/s^2 std")
+    fleet = p.add_argument_group("fleet (several files)")
+    fleet.add_argument(
+        "--no-neighbours",
+        action="store_true",
+        help="the vehicles do not hear each other's plans (same problems and kernels): the "
+        "contrast to a fleet that does",
+    )
+    fleet.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="simulated seconds per wall second (default 1: real time)",
+    )
+    fleet.add_argument(
+        "--summary", metavar="FILE", help="write the fleet's measured distances as JSON"
+    )
     p.add_argument(
         "--plant",
         action="append",
@@ -138,6 +156,17 @@ def main(args: argparse.Namespace) -> int:
     from service.server import Service
     from service.sim.model_plant import parse_parameter
 
+    files = [args.file] if isinstance(args.file, str) else list(args.file)
+    if len(files) > 1:
+        from service.fleet.run import fly_fleet
+
+        return fly_fleet(args, files)
+    fleet_only = ("no_neighbours", False), ("summary", None), ("speed", 1.0)
+    if any(getattr(args, k, v) != v for k, v in fleet_only):
+        print("graphmpc run: --no-neighbours, --speed and --summary are for a fleet (several "
+              "files)", file=sys.stderr)  # fmt: skip
+        return 2
+    args.file = files[0]
     # Warnings (failsafes) go to stderr; the status line owns stdout.
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s", stream=sys.stderr)
     try:

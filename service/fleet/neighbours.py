@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import fnmatch
 import json
+import logging
 import math
 import threading
 import time
@@ -28,6 +29,7 @@ from schemas.fleet import Neighbours
 from schemas.messages import USABLE_STATUSES
 from schemas.problem import Problem
 
+log = logging.getLogger("graphmpc.fleet")
 MAX_PLAN_BYTES = 1 << 20  # a plan of 400 steps of a 13-number state is ~100 kB
 MAX_PLAN_STATES = 2000
 # a plan's first time may lead this solve's t by this much (two clocks, one network hop) before
@@ -231,6 +233,10 @@ class Neighbourhood:
         except BadPlanError as e:
             with self._lock:
                 self.rejected[e.reason] += 1
+                n = self.rejected[e.reason]
+            if n in (1, 10, 100) or n % 1000 == 0:
+                log.warning("%s: a plan of %s ignored (%s, %d so far): %s", self.own, instance,
+                            e.reason, n, e)  # fmt: skip
             return False
         with self._lock:
             entry = self._known.setdefault(instance, _Neighbour())

@@ -141,6 +141,11 @@ class InProcessVehicle:
             elif self._stop.wait(next_t - now):
                 break
 
+    def tick(self) -> None:
+        """One control period, for a caller that owns the clock instead of start()'s thread (a
+        fleet ticks its vehicles in step, service/fleet/run.py)."""
+        self._tick()
+
     def _tick(self) -> None:
         problem, plant = self.problem, self.plant
         with self.lock:

@@ -1,0 +1,300 @@
+"""`graphmpc run A.yaml B.yaml ...`: a fleet of simulated vehicles, one service each.
+
+Every vehicle gets its own graphmpc Service (its own Zenoh session: the first listens on the
+run's endpoint, each further one on a free port of its own and connects to every one before it,
+a full mesh on 127.0.0.1) and its own in-process vehicle (service.sim.inprocess: the problem's
+own dynamics). The vehicles share one clock: one thread ticks them in turn every control period,
+so their plans' time stamps are comparable, as a fleet's synchronised clocks make them. What
+one vehicle knows of another comes only through Zenoh: the plans each publishes on
+`graphmpc/@v1/<instance>/plan`, read by the others' `neighbours:` (docs/fleet.md).
+
+The run measures what a fleet is judged by, from the plants' true positions every tick: the
+minimum pairwise distance, the contacts (a pair closer than the sum of the radii), each
+vehicle's distance to its goal; `--summary FILE` writes them as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.problem import HoverReference, LineReference, Problem, WaypointsReference
+
+log = logging.getLogger("graphmpc.fleet")
+ARRIVED_M = 0.3  # a vehicle within this of its goal has arrived (issue 25's goal)
+
+
+def goal_of(problem: Problem) -> np.ndarray | None:
+    """Where the reference ends: a line's end, the last waypoint, a hover point."""
+    ref = problem.reference
+    if isinstance(ref, LineReference):
+        return np.asarray(ref.end, dtype=float)
+    if isinstance(ref, WaypointsReference):
+        return np.asarray(ref.points[-1].position, dtype=float)
+    if isinstance(ref, HoverReference):
+        return np.asarray(ref.position, dtype=float)
+    return None
+
+
+@dataclass
+class FleetRecord:
+    """What the fleet did, measured from the plants every tick."""
+
+    names: list[str]
+    contact_m: float
+    t: float = 0.0
+    ticks: int = 0
+    late: int = 0
+    min_distance_m: float = float("inf")
+    min_pair: tuple[str, str] | None = None
+    min_t: float | None = None
+    contacts: int = 0  # pairs entering contact (closer than contact_m), each entry counted once
+    arrived_t: dict[str, float | None] = field(default_factory=dict)
+    goal_error_m: dict[str, float | None] = field(default_factory=dict)
+    tick_ms: list[float] = field(default_factory=list)  # wall time of one vehicle's tick
+    _touching: set[tuple[int, int]] = field(default_factory=set)
+
+    def observe(self, t: float, positions: list[np.ndarray | None], goals: list) -> None:
+        self.t = t
+        for i in range(len(positions)):
+            for j in range(i + 1, len(positions)):
+                a, b = positions[i], positions[j]
+                if a is None or b is None:
+                    continue
+                dist = float(np.linalg.norm(a - b))
+                if dist < self.min_distance_m:
+                    self.min_distance_m, self.min_t = dist, t
+                    self.min_pair = (self.names[i], self.names[j])
+                if dist < self.contact_m and (i, j) not in self._touching:
+                    self._touching.add((i, j))
+                    self.contacts += 1
+                elif dist >= self.contact_m:
+                    self._touching.discard((i, j))
+        for name, p, g in zip(self.names, positions, goals, strict=True):
+            err = None if p is None or g is None else float(np.linalg.norm(p - g[: p.size]))
+            self.goal_error_m[name] = err
+            if err is not None and err <= ARRIVED_M and self.arrived_t.get(name) is None:
+                self.arrived_t[name] = t
+            self.arrived_t.setdefault(name, None)
+
+    def summary(self, hoods: dict[str, Any]) -> dict[str, Any]:
+        ms = np.asarray(self.tick_ms) if self.tick_ms else np.zeros(1)
+        return {
+            "vehicles": self.names,
+            "t": round(self.t, 6),
+            "ticks": self.ticks,
+            "late_rounds": self.late,
+            "min_distance_m": self.min_distance_m,
+            "min_pair": list(self.min_pair) if self.min_pair else None,
+            "min_t": self.min_t,
+            "contact_distance_m": self.contact_m,
+            "contacts": self.contacts,
+            "arrived_t": self.arrived_t,
+            "goal_error_m": self.goal_error_m,
+            "tick_ms_p50": float(np.percentile(ms, 50)),
+            "tick_ms_p99": float(np.percentile(ms, 99)),
+            "neighbours": hoods,
+        }
+
+
+def contact_distance(problems: list[Problem]) -> float:
+    """The sum of two bodies' radii (the neighbours' radius and own_radius; 0 without)."""
+    out = 0.0
+    for p in problems:
+        if p.neighbours is not None:
+            out = max(out, p.neighbours.radius + (p.neighbours.own_radius or 0.0))
+    return out
+
+
+def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
+    from schemas.load import ProblemError, parse_problem
+    from schemas.session import DEFAULT_ENDPOINT
+    from service.commands.run import StatusLine, _check_inprocess, _flies_over_mavlink
+    from service.processes import endpoint, free_port
+    from service.server import Service
+    from service.sim.inprocess import InProcessVehicle
+
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s", stream=sys.stderr)
+    problems: list[tuple[str, Problem, str]] = []
+    try:
+        for f in files:
+            text = Path(f).read_text()
+            problem = parse_problem(text, f)
+            if _flies_over_mavlink(problem):
+                raise ValueError(
+                    f"{f}: a fleet flies in-process vehicles only (this one's model is flown "
+                    "over MAVLink by PX4); run it on its own"
+                )
+            _check_inprocess(problem, args, {})
+            problems.append((problem.name, problem, text))
+    except OSError as e:
+        print(f"graphmpc run: {e.filename}: {e.strerror}", file=sys.stderr)
+        return 2
+    except ProblemError as e:
+        print(e, file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"graphmpc run: {e}", file=sys.stderr)
+        return 2
+    names = [n for n, _, _ in problems]
+    if len(set(names)) != len(names):
+        print(f"graphmpc run: the fleet's problem names must differ: {names}", file=sys.stderr)
+        return 2
+    rates = {p.rate_hz() for _, p, _ in problems}
+    rate = float(args.rate or max(rates))
+    speed = float(args.speed)
+    if not 0 < speed <= 100:
+        print(f"graphmpc run: --speed must be in (0, 100], got {speed}", file=sys.stderr)
+        return 2
+    scheme = "tls" if args.secure else "tcp"
+    first = args.listen or DEFAULT_ENDPOINT.replace("tcp/", f"{scheme}/", 1)
+    stop = threading.Event()
+    services: list[Any] = []
+    vehicles: list[InProcessVehicle] = []
+    dash = None
+    try:
+        endpoints: list[str] = []
+        for i, (name, problem, text) in enumerate(problems):
+            here = first if i == 0 else endpoint(free_port(), scheme)
+            try:
+                svc = Service(
+                    [(name, problem, text)],
+                    listen=[here],
+                    connect=list(endpoints),
+                    secure=args.secure,
+                )
+                services.append(svc.start())
+            except Exception as e:  # noqa: BLE001 - zenoh reports a taken port generically
+                print(f"graphmpc run: cannot serve {name} on {here}: {e}", file=sys.stderr)
+                return 2
+            endpoints.append(here)
+        if args.no_neighbours:
+            for svc in services:  # the same problems and kernels; nobody listens
+                for inst in svc.instances.values():
+                    inst.stop_neighbours()
+        if not args.no_dashboard:
+            from service.commands.run import _start_dashboard
+
+            dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
+        for (name, problem, _), svc in zip(problems, services, strict=True):
+            inst = svc.instances[name]
+            vehicles.append(
+                InProcessVehicle(
+                    problem,
+                    inst.claim("sim"),
+                    instance=name,
+                    rate_hz=rate,
+                    publish=svc.publisher(name),
+                    plan_of=inst.plan,
+                    wind=args.wind,
+                    noise_std=args.noise,
+                )
+            )
+        record = FleetRecord(names, contact_distance([p for _, p, _ in problems]))
+        goals = [goal_of(p) for _, p, _ in problems]
+        hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
+        print(
+            f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
+            f"{hear}, at {rate:g} Hz x{speed:g}; first service on {first}",
+            flush=True,
+        )
+        code = _fly(vehicles, record, goals, rate, speed, args.duration, stop, StatusLine)
+        hoods = {}
+        for (name, _, _), svc in zip(problems, services, strict=True):
+            hood = svc.instances[name].neighbours
+            if hood is not None:
+                hoods[name] = {
+                    "accepted": hood.accepted,
+                    "rejected": dict(hood.rejected),
+                }
+        summary = record.summary(hoods)
+        print(
+            f"graphmpc run: fleet stopped at t = {record.t:.1f} s; min pairwise distance "
+            f"{record.min_distance_m:.3f} m ({' / '.join(record.min_pair or ())} at "
+            f"t = {record.min_t or 0.0:.1f} s); {record.contacts} contacts (< "
+            f"{record.contact_m:.2f} m); arrived (<= {ARRIVED_M} m): "
+            + ", ".join(
+                f"{n} {'-' if a is None else f'{a:.1f} s'}" for n, a in record.arrived_t.items()
+            ),
+            flush=True,
+        )
+        if args.summary:
+            Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
+        return code
+    finally:
+        if dash is not None:
+            from service.processes import stop_process
+
+            stop_process(dash)
+        for svc in services:
+            svc.close()
+
+
+def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> int:  # noqa: ANN001
+    """Tick every vehicle each period (of simulated time, `speed` times faster than the wall)
+    until `duration` simulated seconds or Ctrl-C; a round that overruns its period slows the
+    simulation (counted late), as the in-process vehicle does alone."""
+    period = 1.0 / rate
+    wall = period / speed
+    line = status_line(sys.stdout)
+    start = time.monotonic()
+    next_t = start
+    try:
+        while not stop.is_set():
+            for v in vehicles:
+                t0 = time.perf_counter()
+                v.tick()
+                record.tick_ms.append((time.perf_counter() - t0) * 1e3)
+            record.ticks += 1
+            positions = []
+            for v in vehicles:
+                with v.lock:
+                    p = v.plant.position()
+                positions.append(None if p is None else np.asarray(p, dtype=float))
+            record.observe(vehicles[0].sim_time, positions, goals)
+            line.show(_status(vehicles, record), {"mode": "FLEET"}, time.monotonic() - start)
+            if duration is not None and vehicles[0].sim_time >= duration - 1e-9:
+                break
+            next_t += wall
+            now = time.monotonic()
+            if now > next_t:
+                record.late += 1
+                next_t = now
+            elif stop.wait(next_t - now):
+                break
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+@dataclass
+class _FleetStatus:
+    """The fields StatusLine.format reads, for the whole fleet."""
+
+    state: str
+    tick_hz: float
+    solve_ms: float
+    tracking_error_m: float | None
+    clearance_m: float | None
+    failsafe: str | None = None
+
+
+def _status(vehicles, record: FleetRecord) -> _FleetStatus:  # noqa: ANN001
+    errs = [e for e in record.goal_error_m.values() if e is not None]
+    ms = record.tick_ms[-len(vehicles) :]
+    return _FleetStatus(
+        state="fleet",
+        tick_hz=vehicles[0].status.tick_hz,
+        solve_ms=max(ms) if ms else 0.0,
+        tracking_error_m=max(errs) if errs else None,
+        clearance_m=record.min_distance_m if np.isfinite(record.min_distance_m) else None,
+    )

@@ -1,0 +1,108 @@
+"""A fleet over Zenoh (docs/fleet.md): vehicles that avoid each other through the plans they
+publish, and a neighbour whose plans are NaN is ignored, counted, and flown around."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from schemas.keys import PLAN, key
+from schemas.load import load_problem
+from service.processes import endpoint, free_port, python_cli
+
+pytestmark = pytest.mark.timeout(120)
+A, B = "problems/fleet/rover_a.yaml", "problems/fleet/rover_b.yaml"
+
+
+def _fleet(summary: Path, *extra: str) -> subprocess.Popen:
+    # rover a and b swap opposite corners of the 4-rover scenario head-on; they pass the
+    # centre at ~6 s (simulated), run 4x faster than real time
+    cmd = [*python_cli(), "run", A, B, "--duration", "7.5", "--speed", "4", "--no-dashboard"]
+    cmd += ["--listen", endpoint(free_port()), "--summary", str(summary), *extra]
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+
+
+def _finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate(timeout=10)
+    return proc.returncode, out, err
+
+
+def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) -> None:
+    heard, deaf = tmp_path / "heard.json", tmp_path / "deaf.json"
+    procs = [_fleet(heard), _fleet(deaf, "--no-neighbours")]  # both at once: one wall budget
+    results = [_finish(p, 90) for p in procs]
+    for code, out, err in results:
+        assert code == 0, err[-3000:]
+        assert "fleet stopped at t = 7.5 s" in out, out
+    spec = load_problem(A).neighbours
+    assert spec is not None
+    with_them, without = json.loads(heard.read_text()), json.loads(deaf.read_text())
+    # hearing each other: the goal of issue 25, 2 r + margin - 0.05 m
+    assert with_them["min_distance_m"] >= spec.safe_distance - 0.05, with_them
+    assert with_them["contacts"] == 0
+    for name in with_them["vehicles"]:
+        assert with_them["neighbours"][name]["accepted"] > 0  # it did hear the other
+    # not hearing each other, the same problems pass through each other's bodies
+    assert without["min_distance_m"] < spec.radius + spec.own_radius, without
+    assert without["contacts"] >= 1
+    assert all(v["accepted"] == 0 for v in without["neighbours"].values())
+
+
+def test_a_neighbour_publishing_nan_is_ignored_counted_and_avoided() -> None:
+    from schemas.load import parse_problem
+    from service.server import Service
+    from service.sim.inprocess import InProcessVehicle
+
+    a_text, b_text = Path(A).read_text(), Path(B).read_text()
+    a, b = parse_problem(a_text, A), parse_problem(b_text, B)
+    here = endpoint(free_port())
+    # unique instance names: parallel tests never hear each other's rovers
+    tag = f"{os.getpid()}_{time.monotonic_ns() % 10**6}"
+    name_a, name_b = f"fleet_rover_a_{tag}", f"fleet_rover_b_{tag}"
+    svc_a = Service([(name_a, a, a_text)], listen=[here]).start()
+    svc_b = Service([(name_b, b, b_text)], listen=[], connect=[here]).start()
+    try:
+        inst = svc_a.instances[name_a]
+        hood = inst.neighbours
+        assert hood is not None and hood.matches(name_b)
+        vehicle = InProcessVehicle(a, inst.claim("sim"), instance=name_a)
+        # b stands 1.2 m ahead on a's line: one good plan, then only NaN ones
+        x0, yaw = np.array(a.initial_state["pose"][:2]), a.initial_state["pose"][2]
+        ahead = (x0 + 1.2 * np.array([np.cos(yaw), np.sin(yaw)])).tolist()
+        good = {"t": 0.0, "status": "ok", "states": [{"pose": [*ahead, 0.0]}] * 21}
+        put = svc_b.session.put  # type: ignore[union-attr]
+        deadline = time.monotonic() + 10.0
+        while name_b not in hood.plans() and time.monotonic() < deadline:
+            put(key(name_b, PLAN), json.dumps(good))  # until b's ProblemInfo was read
+            time.sleep(0.05)
+        assert name_b in hood.plans(), "rover a never heard rover b"
+        nearest = np.inf
+        for k in range(25):
+            bad = {"t": 0.1 * k, "status": "ok", "states": [{"pose": [np.nan, 0.0, 0.0]}] * 21}
+            put(key(name_b, PLAN), json.dumps(bad))  # Python writes the NaN literal
+            time.sleep(0.02)
+            vehicle.tick()
+            p = vehicle.plant.position()
+            nearest = min(nearest, float(np.linalg.norm(p - np.array(ahead))))
+        assert hood.rejected["non_finite"] >= 10, hood.rejected
+        assert vehicle.failures == 0 and vehicle.solves_ok == 25  # it kept flying
+        assert hood.plans()[name_b].t == 0.0  # the last good plan is what it avoids
+        assert nearest >= a.neighbours.safe_distance - 0.05, nearest  # type: ignore[union-attr]
+        assert np.linalg.norm(vehicle.plant.position() - x0) > 0.1  # and it did move
+    finally:
+        svc_b.close()
+        svc_a.close()
