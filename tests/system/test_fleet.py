@@ -1,5 +1,6 @@
 """A fleet over Zenoh (docs/fleet.md): vehicles that avoid each other through the plans they
-publish, and a neighbour whose plans are NaN is ignored, counted, and flown around."""
+publish; a neighbour whose plans are NaN is ignored, counted and flown around, and dropped once
+its liveliness token is gone."""
 
 from __future__ import annotations
 
@@ -62,7 +63,7 @@ def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) ->
     assert all(v["accepted"] == 0 for v in without["neighbours"].values())
 
 
-def test_a_neighbour_publishing_nan_is_ignored_counted_and_avoided() -> None:
+def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
     from schemas.load import parse_problem
     from service.server import Service
     from service.sim.inprocess import InProcessVehicle
@@ -103,6 +104,15 @@ def test_a_neighbour_publishing_nan_is_ignored_counted_and_avoided() -> None:
         assert hood.plans()[name_b].t == 0.0  # the last good plan is what it avoids
         assert nearest >= a.neighbours.safe_distance - 0.05, nearest  # type: ignore[union-attr]
         assert np.linalg.norm(vehicle.plant.position() - x0) > 0.1  # and it did move
+        # b's service goes away (its liveliness token with it): dropped after drop_after
+        svc_b.close()
+        gone = time.monotonic()
+        while name_b in hood.plans() and time.monotonic() - gone < 5.0:
+            time.sleep(0.05)
+        waited = time.monotonic() - gone
+        assert name_b not in hood.plans()
+        assert waited >= a.neighbours.drop_after - 0.2, waited  # type: ignore[union-attr]
+        assert hood.windows(3.0, 0.1, 21) == [None] * a.neighbours.slots  # type: ignore[union-attr]
     finally:
         svc_b.close()
         svc_a.close()
