@@ -15,6 +15,7 @@ from typing import Annotated
 
 from pydantic import Field, field_validator, model_validator
 
+from schemas import manifolds
 from schemas.common import Sigma, Strict
 
 # an instance name (schemas/keys.py INSTANCE_PATTERN) with the glob characters of fnmatch
@@ -110,3 +111,19 @@ class Neighbours(Strict):
         """m between the two centres that the barrier keeps (before any staleness growth)."""
         assert self.own_radius is not None
         return self.radius + self.own_radius + self.margin
+
+
+def wire_translation(manifold: str, value: list[float]) -> list[float]:
+    """The position part of a component's wire value, as a neighbour or the dashboard reads a
+    plan: SE2 [x, y, theta] -> x, y; SE3 [qw, qx, qy, qz, x, y, z] -> x, y, z; R2/R3 itself.
+    ValueError for a value of the wrong length or a manifold without a translation."""
+    spec = manifolds.spec(manifold)
+    if not spec.translation:
+        raise ValueError(f"{manifold} has no translation")
+    if len(value) != spec.wire:
+        raise ValueError(f"{manifold} needs {spec.wire} numbers, got {len(value)}")
+    if manifold == "SE2":
+        return list(value[:2])
+    if manifold == "SE3":
+        return list(value[4:7])
+    return list(value)

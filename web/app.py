@@ -26,6 +26,7 @@ from schemas.problem import Problem
 from web.catalogue import Catalogue
 from web.colors import legend_html
 from web.feed import Feed
+from web.fleet import FleetClearances
 from web.graph_view import GraphView
 from web.plots import ResidualPlots, StatePlots, Timing
 from web.residuals import ResidualTable, active_planes, active_summary, build
@@ -61,6 +62,7 @@ class Dashboard:
         first (default: the first one that announces itself); port 0 picks a free port; session:
         share an open Zenoh session instead of opening a client one (for `graphmpc run`)."""
         self.feed = Feed(connect, session=session)
+        self.fleet = FleetClearances(self.feed)  # the other vehicles' distances (docs/fleet.md)
         self._requested_port = port
         self._host = host
         self._instance = instance
@@ -97,6 +99,7 @@ class Dashboard:
             (self._render_loop, "dashboard-render"),
             (self._plots_loop, "dashboard-plots"),
             (self._problem_loop, "dashboard-problem"),
+            (lambda: self.fleet.run(self._stop), "dashboard-fleet"),
         ):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -307,6 +310,7 @@ class Dashboard:
                 paused=self._paused,
                 active=active_summary(table) if table else "none",
                 error=self.feed.error or plan_ch.error or self._problem_error or _unknown(table),
+                fleet=self.fleet.line(inst),
             )
         )
 

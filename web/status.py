@@ -29,6 +29,7 @@ class Snapshot:
     paused: bool
     active: str
     error: str = ""
+    fleet: str = ""  # the other vehicles' distances (web/fleet.py), empty without any
 
 
 def _num(x: float | None, fmt: str) -> str:
@@ -82,6 +83,8 @@ def markdown(s: Snapshot) -> str:
     if sp is not None:
         lines.append(f"setpoint ({sp.source}) {setpoint_text(sp)}")
     lines.append(f"active constraints: {s.active}")
+    if s.fleet:
+        lines.append(s.fleet)
     if p is not None and p.constraints:
         lines.append(hard_line(p))
     if s.error:

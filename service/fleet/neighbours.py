@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.fleet import Neighbours
+from schemas import manifolds
+from schemas.fleet import Neighbours, wire_translation
 from schemas.messages import USABLE_STATUSES
 from schemas.problem import Problem
 
@@ -74,20 +75,6 @@ class NeighbourPlan:
     positions: np.ndarray  # (K, d)
 
 
-def wire_position(manifold: str, value: list[float]) -> list[float]:
-    """The position part of a component's wire value: SE2 [x, y, theta] -> x, y; SE3 [qw, qx,
-    qy, qz, x, y, z] -> x, y, z; R2/R3 itself."""
-    if manifold == "SE2":
-        return value[:2]
-    if manifold == "SE3":
-        return value[4:7]
-    return value
-
-
-def wire_size(manifold: str) -> int:
-    return {"SE2": 3, "SE3": 7}.get(manifold) or int(manifold[1:])
-
-
 def read_plan(instance: str, payload: bytes | str, shape: Shape, d: int) -> NeighbourPlan:
     """A Plan's JSON as the neighbour's positions over time, in this problem's position
     dimension d (a 3-D neighbour seen by a 2-D vehicle: its x, y; the other way: z = 0).
@@ -109,7 +96,7 @@ def read_plan(instance: str, payload: bytes | str, shape: Shape, d: int) -> Neig
         raise BadPlanError("unusable", f"status {status!r}: not a plan to fly")
     if not isinstance(states, list) or not 2 <= len(states) <= MAX_PLAN_STATES:
         raise BadPlanError("malformed", f"states: 2 to {MAX_PLAN_STATES} states are needed")
-    n = wire_size(shape.manifold)
+    n = manifolds.wire_size(shape.manifold)
     rows = []
     for k, st in enumerate(states):
         value = st.get(shape.component) if isinstance(st, dict) else None
@@ -121,7 +108,7 @@ def read_plan(instance: str, payload: bytes | str, shape: Shape, d: int) -> Neig
             raise BadPlanError(
                 "malformed", f"states[{k}].{shape.component}: {n} numbers ({shape.manifold})"
             )
-        rows.append(wire_position(shape.manifold, value))
+        rows.append(wire_translation(shape.manifold, value))
     pos = np.asarray(rows, dtype=float)
     if not np.all(np.isfinite(pos)):
         raise BadPlanError("non_finite", "a planned position is not finite")

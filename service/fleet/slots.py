@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from schemas.fleet import wire_translation
 from schemas.problem import Problem
-from service.fleet.neighbours import Neighbourhood, Shape, wire_position, wire_size
+from service.fleet.neighbours import Neighbourhood, Shape
 
 
 def neighbourhood_for(instance: str, problem: Problem) -> Neighbourhood | None:
@@ -26,10 +27,10 @@ def own_position(hood: Neighbourhood, state: Any) -> np.ndarray | None:
     solve refuses such a state itself)."""
     shape = hood.own_shape
     value = state.get(shape.component) if isinstance(state, dict) and shape else None
-    if not isinstance(value, list) or len(value) != wire_size(shape.manifold):
+    if not isinstance(value, list):
         return None
     try:
-        p = np.asarray(wire_position(shape.manifold, value), dtype=float)
+        p = np.asarray(wire_translation(shape.manifold, value), dtype=float)
     except (TypeError, ValueError):
         return None
     return p if np.all(np.isfinite(p)) else None

@@ -24,8 +24,8 @@ A, B = "problems/fleet/rover_a.yaml", "problems/fleet/rover_b.yaml"
 
 def _fleet(summary: Path, *extra: str) -> subprocess.Popen:
     # rover a and b swap opposite corners of the 4-rover scenario head-on; they pass the
-    # centre at ~6 s (simulated), run 4x faster than real time
-    cmd = [*python_cli(), "run", A, B, "--duration", "7.5", "--speed", "4", "--no-dashboard"]
+    # centre at ~6.2 s (simulated), run 6x faster than real time
+    cmd = [*python_cli(), "run", A, B, "--duration", "6.6", "--speed", "6", "--no-dashboard"]
     cmd += ["--listen", endpoint(free_port()), "--summary", str(summary), *extra]
     return subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
@@ -48,7 +48,7 @@ def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) ->
     results = [_finish(p, 90) for p in procs]
     for code, out, err in results:
         assert code == 0, err[-3000:]
-        assert "fleet stopped at t = 7.5 s" in out, out
+        assert "fleet stopped at t = 6.6 s" in out, out
     spec = load_problem(A).neighbours
     assert spec is not None
     with_them, without = json.loads(heard.read_text()), json.loads(deaf.read_text())
@@ -116,3 +116,80 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
     finally:
         svc_b.close()
         svc_a.close()
+
+
+def test_a_neighbour_killed_mid_flight_is_dropped_and_the_rover_flies_on() -> None:
+    from schemas.load import parse_problem
+    from service.server import Service
+    from service.sim.inprocess import InProcessVehicle
+    from tests.system.zenoh_helpers import serve
+
+    a_text = Path(A).read_text()
+    a = parse_problem(a_text, A)
+    spec = a.neighbours
+    assert spec is not None
+    port_a = free_port()
+    svc_a = Service([("fleet_rover_a", a, a_text)], listen=[endpoint(port_a)]).start()
+    try:
+        inst = svc_a.instances["fleet_rover_a"]
+        hood = inst.neighbours
+        assert hood is not None
+        vehicle = InProcessVehicle(a, inst.claim("sim"), instance="fleet_rover_a")
+        # rover b in its own process, which solves each state put and publishes its plan
+        with serve(B, "--listen", endpoint(free_port()), "--connect", endpoint(port_a)) as b:
+            b_state = json.dumps({"state": parse_problem(Path(B).read_text()).initial_state})
+            deadline = time.monotonic() + 20.0
+            while "fleet_rover_b" not in hood.plans() and time.monotonic() < deadline:
+                svc_a.session.put(key("fleet_rover_b", "state"), b_state)  # type: ignore[union-attr]
+                time.sleep(0.1)
+            assert "fleet_rover_b" in hood.plans(), hood.rejected
+            os.kill(b.pid, signal.SIGKILL)  # no goodbye: its token goes with its connection
+            killed = time.monotonic()
+            while "fleet_rover_b" in hood.plans() and time.monotonic() - killed < 10.0:
+                vehicle.tick()  # flying on meanwhile, b's last plan stale and growing
+                time.sleep(0.05)
+            assert "fleet_rover_b" not in hood.plans()
+            assert time.monotonic() - killed >= spec.drop_after - 0.2
+        for _ in range(5):
+            vehicle.tick()
+        assert vehicle.ticks >= 10 and vehicle.failures == 0
+        assert hood.windows(vehicle.sim_time, 0.1, 21) == [None] * spec.slots
+    finally:
+        svc_a.close()
+
+
+def test_the_dashboard_reads_the_fleets_clearances_from_its_plans() -> None:
+    from schemas.load import parse_problem
+    from schemas.messages import SolveRequest
+    from service.server import Service
+    from web.feed import Feed
+    from web.fleet import FleetClearances
+
+    here = endpoint(free_port())
+    services = []
+    try:
+        for i, path in enumerate((A, B)):
+            text = Path(path).read_text()
+            p = parse_problem(text, path)
+            svc = Service([(p.name, p, text)], listen=[] if i else [here], connect=[here] * i)
+            services.append(svc.start())
+        feed = Feed(here)
+        feed.open()
+        try:
+            fleet = FleetClearances(feed)
+            deadline = time.monotonic() + 15.0
+            while len(fleet.positions()) < 2 and time.monotonic() < deadline:
+                for svc in services:  # a solve publishes a plan, as a flying vehicle's does
+                    inst = next(iter(svc.instances.values()))
+                    reply = inst.solve(SolveRequest(state=inst.problem.initial_state, t=0.0))
+                    svc.publish(inst.name, "plan", inst.plan(reply))
+                fleet.refresh()
+                time.sleep(0.1)
+            a, b = (np.array(load_problem(f).initial_state["pose"][:2]) for f in (A, B))
+            line = fleet.line("fleet_rover_a")
+            assert line == f"**fleet** nearest: `fleet_rover_b` {np.linalg.norm(a - b):.2f} m"
+        finally:
+            feed.close()
+    finally:
+        for svc in reversed(services):
+            svc.close()
