@@ -19,7 +19,7 @@ import logging
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -183,6 +183,9 @@ class Neighbourhood:
         self._raw: dict[str, bytes | str] = {}  # the latest plan heard before its shape
         self.rejected: Counter[str] = Counter()  # reason -> plans ignored
         self.accepted = 0
+        # t - t_plan of every plan a solve used (its plan clock's seconds): how old a
+        # neighbour's plan is when it is avoided, the fleet's end-to-end latency in ticks
+        self.ages: deque[float] = deque(maxlen=10000)
         self.own_shape: Shape | None = None  # this vehicle's position component (slots.py)
         self.last_position: np.ndarray | None = None  # its latest, to order the slots by
 
@@ -268,6 +271,7 @@ class Neighbourhood:
                     self.rejected[e.reason] += 1
                 continue
             found.append((name, window(plan, t, dt, count, self.spec)))
+            self.ages.append(t - plan.t)
         if own_position is not None:
             p = np.asarray(own_position, dtype=float)[: self.d]
             found.sort(key=lambda nw: float(np.linalg.norm(nw[1][0][0] - p)))

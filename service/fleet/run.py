@@ -212,9 +212,12 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
             if hood is not None:
+                ages = np.asarray(hood.ages) if hood.ages else np.zeros(1)
                 hoods[name] = {
                     "accepted": hood.accepted,
                     "rejected": dict(hood.rejected),
+                    "plan_age_s_median": float(np.median(ages)),
+                    "plan_age_s_max": float(np.max(ages)),
                 }
         summary = record.summary(hoods)
         print(

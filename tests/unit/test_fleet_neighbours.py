@@ -148,3 +148,12 @@ def test_a_neighbour_without_liveliness_is_dropped_after_the_timeout() -> None:
     now[0] += 1.1
     assert hood.plans() == {}
     assert hood.windows(0.0, 0.1, 3) == [None, None]
+
+
+def test_the_age_of_each_plan_used_is_kept() -> None:
+    hood = Neighbourhood(SPEC, "rover_a", 2)
+    hood.set_shape("rover_b", SE2)
+    hood.offer("rover_b", plan_json(1.0, [0.0, 0.0]))
+    hood.windows(1.3, 0.1, 3)
+    hood.windows(1.5, 0.1, 3)
+    assert list(hood.ages) == pytest.approx([0.3, 0.5])
