@@ -34,7 +34,7 @@ def shape_from_info(payload: bytes) -> Shape:
         problem = parse_problem(info.yaml, source=f"{info.instance}'s problem")
     except ProblemError as e:
         raise ValueError(str(e)) from None
-    return Shape.of(problem)
+    return Shape.of(problem, info.catalogue_id)
 
 
 class NeighbourListener:

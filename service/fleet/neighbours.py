@@ -58,13 +58,14 @@ class Shape:
     component: str
     manifold: str
     dt: float
+    catalogue_id: str = ""  # of the ProblemInfo it came from: a plan with another is re-read
 
     @classmethod
-    def of(cls, problem: Problem) -> Shape:
+    def of(cls, problem: Problem, catalogue_id: str = "") -> Shape:
         if problem.position is None:
             raise ValueError(f"problem {problem.name} has no position: nothing to avoid")
         pos = problem.position
-        return cls(pos, problem.state[pos], problem.horizon.dt)
+        return cls(pos, problem.state[pos], problem.horizon.dt, catalogue_id)
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,10 @@ def read_plan(instance: str, payload: bytes | str, shape: Shape, d: int) -> Neig
         raise BadPlanError("malformed", f"not JSON: {e}") from None
     if not isinstance(msg, dict):
         raise BadPlanError("malformed", "a plan is a JSON object")
+    cid = msg.get("catalogue_id")
+    if shape.catalogue_id and isinstance(cid, str) and cid and cid != shape.catalogue_id:
+        # the neighbour swapped its problem: its position component or dt may have changed
+        raise BadPlanError("other_problem", f"catalogue_id {cid[:12]}: not the problem known")
     t, states, status = msg.get("t"), msg.get("states"), msg.get("status")
     if not isinstance(t, int | float) or isinstance(t, bool):
         raise BadPlanError("malformed", "t: a number is needed")
@@ -221,6 +226,11 @@ class Neighbourhood:
             plan = read_plan(instance, payload, shape, self.d)
             check_plausible(plan, plan.t if now is None else now, self.spec)
         except BadPlanError as e:
+            if e.reason == "other_problem":
+                with self._lock:  # read again once its new ProblemInfo is fetched
+                    self._shapes.pop(instance, None)
+                    self._raw[instance] = payload
+                return False
             with self._lock:
                 self.rejected[e.reason] += 1
                 n = self.rejected[e.reason]

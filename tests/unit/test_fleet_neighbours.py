@@ -157,3 +157,14 @@ def test_the_age_of_each_plan_used_is_kept() -> None:
     hood.windows(1.3, 0.1, 3)
     hood.windows(1.5, 0.1, 3)
     assert list(hood.ages) == pytest.approx([0.3, 0.5])
+
+
+def test_a_plan_of_another_problem_waits_for_its_problem_info() -> None:
+    hood = Neighbourhood(SPEC, "rover_a", 2)
+    hood.set_shape("rover_b", Shape("pose", "SE2", 0.1, catalogue_id="old"))
+    swapped = json.loads(plan_json(0.0, [1.0, 1.0]))
+    swapped["catalogue_id"] = "new"
+    assert not hood.offer("rover_b", json.dumps(swapped))
+    assert hood.needs_shape() == ["rover_b"] and not hood.rejected  # fetched again, not refused
+    hood.set_shape("rover_b", Shape("pose", "SE2", 0.05, catalogue_id="new"))
+    assert hood.plans()["rover_b"].times[1] == pytest.approx(0.05)  # read with the new dt
