@@ -52,6 +52,7 @@ class FleetRecord:
     names: list[str]
     contact_m: float
     t: float = 0.0
+    wall_s: float = 0.0  # the flight's wall time: t / wall_s is the real-time factor reached
     ticks: int = 0
     late: int = 0
     min_distance_m: float = float("inf")
@@ -91,6 +92,7 @@ class FleetRecord:
         return {
             "vehicles": self.names,
             "t": round(self.t, 6),
+            "wall_s": round(self.wall_s, 3),
             "ticks": self.ticks,
             "late_rounds": self.late,
             "min_distance_m": self.min_distance_m,
@@ -125,15 +127,13 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s", stream=sys.stderr)
     problems: list[tuple[str, Problem, str]] = []
+    over_px4: list[str] = []  # alone, `graphmpc run` flies these through PX4 and the bridge
     try:
         for f in files:
             text = Path(f).read_text()
             problem = parse_problem(text, f)
             if _flies_over_mavlink(problem):
-                raise ValueError(
-                    f"{f}: a fleet flies in-process vehicles only (this one's model is flown "
-                    "over MAVLink by PX4); run it on its own"
-                )
+                over_px4.append(problem.name)
             _check_inprocess(problem, args, {})
             problems.append((problem.name, problem, text))
     except OSError as e:
@@ -201,6 +201,12 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             )
         record = FleetRecord(names, contact_distance([p for _, p, _ in problems]))
         goals = [goal_of(p) for _, p, _ in problems]
+        if over_px4:
+            print(
+                f"graphmpc run: {', '.join(over_px4)} flown in-process in a fleet (the "
+                "problem's own dynamics, no PX4 or MAVSDK bridge)",
+                flush=True,
+            )
         hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
         print(
             f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
@@ -264,6 +270,7 @@ def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> i
                     p = v.plant.position()
                 positions.append(None if p is None else np.asarray(p, dtype=float))
             record.observe(vehicles[0].sim_time, positions, goals)
+            record.wall_s = time.monotonic() - start
             line.show(_status(vehicles, record), {"mode": "FLEET"}, time.monotonic() - start)
             if duration is not None and vehicles[0].sim_time >= duration - 1e-9:
                 break
