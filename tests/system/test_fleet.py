@@ -193,3 +193,34 @@ def test_the_dashboard_reads_the_fleets_clearances_from_its_plans() -> None:
     finally:
         for svc in reversed(services):
             svc.close()
+
+
+def test_a_swap_to_a_problem_with_neighbours_starts_hearing_them() -> None:
+    from schemas.load import parse_problem
+    from schemas.messages import SolveRequest
+    from service.server import Service
+
+    here = endpoint(free_port())
+    rover = Path("problems/rover.yaml").read_text()  # no neighbours (a kernel the suite shares)
+    b_text = Path(B).read_text()
+    b = parse_problem(b_text, B)
+    svc = Service([("swapped", parse_problem(rover, "rover.yaml"), rover)], listen=[here])
+    svc_b = Service([(b.name, b, b_text)], listen=[], connect=[here])
+    try:
+        svc.start()
+        svc_b.start()
+        inst = svc.instances["swapped"]
+        assert inst.neighbours is None
+        inst.swap(Path(A).read_text())
+        hood = inst.neighbours
+        assert hood is not None and hood.matches("fleet_rover_b")
+        inst_b = svc_b.instances[b.name]
+        deadline = time.monotonic() + 15.0
+        while "fleet_rover_b" not in hood.plans() and time.monotonic() < deadline:
+            reply = inst_b.solve(SolveRequest(state=b.initial_state, t=0.0))
+            svc_b.publish(b.name, "plan", inst_b.plan(reply))
+            time.sleep(0.1)
+        assert "fleet_rover_b" in hood.plans(), hood.rejected
+    finally:
+        svc_b.close()
+        svc.close()
