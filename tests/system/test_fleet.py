@@ -224,3 +224,44 @@ def test_a_swap_to_a_problem_with_neighbours_starts_hearing_them() -> None:
     finally:
         svc_b.close()
         svc.close()
+
+
+def test_in_secure_mode_only_services_plans_are_believed(tmp_path: Path) -> None:
+    from schemas.load import parse_problem
+    from schemas.session import open_session, zenoh_config
+    from service.commands.certs import make_certs
+    from service.server import Service
+
+    make_certs(tmp_path)
+    here = endpoint(free_port(), "tls")
+    a_text, b_text = Path(A).read_text(), Path(B).read_text()
+    a, b = parse_problem(a_text, A), parse_problem(b_text, B)
+    svc_a = Service([(a.name, a, a_text)], listen=[here], secure=tmp_path)
+    svc_b = Service([(b.name, b, b_text)], listen=[], connect=[here], secure=tmp_path)
+    planner = None
+    try:
+        svc_a.start()
+        svc_b.start()
+        hood = svc_a.instances[a.name].neighbours
+        assert hood is not None
+        planner = open_session(
+            zenoh_config(mode="client", listen=[], connect=[here], secure=tmp_path, role="planner")
+        )
+        # its link works: it reads a problem (a viewer's right)
+        got = [r.ok for r in planner.get(key(a.name, "problem"), timeout=5.0)]
+        assert any(r is not None for r in got)
+        fake = json.dumps({"t": 0.0, "status": "ok", "states": [{"pose": [0.0, 0.0, 0.0]}] * 21})
+        for _ in range(15):  # a planner may stream states and solve, not publish plans
+            planner.put(key(b.name, PLAN), fake)
+            time.sleep(0.1)
+        assert b.name not in hood.plans() and hood.needs_shape() == [] and not hood.accepted
+        deadline = time.monotonic() + 10.0  # the same bytes from a service are heard
+        while b.name not in hood.plans() and time.monotonic() < deadline:
+            svc_b.session.put(key(b.name, PLAN), fake)  # type: ignore[union-attr]
+            time.sleep(0.1)
+        assert b.name in hood.plans()
+    finally:
+        if planner is not None:
+            planner.close()
+        svc_b.close()
+        svc_a.close()
