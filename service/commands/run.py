@@ -97,6 +97,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     fleet.add_argument(
         "--summary", metavar="FILE", help="write the fleet's measured distances as JSON"
     )
+    fleet.add_argument(
+        "--routers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="N `graphmpc router` processes joined to each other (machines), the vehicles' "
+        "services their clients in turn (default 0: the services a mesh of peers)",
+    )
     p.add_argument(
         "--plant",
         action="append",
@@ -161,10 +169,10 @@ def main(args: argparse.Namespace) -> int:
         from service.fleet.run import fly_fleet
 
         return fly_fleet(args, files)
-    fleet_only = ("no_neighbours", False), ("summary", None), ("speed", 1.0)
+    fleet_only = ("no_neighbours", False), ("summary", None), ("speed", 1.0), ("routers", 0)
     if any(getattr(args, k, v) != v for k, v in fleet_only):
-        print("graphmpc run: --no-neighbours, --speed and --summary are for a fleet (several "
-              "files)", file=sys.stderr)  # fmt: skip
+        print("graphmpc run: --no-neighbours, --speed, --summary and --routers are for a fleet "
+              "(several files)", file=sys.stderr)  # fmt: skip
         return 2
     args.file = files[0]
     # Warnings (failsafes) go to stderr; the status line owns stdout.

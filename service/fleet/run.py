@@ -155,26 +155,42 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
     if not 0 < speed <= 100:
         print(f"graphmpc run: --speed must be in (0, 100], got {speed}", file=sys.stderr)
         return 2
+    if not 0 <= args.routers <= len(problems):
+        print(f"graphmpc run: --routers must be 0 to {len(problems)}", file=sys.stderr)
+        return 2
     scheme = "tls" if args.secure else "tcp"
     first = args.listen or DEFAULT_ENDPOINT.replace("tcp/", f"{scheme}/", 1)
     stop = threading.Event()
     services: list[Any] = []
     vehicles: list[InProcessVehicle] = []
+    routers: list[Any] = []
     dash = None
     try:
+        routes = _start_routers(args.routers, first, scheme, args.secure, routers)
         endpoints: list[str] = []
         for i, (name, problem, text) in enumerate(problems):
+            # without routers: a full mesh of peers; with them: vehicle i a client of router
+            # i mod N (routers standing for machines, joined to each other)
             here = first if i == 0 else endpoint(free_port(), scheme)
             try:
-                svc = Service(
-                    [(name, problem, text)],
-                    listen=[here],
-                    connect=list(endpoints),
-                    secure=args.secure,
-                )
+                if routes:
+                    svc = Service(
+                        [(name, problem, text)],
+                        mode="client",
+                        listen=[],
+                        connect=[routes[i % len(routes)]],
+                        secure=args.secure,
+                    )
+                else:
+                    svc = Service(
+                        [(name, problem, text)],
+                        listen=[here],
+                        connect=list(endpoints),
+                        secure=args.secure,
+                    )
                 services.append(svc.start())
             except Exception as e:  # noqa: BLE001 - zenoh reports a taken port generically
-                print(f"graphmpc run: cannot serve {name} on {here}: {e}", file=sys.stderr)
+                print(f"graphmpc run: cannot serve {name}: {e}", file=sys.stderr)
                 return 2
             endpoints.append(here)
         if args.no_neighbours:
@@ -208,9 +224,10 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
                 flush=True,
             )
         hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
+        where = f"{args.routers} routers, the first" if args.routers else "first service"
         print(
             f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
-            f"{hear}, at {rate:g} Hz x{speed:g}; first service on {first}",
+            f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
             flush=True,
         )
         code = _fly(vehicles, record, goals, rate, speed, args.duration, stop, StatusLine)
@@ -246,6 +263,26 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             stop_process(dash)
         for svc in services:
             svc.close()
+        for proc in reversed(routers):
+            proc.stop()
+
+
+def _start_routers(n: int, first: str, scheme: str, secure, out: list) -> list[str]:  # noqa: ANN001
+    """n `graphmpc router` processes (the first on `first`, each further one on a free port,
+    joined to every one before it), appended to `out` as they start; their endpoints."""
+    from service.processes import Proc, endpoint, free_port
+
+    routes: list[str] = []
+    for i in range(n):
+        here = first if i == 0 else endpoint(free_port(), scheme)
+        cmd = ["router", "--listen", here, *[a for r in routes for a in ("--connect", r)]]
+        if secure:
+            cmd += ["--secure", str(secure)]
+        proc = Proc(cmd, stderr=None)
+        out.append(proc)
+        proc.wait_line("ready", 60.0)
+        routes.append(here)
+    return routes
 
 
 def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> int:  # noqa: ANN001

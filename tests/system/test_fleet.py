@@ -265,3 +265,17 @@ def test_in_secure_mode_only_services_plans_are_believed(tmp_path: Path) -> None
             planner.close()
         svc_b.close()
         svc_a.close()
+
+
+def test_across_two_routers_the_rovers_hear_each_other_and_keep_apart(tmp_path: Path) -> None:
+    # rover a is a client of one router, rover b of the other: every plan crosses both
+    summary = tmp_path / "routers.json"
+    code, out, err = _finish(_fleet(summary, "--routers", "2"), 90)
+    assert code == 0, err[-3000:]
+    assert "2 routers" in out, out
+    got = json.loads(summary.read_text())
+    spec = load_problem(A).neighbours
+    assert spec is not None
+    assert got["min_distance_m"] >= spec.safe_distance - 0.05, got
+    assert got["contacts"] == 0
+    assert all(v["accepted"] > 0 for v in got["neighbours"].values()), got["neighbours"]
