@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -24,6 +25,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("graphmpc.fleet")
 QUERY_TIMEOUT_S = 2.0
 RETRY_S = 1.0
+UNREADABLE_RETRY_S = 30.0  # an instance whose problem has no position: asked again this late
 
 
 def shape_from_info(payload: bytes) -> Shape:
@@ -48,6 +50,7 @@ class NeighbourListener:
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self.unreadable: dict[str, str] = {}  # instance -> why its ProblemInfo was not usable
+        self._asked: dict[str, float] = {}  # instance -> when its unreadable info was fetched
 
     def start(self) -> NeighbourListener:
         s = self.session
@@ -104,6 +107,11 @@ class NeighbourListener:
             for name in hood.needs_shape() if hood is not None else []:
                 if self._stop.is_set():
                     return
+                if name in self.unreadable and time.monotonic() - self._asked.get(name, 0.0) < (
+                    UNREADABLE_RETRY_S
+                ):
+                    continue
+                self._asked[name] = time.monotonic()
                 shape = self._fetch(name)
                 if shape is not None:
                     hood.set_shape(name, shape)  # type: ignore[union-attr]

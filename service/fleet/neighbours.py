@@ -270,15 +270,11 @@ class Neighbourhood:
         self, t: float, dt: float, count: int, own_position: np.ndarray | None = None
     ) -> list[Window | None]:
         """One entry per compiled slot: the nearest neighbours (to own_position, at their first
-        window point) as windows, None for an unused slot. A plan ahead of t (check_plausible)
-        is skipped and counted."""
+        window point) as windows, None for an unused slot. A plan that starts ahead of t (by
+        more than FUTURE_SLACK_S: a clock that disagrees) is left out."""
         found = []
         for name, plan in self.plans().items():
-            try:
-                check_plausible(plan, t, self.spec)
-            except BadPlanError as e:
-                with self._lock:
-                    self.rejected[e.reason] += 1
+            if plan.t > t + FUTURE_SLACK_S:
                 continue
             found.append((name, window(plan, t, dt, count, self.spec)))
             self.ages.append(t - plan.t)

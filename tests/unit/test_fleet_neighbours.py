@@ -168,3 +168,12 @@ def test_a_plan_of_another_problem_waits_for_its_problem_info() -> None:
     assert hood.needs_shape() == ["rover_b"] and not hood.rejected  # fetched again, not refused
     hood.set_shape("rover_b", Shape("pose", "SE2", 0.05, catalogue_id="new"))
     assert hood.plans()["rover_b"].times[1] == pytest.approx(0.05)  # read with the new dt
+
+
+def test_a_plan_ahead_of_this_clock_is_left_out_not_counted() -> None:
+    hood = Neighbourhood(SPEC, "rover_a", 2)
+    hood.set_shape("rover_b", SE2)
+    hood.offer("rover_b", plan_json(5.0, [1.0, 1.0]))
+    assert hood.windows(4.0, 0.1, 3) == [None, None]  # 1 s ahead
+    assert hood.windows(4.9, 0.1, 3)[0] is not None  # within FUTURE_SLACK_S
+    assert not hood.rejected
