@@ -10,7 +10,8 @@ one vehicle knows of another comes only through Zenoh: the plans each publishes 
 
 The run measures what a fleet is judged by, from the plants' true positions every tick: the
 minimum pairwise distance, the contacts (a pair closer than the sum of the radii), each
-vehicle's distance to its goal; `--summary FILE` writes them as JSON.
+vehicle's distance to its goal; `--summary FILE` writes them as JSON, with every tick's positions
+(`python -m bench.report.fleet` draws them).
 """
 
 from __future__ import annotations
@@ -62,10 +63,15 @@ class FleetRecord:
     arrived_t: dict[str, float | None] = field(default_factory=dict)
     goal_error_m: dict[str, float | None] = field(default_factory=dict)
     tick_ms: list[float] = field(default_factory=list)  # wall time of one vehicle's tick
+    trace_t: list[float] = field(default_factory=list)  # every tick: t and each position
+    trace: dict[str, list[list[float] | None]] = field(default_factory=dict)
     _touching: set[tuple[int, int]] = field(default_factory=set)
 
     def observe(self, t: float, positions: list[np.ndarray | None], goals: list) -> None:
         self.t = t
+        self.trace_t.append(round(t, 6))
+        for name, p in zip(self.names, positions, strict=True):
+            self.trace.setdefault(name, []).append(None if p is None else p.round(4).tolist())
         for i in range(len(positions)):
             for j in range(i + 1, len(positions)):
                 a, b = positions[i], positions[j]
@@ -105,6 +111,7 @@ class FleetRecord:
             "tick_ms_p50": float(np.percentile(ms, 50)),
             "tick_ms_p99": float(np.percentile(ms, 99)),
             "neighbours": hoods,
+            "trace": {"t": self.trace_t, "positions": self.trace},
         }
 
 
