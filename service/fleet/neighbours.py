@@ -191,6 +191,11 @@ class Neighbourhood:
         # t - t_plan of every plan a solve used (its plan clock's seconds): how old a
         # neighbour's plan is when it is avoided, the fleet's end-to-end latency in ticks
         self.ages: deque[float] = deque(maxlen=10000)
+        # (instance, t_plan, clock()) when a plan was accepted and when a solve first used it:
+        # with the publisher's clock, the delivery and publish-to-use latencies (fleet/run.py)
+        self.heard: deque[tuple[str, float, float]] = deque(maxlen=10000)
+        self.used: deque[tuple[str, float, float]] = deque(maxlen=10000)
+        self._first_use: dict[str, float] = {}
         self.own_shape: Shape | None = None  # this vehicle's position component (slots.py)
         self.last_position: np.ndarray | None = None  # its latest, to order the slots by
 
@@ -243,6 +248,7 @@ class Neighbourhood:
             if entry.plan is None or plan.t >= entry.plan.t:  # an older plan arriving late: not
                 entry.plan = plan
             self.accepted += 1
+            self.heard.append((instance, plan.t, self.clock()))
         return True
 
     def alive(self, instance: str, present: bool) -> None:
@@ -278,6 +284,9 @@ class Neighbourhood:
                 continue
             found.append((name, window(plan, t, dt, count, self.spec)))
             self.ages.append(t - plan.t)
+            if self._first_use.get(name) != plan.t:  # a plan's first solve: the latency's end
+                self._first_use[name] = plan.t
+                self.used.append((name, plan.t, self.clock()))
         if own_position is not None:
             p = np.asarray(own_position, dtype=float)[: self.d]
             found.sort(key=lambda nw: float(np.linalg.norm(nw[1][0][0] - p)))

@@ -208,6 +208,7 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             from service.commands.run import _start_dashboard
 
             dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
+        sent: dict[tuple[str, float], float] = {}  # (instance, plan t) -> when it was put
         for (name, problem, _), svc in zip(problems, services, strict=True):
             inst = svc.instances[name]
             vehicles.append(
@@ -216,7 +217,7 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
                     inst.claim("sim"),
                     instance=name,
                     rate_hz=rate,
-                    publish=svc.publisher(name),
+                    publish=_timed(svc.publisher(name), name, sent),
                     plan_of=inst.plan,
                     wind=args.wind,
                     noise_std=args.noise,
@@ -248,6 +249,8 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
                     "rejected": dict(hood.rejected),
                     "plan_age_s_median": float(np.median(ages)),
                     "plan_age_s_max": float(np.max(ages)),
+                    **_latencies("delivery", hood.heard, sent),
+                    **_latencies("publish_to_use", hood.used, sent),
                 }
         summary = record.summary(hoods)
         print(
@@ -272,6 +275,34 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             svc.close()
         for proc in reversed(routers):
             proc.stop()
+
+
+def _timed(publish, name: str, sent: dict):  # noqa: ANN001, ANN202
+    """`publish` that notes when each plan was put (monotonic: one clock in this process)."""
+
+    def put(suffix: str, msg) -> None:  # noqa: ANN001
+        if suffix == "plan":
+            sent[(name, round(float(msg.t), 6))] = time.monotonic()
+        publish(suffix, msg)
+
+    return put
+
+
+def _latencies(what: str, events, sent: dict) -> dict[str, float | None]:  # noqa: ANN001
+    """Median, p99 and max ms from each plan's put to `events` (instance, t, monotonic)."""
+    ms = [
+        (at - sent[(inst, round(t, 6))]) * 1e3
+        for inst, t, at in list(events)
+        if (inst, round(t, 6)) in sent
+    ]
+    if not ms:
+        return {f"{what}_ms_median": None, f"{what}_ms_p99": None, f"{what}_ms_max": None}
+    a = np.asarray(ms)
+    return {
+        f"{what}_ms_median": float(np.median(a)),
+        f"{what}_ms_p99": float(np.percentile(a, 99)),
+        f"{what}_ms_max": float(np.max(a)),
+    }
 
 
 def _start_routers(n: int, first: str, scheme: str, secure, out: list) -> list[str]:  # noqa: ANN001

@@ -151,12 +151,18 @@ def test_a_neighbour_without_liveliness_is_dropped_after_the_timeout() -> None:
 
 
 def test_the_age_of_each_plan_used_is_kept() -> None:
-    hood = Neighbourhood(SPEC, "rover_a", 2)
+    now = [10.0]
+    hood = Neighbourhood(SPEC, "rover_a", 2, clock=lambda: now[0])
     hood.set_shape("rover_b", SE2)
     hood.offer("rover_b", plan_json(1.0, [0.0, 0.0]))
+    now[0] = 10.02
     hood.windows(1.3, 0.1, 3)
+    now[0] = 10.2
     hood.windows(1.5, 0.1, 3)
     assert list(hood.ages) == pytest.approx([0.3, 0.5])
+    # when it was heard, and when a solve first used it (not again at the second solve)
+    assert list(hood.heard) == [("rover_b", 1.0, 10.0)]
+    assert list(hood.used) == [("rover_b", 1.0, 10.02)]
 
 
 def test_a_plan_of_another_problem_waits_for_its_problem_info() -> None:
