@@ -218,8 +218,8 @@ class Neighbourhood:
 
     def offer(self, instance: str, payload: bytes | str, now: float | None = None) -> bool:
         """A plan heard from `instance`: kept if believed (True), else counted in `rejected`.
-        `now`: the plan clock's time, for the future check (default: the plan's own t, which
-        only the solve's later check_plausible can refuse as ahead)."""
+        `now`: the plan clock's time, for the future check (default: the plan's own t, so only
+        its speed is checked here; `windows` leaves out a plan ahead of the solve's t)."""
         if not self.matches(instance):
             return False
         with self._lock:
