@@ -1,0 +1,281 @@
+"""A fleet over Zenoh (docs/fleet.md): vehicles that avoid each other through the plans they
+publish; a neighbour whose plans are NaN is ignored, counted and flown around, and dropped once
+its liveliness token is gone."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from schemas.keys import PLAN, key
+from schemas.load import load_problem
+from service.processes import endpoint, free_port, python_cli
+
+pytestmark = pytest.mark.timeout(120)
+A, B = "problems/fleet/rover_a.yaml", "problems/fleet/rover_b.yaml"
+
+
+def _fleet(summary: Path, *extra: str) -> subprocess.Popen:
+    # rover a and b swap opposite corners of the 4-rover scenario head-on; they pass the
+    # centre at ~6.2 s (simulated), run 6x faster than real time
+    cmd = [*python_cli(), "run", A, B, "--duration", "6.6", "--speed", "6", "--no-dashboard"]
+    cmd += ["--listen", endpoint(free_port()), "--summary", str(summary), *extra]
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+
+
+def _finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate(timeout=10)
+    return proc.returncode, out, err
+
+
+def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) -> None:
+    heard, deaf = tmp_path / "heard.json", tmp_path / "deaf.json"
+    procs = [_fleet(heard), _fleet(deaf, "--no-neighbours")]  # both at once: one wall budget
+    results = [_finish(p, 90) for p in procs]
+    for code, out, err in results:
+        assert code == 0, err[-3000:]
+        assert "fleet stopped at t = 6.6 s" in out, out
+    spec = load_problem(A).neighbours
+    assert spec is not None
+    with_them, without = json.loads(heard.read_text()), json.loads(deaf.read_text())
+    # hearing each other: the goal of issue 25, 2 r + margin - 0.05 m
+    assert with_them["min_distance_m"] >= spec.safe_distance - 0.05, with_them
+    assert with_them["contacts"] == 0
+    for name in with_them["vehicles"]:
+        assert with_them["neighbours"][name]["accepted"] > 0  # it did hear the other
+    # not hearing each other, the same problems pass through each other's bodies
+    assert without["min_distance_m"] < spec.radius + spec.own_radius, without
+    assert without["contacts"] >= 1
+    assert all(v["accepted"] == 0 for v in without["neighbours"].values())
+
+
+def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
+    from schemas.load import parse_problem
+    from service.server import Service
+    from service.sim.inprocess import InProcessVehicle
+
+    a_text, b_text = Path(A).read_text(), Path(B).read_text()
+    a, b = parse_problem(a_text, A), parse_problem(b_text, B)
+    here = endpoint(free_port())
+    # unique instance names: parallel tests never hear each other's rovers
+    tag = f"{os.getpid()}_{time.monotonic_ns() % 10**6}"
+    name_a, name_b = f"fleet_rover_a_{tag}", f"fleet_rover_b_{tag}"
+    svc_a = Service([(name_a, a, a_text)], listen=[here]).start()
+    svc_b = Service([(name_b, b, b_text)], listen=[], connect=[here]).start()
+    try:
+        inst = svc_a.instances[name_a]
+        hood = inst.neighbours
+        assert hood is not None and hood.matches(name_b)
+        vehicle = InProcessVehicle(a, inst.claim("sim"), instance=name_a)
+        # b stands 1.2 m ahead on a's line: one good plan, then only NaN ones
+        x0, yaw = np.array(a.initial_state["pose"][:2]), a.initial_state["pose"][2]
+        ahead = (x0 + 1.2 * np.array([np.cos(yaw), np.sin(yaw)])).tolist()
+        good = {"t": 0.0, "status": "ok", "states": [{"pose": [*ahead, 0.0]}] * 21}
+        put = svc_b.session.put  # type: ignore[union-attr]
+        deadline = time.monotonic() + 10.0
+        while name_b not in hood.plans() and time.monotonic() < deadline:
+            put(key(name_b, PLAN), json.dumps(good))  # until b's ProblemInfo was read
+            time.sleep(0.05)
+        assert name_b in hood.plans(), "rover a never heard rover b"
+        nearest = np.inf
+        for k in range(25):
+            bad = {"t": 0.1 * k, "status": "ok", "states": [{"pose": [np.nan, 0.0, 0.0]}] * 21}
+            put(key(name_b, PLAN), json.dumps(bad))  # Python writes the NaN literal
+            time.sleep(0.02)
+            vehicle.tick()
+            p = vehicle.plant.position()
+            nearest = min(nearest, float(np.linalg.norm(p - np.array(ahead))))
+        assert hood.rejected["non_finite"] >= 10, hood.rejected
+        assert vehicle.failures == 0 and vehicle.solves_ok == 25  # it kept flying
+        assert hood.plans()[name_b].t == 0.0  # the last good plan is what it avoids
+        assert nearest >= a.neighbours.safe_distance - 0.05, nearest  # type: ignore[union-attr]
+        assert np.linalg.norm(vehicle.plant.position() - x0) > 0.1  # and it did move
+        # b's service goes away (its liveliness token with it): dropped after drop_after
+        svc_b.close()
+        gone = time.monotonic()
+        while name_b in hood.plans() and time.monotonic() - gone < 5.0:
+            time.sleep(0.05)
+        waited = time.monotonic() - gone
+        assert name_b not in hood.plans()
+        assert waited >= a.neighbours.drop_after - 0.2, waited  # type: ignore[union-attr]
+        assert hood.windows(3.0, 0.1, 21) == [None] * a.neighbours.slots  # type: ignore[union-attr]
+    finally:
+        svc_b.close()
+        svc_a.close()
+
+
+def test_a_neighbour_killed_mid_flight_is_dropped_and_the_rover_flies_on() -> None:
+    from schemas.load import parse_problem
+    from service.server import Service
+    from service.sim.inprocess import InProcessVehicle
+    from tests.system.zenoh_helpers import serve
+
+    a_text = Path(A).read_text()
+    a = parse_problem(a_text, A)
+    spec = a.neighbours
+    assert spec is not None
+    port_a = free_port()
+    svc_a = Service([("fleet_rover_a", a, a_text)], listen=[endpoint(port_a)]).start()
+    try:
+        inst = svc_a.instances["fleet_rover_a"]
+        hood = inst.neighbours
+        assert hood is not None
+        vehicle = InProcessVehicle(a, inst.claim("sim"), instance="fleet_rover_a")
+        # rover b in its own process, which solves each state put and publishes its plan
+        with serve(B, "--listen", endpoint(free_port()), "--connect", endpoint(port_a)) as b:
+            b_state = json.dumps({"state": parse_problem(Path(B).read_text()).initial_state})
+            deadline = time.monotonic() + 20.0
+            while "fleet_rover_b" not in hood.plans() and time.monotonic() < deadline:
+                svc_a.session.put(key("fleet_rover_b", "state"), b_state)  # type: ignore[union-attr]
+                time.sleep(0.1)
+            assert "fleet_rover_b" in hood.plans(), hood.rejected
+            os.kill(b.pid, signal.SIGKILL)  # no goodbye: its token goes with its connection
+            killed = time.monotonic()
+            while "fleet_rover_b" in hood.plans() and time.monotonic() - killed < 10.0:
+                vehicle.tick()  # flying on meanwhile, b's last plan stale and growing
+                time.sleep(0.05)
+            assert "fleet_rover_b" not in hood.plans()
+            assert time.monotonic() - killed >= spec.drop_after - 0.2
+        for _ in range(5):
+            vehicle.tick()
+        assert vehicle.ticks >= 10 and vehicle.failures == 0
+        assert hood.windows(vehicle.sim_time, 0.1, 21) == [None] * spec.slots
+    finally:
+        svc_a.close()
+
+
+def test_the_dashboard_reads_the_fleets_clearances_from_its_plans() -> None:
+    from schemas.load import parse_problem
+    from schemas.messages import SolveRequest
+    from service.server import Service
+    from web.feed import Feed
+    from web.fleet import FleetClearances
+
+    here = endpoint(free_port())
+    services = []
+    try:
+        for i, path in enumerate((A, B)):
+            text = Path(path).read_text()
+            p = parse_problem(text, path)
+            svc = Service([(p.name, p, text)], listen=[] if i else [here], connect=[here] * i)
+            services.append(svc.start())
+        feed = Feed(here)
+        feed.open()
+        try:
+            fleet = FleetClearances(feed)
+            deadline = time.monotonic() + 15.0
+            while len(fleet.positions()) < 2 and time.monotonic() < deadline:
+                for svc in services:  # a solve publishes a plan, as a flying vehicle's does
+                    inst = next(iter(svc.instances.values()))
+                    reply = inst.solve(SolveRequest(state=inst.problem.initial_state, t=0.0))
+                    svc.publish(inst.name, "plan", inst.plan(reply))
+                fleet.refresh()
+                time.sleep(0.1)
+            a, b = (np.array(load_problem(f).initial_state["pose"][:2]) for f in (A, B))
+            line = fleet.line("fleet_rover_a")
+            assert line == f"**fleet** nearest: `fleet_rover_b` {np.linalg.norm(a - b):.2f} m"
+        finally:
+            feed.close()
+    finally:
+        for svc in reversed(services):
+            svc.close()
+
+
+def test_a_swap_to_a_problem_with_neighbours_starts_hearing_them() -> None:
+    from schemas.load import parse_problem
+    from schemas.messages import SolveRequest
+    from service.server import Service
+
+    here = endpoint(free_port())
+    rover = Path("problems/rover.yaml").read_text()  # no neighbours (a kernel the suite shares)
+    b_text = Path(B).read_text()
+    b = parse_problem(b_text, B)
+    svc = Service([("swapped", parse_problem(rover, "rover.yaml"), rover)], listen=[here])
+    svc_b = Service([(b.name, b, b_text)], listen=[], connect=[here])
+    try:
+        svc.start()
+        svc_b.start()
+        inst = svc.instances["swapped"]
+        assert inst.neighbours is None
+        inst.swap(Path(A).read_text())
+        hood = inst.neighbours
+        assert hood is not None and hood.matches("fleet_rover_b")
+        inst_b = svc_b.instances[b.name]
+        deadline = time.monotonic() + 15.0
+        while "fleet_rover_b" not in hood.plans() and time.monotonic() < deadline:
+            reply = inst_b.solve(SolveRequest(state=b.initial_state, t=0.0))
+            svc_b.publish(b.name, "plan", inst_b.plan(reply))
+            time.sleep(0.1)
+        assert "fleet_rover_b" in hood.plans(), hood.rejected
+    finally:
+        svc_b.close()
+        svc.close()
+
+
+def test_in_secure_mode_only_services_plans_are_believed(tmp_path: Path) -> None:
+    from schemas.load import parse_problem
+    from schemas.session import open_session, zenoh_config
+    from service.commands.certs import make_certs
+    from service.server import Service
+
+    make_certs(tmp_path)
+    here = endpoint(free_port(), "tls")
+    a_text, b_text = Path(A).read_text(), Path(B).read_text()
+    a, b = parse_problem(a_text, A), parse_problem(b_text, B)
+    svc_a = Service([(a.name, a, a_text)], listen=[here], secure=tmp_path)
+    svc_b = Service([(b.name, b, b_text)], listen=[], connect=[here], secure=tmp_path)
+    planner = None
+    try:
+        svc_a.start()
+        svc_b.start()
+        hood = svc_a.instances[a.name].neighbours
+        assert hood is not None
+        planner = open_session(
+            zenoh_config(mode="client", listen=[], connect=[here], secure=tmp_path, role="planner")
+        )
+        # its link works: it reads a problem (a viewer's right)
+        got = [r.ok for r in planner.get(key(a.name, "problem"), timeout=5.0)]
+        assert any(r is not None for r in got)
+        fake = json.dumps({"t": 0.0, "status": "ok", "states": [{"pose": [0.0, 0.0, 0.0]}] * 21})
+        for _ in range(15):  # a planner may stream states and solve, not publish plans
+            planner.put(key(b.name, PLAN), fake)
+            time.sleep(0.1)
+        assert b.name not in hood.plans() and hood.needs_shape() == [] and not hood.accepted
+        deadline = time.monotonic() + 10.0  # the same bytes from a service are heard
+        while b.name not in hood.plans() and time.monotonic() < deadline:
+            svc_b.session.put(key(b.name, PLAN), fake)  # type: ignore[union-attr]
+            time.sleep(0.1)
+        assert b.name in hood.plans()
+    finally:
+        if planner is not None:
+            planner.close()
+        svc_b.close()
+        svc_a.close()
+
+
+def test_across_two_routers_the_rovers_hear_each_other_and_keep_apart(tmp_path: Path) -> None:
+    # rover a is a client of one router, rover b of the other: every plan crosses both
+    summary = tmp_path / "routers.json"
+    code, out, err = _finish(_fleet(summary, "--routers", "2"), 90)
+    assert code == 0, err[-3000:]
+    assert "2 routers" in out, out
+    got = json.loads(summary.read_text())
+    spec = load_problem(A).neighbours
+    assert spec is not None
+    assert got["min_distance_m"] >= spec.safe_distance - 0.05, got
+    assert got["contacts"] == 0
+    assert all(v["accepted"] > 0 for v in got["neighbours"].values()), got["neighbours"]
