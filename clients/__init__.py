@@ -6,6 +6,7 @@
         print(c.instances())                                   # ['circle', ...]
         reply = c.solve("circle", {"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, 0]}, t=0.0)
         print(reply.status, reply.controls[0])
+        fast = c.solve("circle", x0, t=0.05, detail="first_control")  # controls == [u_0] only
         sub = c.subscribe_plan("circle", lambda plan: print(plan.seq, plan.status))
         stream = c.stream_state("circle")
         stream.send({"R": [1, 0, 0, 0], "p": [2, 0, 1], "v": [0, 1.5, 0]}, t=0.05)
@@ -47,6 +48,7 @@ from schemas.keys import (
     key,
 )
 from schemas.messages import (
+    Detail,
     ErrorReply,
     ObstacleUpdate,
     ObstacleUpdates,
@@ -76,6 +78,7 @@ __all__ = [
     "UnknownInstance",
     "StateStream",
     "Subscription",
+    "solve_body",
     "DEFAULT_ENDPOINT",
 ]
 
@@ -252,16 +255,16 @@ class Client:
         *,
         obstacles: Iterable[ObstacleUpdate | Mapping[str, Any]] | None = None,
         reference: list[State] | None = None,
+        detail: Detail = "full",
         timeout: float | None = None,
     ) -> SolveReply:
-        """One solve of x0 = state at time t; GraphmpcError if the service rejects it."""
-        req = SolveRequest(
-            state=_plain(state),
-            t=t,
-            obstacles=[_obstacle(o) for o in obstacles] if obstacles is not None else None,
-            reference=[_plain(r) for r in reference] if reference is not None else None,
-        )
-        body = req.model_dump_json(exclude_none=True).encode()
+        """One solve of x0 = state at time t; GraphmpcError if the service rejects it.
+
+        detail (SolveRequest.detail): "full" (everything, the default), "plan" (controls and
+        states, no residuals, constraints, reference or obstacles) or "first_control"
+        (controls == [u_0], no states): what the reply carries, and its size.
+        """
+        body = solve_body(state, t, obstacles, reference, detail)
         return SolveReply.model_validate_json(self.request(instance, SOLVE, body, timeout))
 
     def get_problem(self, instance: str, *, timeout: float | None = None) -> ProblemInfo:
@@ -388,6 +391,26 @@ class Client:
         raise UnknownInstanceError(
             "unknown_instance", f"not alive after {timeout:g} s", None, instance
         )
+
+
+def solve_body(
+    state: State,
+    t: float = 0.0,
+    obstacles: Iterable[ObstacleUpdate | Mapping[str, Any]] | None = None,
+    reference: list[State] | None = None,
+    detail: Detail = "full",
+) -> bytes:
+    """The SolveRequest JSON Client.solve sends (validated here: the models are shared)."""
+    req = SolveRequest(
+        state=_plain(state),
+        t=t,
+        obstacles=[_obstacle(o) for o in obstacles] if obstacles is not None else None,
+        reference=[_plain(r) for r in reference] if reference is not None else None,
+        detail=detail,
+    )
+    # a full request leaves detail out: what it was before there was one (any service)
+    exclude = {"detail"} if detail == "full" else None
+    return req.model_dump_json(exclude_none=True, exclude=exclude).encode()
 
 
 def _obstacle(o: ObstacleUpdate | Mapping[str, Any]) -> ObstacleUpdate:

@@ -30,6 +30,10 @@ SolveStatus = Literal[
     "constraint_violation",
 ]
 OK_STATUSES = ("converged", "ok", "max_iterations", "deadline")
+# How much of a solve a reply carries (SolveRequest.detail). Every level has every field (the
+# JSON Schema's required ones): a lower level leaves the ones it drops empty.
+Detail = Literal["first_control", "plan", "full"]
+DETAILS: tuple[Detail, ...] = ("first_control", "plan", "full")
 # statuses whose controls may be flown: the OK ones and a plan that bends a soft constraint
 USABLE_STATUSES = (*OK_STATUSES, "constraint_violation")
 
@@ -88,6 +92,14 @@ class SolveRequest(Inbound):
     reference: list[Components] | None = Field(
         None, description="override: N+1 reference states, each keyed by component"
     )
+    detail: Detail = Field(
+        "full",
+        description="how much of the solve the reply carries. full: everything (a Solution). "
+        "plan: controls u_0..u_{N-1} and states x_0..x_N, with status, t, cost, iterations, "
+        "solve_ms, dynamics_defect(_step), message and catalogue_id; reference, obstacles, "
+        "residuals and constraints left empty. first_control: as plan with controls = [u_0] and "
+        "states empty. The plan published on .../plan is always full",
+    )
 
     @field_validator("state")
     @classmethod
@@ -118,6 +130,9 @@ class StateUpdate(SolveRequest):
     """Put on graphmpc/@v1/<instance>/state: the service solves and publishes a Plan."""
 
     seq: int = Field(0, ge=0, description="sender's counter, echoed in the Plan")
+    detail: Literal["full"] = Field(
+        "full", description="a state's answer is the Plan on .../plan, always full"
+    )
 
 
 class ObstaclePrediction(Message):
@@ -174,6 +189,9 @@ class Solution(Message):
 
 class SolveReply(Solution):
     instance: str
+    detail: Detail = Field(
+        "full", description="the request's detail: what the empty fields of a lower level mean"
+    )
 
 
 class Plan(SolveReply):

@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from schemas.load import ProblemError, error_line, field_path
-from schemas.messages import ErrorReply
+from schemas.messages import ErrorReply, SolveReply
 from service.errors import InputError
 
 M = TypeVar("M", bound=BaseModel)
@@ -142,3 +142,26 @@ def error_reply(exc: BaseException) -> ErrorReply:
 
 def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
+
+
+# what each lower detail level leaves empty (SolveRequest.detail documents the levels)
+_PLAN_EMPTY = {"reference": [], "obstacles": [], "residuals": {}, "constraints": []}
+
+
+def reply_at(reply: SolveReply, detail: str) -> SolveReply:
+    """The reply a client asked for: `reply` itself at full, else a copy with what the level
+    drops left empty. Constructed, not validated: every value is the service's own."""
+    if detail == "full":
+        return reply
+    fields = dict(reply.__dict__, **_PLAN_EMPTY, detail=detail)
+    if detail == "first_control":
+        fields["controls"], fields["states"] = reply.controls[:1], []
+    return SolveReply.model_construct(**fields)
+
+
+def plan_json(full_reply: bytes, seq: int) -> bytes:
+    """The Plan of a full SolveReply's JSON without encoding it again: a Plan is the reply and
+    its seq, its last field (tests/unit/test_reply_detail.py holds this to encode(Plan))."""
+    if not full_reply.endswith(b"}"):
+        raise ValueError("not a JSON object")
+    return b'%s,"seq":%d}' % (full_reply[:-1], seq)

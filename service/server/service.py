@@ -224,9 +224,17 @@ class Service:
 
     # ------------------------------------------------------------------------------ publish
 
-    def publish(self, instance: str, suffix: str, msg: BaseModel) -> None:
-        """Put msg JSON on graphmpc/@v1/<instance>/<suffix> (publishers declared once)."""
-        k = key(instance, suffix)
+    def publish(self, instance: str, suffix: str, msg: BaseModel | bytes) -> None:
+        """Put msg JSON (or JSON bytes already encoded) on graphmpc/@v1/<instance>/<suffix>."""
+        self._publisher(key(instance, suffix)).put(msg if isinstance(msg, bytes) else encode(msg))
+
+    def subscribed(self, instance: str, suffix: str) -> bool:
+        """Whether a subscriber anywhere matches graphmpc/@v1/<instance>/<suffix> now (a put
+        without one goes nowhere: what it would cost to encode can be saved)."""
+        return bool(self._publisher(key(instance, suffix)).matching_status.matching)
+
+    def _publisher(self, k: str) -> Any:
+        """The publisher of key k, declared once."""
         pub = self._publishers.get(k)
         if pub is None:
             with self._pub_lock:
@@ -236,7 +244,7 @@ class Service:
                 if pub is None:
                     pub = self.session.declare_publisher(k, encoding=JSON)
                     self._publishers[k] = pub
-        pub.put(encode(msg))
+        return pub
 
     def publisher(self, instance: str) -> Callable[[str, BaseModel], None]:
         """publish(suffix, msg) bound to one instance, as the MAVSDK bridge takes it."""

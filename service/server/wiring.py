@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import TYPE_CHECKING, Any, Protocol
 
 from pydantic import BaseModel
@@ -16,8 +17,9 @@ from schemas.keys import ALIVE, ERROR, JSON, PLAN, PROBLEM, SOLVE, SWAP, key
 from schemas.load import ProblemError
 from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, SolveRequest, StateUpdate
 from service.errors import InputError
-from service.server.codec import decode, encode, error_reply
+from service.server.codec import decode, encode, error_reply, plan_json, reply_at
 from service.server.instance import Instance
+from service.server.profile import StageProfile
 from service.server.workers import Mailbox, QueryQueue
 
 if TYPE_CHECKING:
@@ -33,7 +35,9 @@ class Host(Protocol):
     session: zenoh.Session | None
     stats: dict[str, int]
 
-    def publish(self, instance: str, suffix: str, msg: BaseModel) -> None: ...
+    def publish(self, instance: str, suffix: str, msg: BaseModel | bytes) -> None: ...
+
+    def subscribed(self, instance: str, suffix: str) -> bool: ...
 
 
 def _payload(query: zenoh.Query) -> bytes:
@@ -54,8 +58,12 @@ class Wiring:
     def __init__(self, service: Host, inst: Instance, max_queue: int):
         self.inst = inst
         self.service = service
-        self.solves: QueryQueue[zenoh.Query] = QueryQueue(
-            f"solve-{inst.name}", self._answer_solve, max_queue, on_drop=self._answer_closing
+        # each query with the time its callback handed it over (StageProfile's first stamp)
+        self.solves: QueryQueue[tuple[zenoh.Query, float]] = QueryQueue(
+            f"solve-{inst.name}",
+            self._answer_solve,
+            max_queue,
+            on_drop=lambda item: self._answer_closing(item[0]),
         )
         # Problem get/swap get their own worker: a swap compiles for a while, and solves must
         # not queue behind it (only the final pointer swap takes a lock, a short one).
@@ -70,6 +78,7 @@ class Wiring:
         self.token: Any = None
         self._token_lock = threading.Lock()
         self.withdrawn = False  # the token is down while the instance cannot answer
+        self.profile: StageProfile | None = None  # set by the Zenoh bench only
 
     def watch(self) -> None:
         """Withdraw the alive token while a solve overruns `unresponsive_s`; restore it after.
@@ -116,7 +125,7 @@ class Wiring:
         try:
             if self._too_large(query):
                 return
-            if not self.solves.offer(query):
+            if not self.solves.offer((query, time.perf_counter())):
                 self.service.stats["busy"] += 1
                 with query:
                     reply_error(query, ErrorReply(code="busy", message=self._busy_message()))
@@ -164,11 +173,16 @@ class Wiring:
 
     # Workers.
 
-    def _answer_solve(self, query: zenoh.Query) -> None:
+    def _answer_solve(self, item: tuple[zenoh.Query, float]) -> None:
+        query, handed = item
+        clock = time.perf_counter
+        stamps = [handed, clock()]
         with query:
             try:
                 request = decode(_payload(query), SolveRequest)
+                stamps.append(clock())
                 reply = self.inst.solve_external(request)
+                stamps.append(clock())
             except Exception as e:
                 if not isinstance(e, InputError):
                     log.exception("instance %s: solve failed", self.inst.name)
@@ -176,16 +190,31 @@ class Wiring:
                 reply_error(query, error_reply(e))
                 return
             self.service.stats["solves"] += 1
+            detail = request.detail
+            answer = reply_at(reply, detail)
+            stamps.append(clock())
+            body = encode(answer)
+            stamps.append(clock())
             try:
-                query.reply(key(self.inst.name, SOLVE), encode(reply), encoding=JSON)
+                query.reply(key(self.inst.name, SOLVE), body, encoding=JSON)
             except Exception as e:
                 log.debug("reply failed: %s", e)
+            stamps.append(clock())
+        stamps.append(clock())
         # the query is finalised (the client has its answer): now the dashboard's copy, as a
-        # Plan with seq 0 (state puts carry the sender's seq)
+        # Plan with seq 0 (state puts carry the sender's seq), always at full detail. A full
+        # reply's JSON is the Plan's but for its seq; a lower level's Plan is encoded only if
+        # someone subscribes (Zenoh would drop it unsent otherwise).
         try:
-            self.service.publish(self.inst.name, PLAN, self.inst.plan(reply))
+            if detail == "full":
+                self.service.publish(self.inst.name, PLAN, plan_json(body, 0))
+            elif self.service.subscribed(self.inst.name, PLAN):
+                self.service.publish(self.inst.name, PLAN, self.inst.plan(reply))
         except Exception as e:  # noqa: BLE001 - a failed publish must not hurt the service
             log.debug("plan publish failed: %s", e)
+        if self.profile is not None:
+            stamps.append(clock())
+            self.profile.record(detail, tuple(stamps), reply.solve_ms)
 
     def _answer_problem(self, item: tuple[str, zenoh.Query]) -> None:
         kind, query = item

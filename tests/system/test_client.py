@@ -66,6 +66,33 @@ def test_solve_takes_numpy_and_tuples(client):
     assert reply.instance == "two" and reply.t == 0.5
 
 
+def test_detail_levels_and_the_full_plan_published_behind_each(client):
+    plans: list = []
+    with client.subscribe_plan("two", plans.append):
+        time.sleep(0.3)  # the subscriber is known to the service before the first solve
+        replies = {
+            d: client.solve("two", X0, t=0.05 * i, detail=d)
+            for i, d in enumerate(("full", "plan", "first_control"))
+        }
+        deadline = time.monotonic() + 10
+        while len(plans) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    full, plan, first = replies["full"], replies["plan"], replies["first_control"]
+    steps = PROBLEM.horizon.steps
+    assert (full.detail, len(full.controls), len(full.states)) == ("full", steps, steps + 1)
+    assert full.residuals and full.reference
+    assert (plan.detail, len(plan.controls), len(plan.states)) == ("plan", steps, steps + 1)
+    assert (first.detail, len(first.controls), first.states) == ("first_control", 1, [])
+    for low in (plan, first):
+        assert (low.residuals, low.reference, low.constraints) == ({}, [], [])
+        assert low.status in ("ok", "converged") and low.catalogue_id == full.catalogue_id
+    # the dashboard's copy of every one is the full plan, in the order of the replies
+    assert [p.t for p in plans] == [0.0, 0.05, 0.1]
+    assert all(p.detail == "full" and p.seq == 0 and p.residuals for p in plans)
+    assert plans[0].model_dump(exclude={"seq"}) == full.model_dump()
+    assert plans[2].controls[:1] == first.controls and len(plans[2].states) == steps + 1
+
+
 def test_unknown_instance_and_bad_input(client):
     with pytest.raises(UnknownInstanceError) as e:
         client.solve("three", X0)

@@ -1,0 +1,119 @@
+"""SolveRequest.detail: what each level's reply carries, built from the service's own reply
+without validation, and the Plan's JSON made from a full reply's without encoding it again."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from pydantic import ValidationError
+
+from clients import solve_body
+from schemas.messages import (
+    DETAILS,
+    ConstraintReport,
+    ObstaclePrediction,
+    Plan,
+    SolveReply,
+    SolveRequest,
+    StateUpdate,
+)
+from service.errors import InputError
+from service.server.codec import decode, encode, plan_json, reply_at
+
+N = 4
+DROPPED = {"reference": [], "obstacles": [], "residuals": {}, "constraints": []}
+
+
+def _reply() -> SolveReply:
+    """A full reply shaped as the service builds one (constructed, as the solver does)."""
+    point = {"R": [1.0, 0.0, 0.0, 0.0], "p": [2.0, 0.0, 1.0], "v": [0.0, 1.5, 0.0]}
+    return SolveReply.model_construct(
+        status="constraint_violation",
+        t=0.25,
+        controls=[{"thrust": [9.8 + k], "omega": [0.0, 0.1 * k, 0.0]} for k in range(N)],
+        states=[{**point, "p": [2.0, 0.1 * k, 1.0]} for k in range(N + 1)],
+        reference=[point] * (N + 1),
+        obstacles=[
+            ObstaclePrediction.model_construct(
+                name="ball", shape="sphere", radius=0.3, margin=0.1, positions=[[0, 2, 1]] * 5
+            )
+        ],
+        cost=1.5,
+        iterations=2,
+        solve_ms=3.25,
+        residuals={f"dynamics[{k}]": 0.01 * k for k in range(N)} | {"vcbf[ball][1]": 2.0},
+        constraints=[
+            ConstraintReport.model_construct(
+                name="vcbf[ball][1]", kind="vcbf", violation=0.2, multiplier=1.0
+            )
+        ],
+        dynamics_defect=1e-3,
+        dynamics_defect_step=2,
+        message="vcbf[ball][1] violated",
+        catalogue_id="abc123",
+        instance="circle",
+    )
+
+
+def test_full_is_the_reply_itself_and_encodes_as_before():
+    reply = _reply()
+    assert reply_at(reply, "full") is reply
+    data = json.loads(encode(reply))
+    assert data["detail"] == "full" and len(data["controls"]) == N and data["residuals"]
+    # every field a client reads is there, as the schema requires, and it validates
+    assert SolveReply.model_validate(data).model_dump() == data
+
+
+@pytest.mark.parametrize("detail", ["plan", "first_control"])
+def test_lower_levels_keep_every_field_and_empty_only_what_they_drop(detail):
+    reply = _reply()
+    data = json.loads(encode(reply_at(reply, detail)))
+    full = json.loads(encode(reply))
+    assert set(data) == set(full) == set(SolveReply.model_fields)
+    assert data["detail"] == detail
+    kept = set(full) - set(DROPPED) - {"controls", "states", "detail"}
+    assert {k: data[k] for k in kept} == {k: full[k] for k in kept}
+    assert {k: data[k] for k in DROPPED} == DROPPED
+    if detail == "plan":
+        assert (data["controls"], data["states"]) == (full["controls"], full["states"])
+    else:
+        assert (data["controls"], data["states"]) == (full["controls"][:1], [])
+    SolveReply.model_validate(data)  # a lower level is still a valid SolveReply
+    assert len(reply.residuals) == N + 1  # the service's own reply is not touched
+
+
+def test_first_control_of_a_plan_without_controls_is_empty():
+    reply = _reply().model_copy(update={"controls": [], "states": [], "status": "diverged"})
+    assert json.loads(encode(reply_at(reply, "first_control")))["controls"] == []
+
+
+@pytest.mark.parametrize("seq", [0, 7, 123456789])
+def test_the_plan_of_a_full_reply_is_its_json_and_seq(seq):
+    reply = _reply()
+    plan = Plan.model_construct(**reply.__dict__, seq=seq)
+    assert plan_json(encode(reply), seq) == encode(plan)
+    assert Plan.model_validate_json(plan_json(encode(reply), seq)).seq == seq
+
+
+def test_detail_is_validated_and_defaults_to_full():
+    assert decode(b'{"state": {}}', SolveRequest).detail == "full"
+    for d in DETAILS:
+        assert decode(json.dumps({"state": {}, "detail": d}).encode(), SolveRequest).detail == d
+    with pytest.raises(InputError) as e:
+        decode(b'{"state": {}, "detail": "everything"}', SolveRequest)
+    assert e.value.path == "detail" and "first_control" in e.value.message
+    # a state's answer is the published Plan, always full
+    with pytest.raises(InputError) as e:
+        decode(b'{"state": {}, "detail": "plan"}', StateUpdate)
+    assert e.value.path == "detail"
+    with pytest.raises(ValidationError):
+        SolveRequest(state={}, detail="first")
+
+
+def test_the_python_client_sends_detail_only_below_full():
+    x0 = {"p": (1, 2, 3)}
+    full = json.loads(solve_body(x0, 0.5))
+    assert full == {"state": {"p": [1.0, 2.0, 3.0]}, "t": 0.5}  # as before there was a detail
+    fast = json.loads(solve_body(x0, 0.5, detail="first_control"))
+    assert fast == {**full, "detail": "first_control"}
