@@ -73,7 +73,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="real-time iteration: graphmpc prepares each next tick after replying (untimed, "
         "reported as prepare ms), so the tick time is the feedback phase alone",
     )
-    p.add_argument("--zenoh", action="store_true", help="Zenoh round-trip overhead instead")
+    p.add_argument(
+        "--zenoh",
+        action="store_true",
+        help="Zenoh round trip instead: with one client, per detail level, interleaved with a "
+        "bare queryable, and the service's per-stage profile (bench/zenoh_roundtrip.py)",
+    )
     p.add_argument("--clients", type=int, default=4, help="concurrent clients with --zenoh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -185,22 +190,6 @@ def _num(x: float | None) -> str:
     return "-" if x is None or x != x else f"{x:.3f}"
 
 
-def _print_zenoh(result: dict) -> None:
-    """The round-trip result as key: value lines (nested mappings indented), not raw JSON."""
-
-    def walk(d: dict, indent: str) -> None:
-        for k, v in d.items():
-            if isinstance(v, dict):
-                print(f"{indent}{k}:")
-                walk(v, indent + "  ")
-            elif isinstance(v, list):
-                print(f"{indent}{k}: {len(v)} values")
-            else:
-                print(f"{indent}{k}: {f'{v:.3f}' if isinstance(v, float) else v}")
-
-    walk(result, "  ")
-
-
 def _print(result: dict, label: str = "") -> None:
     head = f"{result['problem']}{' ' + label if label else ''}, {result['ticks']} ticks"
     print(head)
@@ -287,11 +276,11 @@ def main(args: argparse.Namespace) -> int:
             return 2
         problem = with_barrier_sigma(problem, args.barrier_sigma)
     if args.zenoh:
+        from bench.zenoh_roundtrip import report
         from bench.zenoh_roundtrip import run as zenoh_run
 
         result = zenoh_run(args.file, args.ticks, args.clients)
-        print(f"{problem.name}: Zenoh round trip, {args.ticks} ticks, {args.clients} clients")
-        _print_zenoh(result)
+        print("\n".join(report(result)))
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(result, f, indent=2)

@@ -71,6 +71,20 @@ def test_solve_once(binary, port, tmp_path):
     assert reply.instance == "circle" and reply.t == 0.25
     assert reply.status in ("ok", "converged")
     assert reply.states[0]["p"] == pytest.approx(X0["p"], abs=1e-4)
+    # --detail first_control: the reply carries u_0 only
+    r = run(
+        binary, port, "--instance", "circle", "--state", str(state), "--detail", "first_control"
+    )
+    assert r.returncode == 0, r.stderr
+    first = SolveReply.model_validate_json(r.stdout)
+    assert (first.detail, len(first.controls), first.states, first.residuals) == (
+        "first_control",
+        1,
+        [],
+        {},
+    )
+    r = run(binary, port, "--instance", "circle", "--state", str(state), "--detail", "most")
+    assert r.returncode == 1 and "--detail must be one of" in r.stderr
 
 
 @pytest.mark.timeout(120)

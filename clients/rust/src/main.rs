@@ -4,7 +4,12 @@
 //!
 //!     graphmpc-client --instance circle --state state.json [--connect tcp/127.0.0.1:7447]
 //!                     [--t 0.0] [--timeout 10] [--stream N [--rate 20]]
+//!                     [--detail first_control|plan|full]
 //!                     [--secure DIR [--role viewer|planner|operator]]
+//!
+//! `--detail` sets SolveRequest.detail: how much of the solve the reply carries (default full,
+//! everything; plan: controls and states; first_control: controls = [u_0] only). A stream's
+//! answers are Plans, always full, so it takes no `--detail`.
 //!
 //! `--secure DIR` talks to `graphmpc serve --secure DIR` (docs/security.md): mutual TLS with the
 //! certificates of `graphmpc certs DIR` (ca.pem, <role>.pem, <role>.key), the same zenoh
@@ -27,6 +32,7 @@ use zenoh::{Config, Wait};
 
 const PREFIX: &str = "graphmpc/@v1";
 const ROLES: [&str; 3] = ["viewer", "planner", "operator"];
+const DETAILS: [&str; 3] = ["first_control", "plan", "full"];
 
 struct Args {
     instance: String,
@@ -39,12 +45,13 @@ struct Args {
     rate: f64,
     secure: Option<PathBuf>,
     role: String,
+    detail: Option<String>,
 }
 
 fn usage() -> &'static str {
     "usage: graphmpc-client --instance NAME --state FILE [--connect ENDPOINT]... \
      [--mode client|peer] [--t SECONDS] [--timeout SECONDS] [--stream N] [--rate HZ] \
-     [--secure DIR [--role viewer|planner|operator]]\n\
+     [--detail first_control|plan|full] [--secure DIR [--role viewer|planner|operator]]\n\
      FILE holds a SolveRequest ({\"state\": {...}, \"t\": ...}) or just the state map \
      ({\"R\": [1,0,0,0], \"p\": [...], \"v\": [...]}); '-' reads stdin.\n\
      DIR is the directory of `graphmpc certs` (ca.pem, ROLE.pem, ROLE.key) for a service \
@@ -63,6 +70,7 @@ fn parse_args() -> Result<Args, String> {
         rate: 20.0,
         secure: None,
         role: "planner".into(),
+        detail: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -84,6 +92,7 @@ fn parse_args() -> Result<Args, String> {
             "--rate" => args.rate = num(value()?)?,
             "--secure" => args.secure = Some(PathBuf::from(value()?)),
             "--role" => args.role = value()?,
+            "--detail" => args.detail = Some(value()?),
             "--stream" => {
                 let v = value()?;
                 args.stream = Some(
@@ -110,6 +119,17 @@ fn parse_args() -> Result<Args, String> {
             ROLES.join(", "),
             args.role
         ));
+    }
+    if let Some(detail) = &args.detail {
+        if !DETAILS.contains(&detail.as_str()) {
+            return Err(format!(
+                "--detail must be one of {}, got {detail}",
+                DETAILS.join(", ")
+            ));
+        }
+        if args.stream.is_some() && detail != "full" {
+            return Err("--detail: a stream's answers are Plans, always full".into());
+        }
     }
     if args.connect.is_empty() {
         let scheme = if args.secure.is_some() { "tls" } else { "tcp" };
@@ -143,6 +163,9 @@ fn read_request(args: &Args) -> Result<Value, String> {
     };
     if let Some(t) = args.t {
         request["t"] = json!(t);
+    }
+    if let Some(detail) = &args.detail {
+        request["detail"] = json!(detail);
     }
     Ok(request)
 }
