@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from schemas.problem import Problem
@@ -33,11 +35,16 @@ def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "st
                 "invalid_request", f"{man} component needs {s.wire} numbers", f"{path}.{name}"
             )
         arr = np.asarray(value, dtype=float)
-        if not np.all(np.isfinite(arr)):
+        if arr.ndim != 1:
+            raise InputError(
+                "invalid_request", f"{man} component needs {s.wire} numbers", f"{path}.{name}"
+            )
+        xs = arr.tolist()  # a few numbers: math on floats beats numpy's per-call cost here
+        if not all(map(math.isfinite, xs)):
             raise InputError("non_finite", "values must be finite numbers", f"{path}.{name}")
         if s.quaternion:  # its length and finiteness hold by now: the unit norm is left to check
             try:
-                s.check_wire(arr.tolist())
+                s.check_wire(xs)
             except ValueError as e:
                 raise InputError("not_unit_quaternion", str(e), f"{path}.{name}") from None
         out[name] = manifold(man).from_wire(arr)

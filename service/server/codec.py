@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from schemas.load import ProblemError, error_line, field_path
-from schemas.messages import ErrorReply, SolveReply
+from schemas.messages import ErrorReply, SolveReply, SolveRequest
 from service.errors import InputError
 
 M = TypeVar("M", bound=BaseModel)
@@ -88,8 +88,29 @@ def bad_value(node: Any) -> InputError | None:
     return None
 
 
+# Models whose JSON validation in one pass (pydantic-core parses and validates) accepts exactly
+# what the path of decode_exact does, NaN/inf and lone surrogates refused alike: no field where
+# strict JSON and strict Python validation differ (tuples, integers: the path below reads an
+# integer of over 18 digits as a float). A solve query is decoded at the solver's rate.
+ONE_PASS: frozenset[type[BaseModel]] = frozenset({SolveRequest})
+
+
 def decode(payload: bytes, model: type[M]) -> M:
-    """Parse and validate one message; InputError(code, message, path) on any failure."""
+    """Parse and validate one message; InputError(code, message, path) on any failure.
+
+    A ONE_PASS model without a backslash in its JSON (no escape, so no surrogate to find) is
+    tried in one pass first; whatever that refuses goes the exact path, which names why.
+    """
+    if model in ONE_PASS and 0 < len(payload) <= MAX_PAYLOAD and b"\\" not in payload:
+        try:
+            return model.model_validate_json(payload, strict=True)
+        except ValidationError:
+            pass
+    return decode_exact(payload, model)
+
+
+def decode_exact(payload: bytes, model: type[M]) -> M:
+    """decode's path for any message: JSON, then bad_value, then strict validation."""
     data = parse_json(payload)
     bad = bad_value(data)
     if bad is not None:

@@ -139,8 +139,6 @@ class Service:
                     f"{PREFIX}/*/{ALIVE}", self._on_alive, history=True
                 )
             )
-            for suffix in (SOLVE, PROBLEM, SWAP):
-                self._global.append(s.declare_queryable(f"{PREFIX}/*/{suffix}", self._on_unknown))
             for name, inst in self.instances.items():
                 w = Wiring(self, inst, self._max_queue)
                 self._wirings[name] = w
@@ -152,6 +150,12 @@ class Service:
                     s.declare_subscriber(key(name, STATE), w.on_state),
                     s.declare_subscriber(key(name, OBSTACLES), w.on_obstacles),
                 ]
+            # After the instances' own: zenoh (1.10.2, measured) calls a query's queryables in
+            # the order they were declared, and the wildcard one below matches our instances'
+            # keys too. Declared first, its callback ran before every solve's hand-over.
+            for suffix in (SOLVE, PROBLEM, SWAP):
+                self._global.append(s.declare_queryable(f"{PREFIX}/*/{suffix}", self._on_unknown))
+            for name, w in self._wirings.items():
                 w.token = s.liveliness().declare_token(key(name, ALIVE))
         except BaseException:
             self.close()

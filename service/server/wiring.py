@@ -114,7 +114,8 @@ class Wiring:
     def _too_large(self, query: zenoh.Query) -> bool:
         """Answer limit_exceeded at once for a payload over the limit (before any decoding)."""
         try:
-            self.inst.limits.check_payload(len(_payload(query)))
+            p = query.payload  # its length, without copying it out (the worker does that)
+            self.inst.limits.check_payload(0 if p is None else len(p))
             return False
         except InputError as e:
             with query:

@@ -117,3 +117,57 @@ def test_the_python_client_sends_detail_only_below_full():
     assert full == {"state": {"p": [1.0, 2.0, 3.0]}, "t": 0.5}  # as before there was a detail
     fast = json.loads(solve_body(x0, 0.5, detail="first_control"))
     assert fast == {**full, "detail": "first_control"}
+
+
+X0 = {"R": [1, 0, 0, 0], "p": [2.0, -0.0, 1e-320], "v": [0, 1.5e2, 0]}
+ACCEPTED = [
+    {"state": X0},
+    {"state": X0, "t": 12, "detail": "first_control"},
+    {"state": X0, "t": 1e9, "obstacles": [{"name": "ball", "position": [0, 2], "radius": 0.5}]},
+    {"state": X0, "reference": [X0, X0], "detail": "plan"},
+    {"state": {}, "t": 123456789012345678901234567890},  # read as a float either way
+]
+REFUSED = [
+    b"",
+    b"[]",
+    b"  ",
+    b'{"state": {"p": [NaN]}}',
+    b'{"state": {"p": [Infinity]}}',
+    b'{"state": {"p": [1e999]}}',
+    b'{"state": {"p": [' + b"9" * 4400 + b"]}}",
+    b'{"state": {"\\ud800": [1]}}',
+    b'{"state": {"p": [true]}}',
+    b'{"state": {}, "t": "0.5"}',
+    b'{"state": {}, "detail": "most"}',
+    b'{"state": {}, "extra": 1}',
+    b'{"state": {}} trailing',
+    b"\xef\xbb\xbf" + b'{"state": {}}',
+    b'{"state": {"\xe9": [1]}}',
+    b'{"state": {}, "reference": ' + b"[" * 3000 + b"]" * 3000 + b"}",
+    b'{"state": {}, "obstacles": [{"name": "a", "position": [0, 0]}, {"name": "a", '
+    b'"position": [1, 1]}]}',
+]
+
+
+@pytest.mark.parametrize("body", [json.dumps(b).encode() for b in ACCEPTED] + REFUSED)
+def test_the_one_pass_decode_of_a_solve_request_is_the_exact_paths(body):
+    from service.server.codec import ONE_PASS, decode_exact
+
+    assert SolveRequest in ONE_PASS
+
+    def outcome(f):
+        try:
+            return f(body, SolveRequest)
+        except InputError as e:
+            return (e.code, e.message, e.path)
+
+    one, exact = outcome(decode), outcome(decode_exact)
+    assert one == exact
+    assert isinstance(one, SolveRequest) == (body not in REFUSED)
+
+
+def test_a_duplicate_key_is_the_last_one_on_both_paths():
+    from service.server.codec import decode_exact
+
+    body = b'{"state": {}, "t": 1, "t": 2.5}'
+    assert decode(body, SolveRequest).t == decode_exact(body, SolveRequest).t == 2.5
