@@ -34,6 +34,7 @@ from schemas.messages import (
 from schemas.problem import Problem
 from service.catalogue import catalogue, catalogue_id
 from service.errors import InputError
+from service.server.codec import construct
 from service.server.limits import Limits
 from service.server.precompile import precompile
 
@@ -94,8 +95,10 @@ class _Slot:
 
 def reply_from(solution: Solution, instance: str, cls: type[SolveReply] = SolveReply, **extra):
     """Solution -> SolveReply/Plan without re-validating what the solver already built."""
-    fields = {k: getattr(solution, k) for k in _SOLUTION_FIELDS}
-    return cls.model_construct(**fields, instance=instance, **extra)
+    own = solution.__dict__  # a Solution has every field (constructed or validated)
+    fields = {k: own[k] for k in _SOLUTION_FIELDS}
+    fields["instance"] = instance
+    return construct(cls, fields | extra)
 
 
 class Instance:

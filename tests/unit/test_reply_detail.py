@@ -171,3 +171,27 @@ def test_a_duplicate_key_is_the_last_one_on_both_paths():
 
     body = b'{"state": {}, "t": 1, "t": 2.5}'
     assert decode(body, SolveRequest).t == decode_exact(body, SolveRequest).t == 2.5
+
+
+@pytest.mark.parametrize("extra", [{}, {"seq": 3}, {"detail": "plan", "unknown": 1}])
+def test_construct_is_model_construct(extra):
+    from service.server.codec import construct
+
+    full = _reply().__dict__
+    for values in (dict(full, **extra), {k: full[k] for k in reversed(full)} | extra):
+        for cls in (SolveReply, Plan):
+            a, b = construct(cls, values), cls.model_construct(**values)
+            assert type(a) is cls and a == b and a.model_fields_set == b.model_fields_set
+            assert encode(a) == encode(b)  # the same JSON, fields in the same order
+    missing = {k: v for k, v in full.items() if k != "states"}  # required: model_construct's
+    assert construct(SolveReply, missing) == SolveReply.model_construct(**missing)
+
+
+def test_reply_from_copies_the_solution_and_names_the_instance():
+    from service.server.instance import reply_from
+
+    reply = _reply()
+    plan = reply_from(reply, "other", cls=Plan, seq=5)
+    assert (type(plan), plan.instance, plan.seq, plan.detail) == (Plan, "other", 5, "full")
+    assert plan.residuals is reply.residuals  # shared, not copied: nothing is validated
+    assert json.loads(encode(plan)) == {**json.loads(encode(reply)), "instance": "other", "seq": 5}
