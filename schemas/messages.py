@@ -7,12 +7,13 @@ SE3 as [qw, qx, qy, qz, x, y, z], R<n> as n numbers. Controls are keyed by contr
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from schemas.common import MAX_MAGNITUDE
 
+M = TypeVar("M", bound=BaseModel)
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Position = Annotated[list[float], Field(min_length=2, max_length=3)]
 Components = dict[str, list[float]]
@@ -350,3 +351,41 @@ class Status(Message):
     prepared_solves: int = Field(
         0, ge=0, description="flown plans whose first iteration was prepared before the state"
     )
+
+
+# ---------------------------------------------------------------- construction, not parsing
+
+_SHAPES: dict[type[BaseModel], tuple[tuple[str, ...], frozenset[str], dict[str, Any]]] = {}
+
+
+def _shape(cls: type[BaseModel]) -> tuple[tuple[str, ...], frozenset[str], dict[str, Any]]:
+    """cls's field names in order, as a set, and the defaults that are plain values."""
+    shape = _SHAPES.get(cls)
+    if shape is None:
+        fields = cls.model_fields
+        plain = {k: f.default for k, f in fields.items() if not f.is_required()}
+        defaults = {k: v for k, v in plain.items() if fields[k].default_factory is None}
+        shape = _SHAPES[cls] = (tuple(fields), frozenset(fields), defaults)
+    return shape
+
+
+def construct(cls: type[M], values: dict[str, Any]) -> M:
+    """cls.model_construct(**values) for values the service computed itself, without its loop
+    over every field's aliases (microseconds a message, several times that on the cold cache a
+    solve leaves): the same instance, its __dict__ in field order (its JSON's order), unknown
+    keys ignored. A missing field without a plain default goes to model_construct itself."""
+    names, known, defaults = _shape(cls)
+    if tuple(values) == names:  # every field, in order (as the service builds them)
+        ordered, given = values, set(values)
+    else:
+        try:
+            ordered = {k: values[k] if k in values else defaults[k] for k in names}
+        except KeyError:
+            return cls.model_construct(**values)
+        given = known & values.keys()
+    m = cls.__new__(cls)
+    object.__setattr__(m, "__dict__", ordered)
+    object.__setattr__(m, "__pydantic_fields_set__", given)
+    object.__setattr__(m, "__pydantic_extra__", None)
+    object.__setattr__(m, "__pydantic_private__", None)
+    return m

@@ -13,7 +13,7 @@ import time
 import gtsam
 import numpy as np
 
-from schemas.messages import OK_STATUSES, ObstaclePrediction, Solution
+from schemas.messages import OK_STATUSES, ObstaclePrediction, Solution, construct
 from schemas.problem import ControlRateFactor
 from service import violations
 from service.augmented_lagrangian import Multipliers
@@ -251,19 +251,23 @@ class Reporter:
                 status = "constraint_violation"
         reference, obstacles = context
         cost = total if math.isfinite(total) else None
-        return Solution.model_construct(
-            status=status,
-            t=t,
-            controls=controls,
-            states=states,
-            reference=reference,
-            obstacles=obstacles,
-            cost=cost,
-            iterations=iterations,
-            solve_ms=(time.perf_counter() - start) * 1000.0,
-            residuals=residuals,
-            constraints=self.multipliers.report() if self.multipliers else [],
-            dynamics_defect=None if defect is None else defect[0],
-            dynamics_defect_step=None if defect is None else defect[1],
-            message=message,
+        return construct(
+            Solution,
+            dict(
+                status=status,
+                t=t,
+                controls=controls,
+                states=states,
+                reference=reference,
+                obstacles=obstacles,
+                cost=cost,
+                iterations=iterations,
+                solve_ms=(time.perf_counter() - start) * 1000.0,
+                residuals=residuals,
+                constraints=self.multipliers.report() if self.multipliers else [],
+                dynamics_defect=None if defect is None else defect[0],
+                dynamics_defect_step=None if defect is None else defect[1],
+                message=message,
+                catalogue_id="",  # the Solver's to set: it knows what it serves
+            ),
         )

@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from schemas.load import ProblemError, error_line, field_path
-from schemas.messages import ErrorReply, SolveReply, SolveRequest
+from schemas.messages import ErrorReply, SolveReply, SolveRequest, construct
 from service.errors import InputError
 
 M = TypeVar("M", bound=BaseModel)
@@ -163,42 +163,6 @@ def error_reply(exc: BaseException) -> ErrorReply:
 
 def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
-
-
-_SHAPES: dict[type[BaseModel], tuple[tuple[str, ...], frozenset[str], dict[str, Any]]] = {}
-
-
-def _shape(cls: type[BaseModel]) -> tuple[tuple[str, ...], frozenset[str], dict[str, Any]]:
-    """cls's field names in order, as a set, and the defaults that are plain values."""
-    shape = _SHAPES.get(cls)
-    if shape is None:
-        fields = cls.model_fields
-        plain = {k: f.default for k, f in fields.items() if not f.is_required()}
-        defaults = {k: v for k, v in plain.items() if fields[k].default_factory is None}
-        shape = _SHAPES[cls] = (tuple(fields), frozenset(fields), defaults)
-    return shape
-
-
-def construct(cls: type[M], values: dict[str, Any]) -> M:
-    """cls.model_construct(**values) for values the service computed itself, without its loop
-    over every field's aliases (microseconds a message, several times that on the cold cache a
-    solve leaves): the same instance, its __dict__ in field order (its JSON's order), unknown
-    keys ignored. A missing field without a plain default goes to model_construct itself."""
-    names, known, defaults = _shape(cls)
-    if tuple(values) == names:  # every field, in order (as the service builds them)
-        ordered, given = values, set(values)
-    else:
-        try:
-            ordered = {k: values[k] if k in values else defaults[k] for k in names}
-        except KeyError:
-            return cls.model_construct(**values)
-        given = known & values.keys()
-    m = cls.__new__(cls)
-    object.__setattr__(m, "__dict__", ordered)
-    object.__setattr__(m, "__pydantic_fields_set__", given)
-    object.__setattr__(m, "__pydantic_extra__", None)
-    object.__setattr__(m, "__pydantic_private__", None)
-    return m
 
 
 # what each lower detail level leaves empty (SolveRequest.detail documents the levels)

@@ -175,7 +175,7 @@ def test_a_duplicate_key_is_the_last_one_on_both_paths():
 
 @pytest.mark.parametrize("extra", [{}, {"seq": 3}, {"detail": "plan", "unknown": 1}])
 def test_construct_is_model_construct(extra):
-    from service.server.codec import construct
+    from schemas.messages import construct
 
     full = _reply().__dict__
     for values in (dict(full, **extra), {k: full[k] for k in reversed(full)} | extra):
