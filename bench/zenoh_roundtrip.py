@@ -196,6 +196,12 @@ def _spawned(ctx, target, *args, out=None) -> tuple[Any, Any, Any]:
     return proc, ready, stop
 
 
+def _wait_ready(procs) -> None:
+    for proc, ready, _ in procs:
+        if not ready.wait(180):
+            raise RuntimeError(f"{proc.name} did not start")
+
+
 def _end(proc, stop) -> None:
     stop.set()
     proc.join(30)
@@ -229,12 +235,11 @@ def run_interleaved(
         service = _spawned(ctx, _serve, str(problem_path), svc_ep, out=profile_q)
         bare = _spawned(ctx, _bare, bare_ep)
         procs = [service, bare]
-        if plan_subscriber:
+        if plan_subscriber:  # it connects to the service: once the service listens
+            _wait_ready(procs)
             plan_key = key(problem.name, PLAN)
             procs.append(_spawned(ctx, _plan_subscriber, svc_ep, plan_key, out=plans_q))
-        for proc, ready, _ in procs:
-            if not ready.wait(180):
-                raise RuntimeError(f"{proc.name} did not start")
+        _wait_ready(procs)
         start = ctx.Event()
         args = (svc_ep, bare_ep, key(problem.name, SOLVE), problem.initial_state)
         client = ctx.Process(
