@@ -28,6 +28,8 @@ In-process API (used by `graphmpc serve`, `graphmpc run` and the dashboard tests
 `Service(...)` compiles every problem (gtsam) at construction; `start()` opens the Zenoh session
 and declares everything, the liveliness token last, so "alive" means "answers queries";
 `close()` undeclares the token first, answers queued queries `busy`, and closes the session.
+A query for an instance nobody serves is answered `unknown_instance` from a ring the wildcard
+queryables fill, after the next answer of any worker or within 0.1 s (the watchdog).
 While one of an instance's solves runs longer than `Limits.unresponsive_s` its token is withdrawn
 (a watchdog thread), and declared again when the solve returns.
 
@@ -75,6 +77,9 @@ __all__ = ["Instance", "Service", "DEFAULT_QUEUE"]
 
 log = logging.getLogger("graphmpc.server")
 DEFAULT_QUEUE = 16  # solve queries waiting per instance before `busy`; see docs/zenoh.md
+# wildcard queries held between answer_unknown calls; a flood beyond it drops the oldest (each
+# finalised unanswered: its client times out instead of hearing unknown_instance)
+UNKNOWN_RING = 1024
 
 
 class Service:
@@ -123,6 +128,7 @@ class Service:
         self._stop = threading.Event()
         self._watchdog: threading.Thread | None = None
         self._closing = threading.Event()
+        self._unknown: list[Any] = []  # the wildcard queryables' rings (answer_unknown)
 
     # ---------------------------------------------------------------------------- lifecycle
 
@@ -150,11 +156,17 @@ class Service:
                     s.declare_subscriber(key(name, STATE), w.on_state),
                     s.declare_subscriber(key(name, OBSTACLES), w.on_obstacles),
                 ]
-            # After the instances' own: zenoh (1.10.2, measured) calls a query's queryables in
-            # the order they were declared, and the wildcard one below matches our instances'
-            # keys too. Declared first, its callback ran before every solve's hand-over.
+            # The wildcard queryables match our own instances' keys too: a Python callback per
+            # query took the GIL just as the instance's worker woke for its solve (a second
+            # wake-up on the reply path, 0.06-0.15 ms measured). Into a ring instead, with no
+            # Python on Zenoh's thread, answered by answer_unknown (module docstring).
+            import zenoh
+
             for suffix in (SOLVE, PROBLEM, SWAP):
-                self._global.append(s.declare_queryable(f"{PREFIX}/*/{suffix}", self._on_unknown))
+                ring = zenoh.handlers.RingChannel(UNKNOWN_RING)
+                q = s.declare_queryable(f"{PREFIX}/*/{suffix}", ring)
+                self._global.append(q)
+                self._unknown.append(q)
             for name, w in self._wirings.items():
                 w.token = s.liveliness().declare_token(key(name, ALIVE))
         except BaseException:
@@ -174,6 +186,22 @@ class Service:
                     w.watch()
                 except Exception:
                     log.exception("alive watchdog")
+            self.answer_unknown()
+
+    def answer_unknown(self) -> None:
+        """Answer every query the wildcard queryables hold: unknown_instance for a name nobody
+        serves, nothing (the query dropped) for the rest. The workers call this after each
+        answer (their own query's wildcard copy is there by then: Zenoh finalises a query once
+        every queryable has dropped it), the watchdog every 0.1 s."""
+        for ring in list(self._unknown):
+            while True:
+                try:
+                    query = ring.try_recv()
+                except Exception:  # undeclared: the service is closing
+                    break
+                if query is None:
+                    break
+                self._on_unknown(query)
 
     def close(self) -> None:
         self._closing.set()
@@ -183,6 +211,7 @@ class Service:
         for w in self._wirings.values():
             w.close()
         self._wirings.clear()
+        self._unknown = []
         self._global.clear()  # undeclared by session.close(); see Wiring.close
         for inst in self.instances.values():
             inst._publish = None

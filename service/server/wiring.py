@@ -39,6 +39,8 @@ class Host(Protocol):
 
     def subscribed(self, instance: str, suffix: str) -> bool: ...
 
+    def answer_unknown(self) -> None: ...
+
 
 def _payload(query: zenoh.Query) -> bytes:
     p = query.payload
@@ -175,6 +177,12 @@ class Wiring:
     # Workers.
 
     def _answer_solve(self, item: tuple[zenoh.Query, float]) -> None:
+        try:
+            self._solve_query(item)
+        finally:
+            self.service.answer_unknown()  # this query's wildcard copy among them
+
+    def _solve_query(self, item: tuple[zenoh.Query, float]) -> None:
         query, handed = item
         clock = time.perf_counter
         stamps = [handed, clock()]
@@ -218,6 +226,12 @@ class Wiring:
             self.profile.record(detail, tuple(stamps), reply.solve_ms)
 
     def _answer_problem(self, item: tuple[str, zenoh.Query]) -> None:
+        try:
+            self._problem_query(item)
+        finally:
+            self.service.answer_unknown()
+
+    def _problem_query(self, item: tuple[str, zenoh.Query]) -> None:
         kind, query = item
         with query:
             try:
