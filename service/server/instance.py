@@ -41,7 +41,6 @@ from service.server.precompile import precompile
 log = logging.getLogger("graphmpc.server")
 
 Publish = Callable[[str, BaseModel], None]
-_SOLUTION_FIELDS = tuple(Solution.model_fields)
 
 
 def _compile(problem: Problem):  # -> service.solver.Solver
@@ -95,10 +94,9 @@ class _Slot:
 
 def reply_from(solution: Solution, instance: str, cls: type[SolveReply] = SolveReply, **extra):
     """Solution -> SolveReply/Plan without re-validating what the solver already built."""
-    own = solution.__dict__  # a Solution has every field (constructed or validated)
-    fields = {k: own[k] for k in _SOLUTION_FIELDS}
-    fields["instance"] = instance
-    return construct(cls, fields | extra)
+    # a Solution's __dict__ holds its fields in order (constructed or validated): with these two
+    # it is a full SolveReply's, which construct takes as it is (a Plan's: and seq)
+    return construct(cls, {**solution.__dict__, "instance": instance, "detail": "full", **extra})
 
 
 class Instance:
