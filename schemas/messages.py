@@ -7,12 +7,13 @@ SE3 as [qw, qx, qy, qz, x, y, z], R<n> as n numbers. Controls are keyed by contr
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from schemas.common import MAX_MAGNITUDE
 
+M = TypeVar("M", bound=BaseModel)
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Position = Annotated[list[float], Field(min_length=2, max_length=3)]
 Components = dict[str, list[float]]
@@ -30,6 +31,10 @@ SolveStatus = Literal[
     "constraint_violation",
 ]
 OK_STATUSES = ("converged", "ok", "max_iterations", "deadline")
+# How much of a solve a reply carries (SolveRequest.detail). Every level has every field (the
+# JSON Schema's required ones): a lower level leaves the ones it drops empty.
+Detail = Literal["first_control", "plan", "full"]
+DETAILS: tuple[Detail, ...] = ("first_control", "plan", "full")
 # statuses whose controls may be flown: the OK ones and a plan that bends a soft constraint
 USABLE_STATUSES = (*OK_STATUSES, "constraint_violation")
 
@@ -88,6 +93,14 @@ class SolveRequest(Inbound):
     reference: list[Components] | None = Field(
         None, description="override: N+1 reference states, each keyed by component"
     )
+    detail: Detail = Field(
+        "full",
+        description="how much of the solve the reply carries. full: everything (a Solution). "
+        "plan: controls u_0..u_{N-1} and states x_0..x_N, with status, t, cost, iterations, "
+        "solve_ms, dynamics_defect(_step), message and catalogue_id; reference, obstacles, "
+        "residuals and constraints left empty. first_control: as plan with controls = [u_0] and "
+        "states empty. The plan published on .../plan is always full",
+    )
 
     @field_validator("state")
     @classmethod
@@ -118,6 +131,9 @@ class StateUpdate(SolveRequest):
     """Put on graphmpc/@v1/<instance>/state: the service solves and publishes a Plan."""
 
     seq: int = Field(0, ge=0, description="sender's counter, echoed in the Plan")
+    detail: Literal["full"] = Field(
+        "full", description="a state's answer is the Plan on .../plan, always full"
+    )
 
 
 class ObstaclePrediction(Message):
@@ -174,6 +190,9 @@ class Solution(Message):
 
 class SolveReply(Solution):
     instance: str
+    detail: Detail = Field(
+        "full", description="the request's detail: what the empty fields of a lower level mean"
+    )
 
 
 class Plan(SolveReply):
@@ -332,3 +351,41 @@ class Status(Message):
     prepared_solves: int = Field(
         0, ge=0, description="flown plans whose first iteration was prepared before the state"
     )
+
+
+# ---------------------------------------------------------------- construction, not parsing
+
+_SHAPES: dict[type[BaseModel], tuple[tuple[str, ...], frozenset[str], dict[str, Any]]] = {}
+
+
+def _shape(cls: type[BaseModel]) -> tuple[tuple[str, ...], frozenset[str], dict[str, Any]]:
+    """cls's field names in order, as a set, and the defaults that are plain values."""
+    shape = _SHAPES.get(cls)
+    if shape is None:
+        fields = cls.model_fields
+        plain = {k: f.default for k, f in fields.items() if not f.is_required()}
+        defaults = {k: v for k, v in plain.items() if fields[k].default_factory is None}
+        shape = _SHAPES[cls] = (tuple(fields), frozenset(fields), defaults)
+    return shape
+
+
+def construct(cls: type[M], values: dict[str, Any]) -> M:
+    """cls.model_construct(**values) for values the service computed itself, without its loop
+    over every field's aliases (microseconds a message, several times that on the cold cache a
+    solve leaves): the same instance, its __dict__ in field order (its JSON's order), unknown
+    keys ignored. A missing field without a plain default goes to model_construct itself."""
+    names, known, defaults = _shape(cls)
+    if tuple(values) == names:  # every field, in order (as the service builds them)
+        ordered, given = values, set(values)
+    else:
+        try:
+            ordered = {k: values[k] if k in values else defaults[k] for k in names}
+        except KeyError:
+            return cls.model_construct(**values)
+        given = known & values.keys()
+    m = cls.__new__(cls)
+    object.__setattr__(m, "__dict__", ordered)
+    object.__setattr__(m, "__pydantic_fields_set__", given)
+    object.__setattr__(m, "__pydantic_extra__", None)
+    object.__setattr__(m, "__pydantic_private__", None)
+    return m

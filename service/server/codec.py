@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from schemas.load import ProblemError, error_line, field_path
-from schemas.messages import ErrorReply
+from schemas.messages import ErrorReply, SolveReply, SolveRequest, construct
 from service.errors import InputError
 
 M = TypeVar("M", bound=BaseModel)
@@ -88,8 +88,29 @@ def bad_value(node: Any) -> InputError | None:
     return None
 
 
+# Models whose JSON validation in one pass (pydantic-core parses and validates) accepts exactly
+# what the path of decode_exact does, NaN/inf and lone surrogates refused alike: no field where
+# strict JSON and strict Python validation differ (tuples, integers: the path below reads an
+# integer of over 18 digits as a float). A solve query is decoded at the solver's rate.
+ONE_PASS: frozenset[type[BaseModel]] = frozenset({SolveRequest})
+
+
 def decode(payload: bytes, model: type[M]) -> M:
-    """Parse and validate one message; InputError(code, message, path) on any failure."""
+    """Parse and validate one message; InputError(code, message, path) on any failure.
+
+    A ONE_PASS model without a backslash in its JSON (no escape, so no surrogate to find) is
+    tried in one pass first; whatever that refuses goes the exact path, which names why.
+    """
+    if model in ONE_PASS and 0 < len(payload) <= MAX_PAYLOAD and b"\\" not in payload:
+        try:
+            return model.model_validate_json(payload, strict=True)
+        except ValidationError:
+            pass
+    return decode_exact(payload, model)
+
+
+def decode_exact(payload: bytes, model: type[M]) -> M:
+    """decode's path for any message: JSON, then bad_value, then strict validation."""
     data = parse_json(payload)
     bad = bad_value(data)
     if bad is not None:
@@ -142,3 +163,26 @@ def error_reply(exc: BaseException) -> ErrorReply:
 
 def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
+
+
+# what each lower detail level leaves empty (SolveRequest.detail documents the levels)
+_PLAN_EMPTY = {"reference": [], "obstacles": [], "residuals": {}, "constraints": []}
+
+
+def reply_at(reply: SolveReply, detail: str) -> SolveReply:
+    """The reply a client asked for: `reply` itself at full, else a copy with what the level
+    drops left empty. Constructed, not validated: every value is the service's own."""
+    if detail == "full":
+        return reply
+    fields = dict(reply.__dict__, **_PLAN_EMPTY, detail=detail)
+    if detail == "first_control":
+        fields["controls"], fields["states"] = reply.controls[:1], []
+    return construct(SolveReply, fields)
+
+
+def plan_json(full_reply: bytes, seq: int) -> bytes:
+    """The Plan of a full SolveReply's JSON without encoding it again: a Plan is the reply and
+    its seq, its last field (tests/unit/test_reply_detail.py holds this to encode(Plan))."""
+    if not full_reply.endswith(b"}"):
+        raise ValueError("not a JSON object")
+    return b'%s,"seq":%d}' % (full_reply[:-1], seq)

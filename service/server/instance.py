@@ -35,13 +35,13 @@ from schemas.problem import Problem
 from service.catalogue import catalogue, catalogue_id
 from service.errors import InputError
 from service.fleet.slots import neighbourhood_for, write_slots
+from service.server.codec import construct
 from service.server.limits import Limits
 from service.server.precompile import precompile
 
 log = logging.getLogger("graphmpc.server")
 
 Publish = Callable[[str, BaseModel], None]
-_SOLUTION_FIELDS = tuple(Solution.model_fields)
 
 
 def _compile(problem: Problem):  # -> service.solver.Solver
@@ -95,8 +95,9 @@ class _Slot:
 
 def reply_from(solution: Solution, instance: str, cls: type[SolveReply] = SolveReply, **extra):
     """Solution -> SolveReply/Plan without re-validating what the solver already built."""
-    fields = {k: getattr(solution, k) for k in _SOLUTION_FIELDS}
-    return cls.model_construct(**fields, instance=instance, **extra)
+    # a Solution's __dict__ holds its fields in order (constructed or validated): with these two
+    # it is a full SolveReply's, which construct takes as it is (a Plan's: and seq)
+    return construct(cls, {**solution.__dict__, "instance": instance, "detail": "full", **extra})
 
 
 class Instance:
