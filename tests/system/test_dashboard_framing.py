@@ -36,9 +36,8 @@ def red_mask(png: bytes) -> np.ndarray:
     return (r > 110) & (r > 1.8 * g) & (r > 1.8 * b)
 
 
-@pytest.mark.parametrize(
-    ("name", "obstacles"), [pytest.param("boat", 2, marks=pytest.mark.slow), ("circle", 1)]
-)
+@pytest.mark.slow  # a service, a streamer and a browser page each (~30 s); unit: test_framing.py
+@pytest.mark.parametrize(("name", "obstacles"), [("boat", 2), ("circle", 1)])
 def test_the_default_view_shows_the_obstacles(name: str, obstacles: int) -> None:
     need_browser()
     from web.app import Dashboard

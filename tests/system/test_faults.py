@@ -171,6 +171,7 @@ def test_bridge_loop_stalled(tmp_path, stall_s):
         assert "bridge loop stalled" in figures["reason"], figures
 
 
+@pytest.mark.slow
 def test_cpu_hog(tmp_path):
     """Two busy processes, one per core, for 4 s, while the vehicle circles."""
     with flying(tmp_path) as f:

@@ -35,6 +35,7 @@ def _finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
     return proc.returncode, out, err
 
 
+@pytest.mark.slow  # test_run_any_model.py flies `run --duration` in make test
 def test_run_duration_flies_and_exits_cleanly():
     proc = _start("--duration", "8")
     code, out, err = _finish(proc, 90)
