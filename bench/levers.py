@@ -122,27 +122,27 @@ def main() -> None:
               f"same step to {diff:.1e})")  # fmt: skip
 
     def batch() -> None:
-        compiled.batch.armed = True
-        compiled.graph.linearize(values).eliminateSequential(opt._ordering).optimize()
+        with compiled.kernel_rows():
+            compiled.graph.linearize(values).eliminateSequential(opt._ordering).optimize()
 
     print(f"batch linearize + eliminate: {_median_ms(batch, n):.3f} ms")
 
     def isam_from_scratch() -> None:
-        compiled.batch.armed = True
-        params = gtsam.ISAM2Params()
-        params.relinearizeSkip = 1
-        isam = gtsam.ISAM2(params)
-        isam.update(compiled.graph, values)
-        isam.calculateEstimate()
+        with compiled.kernel_rows():
+            params = gtsam.ISAM2Params()
+            params.relinearizeSkip = 1
+            isam = gtsam.ISAM2(params)
+            isam.update(compiled.graph, values)
+            isam.calculateEstimate()
 
     ms = _median_ms(isam_from_scratch, n // 3)
     print(f"iSAM2 from scratch (every variable relinearised): {ms:.3f} ms")
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(1e9)
     params.relinearizeSkip = 10**6
-    compiled.batch.armed = True
-    isam = gtsam.ISAM2(params)
-    isam.update(compiled.graph, values)
+    with compiled.kernel_rows():
+        isam = gtsam.ISAM2(params)
+        isam.update(compiled.graph, values)
     key = compiled.state_keys[0]["p"]
     noise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)
     last: list[int] = []
@@ -158,7 +158,6 @@ def main() -> None:
 
     ms = _median_ms(swap_prior, n)
     print(f"iSAM2 best case (one prior on x_0 swapped, nothing relinearised): {ms:.3f} ms")
-    compiled.batch.armed = False
 
     # the prepared feedback step (Solver.prepare): x_0's root elimination and back-substitution
     solver.prepare(5 * problem.horizon.dt)

@@ -11,6 +11,8 @@ the graph's structure never changes. The control rate, constant, is gtsam's own 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import gtsam
@@ -58,7 +60,8 @@ class Point:
 
 class Batch:
     """While armed, the compiled callbacks hand out the kernel's rows; disarmed they evaluate
-    their own step (for gtsam's optimisers and any other caller)."""
+    their own step (for gtsam's optimisers and any other caller). Only CompiledProblem arms it,
+    for the length of one linearisation at the point its kernel holds (`kernel_rows`)."""
 
     def __init__(self) -> None:
         self.armed = False
@@ -79,6 +82,9 @@ class CompiledProblem:
     # the stage rows held exactly (the dynamics family's, steps 0..N-1), None: every row weighed
     exact: slice | None = None
     rate_weights: np.ndarray | None = None  # the control rate's 1/sigma (m x 1), None: no rate
+    # The point (gtsam Values or Point) the kernel's buffers were last evaluated at, None if none
+    # a caller may name: written by prepare*, forget, nothing else; compared by identity.
+    held: object | None = field(default=None, init=False, repr=False)
     # per component, its keys over the steps (made once: values_from runs every tick)
     _keys: list[list[int]] = field(init=False, repr=False)
     _control_set: set[int] = field(init=False, repr=False)
@@ -108,21 +114,46 @@ class CompiledProblem:
         return out
 
     def prepare(self, values: gtsam.Values | Point) -> None:
-        """Evaluate every compiled family at `values` and arm the callbacks."""
+        """Evaluate every compiled family at `values`; the kernel then holds `values`."""
         if isinstance(values, Point):
-            self.prepare_columns(values.columns, values.controls)
+            self.prepare_columns(values.columns, values.controls, values)
             return
         self.program.read(values, self.state_keys, self.control_keys)
         self.program.evaluate()
-        self.batch.armed = True
+        self.held = values
 
-    def prepare_columns(self, columns: list[np.ndarray], controls: np.ndarray) -> None:
-        """As `prepare` at the point these kernel columns and controls describe."""
+    def prepare_columns(
+        self, columns: list[np.ndarray], controls: np.ndarray, point: object | None = None
+    ) -> None:
+        """As `prepare` at the point these kernel columns and controls describe; `point` is that
+        point as the caller will name it (gtsam Values or Point; None: none)."""
         for buf, col in zip(self.program.columns, columns, strict=True):
             buf[...] = col
         self.program.controls[...] = controls
         self.program.evaluate()
+        self.held = point
+
+    def forget(self) -> None:
+        """The kernel's rows are no longer those of a point a caller holds (they were edited)."""
+        self.held = None
+
+    def linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
+        """gtsam's linearisation at `values`, which the kernel must hold: the compiled factors
+        hand out the kernel's rows and blocks instead of evaluating their steps again."""
+        if self.held is not values:
+            raise ValueError("linearize: the kernel does not hold these values (prepare them)")
+        with self.kernel_rows():
+            return self.graph.linearize(values)
+
+    @contextmanager
+    def kernel_rows(self) -> Iterator[None]:
+        """Within: the compiled factors hand out the kernel's rows at the point it holds (gtsam
+        callers that evaluate the graph at exactly that point); after: each evaluates its own."""
         self.batch.armed = True
+        try:
+            yield
+        finally:
+            self.batch.armed = False
 
     def values_from(self, columns: list[np.ndarray], controls: np.ndarray) -> gtsam.Values:
         """gtsam Values from kernel columns (per component, data x N+1) and controls (m x N):
@@ -151,10 +182,14 @@ class CompiledProblem:
         """The kernel's point now, copied."""
         return Point(*self.snapshot())
 
-    def prepare_step(self, base: tuple[list[np.ndarray], np.ndarray], delta) -> None:
+    def prepare_step(
+        self, base: tuple[list[np.ndarray], np.ndarray], delta, point: object | None = None
+    ) -> object:
         """As `prepare(values.retract(delta))` for the `values` of `base = snapshot()`, with the
         columns retracted in numpy instead of read back out of gtsam, one key at a time.
-        `delta`: gtsam VectorValues, or the flat step in delta_keys order."""
+        `delta`: gtsam VectorValues, or the flat step in delta_keys order. The kernel then holds
+        `point` (that retracted point as the caller names it), or without one a Point copy of
+        its columns; returned."""
         prog = self.program
         flat = delta if isinstance(delta, np.ndarray) else delta.vector(self.delta_keys)
         at = 0
@@ -164,7 +199,8 @@ class CompiledProblem:
             at += n
         np.add(base[1], flat[at:].reshape(-1, base[1].shape[0]).T, out=prog.controls)
         prog.evaluate()
-        self.batch.armed = True
+        self.held = self.point() if point is None else point
+        return self.held
 
     def cost(self, values: gtsam.Values) -> float:
         """0.5 Σ‖r‖²_Σ over the weighed rows at `values`, after `prepare(values)`: the compiled

@@ -25,8 +25,9 @@ PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation t
 
 
 class Optimizer(LevenbergMarquardt):
-    """Runs one compiled graph's optimisation; `holds` is the Values the batch rows were last
-    evaluated at, so a report at those values need not evaluate them again."""
+    """Runs one compiled graph's optimisation. Which point the kernel holds is the compiled
+    problem's to say (`holds`, read-only here): a report at that point need not evaluate it
+    again."""
 
     def __init__(
         self,
@@ -42,7 +43,6 @@ class Optimizer(LevenbergMarquardt):
         # tick's last iteration is the report's, for the next tick
         self.multipliers = multipliers if multipliers else None
         problem = compiled.problem
-        self.holds: gtsam.Values | None = None
         # the graph's structure never changes, so one fill-reducing ordering serves every solve
         self._ordering = compiled.graph.orderingCOLAMD()
         self._dims = {}
@@ -66,6 +66,11 @@ class Optimizer(LevenbergMarquardt):
         self.riccati = Riccati(compiled) if compiled.program.chain is not None else None
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
+    @property
+    def holds(self) -> object | None:
+        """The point the kernel's buffers hold (CompiledProblem.held)."""
+        return self.compiled.held
+
     def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
         """The preparation phase, before the state arrives. Every iteration but the last is
         made at the predicted x_0 (acados' advanced-step RTI: realtime mode's first n - 1,
@@ -130,7 +135,7 @@ class Optimizer(LevenbergMarquardt):
             try:
                 bayes, rest = system.eliminatePartialSequential(prior.head)
             except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
-                self.holds = None  # the kernel's rows lack the prior: not a point to report from
+                self.compiled.forget()  # its rows lack the prior: not a point to report from
                 return False
         point = (cost - prior_error, defect)
         self.prepared = Prepared(values, point, bayes, rest, done, linear, damping)
@@ -191,12 +196,10 @@ class Optimizer(LevenbergMarquardt):
         """Cost at `values` from one kernel call; the kernel's buffers then hold `values`."""
         t = time.perf_counter()
         if self._initial_columns is not None:  # the columns `values` was built from
-            self.compiled.prepare_columns(*self._initial_columns)
+            self.compiled.prepare_columns(*self._initial_columns, values)
             self._initial_columns = None
         else:
             self.compiled.prepare(values)
-        self.compiled.batch.armed = False
-        self.holds = values
         cost = self.merit.evaluate(self.compiled.cost(values))
         self.timings["kernel"] += time.perf_counter() - t
         return cost
@@ -205,13 +208,11 @@ class Optimizer(LevenbergMarquardt):
         """values ⊞ delta and its cost, the kernel's columns retracted from `base` in numpy (a
         flat step, the chain solver's: the trial is the kernel's new point)."""
         t = time.perf_counter()
-        self.compiled.prepare_step(base, delta)
-        if isinstance(delta, np.ndarray):
-            trial = self.compiled.point()
+        if isinstance(delta, np.ndarray):  # the trial is the kernel's new point
+            trial = self.compiled.prepare_step(base, delta)
         else:
             trial = values.retract(delta)
-        self.compiled.batch.armed = False
-        self.holds = trial
+            self.compiled.prepare_step(base, delta, trial)
         cost = self.merit.evaluate(self.compiled.cost(trial))
         self.timings["kernel"] += time.perf_counter() - t
         return trial, cost
@@ -219,8 +220,8 @@ class Optimizer(LevenbergMarquardt):
     def _refresh(self, values: gtsam.Values) -> float:
         """Cost at `values`, whose columns the kernel holds, after its parameters changed."""
         t = time.perf_counter()
+        assert self.holds is values
         self.compiled.program.evaluate()
-        self.holds = values
         cost = self.merit.evaluate(self.compiled.cost(values))
         self.timings["kernel"] += time.perf_counter() - t
         return cost
@@ -252,11 +253,9 @@ class Optimizer(LevenbergMarquardt):
             self.riccati.linearize(prior)
             self.timings["linearize"] += time.perf_counter() - t
             return self.riccati
-        self.compiled.batch.armed = True
         try:
-            return self.compiled.graph.linearize(values)
+            return self.compiled.linearize(values)
         finally:
-            self.compiled.batch.armed = False
             self.timings["linearize"] += time.perf_counter() - t
 
     def _evaluate(self, values: gtsam.Values, linearize: bool):

@@ -23,13 +23,12 @@ from service.graph import CompiledProblem
 class Reporter:
     """The report plan of one compiled problem (`Solver` holds one)."""
 
-    def __init__(self, compiled: CompiledProblem, multipliers: Multipliers, optimizer) -> None:
+    def __init__(self, compiled: CompiledProblem, multipliers: Multipliers) -> None:
         self.compiled = compiled
         self.problem = problem = compiled.problem
         self.program = program = compiled.program
         self.manifolds = compiled.manifolds
         self.multipliers = multipliers
-        self.optimizer = optimizer  # its `holds`: the Values the kernel's buffers were filled at
         self.names = list(compiled.grouped())
         slot = {n: i for i, n in enumerate(self.names)}
         # every compiled row group's squared norm per step lands on its name's slot, summed in
@@ -133,16 +132,12 @@ class Reporter:
     # ---------------------------------------------------------------------- residuals
     def residuals(self, values: gtsam.Values) -> np.ndarray:
         """Whitened residual norm per named factor (in `names` order), from the kernel's rows
-        at `values`; after this the kernel's buffers hold `values`."""
+        at `values`; after this the kernel's buffers hold `values`. A hard row reads the
+        violation the multipliers last measured (Solver._finish updates them at the solution
+        first); nothing else is written."""
         prog = self.program
-        opt = self.optimizer
-        if opt.holds is not values:
+        if self.compiled.held is not values:
             self.compiled.prepare(values)
-            self.compiled.batch.armed = False
-            opt.holds = values
-        if self.multipliers:
-            # the multiplier update for the next tick, here at the solution (it reads the rows)
-            self.multipliers.update(prog.residual)
         with np.errstate(over="ignore", invalid="ignore"):  # past float range: named later
             w = np.square(prog.residual, out=self._w2[:-1])  # whitened stage rows
             if self.multipliers:

@@ -45,7 +45,7 @@ class Solver:
         # the hard factors' multipliers and penalties (empty without any: soft mode)
         self.multipliers = Multipliers(self.program, problem.solver)
         self._optimizer = Optimizer(self.compiled, problem.solver, self.multipliers)
-        self._reporter = Reporter(self.compiled, self.multipliers, self._optimizer)
+        self._reporter = Reporter(self.compiled, self.multipliers)
         self._hinges = self._reporter.hinges
         self._shift: int | None = None  # the warm start's shift in steps, None: a cold start
         self.timings: dict[str, float] = {}  # the last solve's time per phase, ms
@@ -159,6 +159,12 @@ class Solver:
         """The report of an optimisation `run`, the warm start kept, the phases timed."""
         values, status, iterations, message = run
         report = time.perf_counter()
+        if self.multipliers:
+            # the next tick's multipliers and penalties, at the solution; the report reads the
+            # violations this measures
+            if self.compiled.held is not values:
+                self.compiled.prepare(values)
+            self.multipliers.update(self.program.residual)
         sol = self._reporter.solution(values, status, iterations, t, context, start, message)
         sol.catalogue_id = self.catalogue_id
         # the report left the kernel's columns at the solution: the next tick's warm start

@@ -159,6 +159,7 @@ def test_factor_toggle_hides_that_kind_in_the_scene(live):
     wait_for(lambda: dash.graph.layers["dynamics"].visible, 10, "dynamics shown again")
 
 
+@pytest.mark.slow
 def test_follow_keeps_the_camera_on_the_plan(live):
     dash, page, _, _ = live
     wait_for(lambda: dash.server.get_clients(), 10, "the browser connected")
@@ -182,6 +183,7 @@ def test_follow_keeps_the_camera_on_the_plan(live):
     time.sleep(0.5)  # let the last camera moves settle before other tests look
 
 
+@pytest.mark.slow
 def test_instance_selector_lists_services_by_liveliness(live):
     dash, page, _, connect = live
     session = zenoh.open(client_config(connect))
@@ -274,6 +276,7 @@ def test_a_swap_is_seen_through_the_plans_catalogue_id(live):
     wait_for(lambda: dash._catalogue.id == old_id, 30, "the original catalogue again")
 
 
+@pytest.mark.slow
 def test_dashboard_command_prints_the_real_port():
     need_browser()
     zport = free_port()

@@ -136,7 +136,7 @@ def _check(flight: Flight, name: str, *, expect_failsafe: bool | None = None) ->
     return figures
 
 
-@pytest.mark.parametrize("stop_s", [0.15, 1.0])
+@pytest.mark.parametrize("stop_s", [pytest.param(0.15, marks=pytest.mark.slow), 1.0])
 def test_simulator_starved(tmp_path, stop_s):
     """SIGSTOP of the simulator: its telemetry and physics stop. Shorter than the telemetry
     timeout the flight goes on; longer, the bridge fails safe on stale telemetry."""
@@ -154,7 +154,7 @@ def test_simulator_starved(tmp_path, stop_s):
         assert "telemetry stale" in figures["reason"], figures
 
 
-@pytest.mark.parametrize("stall_s", [0.1, 0.8])
+@pytest.mark.parametrize("stall_s", [pytest.param(0.1, marks=pytest.mark.slow), 0.8])
 def test_bridge_loop_stalled(tmp_path, stall_s):
     """The bridge's asyncio loop blocked (GIL released: MAVSDK's threads keep re-sending the
     last setpoint). Short: nothing but a late tick. Long: the guard thread levels the vehicle

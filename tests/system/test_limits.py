@@ -175,6 +175,7 @@ SLOW = YAML.replace("horizon: {steps: 20, dt: 0.05}", "horizon: {steps: 100, dt:
 )
 
 
+@pytest.mark.slow
 def test_alive_is_withdrawn_while_a_solve_overruns_and_declared_again_after():
     # a trusted problem (the command line's) whose one solve runs for seconds
     slow = parse_problem(SLOW)

@@ -81,6 +81,7 @@ px4: {setpoint: velocity_ned, velocity: "v + 0.3 * a"}
 """
 
 
+@pytest.mark.slow
 def test_a_point_mass_with_velocity_ned_flies_through_the_bridge(tmp_path) -> None:
     """Anything with a 3-D position: velocity setpoints, PX4's position loop on the quadrotor."""
     path = tmp_path / "point.yaml"

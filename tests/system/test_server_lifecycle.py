@@ -65,6 +65,7 @@ def test_full_queue_answers_busy_and_keeps_serving():
             assert c.solve("circle", X0).status in ("ok", "converged")
 
 
+@pytest.mark.slow  # test_fuzz_service.py races swaps in make test
 def test_swaps_are_atomic_under_load():
     p = free_port()
     short = YAML.replace("horizon: {steps: 20, dt: 0.05}", "horizon: {steps: 10, dt: 0.05}")

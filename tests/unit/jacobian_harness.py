@@ -267,8 +267,6 @@ def armed_and_direct(
     assert not compiled.batch.armed
     direct = [linearized(graph.at(i), values) for i in indices]
     compiled.prepare(values)
-    try:
+    with compiled.kernel_rows():
         armed = [linearized(graph.at(i), values) for i in indices]
-    finally:
-        compiled.batch.armed = False
     return list(zip(indices, direct, armed, strict=True))

@@ -86,9 +86,8 @@ def test_chain_step_is_gtsams_constrained_elimination(name: str) -> None:
     assert riccati is not None, solver.program.chain_reason
     compiled = solver.compiled
     values = _perturbed_point(solver, seed=len(name))
-    compiled.prepare(values)  # the kernel's rows and blocks at `values`, callbacks armed
-    linear = compiled.graph.linearize(values)
-    compiled.batch.armed = False
+    compiled.prepare(values)  # the kernel's rows and blocks at `values`
+    linear = compiled.linearize(values)
     reference = linear.eliminateSequential(compiled.graph.orderingCOLAMD()).optimize()
     expected = reference.vector(compiled.delta_keys)
     riccati.linearize()

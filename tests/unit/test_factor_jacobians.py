@@ -417,10 +417,8 @@ def test_armed_kernel_equals_direct_evaluation(case: str) -> None:
             np.testing.assert_allclose(b2, b1, rtol=1e-12, atol=1e-12, err_msg=names[index])
     # the armed rows against central differences too, at the last sample
     compiled.prepare(values)
-    try:
+    with compiled.kernel_rows():
         armed = {i: linearized(compiled.graph.at(i), values)[0] for i in set(names)}
-    finally:
-        compiled.batch.armed = False
     for index, A in armed.items():
         N = numeric_jacobian(compiled.graph.at(index), values, mans)
         assert mismatch(A, N) < TOL, names[index]
@@ -542,12 +540,10 @@ def test_expression_residual_reads_the_reference_and_time() -> None:
         got = np.asarray(compiled.graph.at(e.index).whitenedError(values))[e.rows]
         np.testing.assert_allclose(got, r / sigma, rtol=1e-12, atol=1e-12)
     compiled.prepare(values)
-    try:
+    with compiled.kernel_rows():
         for (index, a, b_), w in want.items():
             _, b = linearized(compiled.graph.at(index), values)
             np.testing.assert_allclose(-b[a:b_], w, rtol=1e-12, atol=1e-12)
-    finally:
-        compiled.batch.armed = False
 
 
 def test_unicycle_euler_dynamics_is_gtsam_between() -> None:

@@ -278,11 +278,8 @@ def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle
     a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
     # the chain solver's iterates are kernel points: gtsam's Values of the same point
     gvalues = compiled.values_from(values.columns, values.controls)
-    compiled.batch.armed = True
-    try:
+    with compiled.kernel_rows():  # the kernel's rows, at the point it holds (gvalues)
         full = compiled.graph.linearize(gvalues).eliminateSequential(opt._ordering).optimize()
-    finally:
-        compiled.batch.armed = False
     full_flat = full.vector(compiled.delta_keys)
     p_at = list(circle.state).index("p")
     dims = [m.dim for m in compiled.manifolds.values()]
