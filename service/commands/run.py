@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from service.commands.serve import add_late_solve_arguments
+from service.commands.bridge_flags import add_policy_arguments, policy_arguments
 
 HELP = "demo: a simulated vehicle for FILE's model + service + (MAVSDK bridge) + dashboard"
 
@@ -42,27 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the endpoint becomes tls/127.0.0.1:7447",
     )
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (default: problem's)")
-    p.add_argument(
-        "--failsafe",
-        choices=("hover", "hold", "land"),
-        default="hold",
-        help="what the bridge commands when telemetry goes stale or solves fail",
-    )
-    p.add_argument(
-        "--telemetry-timeout",
-        type=float,
-        default=0.3,
-        metavar="S",
-        help="failsafe when telemetry is older than this (default 0.3 s)",
-    )
-    p.add_argument(
-        "--max-failures",
-        type=int,
-        default=3,
-        metavar="K",
-        help="failsafe after K failed or late solves in a row (default 3)",
-    )
-    add_late_solve_arguments(p)
+    add_policy_arguments(p, failsafe="hold")
     p.add_argument(
         "--gcs",
         action="append",
@@ -410,15 +390,11 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
             f"udpin://127.0.0.1:{port}",
             offboard=True,
             rate_hz=args.rate,
-            failsafe=args.failsafe,
             publish=service.publisher(name),
             takeoff_altitude=None
             if ground
             else float(problem.initial_state[problem.position or "p"][2]),
-            telemetry_timeout_s=args.telemetry_timeout,
-            max_failures=args.max_failures,
-            plan_max_age_s=args.plan_max_age,
-            divergence_m=args.divergence,
+            **policy_arguments(args),
             prepare=inst.prepare,  # the claimed solve's preparation phase, between ticks
         )
         line = StatusLine(sys.stdout)

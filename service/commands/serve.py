@@ -6,6 +6,8 @@ import argparse
 import logging
 import sys
 
+from service.commands.bridge_flags import add_policy_arguments, policy_arguments
+
 HELP = "serve problems over Zenoh: solve queryable, state->plan stream, obstacles, problem swap"
 
 
@@ -78,47 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="HZ",
         help="bridge tick rate (default: the problem's solver rate)",
     )
-    bridge.add_argument(
-        "--failsafe",
-        choices=("hover", "hold", "land"),
-        default="hover",
-        help="what the watchdog commands on stale telemetry or failed solves (default hover)",
-    )
-    bridge.add_argument(
-        "--telemetry-timeout",
-        type=float,
-        default=0.3,
-        metavar="S",
-        help="failsafe when telemetry is older than this (default 0.3 s)",
-    )
-    bridge.add_argument(
-        "--max-failures",
-        type=int,
-        default=3,
-        metavar="K",
-        help="failsafe after K failed or late solves in a row (default 3)",
-    )
-    add_late_solve_arguments(bridge)
-
-
-def add_late_solve_arguments(group) -> None:  # noqa: ANN001 - an argparse group
-    """The bridge's late-solve knobs, shared with graphmpc run (docs/px4.md)."""
-    group.add_argument(
-        "--plan-max-age",
-        type=float,
-        default=0.25,
-        metavar="S",
-        help="a late solve flies the previous plan's control for now while that plan is "
-        "younger than S, then a level attitude at hover thrust (default 0.25 s)",
-    )
-    group.add_argument(
-        "--divergence",
-        type=float,
-        default=1.0,
-        metavar="M",
-        help="failsafe when the measured position is more than M from the plan's prediction "
-        "for now (default 1.0 m)",
-    )
+    add_policy_arguments(bridge, failsafe="hover")
 
 
 def _instances(args: argparse.Namespace) -> list[tuple[str, object, str]]:
@@ -229,11 +191,7 @@ def _start_bridge(service, name: str, args: argparse.Namespace):
         args.mavsdk,
         offboard=args.offboard,
         rate_hz=args.rate,
-        failsafe=args.failsafe,
         publish=inst.publish,
-        telemetry_timeout_s=args.telemetry_timeout,
-        max_failures=args.max_failures,
-        plan_max_age_s=args.plan_max_age,
-        divergence_m=args.divergence,
+        **policy_arguments(args),
         prepare=inst.prepare,  # the claimed solve's preparation phase, between ticks
     )

@@ -299,8 +299,16 @@ def test_guard_levels_the_vehicle_while_the_loop_is_still_stalled():
     problem = parse_problem(CIRCLE_YAML, str(CIRCLE))
     solver = Solver(problem)
     stall_s = 2.5
+    # max_failures 20: late solves are not what this test is about, and the solver runs in
+    # this process beside the vehicle's physics thread: with the suite's other worker busy it
+    # missed its 50 ms deadline three times in a row before the stall (two fresh-clone runs,
+    # Dec 20 18:52 and 19:02), which is the late-solve tests' business (test_failsafe.py)
     with bridged_vehicle(
-        problem, lambda r: solver.solve(r.state, r.t), offboard=True, failsafe="hold"
+        problem,
+        lambda r: solver.solve(r.state, r.t),
+        offboard=True,
+        failsafe="hold",
+        max_failures=20,
     ) as (veh, handle):
         assert handle.wait_for(lambda s: s.state in ("offboard", "failsafe"), 30), handle.status
         time.sleep(1.5)

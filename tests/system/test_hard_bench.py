@@ -17,7 +17,9 @@ from schemas.load import load_problem
 # test_closed_loop_hard_barrier_keeps_the_margin_where_soft_cuts_into_it flies the very problems
 # this command builds (`with_barrier_sigma(.., 0.5)`, then `hardened`) in process for as many
 # ticks, and asserts all of the below of them (the soft violation against 10x the tolerance).
-@pytest.mark.parametrize("name, ticks", [("moving_obstacle", 120), ("rover", 120)])
+@pytest.mark.parametrize(
+    "name, ticks", [pytest.param("moving_obstacle", 120, marks=pytest.mark.slow), ("rover", 120)]
+)
 def test_hard_mode_keeps_the_margin_soft_mode_cuts_into(tmp_path, name: str, ticks: int) -> None:
     out = tmp_path / "bench.json"
     cmd = [sys.executable, "-m", "service.cli", "bench", f"problems/{name}.yaml", "--hard"]
