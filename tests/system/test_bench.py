@@ -135,11 +135,13 @@ def test_a_baseline_that_cannot_fly_the_model_says_which_can(tmp_path) -> None:
     assert "Traceback" not in res.stderr
 
 
+@pytest.mark.slow
 def test_horizon_sweep_runs_each_level(tmp_path) -> None:
     data = _bench(tmp_path, "problems/circle.yaml", "--sweep", "horizon=5,10")
     assert [r["sweep"]["horizon"] for r in data["results"]] == [5, 10]
 
 
+@pytest.mark.slow
 def test_obstacle_sweep_changes_the_obstacle_count(tmp_path) -> None:
     data = _bench(tmp_path, "problems/circle.yaml", "--sweep", "obstacles=0,4")
     levels = data["results"]
@@ -147,6 +149,7 @@ def test_obstacle_sweep_changes_the_obstacle_count(tmp_path) -> None:
     assert levels[1]["graphmpc"]["min_clearance_m"] > 0.0
 
 
+@pytest.mark.slow
 def test_iteration_sweep_sets_the_realtime_iterations(tmp_path) -> None:
     data = _bench(tmp_path, "problems/circle.yaml", "--sweep", "iterations=1,3")
     levels = data["results"]

@@ -77,7 +77,25 @@ def _vector(compiled, flat: np.ndarray) -> gtsam.VectorValues:
     return out
 
 
-@pytest.mark.parametrize("name", [*SHIPPED, "pendulum", "rigid_se3"])
+# make test holds the two eliminations equal on one problem per model kind and set of manifolds
+# (the recursion's generated code differs by those); make test-all on every shipped problem
+LIKE_ANOTHER = {  # a shipped problem -> the one in make test with its model kind and manifolds
+    "car": "boat",
+    "circle": "multi_obstacle",
+    "figure_eight": "multi_obstacle",
+    "hover": "multi_obstacle",
+    "moving_obstacle": "multi_obstacle",
+    "pendulum_on_cart": "cartpole",
+    "quadrotor_expression": "multi_obstacle",
+    "static_obstacle": "multi_obstacle",
+}
+EQUAL_STEP_CASES = [
+    pytest.param(n, marks=pytest.mark.slow) if n in LIKE_ANOTHER else n
+    for n in [*SHIPPED, "pendulum", "rigid_se3"]
+]
+
+
+@pytest.mark.parametrize("name", EQUAL_STEP_CASES)
 def test_chain_step_is_gtsams_constrained_elimination(name: str) -> None:
     # x_0's prior at sigma 1e-2, not 1e-4: at 1e-4 it conditions the system at ~1e8 and both
     # eliminations' rounding reaches 3e-8 (hover, measured), which no step needs
