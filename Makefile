@@ -39,12 +39,12 @@ format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-# The suite's kernels compile into build/test-kernels at -O1 (tests/conftest.py); check shares
+# The suite's kernels compile into build/test-kernels at -O0 (tests/conftest.py); check shares
 # them, two files at a time. Two pytest workers, one per core of the development machine: three
 # were 18% faster but made real-time tests miss deadlines and telemetry timeouts (3 failures on a
 # fresh clone, Dec 20 19:09). A test file per worker, so module fixtures start once. `make test`
 # leaves out the tests marked slow (pyproject.toml); `make test-all` runs every test.
-TEST_ENV := GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=-O1
+TEST_ENV := GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=-O0
 PYTEST := $(PY) -m pytest -q -n 2 --dist loadfile --durations=25
 test: $(STAMP) $(ACADOS) system lint
 	ls problems/*.yaml | $(TEST_ENV) xargs -P 2 -n 4 $(VENV)/bin/graphmpc check

@@ -4,9 +4,11 @@
 starts real processes, Zenoh sessions, MAVSDK links and a browser, on 127.0.0.1 only.
 
 Every kernel a test compiles, here or in a process it starts, goes to build/test-kernels (git
-ignores build/), never the user's ~/.cache/graphmpc, and is built at -O1 (GRAPHMPC_KERNEL_OPT):
-on a cold cache the suite compiles ~100 kernels, and -O1 halves gcc's time for kernels ~1.4x
-slower than -O3's, with the same numbers (tests/unit/test_kernels.py holds them to that).
+ignores build/), never the user's ~/.cache/graphmpc, and is built at -O0 (GRAPHMPC_KERNEL_OPT):
+on a cold cache the suite compiles ~100 kernels, and there gcc's time is what counts. -O0
+compiles circle.yaml's kernel in a fifth of -O3's time into code ~10x slower (docs/engine.md),
+with the same numbers (tests/unit/test_kernels.py); a fresh clone's `make test` took 5 min 34 s
+at -O0, 6 min 31 s at -O1 (Dec 20 19:16 and 19:26), every real-time test passing at both.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ KERNEL_CACHE = ROOT / "build" / "test-kernels"
 def pytest_configure(config: pytest.Config) -> None:
     # set before any test module is imported, and inherited by every process a test starts
     os.environ["GRAPHMPC_CACHE_DIR"] = str(KERNEL_CACHE)
-    os.environ.setdefault("GRAPHMPC_KERNEL_OPT", "-O1")
+    os.environ.setdefault("GRAPHMPC_KERNEL_OPT", "-O0")
 
 
 @pytest.fixture(scope="session")
