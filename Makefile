@@ -50,9 +50,11 @@ test: $(STAMP) $(ACADOS) system lint
 	ls problems/*.yaml | $(TEST_ENV) xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
 	$(PYTEST) -m "not slow"
 
+# The slow tier flies heavy kernels in real time: at -O0 a heavy swap mid-flight missed its 50 ms
+# deadline three times in a row (Dec 20 19:33), so every test here runs on -O1 kernels.
 test-all: $(STAMP) $(ACADOS) system lint
-	ls problems/*.yaml | $(TEST_ENV) xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
-	$(PYTEST)
+	ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=-O1 xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
+	GRAPHMPC_KERNEL_OPT=-O1 $(PYTEST)
 
 # The fast loop: library tests only (no processes, sockets or browser), in seconds.
 unit: $(STAMP)
