@@ -228,7 +228,7 @@ def _serve(port: int, zport: int, log) -> subprocess.Popen:  # noqa: ANN001 - a 
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+@pytest.mark.parametrize("how", ["SIGKILL", pytest.param("SIGTERM", marks=pytest.mark.slow)])
 def test_service_process_gone_leaves_vehicle_in_hold(how, tmp_path):
     # A killed bridge leaves its last body rate flying until the vehicle's COM_OF_LOSS_T: at
     # PX4's default 1.0 s this flight ended on the ground in 1 of 6 runs (docs/px4.md advises

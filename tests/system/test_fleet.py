@@ -267,6 +267,7 @@ def test_in_secure_mode_only_services_plans_are_believed(tmp_path: Path) -> None
         svc_a.close()
 
 
+@pytest.mark.slow
 def test_across_two_routers_the_rovers_hear_each_other_and_keep_apart(tmp_path: Path) -> None:
     # rover a is a client of one router, rover b of the other: every plan crosses both
     summary = tmp_path / "routers.json"

@@ -295,6 +295,7 @@ def test_hard_rows_match_central_differences() -> None:
 
 
 # ---------------------------------------------------------------------------- closed loop
+@pytest.mark.slow  # tests/system/test_flyable_plans.py keeps the margin at the vehicle
 def test_closed_loop_hard_barrier_keeps_the_margin_where_soft_cuts_into_it() -> None:
     """static_obstacle with the CBF's sigma at 0.5 (issue 10): soft mode cuts ~0.18 m into its
     0.2 m margin; hard mode keeps the margin (minus 0.05 m) and its first-step barrier condition
