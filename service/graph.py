@@ -133,6 +133,11 @@ class CompiledProblem:
         self.program.evaluate()
         self.held = point
 
+    def hold(self, values: gtsam.Values | Point) -> None:
+        """`prepare(values)` unless the kernel holds `values` already."""
+        if self.held is not values:
+            self.prepare(values)
+
     def forget(self) -> None:
         """The kernel's rows are no longer those of a point a caller holds (they were edited)."""
         self.held = None

@@ -136,8 +136,7 @@ class Reporter:
         violation the multipliers last measured (Solver._finish updates them at the solution
         first); nothing else is written."""
         prog = self.program
-        if self.compiled.held is not values:
-            self.compiled.prepare(values)
+        self.compiled.hold(values)
         with np.errstate(over="ignore", invalid="ignore"):  # past float range: named later
             w = np.square(prog.residual, out=self._w2[:-1])  # whitened stage rows
             if self.multipliers:

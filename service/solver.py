@@ -162,8 +162,7 @@ class Solver:
         if self.multipliers:
             # the next tick's multipliers and penalties, at the solution; the report reads the
             # violations this measures
-            if self.compiled.held is not values:
-                self.compiled.prepare(values)
+            self.compiled.hold(values)
             self.multipliers.update(self.program.residual)
         sol = self._reporter.solution(values, status, iterations, t, context, start, message)
         sol.catalogue_id = self.catalogue_id
