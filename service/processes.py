@@ -83,6 +83,19 @@ def stop_process(
     return proc.returncode
 
 
+def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of a child started with start_new_session=True and pipes,
+    waiting up to `timeout` s; past it, or on any error, SIGKILL its whole process group (its
+    own children too: `graphmpc run`'s service and vehicles) and wait up to 10 s more."""
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate(timeout=10)
+    return proc.returncode, out, err
+
+
 class Proc:
     """A `graphmpc ...` subprocess whose output lines are collected by reader threads.
 

@@ -16,7 +16,7 @@ import pytest
 
 from schemas.keys import PLAN, key
 from schemas.load import load_problem
-from service.processes import endpoint, free_port, python_cli
+from service.processes import endpoint, finish, free_port, python_cli
 
 pytestmark = pytest.mark.timeout(120)
 A, B = "problems/fleet/rover_a.yaml", "problems/fleet/rover_b.yaml"
@@ -32,20 +32,10 @@ def _fleet(summary: Path, *extra: str) -> subprocess.Popen:
     )
 
 
-def _finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate(timeout=10)
-    return proc.returncode, out, err
-
-
 def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) -> None:
     heard, deaf = tmp_path / "heard.json", tmp_path / "deaf.json"
     procs = [_fleet(heard), _fleet(deaf, "--no-neighbours")]  # both at once: one wall budget
-    results = [_finish(p, 90) for p in procs]
+    results = [finish(p, 90) for p in procs]
     for code, out, err in results:
         assert code == 0, err[-3000:]
         assert "fleet stopped at t = 6.6 s" in out, out
@@ -271,7 +261,7 @@ def test_in_secure_mode_only_services_plans_are_believed(tmp_path: Path) -> None
 def test_across_two_routers_the_rovers_hear_each_other_and_keep_apart(tmp_path: Path) -> None:
     # rover a is a client of one router, rover b of the other: every plan crosses both
     summary = tmp_path / "routers.json"
-    code, out, err = _finish(_fleet(summary, "--routers", "2"), 90)
+    code, out, err = finish(_fleet(summary, "--routers", "2"), 90)
     assert code == 0, err[-3000:]
     assert "2 routers" in out, out
     got = json.loads(summary.read_text())

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from service.processes import endpoint, free_port, python_cli
+from service.processes import endpoint, finish, free_port, python_cli
 
 pytestmark = pytest.mark.timeout(120)
 RUN = [*python_cli(), "run"]
@@ -25,20 +25,10 @@ def _start(*extra: str) -> subprocess.Popen:
     )
 
 
-def _finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate(timeout=10)
-    return proc.returncode, out, err
-
-
 @pytest.mark.slow  # test_run_any_model.py flies `run --duration` in make test
 def test_run_duration_flies_and_exits_cleanly():
     proc = _start("--duration", "8")
-    code, out, err = _finish(proc, 90)
+    code, out, err = finish(proc, 90)
     print(out)
     assert code == 0, err[-2000:]
     lines = [ln for ln in out.splitlines() if ln.startswith("[sim]")]
@@ -65,7 +55,7 @@ def test_run_sigint_lands_and_exits():
                 break
         assert "vehicle OFFBOARD" in seen, seen
         proc.send_signal(signal.SIGINT)  # what Ctrl-C does
-        code, out, err = _finish(proc, 60)
+        code, out, err = finish(proc, 60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -78,5 +68,5 @@ def test_run_sigint_lands_and_exits():
 def test_run_rejects_bad_file(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nmodel: {type: quadrotor, mass: -1}\n")
-    code, _, err = _finish(_start(str(bad)), 60)
+    code, _, err = finish(_start(str(bad)), 60)
     assert code == 2 and "bad.yaml" in err
