@@ -44,17 +44,17 @@ format: $(STAMP)
 # were 18% faster but made real-time tests miss deadlines and telemetry timeouts (3 failures on a
 # fresh clone, Dec 20 19:09). A test file per worker, so module fixtures start once. `make test`
 # leaves out the tests marked slow (pyproject.toml); `make test-all` runs every test.
-TEST_ENV := GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=-O0
-PYTEST := $(PY) -m pytest -q -n 2 --dist loadfile --durations=25
+# $(call suite,LEVEL,PYTEST ARGS): the shipped problems checked, then pytest, at one -O level
+suite = ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
+	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check && \
+	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2)
 test: $(STAMP) $(ACADOS) system lint
-	ls problems/*.yaml | $(TEST_ENV) xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
-	$(PYTEST) -m "not slow"
+	$(call suite,-O0,-m "not slow")
 
 # The slow tier flies heavy kernels in real time: at -O0 a heavy swap mid-flight missed its 50 ms
 # deadline three times in a row (Dec 20 19:33), so every test here runs on -O1 kernels.
 test-all: $(STAMP) $(ACADOS) system lint
-	ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=-O1 xargs -P 2 -n 4 $(VENV)/bin/graphmpc check
-	GRAPHMPC_KERNEL_OPT=-O1 $(PYTEST)
+	$(call suite,-O1,)
 
 # The fast loop: library tests only (no processes, sockets or browser), in seconds.
 unit: $(STAMP)
