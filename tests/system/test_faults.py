@@ -291,6 +291,10 @@ def test_serve_process_stopped(tmp_path):
     assert " armed " in last and "HOLD" in last, last
 
 
+# slow tier: its solver runs in the pytest worker beside the vehicle's physics thread, and with
+# the other worker busy it met late solves before the stall in 3 of 8 fresh-clone runs (Dec 20);
+# make test keeps the guard's levelling through test_bridge_loop_stalled[0.8]
+@pytest.mark.slow
 def test_guard_levels_the_vehicle_while_the_loop_is_still_stalled():
     """With the vehicle in this process (its thread runs while the loop sleeps), what reaches
     it during a 2.5 s loop stall: the level attitude, sent by the guard 0.3 s in, not the last
