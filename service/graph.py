@@ -58,6 +58,26 @@ class Point:
     controls: np.ndarray
 
 
+class HeldStep:
+    """A step that sits in the retraction kernel's tangent inputs, where the Riccati forward
+    pass wrote it (`dx`: nx x N+1, components stacked; `du`: m x N); the line search scales it
+    instead of copying it out."""
+
+    def __init__(self, dx: np.ndarray, du: np.ndarray, dims: list[int]):
+        self.dx, self.du, self.dims = dx, du, dims
+        self.scale = 1.0
+
+    def flat(self) -> np.ndarray:
+        """The scaled step in CompiledProblem.delta_keys order (component by component, then
+        the controls; each variable's tangent per step)."""
+        parts, at = [], 0
+        for d in self.dims:
+            parts.append(self.dx[at : at + d].ravel(order="F"))
+            at += d
+        parts.append(self.du.ravel(order="F"))
+        return self.scale * np.concatenate(parts)
+
+
 class Batch:
     """While armed, the compiled callbacks hand out the kernel's rows; disarmed they evaluate
     their own step (for gtsam's optimisers and any other caller). Only CompiledProblem arms it,
@@ -81,7 +101,6 @@ class CompiledProblem:
     identity: gtsam.Values  # every variable at its identity (values_from retracts from here)
     # the stage rows held exactly (the dynamics family's, steps 0..N-1), None: every row weighed
     exact: slice | None = None
-    rate_weights: np.ndarray | None = None  # the control rate's 1/sigma (m x 1), None: no rate
     # The point (gtsam Values or Point) the kernel's buffers were last evaluated at, None if none
     # a caller may name: written by prepare*, forget, nothing else; compared by identity.
     held: object | None = field(default=None, init=False, repr=False)
@@ -188,41 +207,48 @@ class CompiledProblem:
         return Point(*self.snapshot())
 
     def prepare_step(
-        self, base: tuple[list[np.ndarray], np.ndarray], delta, point: object | None = None
+        self,
+        base: tuple[list[np.ndarray], np.ndarray],
+        delta: HeldStep | np.ndarray | gtsam.VectorValues,
+        point: object | None = None,
     ) -> object:
-        """As `prepare(values.retract(delta))` for the `values` of `base = snapshot()`, with the
-        columns retracted in numpy instead of read back out of gtsam, one key at a time.
-        `delta`: gtsam VectorValues, or the flat step in delta_keys order. The kernel then holds
-        `point` (that retracted point as the caller names it), or without one a Point copy of
-        its columns; returned."""
+        """As `prepare(values.retract(delta))` for the `values` of `base = snapshot()`: the
+        columns retracted by the generated kernel (each group's own ⊞) into the factor
+        kernel's inputs, then evaluated; two native calls. `delta`: the HeldStep the Riccati
+        recursion left in the retraction's inputs, or a flat step in delta_keys order, or gtsam
+        VectorValues. The kernel then holds `point` (that retracted point as the caller names
+        it), or without one a Point copy of its columns; returned."""
         prog = self.program
-        flat = delta if isinstance(delta, np.ndarray) else delta.vector(self.delta_keys)
-        at = 0
-        for man, col, buf in zip(self.manifolds.values(), base[0], prog.columns, strict=True):
-            n = man.dim * len(self.state_keys)
-            man.retract_data(col, flat[at : at + n].reshape(-1, man.dim), buf)
-            at += n
-        np.add(base[1], flat[at:].reshape(-1, base[1].shape[0]).T, out=prog.controls)
+        k = prog.retract_kernel
+        n = len(base[0])
+        for buf, col in zip(k.inputs, base[0], strict=False):
+            np.copyto(buf, col)
+        np.copyto(k.inputs[n], base[1])
+        if isinstance(delta, HeldStep):
+            scale = delta.scale
+        else:
+            flat = delta if isinstance(delta, np.ndarray) else delta.vector(self.delta_keys)
+            dx, du = k.inputs[n + 1], k.inputs[n + 2]
+            at, row = 0, 0
+            for man in self.manifolds.values():
+                size = man.dim * (self.steps + 1)
+                dx[row : row + man.dim] = flat[at : at + size].reshape(-1, man.dim).T
+                at, row = at + size, row + man.dim
+            du[...] = flat[at:].reshape(-1, du.shape[0]).T
+            scale = 1.0
+        k.inputs[n + 3][0, 0] = scale
+        k()
         prog.evaluate()
         self.held = self.point() if point is None else point
         return self.held
 
     def cost(self, values: gtsam.Values) -> float:
-        """0.5 Σ‖r‖²_Σ over the weighed rows at `values`, after `prepare(values)`: the compiled
-        families' part from the kernel's rows in one pass, the control rate's from the kernel's
-        controls, no Python callback at all. The rows held exactly (the dynamics) are not a
-        cost: see `defect`."""
-        r = self.program.residual  # already whitened
-        total = float(np.einsum("ij,ij->", r, r))
-        if self.exact is not None:
-            d = r[self.exact]
-            total -= float(np.einsum("ij,ij->", d, d))
-        if self.rate_weights is not None:  # the control rate's rows, in numpy from the controls
-            U = self.program.controls
-            du = np.subtract(U[:, 1:], U[:, :-1])
-            du *= self.rate_weights
-            total += float(np.einsum("ij,ij->", du, du))
-        return 0.5 * total
+        """0.5 Σ‖r‖²_Σ over the weighed rows at `values`, after `prepare(values)`: one call of the
+        generated measure kernel over the kernel's rows and controls (the control rate's rows
+        from the controls). The rows held exactly (the dynamics) are not a cost: see `defect`."""
+        k = self.program.measure_kernel
+        k()
+        return float(k.outputs[0][0, 0])
 
     def defect(self) -> np.ndarray:
         """Per step, the largest |row| of the rows held exactly (the dynamics defect in tangent
@@ -340,12 +366,7 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
     for i, fam in enumerate(program.families):
         if fam.exact:
             exact = slice(program.offsets[i], program.offsets[i] + fam.rows)
-    rate_weights = None
-    if rate is not None:
-        sig = np.broadcast_to(np.asarray(rate.sigma, dtype=float), (m,))
-        rate_weights = (1.0 / sig)[:, None]
     return CompiledProblem(
-        rate_weights=rate_weights,
         exact=exact,
         identity=identity,
         problem=problem,

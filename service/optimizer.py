@@ -14,7 +14,7 @@ import numpy as np
 
 from schemas.problem import Solver as SolverSettings
 from service.augmented_lagrangian import Multipliers
-from service.graph import CompiledProblem
+from service.graph import CompiledProblem, HeldStep
 from service.levenberg_marquardt import LevenbergMarquardt
 from service.merit import Merit
 from service.realtime_iteration import Prepared, PriorRows
@@ -205,10 +205,11 @@ class Optimizer(LevenbergMarquardt):
         return cost
 
     def _cost_step(self, values, base, delta) -> tuple:
-        """values ⊞ delta and its cost, the kernel's columns retracted from `base` in numpy (a
-        flat step, the chain solver's: the trial is the kernel's new point)."""
+        """values ⊞ delta and its cost, the kernel's columns retracted from `base` by the
+        generated retraction (the chain solver's HeldStep: the trial is the kernel's new
+        point)."""
         t = time.perf_counter()
-        if isinstance(delta, np.ndarray):  # the trial is the kernel's new point
+        if isinstance(delta, HeldStep | np.ndarray):  # the trial is the kernel's new point
             trial = self.compiled.prepare_step(base, delta)
         else:
             trial = values.retract(delta)
@@ -418,8 +419,10 @@ class Optimizer(LevenbergMarquardt):
 
 
 def _halve(delta) -> None:
-    """A step halved in place (gtsam VectorValues, or the chain solver's flat array)."""
-    if isinstance(delta, np.ndarray):
+    """A step halved in place (gtsam VectorValues, or the chain solver's HeldStep)."""
+    if isinstance(delta, HeldStep):
+        delta.scale *= 0.5
+    elif isinstance(delta, np.ndarray):
         delta *= 0.5
     else:
         delta.scaleInPlace(0.5)

@@ -4,14 +4,14 @@
 `linearize()` takes the kernel's rows and Jacobian blocks at its point (a copy, so a
 Levenberg-Marquardt retry or a later step from the same point can solve it again),
 `backward(λ)` eliminates every stage down to V_0, `forward(prior)` solves δx_0 and rolls the
-feedback laws out into one flat step in `CompiledProblem.delta_keys` order. A prepared tick
+feedback laws out into the retraction kernel's tangent inputs (a HeldStep). A prepared tick
 zeroes the x_0 prior's rows before `linearize` and gives them to `forward` at the measured x_0."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from service.graph import CompiledProblem
+from service.graph import CompiledProblem, HeldStep
 
 
 class Riccati:
@@ -60,9 +60,10 @@ class Riccati:
         gains: list[np.ndarray],
         damping: float,
         prior: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> np.ndarray:
+    ) -> HeldStep:
         """The step from `gains` (a backward pass's outputs), `prior`: the x_0 prior's whitened
-        (J, r) left out of them. Flat, in delta_keys order; RuntimeError if not finite."""
+        (J, r) left out of them; it stays in the forward kernel's outputs, which the retraction
+        kernel reads (the next forward pass overwrites it). RuntimeError if not finite."""
         f = self.fwd
         J, r = prior if prior is not None else self._no_prior
         P0, q0, K, k, A, B, a = gains
@@ -75,15 +76,9 @@ class Riccati:
             f.inputs[i][...] = g
         f()
         DX, DU = f.outputs
-        parts, at = [], 0
-        for d in self._dims:
-            parts.append(DX[at : at + d].ravel(order="F"))
-            at += d
-        parts.append(DU.ravel(order="F"))
-        delta = np.concatenate(parts)
-        if not np.isfinite(delta).all():
+        if not (np.isfinite(DX).all() and np.isfinite(DU).all()):
             raise RuntimeError("the Riccati recursion met a singular stage")
-        return delta
+        return HeldStep(DX, DU, self._dims)
 
-    def solve(self, damping: float = 0.0) -> np.ndarray:
+    def solve(self, damping: float = 0.0) -> HeldStep:
         return self.forward(self.backward(damping), damping)

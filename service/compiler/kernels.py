@@ -77,7 +77,8 @@ _private_lock = threading.Lock()
 class Kernel:
     """One function's buffers: `inputs`/`outputs` have shape fn.size_in(i)/size_out(j), order F.
 
-    Never rebind `inputs[i]` (the compiled call holds its address); assign into it instead.
+    Never rebind `inputs[i]` (the compiled call holds its address); assign into it instead, or
+    `bind` it to another kernel's buffer, so one kernel reads what another wrote with no copy.
     """
 
     def __init__(self, fn: ca.Function):
@@ -90,6 +91,26 @@ class Kernel:
         ]
 
     def __call__(self) -> None:
+        raise NotImplementedError
+
+    def bind(
+        self,
+        inputs: dict[int, np.ndarray] | None = None,
+        outputs: dict[int, np.ndarray] | None = None,
+    ) -> None:
+        """Use these arrays as input i / output j from now on (each of the buffer's shape,
+        float64, Fortran-contiguous: another kernel's buffer or a view equal to one)."""
+        for which, arrays in ((self.inputs, inputs or {}), (self.outputs, outputs or {})):
+            for i, a in arrays.items():
+                if a.shape != which[i].shape or a.dtype != np.float64 or not a.flags.f_contiguous:
+                    raise ValueError(
+                        f"kernel {self.name!r}: cannot bind a {a.dtype} {a.shape} array to a "
+                        f"float64 {which[i].shape} buffer (Fortran-contiguous)"
+                    )
+                which[i] = a
+        self._rebind()
+
+    def _rebind(self) -> None:
         raise NotImplementedError
 
 
@@ -111,12 +132,10 @@ class _NativeKernel(Kernel):
             raise RuntimeError(f"{self.name}_work failed")
         n_arg, n_res, n_iw, n_w = (s.value for s in sizes)
         # arg/res may be longer than n_in/n_out: the callee uses the tail as scratch pointers.
-        arg = (_DPTR * max(n_arg, len(self.inputs), 1))(
-            *(a.ctypes.data_as(_DPTR) for a in self.inputs)
-        )
-        res = (_DPTR * max(n_res, len(self.outputs), 1))(
-            *(a.ctypes.data_as(_DPTR) for a in self.outputs)
-        )
+        arg = (_DPTR * max(n_arg, len(self.inputs), 1))()
+        res = (_DPTR * max(n_res, len(self.outputs), 1))()
+        self._arg, self._res = arg, res
+        self._rebind()
         iw = (_CINT * max(n_iw, 1))()
         w = (ctypes.c_double * max(n_w, 1))()
         if (incref := _symbol(lib, f"{self.name}_incref")) is not None:
@@ -133,6 +152,12 @@ class _NativeKernel(Kernel):
         if self._eval():
             raise RuntimeError(f"kernel {self.name!r} returned an error")
 
+    def _rebind(self) -> None:
+        for i, a in enumerate(self.inputs):
+            self._arg[i] = a.ctypes.data_as(_DPTR)
+        for i, a in enumerate(self.outputs):
+            self._res[i] = a.ctypes.data_as(_DPTR)
+
 
 class _CasadiKernel(Kernel):
     def __init__(self, fn: ca.Function):
@@ -141,15 +166,18 @@ class _CasadiKernel(Kernel):
         # FunctionBuffer evaluates in place on our buffers (no DM round trip, ~15x faster than
         # fn.call + copy). It wants C-contiguous memory: a 1-D view of each F-ordered buffer.
         self._buf, self._eval = fn.buffer()
-        for i, a in enumerate(self.inputs):
-            self._buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
-        for i, a in enumerate(self.outputs):
-            self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
+        self._rebind()
 
     def __call__(self) -> None:
         self._eval()
         if self._buf.ret():
             raise RuntimeError(f"kernel {self.name!r} returned an error")
+
+    def _rebind(self) -> None:
+        for i, a in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
+        for i, a in enumerate(self.outputs):
+            self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
 
 
 @dataclass

@@ -38,7 +38,12 @@ class Program:
         # names never clash: each library is its own dlopen (RTLD_LOCAL, no soname) whose
         # exported wrappers call static code, and ctypes looks names up per handle.
         self._prefix = "gm"
+        rate = problem.factor("control_rate")
+        self.rate_sigma: np.ndarray | None = None  # the control rate's sigma per control
+        if rate is not None:
+            self.rate_sigma = np.broadcast_to(np.asarray(rate.sigma, float), (self.model.m,))
         functions = [self._all(), self._continuous(), self._discrete()]
+        functions += [self._retract(), self._measure()]
         for i, f in enumerate(self.families):
             functions.append(_renamed(f.fn, self._single(i)))
         # the Riccati recursion of the `chain` linear solver, where the horizon is one
@@ -48,11 +53,7 @@ class Program:
         if problem.solver.linear_solver == "gtsam" and self.chain_reason is None:
             self.chain_reason = "solver.linear_solver is gtsam"
         if self.chain_reason is None:
-            rate = problem.factor("control_rate")
-            sigma = None
-            if rate is not None:
-                sigma = np.broadcast_to(np.asarray(rate.sigma, float), (self.model.m,))
-            functions += chain.ChainBuilder(self, self._prefix, sigma).functions()
+            functions += chain.ChainBuilder(self, self._prefix, self.rate_sigma).functions()
         self.library = kernels.build(functions, backend=backend)  # type: ignore[arg-type]
         self.chain: tuple[kernels.Kernel, kernels.Kernel] | None = None
         if self.chain_reason is None:
@@ -78,6 +79,15 @@ class Program:
         # the stage arrays: whitened residual rows per step, one Jacobian array per variable
         self.residual = self.kernel.outputs[0]
         self.jacobian = dict(zip(self.stage_vars, self.kernel.outputs[1:], strict=True))
+        # a step is retracted into the kernel's own input columns, and measured from its rows
+        self.retract_kernel = self.library[f"{self._prefix}_retract"]
+        n = len(comps) + 1
+        self.retract_kernel.bind(outputs=dict(enumerate(self.kernel.inputs[:n])))
+        self.measure_kernel = self.library[f"{self._prefix}_measure"]
+        self.measure_kernel.bind(inputs={0: self.residual, 1: self.controls})
+        if self.chain is not None:  # the recursion's step is the retraction's tangent
+            fwd = self.chain[1]
+            self.retract_kernel.bind(inputs={n: fwd.outputs[0], n + 1: fwd.outputs[1]})
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
@@ -196,6 +206,48 @@ class Program:
         Up = ca.horzcat(U, ca.MX.zeros(model.m, 1))
         outs = stage.map(N + 1)(*X.values(), *nxt, Up, *P, ca.DM(mask))
         return ca.Function(f"{self._prefix}_all", [*X.values(), U, *P], outs)
+
+    def _retract(self) -> ca.Function:
+        """(columns..., U, DX, DU, alpha) -> (columns..., U) of the point ⊞ alpha (DX, DU): every
+        step's every component by its group's own retraction, DX the tangents stacked per step
+        (nx x N+1, components in the file's order), DU the controls' (m x N)."""
+        N, model = self.N, self.model
+        mans = model.manifolds
+        cols = model.columns("x")
+        dims = [m.dim for m in mans.values()]
+        dx = ca.SX.sym("dx", int(sum(dims)))
+        alpha = ca.SX.sym("alpha")
+        outs, at = [], 0
+        for (c, m), d in zip(mans.items(), dims, strict=True):
+            outs.append(m.sym_data(m.sym_retract(m.value(cols[c]), alpha * dx[at : at + d])))
+            at += d
+        one = ca.Function("retract_one", [*cols.values(), dx, alpha], outs)
+        X = [ca.MX.sym(c, m.data, N + 1) for c, m in mans.items()]
+        U = ca.MX.sym("u", model.m, N)
+        DX, DU = ca.MX.sym("dx", at, N + 1), ca.MX.sym("du", model.m, N)
+        a = ca.MX.sym("alpha")
+        moved = one.map(N + 1)(*X, DX, ca.repmat(a, 1, N + 1))
+        moved = moved if isinstance(moved, list | tuple) else [moved]
+        return ca.Function(f"{self._prefix}_retract", [*X, U, DX, DU, a], [*moved, U + a * DU])
+
+    def _measure(self) -> ca.Function:
+        """(R, U) -> (cost, defect): 0.5 Σ‖r‖² over the weighed rows (every whitened row but the
+        dynamics', which are held exactly, plus the control rate's from U) and the dynamics
+        defect's l1 norm, Σ|r| over its rows at steps 0..N-1."""
+        N, m = self.N, self.model.m
+        R, U = ca.MX.sym("R", self.stage_rows, N + 1), ca.MX.sym("u", m, N)
+        weighed = np.ones(self.stage_rows, dtype=bool)
+        defect = ca.MX(0.0)
+        for i, f in enumerate(self.families):
+            if f.exact:
+                rows = slice(self.offsets[i], self.offsets[i] + f.rows)
+                weighed[rows] = False
+                defect = ca.sum1(ca.sum2(ca.fabs(R[rows, :N])))
+        cost = ca.sumsqr(R[np.nonzero(weighed)[0].tolist(), :])
+        if self.rate_sigma is not None and N > 1:
+            dU = (U[:, 1:] - U[:, :-1]) * ca.repmat(ca.DM(1.0 / self.rate_sigma), 1, N - 1)
+            cost += ca.sumsqr(dU)
+        return ca.Function(f"{self._prefix}_measure", [R, U], [0.5 * cost, defect])
 
     def _continuous(self) -> ca.Function:
         model = self.model

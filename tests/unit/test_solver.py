@@ -14,6 +14,7 @@ from schemas.messages import ObstacleUpdate, Solution
 from schemas.problem import Problem
 from service import parameters
 from service.errors import InputError
+from service.graph import HeldStep
 from service.manifolds import manifold
 from service.solver import Solver
 from service.wire import parse_state
@@ -274,7 +275,8 @@ def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle
     moved = {**state, "p": list(np.add(state["p"], [0.03, -0.02, 0.01]))}
     parameters.set_targets(a.program, a.manifolds, parse_state(circle, moved), None, None)
     values = opt.prepared.values
-    _, step, _ = opt._feedback()
+    _, held, _ = opt._feedback()
+    step = held.flat() if isinstance(held, HeldStep) else held
     a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
     # the chain solver's iterates are kernel points: gtsam's Values of the same point
     gvalues = compiled.values_from(values.columns, values.controls)
