@@ -224,11 +224,13 @@ class Solver:
             U[:, : N - s] = prev_U[:, s:]
             if s > 0:
                 U[:, N - s :] = ref_controls[N - s :].T
-                start = {c: m.from_data(cols[c][:, N - s]) for c, m in mans.items()}
-                tail = self._rollout(start, ref_controls[N - s :], t + (N - s) * dt)
-                for j, st in enumerate(tail[1:], start=N - s + 1):
-                    for c, m in mans.items():
-                        cols[c][:, j] = m.to_data(st[c])
+                t_tail = t + (N - s) * dt
+                for i, j in enumerate(range(N - s, N)):  # the model's step on kernel columns
+                    nxt = self.program.step_data(
+                        [cols[c][:, j] for c in cols], ref_controls[j], t_tail + i * dt
+                    )
+                    for col, x in zip(cols.values(), nxt, strict=True):
+                        col[:, j + 1] = x
         else:
             states = self._rollout(x0, ref_controls, t)
             for k, st in enumerate(states):

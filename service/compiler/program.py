@@ -219,7 +219,7 @@ class Program:
         alpha = ca.SX.sym("alpha")
         outs, at = [], 0
         for (c, m), d in zip(mans.items(), dims, strict=True):
-            outs.append(m.sym_data(m.sym_retract(m.value(cols[c]), alpha * dx[at : at + d])))
+            outs.append(m.sym_retract_data(cols[c], alpha * dx[at : at + d]))
             at += d
         one = ca.Function("retract_one", [*cols.values(), dx, alpha], outs)
         X = [ca.MX.sym(c, m.data, N + 1) for c, m in mans.items()]
@@ -286,6 +286,17 @@ class Program:
         return {
             c: m.from_data(col) for c, m, col in zip(self._components, self._mans, out, strict=True)
         }
+
+    def step_data(self, columns: list[np.ndarray], u: np.ndarray, t: float) -> list[np.ndarray]:
+        """`step` on kernel columns (one data vector per component, in state order): the next
+        point's columns, views into the step kernel's outputs (valid until its next call)."""
+        k = self.step_kernel
+        for buf, col in zip(k.inputs, columns, strict=False):
+            buf[:, 0] = col
+        k.inputs[-2][:, 0] = u
+        k.inputs[-1][0, 0] = t
+        k()
+        return [o[:, 0] for o in k.outputs]
 
     def _at_point(self, k: kernels.Kernel, x: dict, u: np.ndarray, t: float) -> list:
         """One call of a (columns..., u, t) kernel at numeric point x: its outputs' columns."""

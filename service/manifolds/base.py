@@ -91,12 +91,6 @@ class Manifold:
         the vector: np.array or a vertcat); None where the group is abelian (R<n>, SO2)."""
         return None
 
-    def retract_data(self, data: np.ndarray, delta: np.ndarray, out: np.ndarray) -> None:
-        """Columns (data x n) ⊞ tangents (n x dim) into `out`: a Gauss-Newton step without a
-        round trip through gtsam's Values."""
-        for j in range(data.shape[1]):
-            out[:, j] = self.to_data(self.retract(self.from_data(data[:, j]), delta[j]))
-
     def local(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.asarray(b, dtype=float) - a
 
@@ -118,6 +112,15 @@ class Manifold:
     def sym_data(self, x: ca.SX | GroupValue) -> ca.SX:
         return x
 
+    def sym_canonical(self, d: ca.SX) -> ca.SX:
+        """A kernel column in the form gtsam keeps the point in (angles in (-pi, pi])."""
+        return d
+
+    def sym_retract_data(self, d: ca.SX, delta: ca.SX) -> ca.SX:
+        """The column of (the point of column d) ⊞ delta, canonical: what the generated
+        retraction (Program's gm_retract) computes per step, and gtsam's `retract` does."""
+        return self.sym_canonical(self.sym_data(self.sym_retract(self.value(d), delta)))
+
     def sym_translation(self, x: ca.SX | GroupValue) -> ca.SX:
         """The point's translation (a position component: R2/R3 itself, a pose's t)."""
         return x
@@ -137,9 +140,6 @@ class Euclidean(Manifold):
 
     def to_wire_many(self, xs):
         return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
-
-    def retract_data(self, data, delta, out):
-        np.add(data, delta.T, out=out)
 
     def coordinates(self, data):
         return data.T.copy()

@@ -51,9 +51,8 @@ class SO2(Manifold):
     def coordinates(self, data):
         return np.arctan2(np.sin(data[0]), np.cos(data[0]))[:, None]
 
-    def retract_data(self, data, delta, out):
-        a = data[0] + delta[:, 0]
-        out[0] = np.arctan2(np.sin(a), np.cos(a))
+    def sym_canonical(self, d):
+        return ca.atan2(ca.sin(d), ca.cos(d))
 
     def value(self, d):
         return GroupValue("SO2", R=lie.rot2(d[0]), theta=d[0])
@@ -129,19 +128,8 @@ class SE2(Manifold):
         out[:, 2] = w
         return out
 
-    def retract_data(self, data, delta, out):
-        th = data[2]
-        c, s = np.cos(th), np.sin(th)
-        vx, vy, w = delta[:, 0], delta[:, 1], delta[:, 2]
-        small = np.abs(w) < 1e-10  # gtsam's branch: Exp(δ) = Pose2(vx, vy, w)
-        ws = np.where(small, 1.0, w)
-        cw, sw = np.cos(w), np.sin(w)
-        # (v⊥ - R(w) v⊥) / w with v⊥ = R_PI_2 v = (-vy, vx)
-        tx = np.where(small, vx, (-vy - (-cw * vy - sw * vx)) / ws)
-        ty = np.where(small, vy, (vx - (-sw * vy + cw * vx)) / ws)
-        out[0] = data[0] + (c * tx - s * ty)
-        out[1] = data[1] + (s * tx + c * ty)
-        out[2] = _atan2(s * cw + c * sw, c * cw - s * sw)
+    def sym_canonical(self, d):
+        return ca.vertcat(d[0:2], ca.atan2(ca.sin(d[2]), ca.cos(d[2])))
 
     def value(self, d):
         return GroupValue("SE2", R=lie.rot2(d[2]), t=d[0:2], theta=d[2])

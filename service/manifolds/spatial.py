@@ -13,7 +13,6 @@ from service.manifolds.base import Manifold, _cross
 from service.rotations import (
     entries_to_quats,
     exp_so3,
-    exp_so3_n,
     log_so3,
     log_so3_n,
     matrix_to_quat,
@@ -39,10 +38,6 @@ class SO3(Manifold):
 
     def coordinates(self, data):
         return log_so3_n(data.T.reshape(-1, 3, 3).transpose(0, 2, 1))
-
-    def retract_data(self, data, delta, out):
-        R = data.T.reshape(-1, 3, 3).transpose(0, 2, 1)
-        out[...] = (R @ exp_so3_n(delta)).transpose(0, 2, 1).reshape(-1, 9).T
 
     def data_to_wire(self, data):
         # column j is R ravelled column-major: row i + 3 j of data is R[i, j]

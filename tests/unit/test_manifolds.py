@@ -129,7 +129,8 @@ def test_symbolic_retract_and_local_equal_the_numeric_ones(name: str) -> None:
     m = manifold(name)
     da, db = ca.SX.sym("a", m.data), ca.SX.sym("b", m.data)
     delta = ca.SX.sym("delta", m.dim)
-    retract = _fn(da, delta, m.sym_data(m.sym_retract(m.value(da), delta)))
+    # the generated retraction's per-step expression (Program's gm_retract)
+    retract = _fn(da, delta, m.sym_retract_data(da, delta))
     local = _fn(da, db, m.sym_local(m.value(da), m.value(db)))
     identity = _fn(da, m.sym_data(m.value(da)))
     for scale in (1e-9, 1e-5, 1.0):
@@ -137,6 +138,10 @@ def test_symbolic_retract_and_local_equal_the_numeric_ones(name: str) -> None:
             np.testing.assert_array_equal(identity(m.to_data(x)), m.to_data(x))
             got = m.from_data(retract(m.to_data(x), dx))
             assert point_distance(m, got, m.retract(x, dx)) < ATOL
+            # the column itself as gtsam keeps it (angles wrapped into (-pi, pi])
+            np.testing.assert_allclose(
+                retract(m.to_data(x), dx), m.to_data(m.retract(x, dx)), rtol=0, atol=1e-12
+            )
             np.testing.assert_allclose(
                 local(m.to_data(x), m.to_data(y)), m.local(x, y), rtol=1e-9, atol=1e-10
             )
@@ -146,6 +151,32 @@ def test_symbolic_retract_and_local_equal_the_numeric_ones(name: str) -> None:
                 rtol=1e-8,
                 atol=1e-12 * max(1.0, scale),
             )
+
+
+def test_generated_se2_retraction_at_small_angles() -> None:
+    """Pose2's Exp near w = 0, on both sides of gtsam's series switch (|w| < 1e-10) and past
+    ±pi: the generated retraction is the exact one to 1e-15, x ⊕ (V(w) v, w) with V's entries
+    sin(w)/w and (1 - cos w)/w in cancellation-free form. gtsam's own Pose2 retraction forms
+    (v⊥ - R(w) v⊥)/w, which loses digits for 1e-10 <= |w| <= 1e-8 (measured here: errors up
+    to 1.5e-7): it is held to 1e-6 only."""
+    m = manifold("SE2")
+    d, delta = ca.SX.sym("d", 3), ca.SX.sym("delta", 3)
+    retract = _fn(d, delta, m.sym_retract_data(d, delta))
+    rng = np.random.default_rng(3)
+    for w in (0.0, 1e-12, 1e-10, 1e-8, 1e-4, 0.5, -2.9):
+        for _ in range(4):
+            x = np.array([*rng.normal(size=2), rng.uniform(-4.0, 4.0)])
+            dx = np.array([*(0.3 * rng.normal(size=2)), w])
+            a = np.sinc(w / np.pi)  # sin(w)/w
+            b = 2.0 * np.sin(w / 2) ** 2 / w if w else 0.0  # (1 - cos w)/w
+            local = np.array([a * dx[0] - b * dx[1], b * dx[0] + a * dx[1]])
+            c, s = np.cos(x[2]), np.sin(x[2])
+            th = np.arctan2(np.sin(x[2] + w), np.cos(x[2] + w))
+            exact = [x[0] + c * local[0] - s * local[1], x[1] + s * local[0] + c * local[1], th]
+            got = retract(x, dx)
+            np.testing.assert_allclose(got, exact, rtol=0, atol=1e-15)
+            P = gtsam.Pose2(*x).retract(dx)
+            np.testing.assert_allclose(got, [P.x(), P.y(), P.theta()], rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", MANIFOLDS)

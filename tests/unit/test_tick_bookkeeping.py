@@ -32,44 +32,20 @@ def _columns(m: Manifold, rng: np.random.Generator, n: int) -> np.ndarray:
     return data
 
 
-def _tangents(m: Manifold, rng: np.random.Generator, n: int) -> np.ndarray:
-    delta = rng.normal(size=(n, m.dim)) * 0.3
-    if m.name in ("SO2", "SE2"):  # gtsam's small-angle branch of Pose2's Exp/Log and its edge
-        delta[:5, -1] = 0.0
-        delta[5:10, -1] = 1e-12
-        delta[10:15, -1] = 1e-10
-    return delta
-
-
-@pytest.mark.parametrize("name", ["SO2", "SE2", "SO3", "R3"])
-def test_column_retract_and_coordinates_are_the_per_column_gtsam_path_to_the_bit(name) -> None:
+@pytest.mark.parametrize("name", ["SO2", "SE2", "R3"])
+def test_column_coordinates_are_the_per_column_path_to_the_bit(name) -> None:
     m = manifold(name)
-    rng = np.random.default_rng(0)
-    data, delta = _columns(m, rng, 400), _tangents(m, rng, 400)
-    want, got = np.empty_like(data), np.empty_like(data)
-    Manifold.retract_data(m, data, delta, want)  # one point at a time through m.retract
-    m.retract_data(data, delta, got)
-    if name == "SO3":  # its batched Exp is numpy's own; gtsam's per-point Exp agrees to 1e-15
-        np.testing.assert_allclose(got, want, atol=1e-14)
-    else:
-        assert np.array_equal(got, want)
-    if name != "SO3":
-        assert np.array_equal(m.coordinates(data), Manifold.coordinates(m, data))
+    data = _columns(m, np.random.default_rng(0), 400)
+    assert np.array_equal(m.coordinates(data), Manifold.coordinates(m, data))
 
 
-def test_se2_columns_match_gtsams_pose2_exp_and_log() -> None:
+def test_se2_coordinates_match_gtsams_pose2_log() -> None:
     m = manifold("SE2")
-    rng = np.random.default_rng(1)
-    data, delta = _columns(m, rng, 200), _tangents(m, rng, 200)
-    out = np.empty_like(data)
-    m.retract_data(data, delta, out)
+    data = _columns(m, np.random.default_rng(1), 200)
     coords = m.coordinates(data)
     for j in range(data.shape[1]):
-        P = gtsam.Pose2(*data[:, j]).retract(delta[j])
-        assert [P.x(), P.y(), P.theta()] == out[:, j].tolist()
-        assert (
-            np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*data[:, j]))).tolist() == coords[j].tolist()
-        )
+        want = np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*data[:, j])))
+        assert want.tolist() == coords[j].tolist()
 
 
 def _shepperd_stacked(R: np.ndarray) -> np.ndarray:
