@@ -242,13 +242,14 @@ class CompiledProblem:
         self.held = self.point() if point is None else point
         return self.held
 
-    def cost(self, values: gtsam.Values) -> float:
-        """0.5 Σ‖r‖²_Σ over the weighed rows at `values`, after `prepare(values)`: one call of the
-        generated measure kernel over the kernel's rows and controls (the control rate's rows
-        from the controls). The rows held exactly (the dynamics) are not a cost: see `defect`."""
+    def measure(self) -> tuple[float, float]:
+        """(cost, l1 defect) at the kernel's point, from one call of the generated measure
+        kernel over its rows and controls: the cost 0.5 Σ‖r‖²_Σ over the weighed rows (the
+        control rate's from the controls); the rows held exactly (the dynamics) are not a cost
+        but the defect, Σ|r| over them (the merit's penalty term; `defect` per step)."""
         k = self.program.measure_kernel
         k()
-        return float(k.outputs[0][0, 0])
+        return float(k.outputs[0][0, 0]), float(k.outputs[1][0, 0])
 
     def defect(self) -> np.ndarray:
         """Per step, the largest |row| of the rows held exactly (the dynamics defect in tangent

@@ -27,13 +27,10 @@ class Merit:
     def reset(self) -> None:
         self.mu = 0.0
 
-    def evaluate(self, cost: float) -> float:
-        """The merit of the kernel's point, whose weighed cost is `cost`."""
-        c = 0.0
-        exact = self.compiled.exact
-        if exact is not None:
-            c = float(np.sum(np.abs(self.compiled.program.residual[exact, : self.compiled.steps])))
-        self.at = (cost, c)
+    def evaluate(self, cost: float, defect: float) -> float:
+        """The merit of the kernel's point, whose weighed cost is `cost` and dynamics defect's
+        l1 norm `defect` (CompiledProblem.measure)."""
+        self.at = (cost, defect)
         return self.of(self.at)
 
     def of(self, point: tuple[float, float]) -> float:

@@ -63,7 +63,9 @@ class Optimizer(LevenbergMarquardt):
         self.merit = Merit(compiled, cfg.dynamics_tolerance)
         # the step's linear solver: the generated Riccati recursion where the horizon is a
         # chain with the model held exactly, else gtsam's elimination (the general path)
-        self.riccati = Riccati(compiled) if compiled.program.chain is not None else None
+        self.riccati = None
+        if compiled.program.chain is not None:
+            self.riccati = Riccati(compiled, retries=cfg.type == "levenberg_marquardt")
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
     @property
@@ -200,7 +202,7 @@ class Optimizer(LevenbergMarquardt):
             self._initial_columns = None
         else:
             self.compiled.prepare(values)
-        cost = self.merit.evaluate(self.compiled.cost(values))
+        cost = self.merit.evaluate(*self.compiled.measure())
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 
@@ -214,7 +216,7 @@ class Optimizer(LevenbergMarquardt):
         else:
             trial = values.retract(delta)
             self.compiled.prepare_step(base, delta, trial)
-        cost = self.merit.evaluate(self.compiled.cost(trial))
+        cost = self.merit.evaluate(*self.compiled.measure())
         self.timings["kernel"] += time.perf_counter() - t
         return trial, cost
 
@@ -223,7 +225,7 @@ class Optimizer(LevenbergMarquardt):
         t = time.perf_counter()
         assert self.holds is values
         self.compiled.program.evaluate()
-        cost = self.merit.evaluate(self.compiled.cost(values))
+        cost = self.merit.evaluate(*self.compiled.measure())
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 

@@ -1,8 +1,8 @@
 """The `chain` linear solver at run time: the Riccati recursion's generated kernels
 (service/compiler/chain.py) fed from the stage arrays the factor kernel just wrote.
 
-`linearize()` takes the kernel's rows and Jacobian blocks at its point (a copy, so a
-Levenberg-Marquardt retry or a later step from the same point can solve it again),
+`linearize()` takes the kernel's rows and Jacobian blocks at its point (in place, or a copy
+where a Levenberg-Marquardt retry solves it again after a rejected trial moved the kernel),
 `backward(λ)` eliminates every stage down to V_0, `forward(prior)` solves δx_0 and rolls the
 feedback laws out into the retraction kernel's tangent inputs (a HeldStep). A prepared tick
 zeroes the x_0 prior's rows before `linearize` and gives them to `forward` at the measured x_0."""
@@ -15,11 +15,22 @@ from service.graph import CompiledProblem, HeldStep
 
 
 class Riccati:
-    def __init__(self, compiled: CompiledProblem):
+    """`retries`: a step may be solved again from a linearisation after the kernel moved on
+    (Levenberg-Marquardt's rejected trials): the recursion keeps its own copy of the stage
+    arrays. Without, it reads the factor kernel's outputs in place (Gauss-Newton linearises
+    only where the kernel holds the accepted point)."""
+
+    def __init__(self, compiled: CompiledProblem, retries: bool):
         prog = compiled.program
         self.prog = prog
         self.back, self.fwd = prog.chain
         self._vars = list(prog.stage_vars)
+        self._copies = retries
+        if not retries:
+            arrays = [prog.residual, *(prog.jacobian[v] for v in self._vars)]
+            bound = dict(enumerate(arrays))
+            bound[len(arrays)] = prog.controls
+            self.back.bind(inputs=bound)
         nx = sum(m.dim for m in compiled.manifolds.values())
         self._dims = [m.dim for m in compiled.manifolds.values()]
         fam = next(f for f in prog.families if f.kind == "initial")
@@ -31,6 +42,8 @@ class Riccati:
         False: without the x_0 prior's rows (a prepared tick's)."""
         b, prog = self.back, self.prog
         b.inputs[-1][...] = 1.0 if prior else 0.0
+        if not self._copies:
+            return
         np.copyto(b.inputs[0], prog.residual)
         for j, v in enumerate(self._vars, start=1):
             np.copyto(b.inputs[j], prog.jacobian[v])
