@@ -55,11 +55,15 @@ def main(args: argparse.Namespace) -> int:
                 print(f"{path}: compile: {type(e).__name__}: {e}", file=sys.stderr)
                 continue
             lib = program.library
+            fast = lib.level
+            lib.wait()  # the optimised build too: the cache is what `check` warms
             size = f"{lib.size_bytes / 1024:.0f} KiB" if lib.size_bytes else "no native code"
             cached = ", cached" if lib.cache_hit else ""
             line += (
                 f"; {len(program.families)} families compiled in "
                 f"{program.compile_seconds:.2f} s ({lib.backend} kernel, {size}{cached})"
             )
+            if lib.level != fast:  # a fast start: usable at once, then optimised
+                line += f", usable at {fast}, then {lib.level} in {lib.optimise_seconds:.2f} s"
         print(line)
     return 2 if failed or (warned and args.strict) else 0

@@ -38,8 +38,9 @@ import tempfile
 import threading
 import time
 import weakref
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -54,6 +55,7 @@ log = logging.getLogger("graphmpc")
 # bits. No -march=native: a cache dir may be shared across hosts.
 _OPT_DEFAULT = "-O3"
 _OPT_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os")
+_FAST_LEVEL = "-O0"  # a fast start's first build (build(fast_start=True))
 _FLAGS = ("-fPIC", "-shared")
 _SOURCE = "graphmpc_kernels"  # fixed file name, so the C (whose symbol prefix it sets) is hashable
 # casadi_int pinned explicitly so _CINT is right by construction (also checked at load).
@@ -66,7 +68,8 @@ _DLOPEN_MODE = getattr(os, "RTLD_NOW", 0) | getattr(os, "RTLD_LOCAL", 0)
 _DIGEST = ".sha256"  # beside <key>.so: "graphmpc-kernel <key> <sha256 hex> <size>\n"
 _DIGEST_TAG = "graphmpc-kernel"
 # never follow a link, never block on a FIFO planted under a cache name
-_OPEN_FLAGS = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_OPEN_FLAGS = os.O_RDONLY | _NOFOLLOW | getattr(os, "O_NONBLOCK", 0)
 _KEY_SYMBOL = f"{_SOURCE}_key"  # the cache key, compiled into the library after the hashed C
 _MAX_CACHE_MB = 256  # default size bound of the cache directory; GRAPHMPC_CACHE_MAX_MB
 _TMP_MAX_AGE_S = 3600.0  # a builder's temp file older than this was left by a killed process
@@ -152,6 +155,13 @@ class _NativeKernel(Kernel):
         if self._eval():
             raise RuntimeError(f"kernel {self.name!r} returned an error")
 
+    def adopt(self, other: _NativeKernel) -> None:
+        """Run `other`'s code (the same function, another build of it) on this kernel's
+        buffers from the next call on; this kernel keeps `other` (and so its library) alive."""
+        other.bind(dict(enumerate(self.inputs)), dict(enumerate(self.outputs)))
+        self._successor = other
+        self._eval = other._eval  # one assignment: a call either runs the old code or the new
+
     def _rebind(self) -> None:
         for i, a in enumerate(self.inputs):
             self._arg[i] = a.ctypes.data_as(_DPTR)
@@ -188,9 +198,39 @@ class KernelLibrary:
     cache_hit: bool = False
     compile_seconds: float = 0.0
     size_bytes: int = 0
+    level: str = ""  # the optimisation level its kernels run at now ("" for casadi)
+    # the optimised build under way in the background (see build(fast_start=True)), if any
+    _upgrade: threading.Thread | None = field(default=None, repr=False)
+    optimise_seconds: float = 0.0  # the background build's compile time, once it is done
 
     def __getitem__(self, name: str) -> Kernel:
         return self.kernels[name]
+
+    def start_upgrade(self, builder) -> None:
+        """Build the optimised library with `builder()` in a daemon thread, then let every
+        kernel run its optimised code on its own buffers (each level computes the same numbers,
+        so a solve that spans the swap is unaffected). A failed build leaves the fast one."""
+
+        def run() -> None:
+            try:
+                better = builder()
+            except Exception as e:  # the fast kernels stay: they are correct, only slower
+                log.warning("kernel cache: the optimised build failed, kept %s: %s", self.level, e)
+                return
+            for name, kernel in self.kernels.items():
+                kernel.adopt(better.kernels[name])  # type: ignore[attr-defined]
+            self.path, self.size_bytes = better.path, better.size_bytes
+            self.optimise_seconds, self.level = better.compile_seconds, better.level
+
+        self._upgrade = threading.Thread(target=run, name="graphmpc-kernel-optimise", daemon=True)
+        self._upgrade.start()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for a background optimised build (if any) to be in place; False on timeout."""
+        if self._upgrade is None:
+            return True
+        self._upgrade.join(timeout)
+        return not self._upgrade.is_alive()
 
 
 def default_cache_dir() -> Path:
@@ -214,6 +254,11 @@ def optimisation_flags() -> tuple[str, ...]:
             f"GRAPHMPC_KERNEL_OPT must be one of {', '.join(_OPT_LEVELS)}, got {level!r}"
         )
     return (level, *_FLAGS)
+
+
+def _explicit_level() -> bool:
+    """True where GRAPHMPC_KERNEL_OPT names a level (then every build uses it, none is fast)."""
+    return bool(os.environ.get("GRAPHMPC_KERNEL_OPT", "").strip())
 
 
 def find_compiler(compiler: str | None = None) -> list[str] | None:
@@ -358,12 +403,19 @@ def _compile(cc: list[str], flags: tuple[str, ...], src: Path, out: Path) -> flo
     try:
         t0 = time.perf_counter()
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True)
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         except OSError as e:
             raise RuntimeError(f"could not run C compiler {cc[0]}: {e}") from e
+        with _compilers_lock:
+            _compilers.add(proc)
+        try:
+            stdout, stderr = proc.communicate()
+        finally:
+            with _compilers_lock:
+                _compilers.discard(proc)
         seconds = time.perf_counter() - t0
         if proc.returncode != 0:
-            tail = (proc.stderr or proc.stdout).strip()[-2000:]
+            tail = (stderr or stdout).strip()[-2000:]
             msg = f"compiling factor kernels failed (exit {proc.returncode}): {shlex.join(cmd)}"
             raise RuntimeError(f"{msg}\n{tail}")
         os.chmod(tmp, 0o700)  # the compiler's mode follows the umask
@@ -379,6 +431,21 @@ def _compile(cc: list[str], flags: tuple[str, ...], src: Path, out: Path) -> flo
     finally:
         tmp.unlink(missing_ok=True)
         side_tmp.unlink(missing_ok=True)
+
+
+# compilers running now (a background optimised build may be one when the process exits):
+# ended at exit, so no build outlives the process that started it
+_compilers: set[subprocess.Popen] = set()
+_compilers_lock = threading.Lock()
+
+
+@atexit.register
+def _end_compilers() -> None:
+    with _compilers_lock:
+        running = list(_compilers)
+    for proc in running:
+        proc.kill()
+        proc.wait()
 
 
 def _release(handle: int) -> None:
@@ -461,6 +528,10 @@ def clean(cache_dir: Path, keep: Path | None = None, limit: int | None = None) -
             continue
         if e.name.endswith(".tmp") and now - st.st_mtime > _TMP_MAX_AGE_S:
             Path(e.path).unlink(missing_ok=True)
+        elif e.name.endswith(".so.lock") and now - st.st_mtime > _TMP_MAX_AGE_S:
+            # a build lock whose library is gone: no builder is waiting on it an hour later
+            if not os.path.exists(e.path[: -len(".lock")]):
+                Path(e.path).unlink(missing_ok=True)
         elif e.name.endswith(".so"):
             libs.append((st.st_mtime, st.st_size, Path(e.path)))
     total = sum(size for _, size, _ in libs)
@@ -475,34 +546,90 @@ def clean(cache_dir: Path, keep: Path | None = None, limit: int | None = None) -
     return removed
 
 
-def _native(fns: list[ca.Function], cc: list[str], cache_dir: Path) -> KernelLibrary:
-    flags = optimisation_flags()
+def _native(
+    fns: list[ca.Function],
+    cc: list[str],
+    cache_dir: Path,
+    levels: tuple[str, ...] = (),
+) -> KernelLibrary:
+    """The library of `fns` at the configured level; with `levels` = (fast, optimised): the
+    optimised one if it is cached, else the fast one built now and the optimised one built in
+    a background thread that then upgrades every kernel in place (KernelLibrary.wait)."""
     gen = ca.CodeGenerator(f"{_SOURCE}.c", _CODEGEN)
     for fn in fns:
         gen.add(fn)
     cache_dir = _trusted_dir(cache_dir)
-    with tempfile.TemporaryDirectory(prefix="graphmpc-kernels-") as tmp:
+    tmp = tempfile.mkdtemp(prefix="graphmpc-kernels-")
+    try:
         gen.generate(f"{tmp}{os.sep}")
+        code = (Path(tmp) / f"{_SOURCE}.c").read_bytes()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if not levels:
+        return _obtain(fns, code, cc, (*optimisation_flags(),), cache_dir)
+    fast, optimised = ((level, *_FLAGS) for level in levels)
+    if _verify(_cache_path(code, cc, optimised, cache_dir)):
+        return _obtain(fns, code, cc, optimised, cache_dir)
+    library = _obtain(fns, code, cc, fast, cache_dir)
+    library.start_upgrade(lambda: _obtain(fns, code, cc, optimised, cache_dir))
+    return library
+
+
+@contextmanager
+def _build_lock(path: Path) -> Iterator[None]:
+    """An exclusive flock on `<key>.so.lock` beside the library (processes and threads that
+    want the same library build it once: several vehicles of one fleet starting together, a
+    background optimised build racing a synchronous one). Where locking is unavailable, the
+    builders race as before (atomic renames keep that safe, only slower)."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    try:
+        fd = os.open(path.with_name(path.name + ".lock"), os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o600)
+    except OSError as e:
+        log.debug("kernel cache: no build lock for %s: %s", path, e)
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def _cache_path(code: bytes, cc: list[str], flags: tuple[str, ...], cache_dir: Path) -> Path:
+    """Where the library of this C, compiler and flags is cached (the key is their hash)."""
+    h = hashlib.sha256(code)
+    h.update("\0".join(["", *cc, *flags, "-lm"]).encode())
+    return cache_dir / f"{h.hexdigest()}.so"
+
+
+def _obtain(
+    fns: list[ca.Function], code: bytes, cc: list[str], flags: tuple[str, ...], cache_dir: Path
+) -> KernelLibrary:
+    """The library of `code` built with `flags`: loaded from the cache, or compiled into it."""
+    path = _cache_path(code, cc, flags, cache_dir)
+    with tempfile.TemporaryDirectory(prefix="graphmpc-kernels-") as tmp:
         src = Path(tmp) / f"{_SOURCE}.c"
-        h = hashlib.sha256(src.read_bytes())
-        h.update("\0".join(["", *cc, *flags, "-lm"]).encode())
-        path = cache_dir / f"{h.hexdigest()}.so"
-        with open(src, "a") as f:  # after hashing: the key names the code above it
-            f.write(f'\nconst char {_KEY_SYMBOL}[] = "{path.stem}";\n')
+        # after hashing: the key names the code above it
+        src.write_bytes(code + f'\nconst char {_KEY_SYMBOL}[] = "{path.stem}";\n'.encode())
         seconds, cache_hit = 0.0, False
-        for attempt in range(2):
-            built = False
-            try:
-                cache_hit = _verify(path)
-                if not cache_hit:
-                    seconds, built = _compile(cc, flags, src, path), True
-                lib = _load(path, fns)
-                break
-            except _StaleError as e:
-                if built or attempt:  # what was just built does not load: no retry
-                    raise RuntimeError(f"kernel library {path} does not load: {e}") from None
-                log.warning("kernel cache: %s is stale (%s): rebuilding it", path, str(e))
-                _discard(path)
+        with _build_lock(path):  # one builder per library: the others wait, then load it
+            for attempt in range(2):
+                built = False
+                try:
+                    cache_hit = _verify(path)
+                    if not cache_hit:
+                        seconds, built = _compile(cc, flags, src, path), True
+                    lib = _load(path, fns)
+                    break
+                except _StaleError as e:
+                    if built or attempt:  # what was just built does not load: no retry
+                        raise RuntimeError(f"kernel library {path} does not load: {e}") from None
+                    log.warning("kernel cache: %s is stale (%s): rebuilding it", path, str(e))
+                    _discard(path)
     if cache_hit:
         try:
             os.utime(path)  # most recently used, for clean()
@@ -516,7 +643,7 @@ def _native(fns: list[ca.Function], cc: list[str], cache_dir: Path) -> KernelLib
         size = path.stat().st_size
     except OSError:  # another process's clean() removed it meanwhile: it stays mapped here
         size = 0
-    return KernelLibrary("native", kernels, path, cache_hit, seconds, size)
+    return KernelLibrary("native", kernels, path, cache_hit, seconds, size, flags[0])
 
 
 def build(
@@ -525,9 +652,17 @@ def build(
     backend: Literal["auto", "native", "casadi"] = "auto",
     cache_dir: Path | None = None,
     compiler: str | None = None,
+    fast_start: bool = False,
 ) -> KernelLibrary:
     """Kernels for `functions` (unique names). "auto" is native if a C compiler works, else casadi
-    with one warning per process; "native" raises RuntimeError instead of falling back."""
+    with one warning per process; "native" raises RuntimeError instead of falling back.
+
+    `fast_start`, where GRAPHMPC_KERNEL_OPT does not name a level: unless the optimised
+    library is cached already, the kernels are built at -O0 (a fifth of -O3's compile time)
+    and optimised in the background; `KernelLibrary.wait()` waits for that."""
+    levels: tuple[str, ...] = ()
+    if fast_start and not _explicit_level():
+        levels = (_FAST_LEVEL, _OPT_DEFAULT)
     if backend not in ("auto", "native", "casadi"):
         raise ValueError(f"backend must be 'auto', 'native' or 'casadi', got {backend!r}")
     fns = [_dense(fn) for fn in functions]
@@ -540,7 +675,8 @@ def build(
             if cc is None:
                 what = compiler or os.environ.get("CC") or "cc, gcc or clang on PATH"
                 raise RuntimeError(f"no C compiler found ({what}; set CC)")
-            return _native(fns, cc, Path(cache_dir) if cache_dir else default_cache_dir())
+            where = Path(cache_dir) if cache_dir else default_cache_dir()
+            return _native(fns, cc, where, levels)
         except (RuntimeError, OSError) as e:
             if backend == "native":
                 raise

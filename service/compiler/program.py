@@ -23,7 +23,11 @@ from service.compiler.model import SymbolicModel
 
 
 class Program:
-    def __init__(self, problem: Problem, backend: str = "auto"):
+    """`fast_start`: kernels built at -O0 and optimised in the background unless cached
+    (kernels.build; `library.wait()` waits for the optimised code). GRAPHMPC_KERNEL_OPT, if
+    set, fixes the level instead."""
+
+    def __init__(self, problem: Problem, backend: str = "auto", fast_start: bool = True):
         start = time.perf_counter()
         self.problem = problem
         self.N = problem.horizon.steps
@@ -54,7 +58,11 @@ class Program:
             self.chain_reason = "solver.linear_solver is gtsam"
         if self.chain_reason is None:
             functions += chain.ChainBuilder(self, self._prefix, self.rate_sigma).functions()
-        self.library = kernels.build(functions, backend=backend)  # type: ignore[arg-type]
+        self.library = kernels.build(
+            functions,
+            backend=backend,  # type: ignore[arg-type]
+            fast_start=fast_start,
+        )
         self.chain: tuple[kernels.Kernel, kernels.Kernel] | None = None
         if self.chain_reason is None:
             lib = self.library

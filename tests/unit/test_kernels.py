@@ -104,7 +104,8 @@ def test_cache(tmp_path: Path) -> None:
     other = build([mapped()], backend="native", cache_dir=tmp_path)
     assert not other.cache_hit and other.path != first.path
     libs = [first.path.name, other.path.name]
-    want = sorted(libs + [f"{name}.sha256" for name in libs])  # each with its digest beside it
+    # each with its digest and its build lock beside it
+    want = sorted(libs + [f"{name}.{x}" for name in libs for x in ("sha256", "lock")])
     assert sorted(p.name for p in tmp_path.iterdir()) == want
 
 
@@ -141,7 +142,7 @@ def test_compile_failure(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Non
     with pytest.raises(RuntimeError, match="compiling factor kernels failed"):
         build([small()], backend="native", compiler="false", cache_dir=tmp_path)
     assert build([small()], compiler="false", cache_dir=tmp_path).backend == "casadi"
-    assert list(tmp_path.iterdir()) == []
+    assert [p.suffix for p in tmp_path.iterdir()] == [".lock"]  # no library, no temp file
 
 
 def test_duplicate_names_rejected() -> None:
@@ -198,3 +199,57 @@ def test_an_unknown_optimisation_level_is_refused_by_name(monkeypatch: pytest.Mo
         kernels.optimisation_flags()
     monkeypatch.setenv("GRAPHMPC_KERNEL_OPT", "-O1")
     assert kernels.optimisation_flags()[0] == "-O1"
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_bound_buffer_is_shared_between_kernels(backend: str, tmp_path: Path) -> None:
+    """`bind`: one kernel reads what another wrote, no copy; a buffer of the wrong shape is
+    refused by name."""
+    if backend == "native" and find_compiler() is None:
+        pytest.skip("no C compiler")
+    lib = build([small(), mapped(3)], backend=backend, cache_dir=tmp_path)
+    first, second = lib["small"], lib["horizon"]
+    reader = build([small()], backend=backend, cache_dir=tmp_path)["small"]
+    reader.bind(inputs={0: first.outputs[0]})
+    first.inputs[0][...] = [[0.1], [0.2], [0.3]]
+    first.inputs[1][...] = np.eye(3)
+    first()
+    reader.inputs[1][...] = np.eye(3)
+    reader()
+    x = first.outputs[0].ravel()
+    want = np.sin(x) * x[0] + x  # small(x, I) at x = small(x0, I)
+    np.testing.assert_allclose(reader.outputs[0].ravel(), want, rtol=1e-14)
+    with pytest.raises(ValueError, match="cannot bind a float64 \\(4, 3\\) array"):
+        reader.bind(inputs={0: second.inputs[0]})
+
+
+@needs_cc
+def test_a_fast_start_runs_at_o0_then_the_same_kernels_at_o3(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Without GRAPHMPC_KERNEL_OPT a fast start builds at -O0 and upgrades every kernel in
+    place once -O3 is built (same buffers, same numbers); the next build finds -O3 cached and
+    starts there. A level set explicitly is never a fast start."""
+    monkeypatch.delenv("GRAPHMPC_KERNEL_OPT", raising=False)
+    lib = build([small(), mapped(5)], cache_dir=tmp_path, fast_start=True)
+    assert lib.level == "-O0" and lib.path is not None
+    fast_path = lib.path
+    k = lib["horizon"]
+    buffers = [id(a) for a in (*k.inputs, *k.outputs)]
+    for i, a in enumerate(k.inputs):
+        a[...] = np.random.default_rng(i).standard_normal(a.shape)
+    k()
+    before = [o.copy() for o in k.outputs]
+    assert lib.wait(timeout=120.0)
+    assert lib.level == "-O3" and lib.path != fast_path and lib.optimise_seconds > 0.0
+    assert [id(a) for a in (*k.inputs, *k.outputs)] == buffers
+    for o in k.outputs:
+        o[...] = np.nan
+    k()
+    for got, want in zip(k.outputs, before, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+    again = build([small(), mapped(5)], cache_dir=tmp_path, fast_start=True)
+    assert again.level == "-O3" and again.cache_hit and again.wait(timeout=0.0)
+    monkeypatch.setenv("GRAPHMPC_KERNEL_OPT", "-O1")
+    fixed = build([small()], cache_dir=tmp_path, fast_start=True)
+    assert fixed.level == "-O1" and fixed.wait(timeout=0.0)
