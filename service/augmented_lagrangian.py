@@ -3,18 +3,25 @@ and step, kept across ticks.
 
 A hard row's kernel residual (service/compiler/family_base.py) is, before the noise model's
 whitening 1/σ, s · max(g + μ, 0) for g <= 0 and s · (g + μ) for g = 0, with μ = λ/ρ and
-s = sqrt(ρ/ρ_0), ρ_0 = 1/σ². Its square in the cost is ρ/2 · max(g + λ/ρ, 0)², the augmented
-Lagrangian term with its constant -λ²/2ρ dropped. Everything here works on the kernel's own
-arrays, vectorised per family (no Python per row):
+s = σ sqrt(ρ). Its square in the cost is ρ/2 · max(g + λ/ρ, 0)², the augmented Lagrangian term
+with its constant -λ²/2ρ dropped. The factor's σ cancels: ρ starts at ρ_0 = 1/κ² for every
+hard row (`initial_penalty`, κ the `window`), so what a hard factor does is independent of its
+sigma (issue 27: at ρ_0 = 1/σ², sigma 1e-3 and 1 gave different plans, and both diverged on the
+pendulum). Everything here works on the kernel's own arrays, vectorised per family (no Python
+per row):
 
 * measure: the row's violation at the point the kernel was evaluated at, in the constraint's
   units: raw = (whitened row) · σ / s = max(g + μ, 0) gives g = raw - μ where the row is active,
   and g <= -μ <= 0 where it is not; violation max(g, 0), or |g| for an equality;
 * update (between Gauss-Newton iterations): λ ← max(0, λ + ρ g) = ρ · raw (equalities
-  λ ← λ + ρ g, again ρ · raw), then ρ grows by `penalty_growth` where the violation is above
-  the tolerance and did not shrink to `penalty_shrink` of the last update's, capped at
-  `max_penalty_ratio` · ρ_0; an inactive row's ρ relaxes towards ρ_0 (by `penalty_growth`
-  over DECAY_UPDATES updates), so a row at its boundary keeps its penalty;
+  λ ← λ + ρ g, again ρ · raw) where the row's violation is within the window κ; beyond it λ is
+  kept. ρ · violation estimates the multiplier only near the subproblem's solution: a row a
+  step crossed unseen (inactive at the linearisation, beyond the lookahead) or a plan far from
+  converged reads ρ times an arbitrary distance (1e8 against a true 250 on the cart-pole), and
+  such a λ drove every later step off the model. Then ρ grows by `penalty_growth` where the
+  violation is above the tolerance and did not shrink to `penalty_shrink` of the last update's,
+  capped at `max_penalty_ratio` · ρ_0; an inactive row's ρ relaxes towards ρ_0 (by
+  `penalty_growth` over DECAY_UPDATES updates), so a row at its boundary keeps its penalty;
 * shift: with the warm start, step k's λ and ρ move to step k - s; the new tail repeats the last.
 """
 
@@ -32,6 +39,19 @@ from service.compiler.program import Program
 DECAY_UPDATES = 8
 
 
+def window(cfg: SolverSettings) -> float:
+    """κ, in the constraint's own units: a row violated by more than this is far from the
+    solution of its subproblem (a step crossed it unseen, or the plan is far from converged),
+    so ρ·violation there is no estimate of its multiplier."""
+    return max(cfg.constraint_lookahead, 10.0 * cfg.constraint_tolerance)
+
+
+def initial_penalty(cfg: SolverSettings) -> float:
+    """ρ_0 = 1/κ²: a row violated by the window κ costs what a one-sigma error of a soft
+    factor does. The same for every hard factor, whatever its sigma."""
+    return 1.0 / window(cfg) ** 2
+
+
 @dataclass
 class _Rows:
     """One hard family's rows: where they sit in the kernel's stage arrays and their state."""
@@ -46,7 +66,8 @@ class _Rows:
     scale: np.ndarray  # view: the kernel parameters s (rows x steps)
     names: list[tuple[str, slice]]
     lam: np.ndarray  # λ, rows x steps
-    s: np.ndarray  # s = sqrt(ρ / ρ_0)
+    s: np.ndarray  # s = sqrt(ρ σ²), σ the whitening's (the kernel divides by σ)
+    s0: np.ndarray  # rows x 1: s at the initial penalty ρ_0
     last: np.ndarray  # the violation at the last update
     violation: np.ndarray  # at the last measure
 
@@ -57,6 +78,7 @@ class Multipliers:
     def __init__(self, program: Program, cfg: SolverSettings):
         self.cfg = cfg
         self.tolerance = cfg.constraint_tolerance
+        self.window = window(cfg)
         self._growth = math.sqrt(cfg.penalty_growth)  # on s: ρ grows by its square
         self._cap = math.sqrt(cfg.max_penalty_ratio)
         # an inactive row's ρ falls by penalty_growth over DECAY_UPDATES updates: so a row that
@@ -84,6 +106,7 @@ class Multipliers:
                     names=list(fam.names),
                     lam=np.zeros(shape),
                     s=np.ones(shape),
+                    s0=sigma[:, None] * math.sqrt(initial_penalty(cfg)),
                     last=np.full(shape, np.inf),
                     violation=np.zeros(shape),
                 )
@@ -109,7 +132,7 @@ class Multipliers:
         """λ = 0, ρ = ρ_0: a cold start."""
         for f in self.families:
             f.lam[...] = 0.0
-            f.s[...] = 1.0
+            f.s[...] = f.s0
             f.last[...] = np.inf
             f.violation[...] = 0.0
         self.write()
@@ -168,13 +191,15 @@ class Multipliers:
             rho = f.s**2 / f.sigma**2
             lam = rho * raw  # = max(0, λ + ρ g), or λ + ρ g for an equality
             ok = np.isfinite(lam)
-            f.lam[...] = np.where(ok, lam, 0.0)
             v = f.violation
+            # the first-order estimate only where it is one: a row beyond the window keeps its λ
+            keep = v > self.window
+            f.lam[...] = np.where(ok, np.where(keep, f.lam, lam), 0.0)
             grow = (v > self.tolerance) & (v > cfg.penalty_shrink * f.last)
-            f.s[...] = np.where(grow, np.minimum(f.s * self._growth, self._cap), f.s)
+            f.s[...] = np.where(grow, np.minimum(f.s * self._growth, self._cap * f.s0), f.s)
             if not f.equality:  # inactive, λ = 0: the penalty relaxes slowly back towards ρ_0
-                f.s[...] = np.where(raw <= 0.0, np.maximum(f.s * self._decay, 1.0), f.s)
-            f.s[~ok] = 1.0
+                f.s[...] = np.where(raw <= 0.0, np.maximum(f.s * self._decay, f.s0), f.s)
+            f.s[...] = np.where(ok, f.s, f.s0)
             f.last[...] = v
         self.write()
         return top

@@ -27,8 +27,9 @@ HARD_KINDS = ("control_bounds", "cbf", "geofence", "expression", "inequality", "
 
 def toy(hard: bool = True, equality: bool = False, **solver) -> Problem:
     """u_k wants 2 (control reference, sigma 1) but u <= 1 (or, `equality`, u - 0.5 = 0): the
-    KKT multiplier of the active row is 1 (1.5 for the equality), whatever the penalty (the
-    constraint's sigma 0.5: rho_0 = 4, so an update that forgets rho misses it)."""
+    KKT multiplier of the active row is 1 (1.5 for the equality), whatever the penalty (rho_0 =
+    1 / window² = 100 whatever the constraint's sigma 0.5, so an update that forgets rho misses
+    it)."""
     factors: list[dict] = [
         {"type": "dynamics", "sigma": {"x": 0.01}},
         {"type": "control_reference", "sigma": 1.0},
@@ -105,29 +106,51 @@ def test_equality_multiplier_is_the_kkt_multiplier() -> None:
 
 
 def test_one_update_is_lambda_plus_rho_g_and_the_penalty_grows_when_stuck() -> None:
-    """At u = 1.5 (g = 0.5, rho_0 = 1 / 0.5² = 4): lambda 0 -> 2 -> 4 at the same point, mu =
-    lambda / rho in the kernel's parameters; the second time the violation has not shrunk, so
-    (growth 100) rho grows 100-fold after that update."""
+    """At u = 1.05 (g = 0.05, within the window 0.1; rho_0 = 1 / 0.1² = 100 whatever the
+    sigma): lambda 0 -> 5 -> 10 at the same point, mu = lambda / rho in the kernel's
+    parameters; the second time the violation has not shrunk, so (growth 100) rho grows
+    100-fold after that update."""
     solver = Solver(toy(penalty_growth=100.0))
     compiled, al = solver.compiled, solver.multipliers
     (fam,) = al.families
+    assert al.window == 0.1
+    s0 = 0.5 * math.sqrt(100.0)  # s = sigma sqrt(rho): the kernel's whitening 1/sigma cancels
     columns = [np.zeros((1, 5))]
-    u = np.full((1, 4), 1.5)
+    u = np.full((1, 4), 1.05)
     compiled.prepare_columns(columns, u)
     al.update(compiled.program.residual)
-    np.testing.assert_allclose(fam.violation[0], 0.5)  # the upper row, every step
+    np.testing.assert_allclose(fam.violation[0], 0.05)  # the upper row, every step
     np.testing.assert_allclose(fam.violation[1], 0.0)  # u >= -1 holds
-    np.testing.assert_allclose(fam.lam[0], 2.0)  # max(0, 0 + 4 * 0.5)
+    np.testing.assert_allclose(fam.lam[0], 5.0)  # max(0, 0 + 100 * 0.05)
     np.testing.assert_allclose(fam.lam[1], 0.0)
-    np.testing.assert_allclose(fam.s, 1.0)  # a first measure: nothing to compare with
-    np.testing.assert_allclose(fam.mu[0], 0.5)  # mu = lambda / rho, in the kernel
+    np.testing.assert_allclose(fam.s, s0)  # a first measure: nothing to compare with
+    np.testing.assert_allclose(fam.mu[0], 0.05)  # mu = lambda / rho, in the kernel
     compiled.prepare_columns(columns, u)  # the same point under the new lambda
     al.update(compiled.program.residual)
-    np.testing.assert_allclose(fam.violation[0], 0.5)  # measured back out of the shifted row
-    np.testing.assert_allclose(fam.lam[0], 4.0)  # lambda + rho g with the old rho
-    np.testing.assert_allclose(fam.s[0] ** 2, 100.0)  # stuck: rho grew
-    np.testing.assert_allclose(fam.mu[0], 4.0 / 400.0)
-    np.testing.assert_allclose(fam.s[1], 1.0)  # the inactive side keeps rho_0
+    np.testing.assert_allclose(fam.violation[0], 0.05)  # measured back out of the shifted row
+    np.testing.assert_allclose(fam.lam[0], 10.0)  # lambda + rho g with the old rho
+    np.testing.assert_allclose(fam.s[0] ** 2, 100.0 * s0**2)  # stuck: rho grew
+    np.testing.assert_allclose(fam.mu[0], 10.0 / 1e4)
+    np.testing.assert_allclose(fam.s[1], s0)  # the inactive side keeps rho_0
+
+
+def test_a_row_beyond_the_window_keeps_its_multiplier() -> None:
+    """At u = 1.5 (g = 0.5, beyond the window 0.1) rho g is no multiplier estimate (the point
+    is far from the subproblem's solution): lambda stays where it was, and rho still grows
+    where the violation does not shrink."""
+    solver = Solver(toy(penalty_growth=100.0))
+    compiled, al = solver.compiled, solver.multipliers
+    (fam,) = al.families
+    fam.lam[0] = 0.7
+    al.write()
+    columns = [np.zeros((1, 5))]
+    u = np.full((1, 4), 1.5)
+    for _ in range(2):
+        compiled.prepare_columns(columns, u)
+        al.update(compiled.program.residual)
+        np.testing.assert_allclose(fam.violation[0], 0.5)
+        np.testing.assert_allclose(fam.lam[0], 0.7)
+    np.testing.assert_allclose(fam.s[0] ** 2, 100.0 * fam.s0[0, 0] ** 2)
 
 
 @pytest.mark.parametrize("optimizer", ["gauss_newton", "levenberg_marquardt"])
@@ -157,7 +180,7 @@ def test_multipliers_shift_with_the_warm_start() -> None:
     fam.lam[...] = np.arange(8.0).reshape(2, 4)
     al.shift(1)
     np.testing.assert_allclose(fam.lam, [[1, 2, 3, 3], [5, 6, 7, 7]])
-    np.testing.assert_allclose(fam.mu, fam.lam / 4.0)  # rho = rho_0 = 4: mu = lambda / 4
+    np.testing.assert_allclose(fam.mu, fam.lam / 100.0)  # rho = rho_0 = 100
     # a solve one step on shifts them; a cold start (reset) zeroes them
     solver.solve({"x": [0.0]}, 0.0)
     before = fam.lam.copy()
