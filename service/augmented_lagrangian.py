@@ -70,6 +70,7 @@ class _Rows:
     s0: np.ndarray  # rows x 1: s at the initial penalty ρ_0
     last: np.ndarray  # the violation at the last update
     violation: np.ndarray  # at the last measure
+    grown: np.ndarray  # its ρ grew since the last shift (or reset): at most once a tick
 
 
 class Multipliers:
@@ -85,6 +86,12 @@ class Multipliers:
         # switches on and off at the boundary keeps its penalty, one long inactive relaxes
         self._decay = cfg.penalty_growth ** (-0.5 / DECAY_UPDATES)
         self.families: list[_Rows] = []
+        # the rows held exactly (the dynamics) in the stage arrays, None: the model is weighed
+        self._exact: tuple[slice, slice] | None = None
+        for i, fam in enumerate(program.families):
+            if fam.exact:
+                at = program.offsets[i]
+                self._exact = (slice(at, at + fam.rows), slice(fam.steps.start, fam.steps.stop))
         for i, fam in enumerate(program.families):
             if not fam.hard:
                 continue
@@ -109,6 +116,7 @@ class Multipliers:
                     s0=sigma[:, None] * math.sqrt(initial_penalty(cfg)),
                     last=np.full(shape, np.inf),
                     violation=np.zeros(shape),
+                    grown=np.zeros(shape, dtype=bool),
                 )
             )
         # per family, per name template: the step names and their all-zero reports, made once
@@ -135,6 +143,7 @@ class Multipliers:
             f.s[...] = f.s0
             f.last[...] = np.inf
             f.violation[...] = 0.0
+        self._new_tick()
         self.write()
 
     def save(self) -> list[tuple[np.ndarray, ...]]:
@@ -158,7 +167,12 @@ class Multipliers:
                     else:
                         a[:, : n - s] = a[:, s:].copy()
                         a[:, n - s :] = a[:, n - s - 1 : n - s]
+        self._new_tick()
         self.write()
+
+    def _new_tick(self) -> None:
+        for f in self.families:
+            f.grown[...] = False
 
     def write(self) -> None:
         """μ = λ/ρ = λ σ² / s² and s into the kernel's parameter buffers."""
@@ -186,6 +200,7 @@ class Multipliers:
         docstring); writes the new μ and s. Returns the largest violation before the update."""
         top = self.measure(residual)
         cfg = self.cfg
+        settled = self._on_model(residual)
         for f in self.families:
             raw = residual[f.rows, f.steps] * f.sigma / f.scale
             rho = f.s**2 / f.sigma**2
@@ -196,6 +211,14 @@ class Multipliers:
             keep = v > self.window
             f.lam[...] = np.where(ok, np.where(keep, f.lam, lam), 0.0)
             grow = (v > self.tolerance) & (v > cfg.penalty_shrink * f.last)
+            # beyond the window and off the model, at most once a tick: a plan far from
+            # converged (a cold swing-up: 21 iterations, a violation that jumps about) would
+            # otherwise take ρ to its cap within one tick, and the next steps off the model.
+            # On the model, a row held beyond the window by ρ alone (λ kept) needs ρ to grow
+            # until it is within it, iteration by iteration in converge mode.
+            far = keep & (not settled)
+            grow &= ~(far & f.grown)
+            f.grown |= grow & far
             f.s[...] = np.where(grow, np.minimum(f.s * self._growth, self._cap * f.s0), f.s)
             if not f.equality:  # inactive, λ = 0: the penalty relaxes slowly back towards ρ_0
                 f.s[...] = np.where(raw <= 0.0, np.maximum(f.s * self._decay, f.s0), f.s)
@@ -203,6 +226,15 @@ class Multipliers:
             f.last[...] = v
         self.write()
         return top
+
+    def _on_model(self, residual: np.ndarray) -> bool:
+        """The plan at the kernel's point follows the model held exactly (its largest defect
+        within dynamics_tolerance; True where no model is held exactly)."""
+        if self._exact is None:
+            return True
+        rows, steps = self._exact
+        d = np.abs(residual[rows, steps])
+        return bool(np.all(d <= self.cfg.dynamics_tolerance))
 
     # ------------------------------------------------------------------------- reporting
     def report(self) -> list[ConstraintReport]:
