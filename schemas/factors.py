@@ -17,7 +17,8 @@ Hard = Annotated[
     bool,
     Field(
         description="enforce to solver.constraint_tolerance by augmented Lagrangian instead of "
-        "penalising (docs/constraints.md); sigma then sets the initial penalty"
+        "penalising (docs/constraints.md); sigma then leaves the solution unchanged (it scales "
+        "the row's entry in residuals)"
     ),
 ]
 
@@ -197,7 +198,8 @@ class ExpressionFactor(Strict):
     hard: bool = Field(
         False,
         description="enforce residual = 0 to solver.constraint_tolerance by augmented "
-        "Lagrangian instead of penalising (docs/constraints.md); sigma sets the initial penalty",
+        "Lagrangian instead of penalising (docs/constraints.md); sigma then leaves the solution "
+        "unchanged (it scales the row's entry in residuals)",
     )
 
 

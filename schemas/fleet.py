@@ -64,7 +64,9 @@ class Neighbours(Strict):
         description="s, 0: the distance CBF (eq. 19); > 0: the velocity-extended CBF (eqs. "
         "20-22, needs a position velocity that is a function of the state)",
     )
-    sigma: Sigma = Field(description="of each neighbour's hinge row (the initial penalty if hard)")
+    sigma: Sigma = Field(
+        description="of each neighbour's hinge row (if hard: only its entry in residuals)"
+    )
     hard: bool = Field(
         False,
         description="enforce by augmented Lagrangian (docs/constraints.md) instead of penalising",

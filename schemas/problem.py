@@ -293,7 +293,8 @@ class Solver(Strict):
         1e6,
         ge=1.0,
         le=1e12,
-        description="hard factors: cap on rho / rho_0, rho_0 = 1 / sigma^2 the factor's own",
+        description="hard factors: cap on rho / rho_0, rho_0 the initial penalty (1 / window^2, "
+        "docs/constraints.md), whatever the factor's sigma",
     )
 
 

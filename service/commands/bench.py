@@ -65,7 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--barrier-sigma",
         type=float,
         metavar="SIGMA",
-        help="replace every barrier's sigma (soft: its weight; hard: its initial penalty)",
+        help="replace every barrier's sigma (soft: its weight; hard: no effect on the plan)",
     )
     p.add_argument(
         "--prepare",

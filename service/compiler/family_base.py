@@ -7,7 +7,7 @@ one right-perturbation Jacobian per variable: J = ∂r/∂column · ∂column(X 
 A constraint family (control bounds, CBF, vCBF, geofence, inequality, barrier, and an equality
 `expression`) is written as its constraint rows g (g <= 0, or g = 0): soft, each row is the hinge
 max(g, 0) (g itself for an equality) weighted by the factor's sigma; `hard: true`, each row is the
-augmented Lagrangian's s · max(g + μ, 0) (s · (g + μ)), with μ = λ/ρ and s = sqrt(ρ/ρ_0) per row
+augmented Lagrangian's s · max(g + μ, 0) (s · (g + μ)), with μ = λ/ρ and s = σ sqrt(ρ) per row
 and step kernel parameters that service/augmented_lagrangian.py writes between iterations — the
 same kernel, no Python per row.
 """
@@ -54,7 +54,7 @@ class Family:
     margins: list[float] = field(default_factory=list)
     hinge: bool = False
     # hard: true (augmented Lagrangian): params[al_offset : al_offset + rows] are μ = λ/ρ and
-    # the next `rows` are s = sqrt(ρ/ρ_0), per row; `equality` rows are g = 0, not g <= 0
+    # the next `rows` are s = σ sqrt(ρ), per row; `equality` rows are g = 0, not g <= 0
     hard: bool = False
     equality: bool = False
     al_offset: int = 0
