@@ -20,7 +20,8 @@ per row):
   converged reads ρ times an arbitrary distance (1e8 against a true 250 on the cart-pole), and
   such a λ drove every later step off the model. Then ρ grows by `penalty_growth` where the
   violation is above the tolerance and did not shrink to `penalty_shrink` of the last update's,
-  capped at `max_penalty_ratio` · ρ_0; an inactive row's ρ relaxes towards ρ_0 (by
+  capped at `max_penalty_ratio` · ρ_0 (a row beyond the window while the plan is off the
+  model: at most once a tick, between shift()s); an inactive row's ρ relaxes towards ρ_0 (by
   `penalty_growth` over DECAY_UPDATES updates), so a row at its boundary keeps its penalty;
 * shift: with the warm start, step k's λ and ρ move to step k - s; the new tail repeats the last.
 """
