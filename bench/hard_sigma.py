@@ -4,6 +4,7 @@ diverged ticks, its `constraint_violation` ticks, its largest plan control and i
 (the first time after which |theta| < 0.1 rad, mod 2 pi, for the rest of the run).
 
     python -m bench.hard_sigma [--problems pendulum_on_cart cartpole] [--ticks 60]
+                               [--sigmas 1e-3 1e-2 1] [--mode realtime|converge]
 """
 
 from __future__ import annotations
@@ -66,13 +67,14 @@ def main() -> None:
     ap.add_argument("--problems", nargs="+", default=["pendulum_on_cart", "cartpole"])
     ap.add_argument("--ticks", type=int, default=60)
     ap.add_argument("--sigmas", nargs="+", type=float, default=list(SIGMAS))
+    ap.add_argument("--mode", choices=["realtime", "converge"], default="realtime")
     args = ap.parse_args()
     print(f"{'problem':18s} {'sigma':>7s} {'prep':>5s} {'div':>4s} {'cv':>4s} {'fail':>4s} "
           f"{'u viol':>8s} {'iters':>5s} {'ms':>6s} {'up s':>6s}")  # fmt: skip
     for name in args.problems:
         shipped = load_problem(f"problems/{name}.yaml")
         for sigma in args.sigmas:
-            problem = hard_bounds(shipped, sigma)
+            problem = hard_bounds(shipped, sigma, args.mode)
             for prepare in (False, True):
                 r = fly(problem, args.ticks, prepare)
                 up = r["swing_up_s"]
