@@ -186,8 +186,13 @@ class Optimizer(LevenbergMarquardt):
         if initial is None:
             assert self.prepared is not None
             initial, done = self.prepared.values, self.prepared.done
+            try:
+                first = self._feedback()
+            except RuntimeError as e:  # even the damped step is singular: no plan from here
+                reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
+                return initial, "diverged", done, f"linear solve failed: {reason}"
             values, status, iterations, message = self._optimise(
-                initial, start, first=self._feedback(), done=done
+                initial, start, first=first, done=done
             )
             return values, status, done + iterations, message
         self.discard()

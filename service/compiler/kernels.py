@@ -56,6 +56,8 @@ log = logging.getLogger("graphmpc")
 _OPT_DEFAULT = "-O3"
 _OPT_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os")
 _FAST_LEVEL = "-O0"  # a fast start's first build (build(fast_start=True))
+# translation units compiled at once: gcc uses one core, and a cold build is mostly gcc
+_JOBS = max(1, min(4, os.cpu_count() or 1))
 _FLAGS = ("-fPIC", "-shared")
 _SOURCE = "graphmpc_kernels"  # fixed file name, so the C (whose symbol prefix it sets) is hashable
 # casadi_int pinned explicitly so _CINT is right by construction (also checked at load).
@@ -392,32 +394,28 @@ def _discard(path: Path) -> None:
             log.debug("kernel cache: cannot remove %s: %s", p, e)
 
 
-def _compile(cc: list[str], flags: tuple[str, ...], src: Path, out: Path) -> float:
-    """Compile src to out and write its digest beside it, each by an atomic rename (concurrent
-    builders each write private temp files; a reader between the renames sees a mismatch,
-    which is stale, never an unverified load)."""
+def _compile(cc: list[str], flags: tuple[str, ...], src: list[Path], out: Path) -> float:
+    """Compile the units `src` (in parallel, one compiler each) and link them into out, and
+    write its digest beside it, each by an atomic rename (concurrent builders each write
+    private temp files; a reader between the renames sees a mismatch, which is stale, never an
+    unverified load)."""
     token = f"{os.getpid()}.{secrets.token_hex(4)}.tmp"
     tmp = out.with_name(f"{out.name}.{token}")
     side_tmp = out.with_name(f"{out.name}{_DIGEST}.{token}")
-    cmd = [*cc, *flags, "-o", str(tmp), str(src), "-lm"]
+    objects = [s.with_suffix(".o") for s in src]
+    level, rest = flags[0], [f for f in flags[1:] if f != "-shared"]
+    steps = [
+        [[*cc, level, *rest, "-c", "-o", str(o), str(s)] for s, o in zip(src, objects, strict=True)]
+    ]
+    if len(src) == 1:  # one unit: compiled and linked in one step, as before
+        steps = [[[*cc, *flags, "-o", str(tmp), str(src[0]), "-lm"]]]
+    else:
+        steps.append([[*cc, level, *flags[1:], "-o", str(tmp), *map(str, objects), "-lm"]])
     try:
         t0 = time.perf_counter()
-        try:
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        except OSError as e:
-            raise RuntimeError(f"could not run C compiler {cc[0]}: {e}") from e
-        with _compilers_lock:
-            _compilers.add(proc)
-        try:
-            stdout, stderr = proc.communicate()
-        finally:
-            with _compilers_lock:
-                _compilers.discard(proc)
+        for commands in steps:
+            _run_compilers(cc, commands)
         seconds = time.perf_counter() - t0
-        if proc.returncode != 0:
-            tail = (stderr or stdout).strip()[-2000:]
-            msg = f"compiling factor kernels failed (exit {proc.returncode}): {shlex.join(cmd)}"
-            raise RuntimeError(f"{msg}\n{tail}")
         os.chmod(tmp, 0o700)  # the compiler's mode follows the umask
         with open(tmp, "rb") as f:
             digest = _file_digest(f)
@@ -431,6 +429,38 @@ def _compile(cc: list[str], flags: tuple[str, ...], src: Path, out: Path) -> flo
     finally:
         tmp.unlink(missing_ok=True)
         side_tmp.unlink(missing_ok=True)
+
+
+def _run_compilers(cc: list[str], commands: list[list[str]]) -> None:
+    """Run `commands` at once and wait for all; RuntimeError naming the first that failed."""
+    procs = []
+    try:
+        for cmd in commands:
+            try:
+                proc = subprocess.Popen(
+                    cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+                )
+            except OSError as e:
+                raise RuntimeError(f"could not run C compiler {cc[0]}: {e}") from e
+            with _compilers_lock:
+                _compilers.add(proc)
+            procs.append((cmd, proc))
+        failed = None
+        for cmd, proc in procs:
+            stdout, stderr = proc.communicate()
+            if proc.returncode != 0 and failed is None:
+                failed = (cmd, proc.returncode, (stderr or stdout).strip()[-2000:])
+        if failed is not None:
+            cmd, code, tail = failed
+            msg = f"compiling factor kernels failed (exit {code}): {shlex.join(cmd)}"
+            raise RuntimeError(f"{msg}\n{tail}")
+    finally:
+        for _, proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            with _compilers_lock:
+                _compilers.discard(proc)
 
 
 # compilers running now (a background optimised build may be one when the process exits):
@@ -555,16 +585,8 @@ def _native(
     """The library of `fns` at the configured level; with `levels` = (fast, optimised): the
     optimised one if it is cached, else the fast one built now and the optimised one built in
     a background thread that then upgrades every kernel in place (KernelLibrary.wait)."""
-    gen = ca.CodeGenerator(f"{_SOURCE}.c", _CODEGEN)
-    for fn in fns:
-        gen.add(fn)
     cache_dir = _trusted_dir(cache_dir)
-    tmp = tempfile.mkdtemp(prefix="graphmpc-kernels-")
-    try:
-        gen.generate(f"{tmp}{os.sep}")
-        code = (Path(tmp) / f"{_SOURCE}.c").read_bytes()
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    code = _generate(fns)
     if not levels:
         return _obtain(fns, code, cc, (*optimisation_flags(),), cache_dir)
     fast, optimised = ((level, *_FLAGS) for level in levels)
@@ -573,6 +595,41 @@ def _native(
     library = _obtain(fns, code, cc, fast, cache_dir)
     library.start_upgrade(lambda: _obtain(fns, code, cc, optimised, cache_dir))
     return library
+
+
+def _generated(fns: list[ca.Function], name: str) -> bytes:
+    """The C of `fns` in one file `name`.c (its name prefixes the file's CasADi helpers)."""
+    gen = ca.CodeGenerator(f"{name}.c", _CODEGEN)
+    for fn in fns:
+        gen.add(fn)
+    tmp = tempfile.mkdtemp(prefix="graphmpc-kernels-")
+    try:
+        gen.generate(f"{tmp}{os.sep}")
+        return (Path(tmp) / f"{name}.c").read_bytes()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _generate(fns: list[ca.Function]) -> list[bytes]:
+    """The C of `fns` as up to _JOBS translation units of about equal size (each function's
+    own C measured, then the largest first to the smallest unit), compiled in parallel: gcc's
+    time is the cold build's, and one compiler uses one core."""
+    jobs = min(_JOBS, len(fns))
+    if jobs <= 1:
+        return [_generated(fns, _SOURCE)]
+    sizes = [len(_generated([fn], _SOURCE)) for fn in fns]
+    units: list[list[int]] = [[] for _ in range(jobs)]
+    load = [0] * jobs
+    for i in sorted(range(len(fns)), key=lambda i: -sizes[i]):
+        j = load.index(min(load))
+        units[j].append(i)
+        load[j] += sizes[i]
+    names = [_SOURCE] + [f"{_SOURCE}_{j}" for j in range(1, jobs)]
+    return [
+        _generated([fns[i] for i in sorted(unit)], name)
+        for unit, name in zip(units, names, strict=True)
+        if unit
+    ]
 
 
 @contextmanager
@@ -599,22 +656,31 @@ def _build_lock(path: Path) -> Iterator[None]:
         os.close(fd)  # closing releases the lock
 
 
-def _cache_path(code: bytes, cc: list[str], flags: tuple[str, ...], cache_dir: Path) -> Path:
+def _cache_path(code: list[bytes], cc: list[str], flags: tuple[str, ...], cache_dir: Path) -> Path:
     """Where the library of this C, compiler and flags is cached (the key is their hash)."""
-    h = hashlib.sha256(code)
+    h = hashlib.sha256(code[0])
+    for unit in code[1:]:
+        h.update(b"\0graphmpc-unit\0" + unit)
     h.update("\0".join(["", *cc, *flags, "-lm"]).encode())
     return cache_dir / f"{h.hexdigest()}.so"
 
 
 def _obtain(
-    fns: list[ca.Function], code: bytes, cc: list[str], flags: tuple[str, ...], cache_dir: Path
+    fns: list[ca.Function],
+    code: list[bytes],
+    cc: list[str],
+    flags: tuple[str, ...],
+    cache_dir: Path,
 ) -> KernelLibrary:
     """The library of `code` built with `flags`: loaded from the cache, or compiled into it."""
     path = _cache_path(code, cc, flags, cache_dir)
     with tempfile.TemporaryDirectory(prefix="graphmpc-kernels-") as tmp:
-        src = Path(tmp) / f"{_SOURCE}.c"
+        src = [Path(tmp) / f"unit{j}.c" for j in range(len(code))]
+        for unit, file in zip(code, src, strict=True):
+            file.write_bytes(unit)
         # after hashing: the key names the code above it
-        src.write_bytes(code + f'\nconst char {_KEY_SYMBOL}[] = "{path.stem}";\n'.encode())
+        with open(src[0], "ab") as f:
+            f.write(f'\nconst char {_KEY_SYMBOL}[] = "{path.stem}";\n'.encode())
         seconds, cache_hit = 0.0, False
         with _build_lock(path):  # one builder per library: the others wait, then load it
             for attempt in range(2):

@@ -197,6 +197,26 @@ def test_near_singular_system_takes_a_damped_step_and_the_next_solve_is_fine(cir
     assert statuses[0] in ("ok", "constraint_violation") and statuses[1] == "ok"
 
 
+def test_a_singular_feedback_step_is_a_diverged_answer_not_an_exception(
+    circle, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A prepared tick whose feedback step and its damped fallback both meet a singular stage
+    (injected: found with hard bounds and Levenberg-Marquardt) answers `diverged`, and the
+    solver goes on: the next plain tick is fine."""
+    a, _, state, t = _twins(circle, ticks=2)
+    assert a.prepare(t)
+    riccati = a._optimizer.riccati
+
+    def singular(*_args, **_kw):
+        raise RuntimeError("the Riccati recursion met a singular stage")
+
+    monkeypatch.setattr(riccati, "forward", singular)
+    sol = a.solve(state, t)
+    assert sol.status == "diverged" and "singular stage" in sol.message
+    monkeypatch.undo()
+    assert a.solve(state, t + circle.horizon.dt).status in ("ok", "constraint_violation")
+
+
 def test_reference_override_in_wire_form_gives_the_same_plan() -> None:
     problem = load_problem("problems/circle.yaml")
     x0 = {c: list(v) for c, v in problem.initial_state.items()}
