@@ -71,16 +71,15 @@ class PriorRows:
 
     def whitened(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The prior at the kernel's x_0 columns and its target now in the parameters, from the
-        family's single-step kernel: whitened rows r, their Jacobian J over the whole x_0
-        tangent (components in state order) and the cost 0.5‖r‖²."""
+        stage function at step 0 with the prior alone switched on: whitened rows r, their
+        Jacobian J over the whole x_0 tangent (components in state order), the cost 0.5‖r‖²."""
         prog, fam = self.prog, self.family
-        cols = [prog.columns[j][:, 0] for j in self.at]
-        r, blocks = prog.single(self.index, cols, prog.params[self.index][:, 0])
-        W = fam.whiten
+        columns = {v: prog.columns[j][:, 0] for v, j in zip(fam.variables, self.at, strict=True)}
+        rows, blocks = prog.step_at(0, columns, only=self.index)
         J = np.zeros((fam.rows, self.nx))
-        for j, block in zip(self.at, blocks, strict=True):
-            J[:, self.offsets[j] : self.offsets[j + 1]] = W @ block
-        rw = W @ r
+        for v, j in zip(fam.variables, self.at, strict=True):
+            J[:, self.offsets[j] : self.offsets[j + 1]] = blocks[v][self.rows]
+        rw = rows[self.rows].copy()
         return rw, J, 0.5 * float(rw @ rw)
 
     def factors(self, r: np.ndarray, J: np.ndarray) -> list[gtsam.JacobianFactor]:

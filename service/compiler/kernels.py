@@ -581,12 +581,13 @@ def _native(
     cc: list[str],
     cache_dir: Path,
     levels: tuple[str, ...] = (),
+    together: Sequence[Sequence[str]] = (),
 ) -> KernelLibrary:
     """The library of `fns` at the configured level; with `levels` = (fast, optimised): the
     optimised one if it is cached, else the fast one built now and the optimised one built in
     a background thread that then upgrades every kernel in place (KernelLibrary.wait)."""
     cache_dir = _trusted_dir(cache_dir)
-    code = _generate(fns)
+    code = _generate(fns, together)
     if not levels:
         return _obtain(fns, code, cc, (*optimisation_flags(),), cache_dir)
     fast, optimised = ((level, *_FLAGS) for level in levels)
@@ -610,20 +611,29 @@ def _generated(fns: list[ca.Function], name: str) -> bytes:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _generate(fns: list[ca.Function]) -> list[bytes]:
-    """The C of `fns` as up to _JOBS translation units of about equal size (each function's
-    own C measured, then the largest first to the smallest unit), compiled in parallel: gcc's
-    time is the cold build's, and one compiler uses one core."""
-    jobs = min(_JOBS, len(fns))
+def _generate(fns: list[ca.Function], together: Sequence[Sequence[str]] = ()) -> list[bytes]:
+    """The C of `fns` as up to _JOBS translation units of about equal size (each item's own C
+    measured, then the largest first into the smallest unit), compiled in parallel: gcc's time
+    is a cold build's, and one compiler uses one core. An item is one function, or the
+    functions named together in `together` (one that calls another shares its code there)."""
+    index = {fn.name(): i for i, fn in enumerate(fns)}
+    items, placed = [], set()
+    for names in together:
+        item = [index[n] for n in names if n in index and index[n] not in placed]
+        if item:
+            items.append(item)
+            placed.update(item)
+    items += [[i] for i in range(len(fns)) if i not in placed]
+    jobs = min(_JOBS, len(items))
     if jobs <= 1:
         return [_generated(fns, _SOURCE)]
-    sizes = [len(_generated([fn], _SOURCE)) for fn in fns]
+    sizes = [len(_generated([fns[i] for i in item], _SOURCE)) for item in items]
     units: list[list[int]] = [[] for _ in range(jobs)]
     load = [0] * jobs
-    for i in sorted(range(len(fns)), key=lambda i: -sizes[i]):
+    for k in sorted(range(len(items)), key=lambda k: -sizes[k]):
         j = load.index(min(load))
-        units[j].append(i)
-        load[j] += sizes[i]
+        units[j] += items[k]
+        load[j] += sizes[k]
     names = [_SOURCE] + [f"{_SOURCE}_{j}" for j in range(1, jobs)]
     return [
         _generated([fns[i] for i in sorted(unit)], name)
@@ -719,13 +729,16 @@ def build(
     cache_dir: Path | None = None,
     compiler: str | None = None,
     fast_start: bool = False,
+    together: Sequence[Sequence[str]] = (),
 ) -> KernelLibrary:
     """Kernels for `functions` (unique names). "auto" is native if a C compiler works, else casadi
     with one warning per process; "native" raises RuntimeError instead of falling back.
 
     `fast_start`, where GRAPHMPC_KERNEL_OPT does not name a level: unless the optimised
     library is cached already, the kernels are built at -O0 (a fifth of -O3's compile time)
-    and optimised in the background; `KernelLibrary.wait()` waits for that."""
+    and optimised in the background; `KernelLibrary.wait()` waits for that. `together`: names
+    of functions to compile in one translation unit (one calls the other: its code is shared
+    there instead of compiled twice)."""
     levels: tuple[str, ...] = ()
     if fast_start and not _explicit_level():
         levels = (_FAST_LEVEL, _OPT_DEFAULT)
@@ -742,7 +755,7 @@ def build(
                 what = compiler or os.environ.get("CC") or "cc, gcc or clang on PATH"
                 raise RuntimeError(f"no C compiler found ({what}; set CC)")
             where = Path(cache_dir) if cache_dir else default_cache_dir()
-            return _native(fns, cc, where, levels)
+            return _native(fns, cc, where, levels, together)
         except (RuntimeError, OSError) as e:
             if backend == "native":
                 raise

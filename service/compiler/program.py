@@ -3,8 +3,9 @@ every step in a single call per Gauss–Newton iteration.
 
 The kernel reads each state component's columns for steps 0..N, the controls for 0..N-1 and
 every family's per-step parameters, and writes every family's residual rows and Jacobian blocks
-into preallocated arrays; the gtsam callbacks only hand those out. The same library holds each
-family's single-step function (for callers outside the solver's own loop) and the model's
+into preallocated arrays; the gtsam callbacks only hand those out. The same library exports
+the stage function it maps (one step on its own: callers outside the solver's own loop, the
+prepared tick's prior), the retraction and measure kernels of a trial step, and the model's
 continuous dynamics and discrete step (warm starts, the bench plant).
 """
 
@@ -46,10 +47,8 @@ class Program:
         self.rate_sigma: np.ndarray | None = None  # the control rate's sigma per control
         if rate is not None:
             self.rate_sigma = np.broadcast_to(np.asarray(rate.sigma, float), (self.model.m,))
-        functions = [self._all(), self._continuous(), self._discrete()]
+        functions = [self._all(), self._stage, self._continuous(), self._discrete()]
         functions += [self._retract(), self._measure()]
-        for i, f in enumerate(self.families):
-            functions.append(_renamed(f.fn, self._single(i)))
         # the Riccati recursion of the `chain` linear solver, where the horizon is one
         self.chain_reason = chain.applies(self)
         if problem.solver.linear_solver == "chain" and self.chain_reason is not None:
@@ -62,6 +61,7 @@ class Program:
             functions,
             backend=backend,  # type: ignore[arg-type]
             fast_start=fast_start,
+            together=[(f"{self._prefix}_all", f"{self._prefix}_stage")],  # all maps stage
         )
         self.chain: tuple[kernels.Kernel, kernels.Kernel] | None = None
         if self.chain_reason is None:
@@ -70,7 +70,7 @@ class Program:
         self.kernel = self.library[f"{self._prefix}_all"]
         self.f_kernel = self.library[f"{self._prefix}_f"]
         self.step_kernel = self.library[f"{self._prefix}_step"]
-        self.singles = [self.library[self._single(i)] for i in range(len(self.families))]
+        self.stage_kernel = self.library[f"{self._prefix}_stage"]  # one step, on its own
         self.compile_seconds = time.perf_counter() - start
         comps = list(problem.state)
         self.columns = self.kernel.inputs[: len(comps)]  # per component: data x (N+1)
@@ -114,29 +114,42 @@ class Program:
         return views
 
     def stage_at(self, k: int, column) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Step k evaluated on its own (single-step kernels): `column(var)` gives a variable's
+        """Step k evaluated on its own by the stage function the kernel maps over the horizon
+        (the same code, so the same rows): `column(var)` gives a variable of the step's
         kernel column. For callers outside the solver's armed loop."""
-        r = np.zeros(self.stage_rows)
-        blocks = {v: np.zeros((self.stage_rows, self._dim(v))) for v in self.step_vars[k]}
+        rows, blocks = self.step_at(k, {v: column(v) for v in self.step_vars[k]})
+        at = self.step_rows[k]
+        return rows[at], [blocks[v][at] for v in self.step_vars[k]]
+
+    def step_at(
+        self, k: int, columns: dict[Var, np.ndarray], only: int | None = None
+    ) -> tuple[np.ndarray, dict[Var, np.ndarray]]:
+        """Every family acting at step k (`only`: that family alone) at these columns of the
+        step's variables (a variable left out reads zeros: no family acting there reads it),
+        with step k's parameters: the whitened stage rows and the Jacobian block of every
+        stage variable (views into the stage kernel's outputs, valid until its next call)."""
+        kern = self.stage_kernel
+        ins = iter(kern.inputs)
+        for offset in (0, 1):
+            for c in self._components:
+                buf = next(ins)
+                col = columns.get(Var(c, offset))
+                buf[:, 0] = 0.0 if col is None else col
+        buf = next(ins)
+        u = columns.get(Var(None))
+        buf[:, 0] = 0.0 if u is None else u
+        j = len(self._components) + 1  # the factor kernel's first parameter input
+        for f in self.families:
+            if f.params:
+                next(ins)[:, 0] = self.kernel.inputs[j][:, k]
+                j += 1
+        mask = next(ins)
         for i, f in enumerate(self.families):
-            if k not in f.steps:
-                continue
-            j = k - f.steps.start
-            params = self.params[i]
-            ri, Ji = self.single(
-                i, [column(v) for v in f.variables], None if params is None else params[:, j]
-            )
-            rows = slice(self.offsets[i], self.offsets[i] + f.rows)
-            r[rows] = f.whiten @ ri
-            for v, J in zip(f.variables, Ji, strict=True):
-                blocks[v][rows] = f.whiten @ J
-        rows = self.step_rows[k]
-        return r[rows], [blocks[v][rows] for v in self.step_vars[k]]
+            mask[i, 0] = 1.0 if k in f.steps and only in (None, i) else 0.0
+        kern()
+        return kern.outputs[0][:, 0], dict(zip(self.stage_vars, kern.outputs[1:], strict=True))
 
     # ---------------------------------------------------------------- building
-    def _single(self, i: int) -> str:
-        return f"{self._prefix}_f{i}_{self.families[i].kind}"
-
     def _families(self, b: Builder) -> list[Family]:
         return b.priors() + b.from_factors()
 
@@ -202,7 +215,7 @@ class Program:
         map writes each step's block in place); a family's rows are zero where it does not act."""
         self._stage_layout()
         N, model = self.N, self.model
-        stage = self._stage_function()
+        stage = self._stage = self._stage_function()
         X = {c: ca.MX.sym(c, m.data, N + 1) for c, m in model.manifolds.items()}
         U = ca.MX.sym("u", model.m, N)
         P = [ca.MX.sym(f"p{i}", f.params, N + 1) for i, f in enumerate(self.families) if f.params]
@@ -314,17 +327,3 @@ class Program:
         k.inputs[-1][0, 0] = t
         k()
         return [o[:, 0] for o in k.outputs]
-
-    def single(self, i: int, columns: list[np.ndarray], params: np.ndarray | None):
-        """Family i at one step, from its variables' columns: (residual, Jacobian blocks)."""
-        k = self.singles[i]
-        for buf, col in zip(k.inputs, columns, strict=False):
-            buf[:, 0] = col
-        if params is not None and self.families[i].params:
-            k.inputs[-1][:, 0] = params
-        k()
-        return k.outputs[0][:, 0], k.outputs[1:]
-
-
-def _renamed(fn: ca.Function, name: str) -> ca.Function:
-    return ca.Function(name, fn.sx_in(), fn.call(fn.sx_in()))
