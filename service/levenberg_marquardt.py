@@ -47,7 +47,7 @@ class LevenbergMarquardt:
         limit = budget  # raised one at a time, up to budget + extra, while a hard row is violated
         trials = 0  # of this iteration's step, each rejection raising the damping
         self.steps = self.rejected = 0
-        while iterations < limit:
+        while iterations < limit or trials:  # a rejected trial retries, the last one too
             if deadline is not None and time.perf_counter() - start > deadline:
                 status = "deadline"
                 break

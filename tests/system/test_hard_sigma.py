@@ -66,3 +66,19 @@ def test_converge_mode_meets_hard_bounds_to_their_tolerance_whatever_their_sigma
         multipliers.append(lam)
     for lam in multipliers[1:]:
         np.testing.assert_allclose(lam, multipliers[0], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("prepare", [False, True], ids=["plain", "prepared"])
+def test_levenberg_marquardt_swings_up_with_hard_bounds(prepare: bool) -> None:
+    """Levenberg-Marquardt retries a rejected trial on a tick's last iteration too. It gave
+    up after the first rejection there before: 56 of 60 ticks `constraint_violation`, never up
+    (plain) or 1 diverged tick (prepared), measured with bench.hard_sigma's problem;
+    after, up at 1.05-1.1 s."""
+    data = _problem(1e-3).model_dump(mode="json", exclude_unset=True)
+    data["solver"]["type"] = "levenberg_marquardt"
+    problem = Problem.model_validate(data)
+    result = run(problem, graphmpc_controller(problem, prepare=prepare), "lm", TICKS)
+    statuses = [t.status for t in result.ticks]
+    assert "diverged" not in statuses and statuses.count("constraint_violation") <= 2, statuses
+    up = swing_up_time(result.trajectory)
+    assert up is not None and up <= SWING_UP_S, up
