@@ -98,6 +98,7 @@ bench: $(STAMP) $(ACADOS)
 	$(VENV)/bin/graphmpc bench problems/quadrotor_expression.yaml --baseline casadi --ticks 200 --prepare
 	$(VENV)/bin/graphmpc bench problems/pendulum_on_cart.yaml --baseline casadi --ticks 100
 	$(VENV)/bin/graphmpc bench problems/pendulum_on_cart.yaml --baseline casadi --ticks 100 --prepare
+	$(PY) -m bench.compile_times problems/circle.yaml problems/pendulum_on_cart.yaml problems/chain_mass_3.yaml examples/acados/chain_mass_5.yaml
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100 --prepare
 	$(VENV)/bin/graphmpc bench examples/acados/chain_mass_5.yaml --baseline casadi --ticks 100
