@@ -41,6 +41,9 @@ def applies(program: Program) -> str | None:
     return None
 
 
+EXPANDED_LIMIT = 20000  # SX instructions of a stage beyond which it is built as MX (above)
+
+
 class _Structure:
     """Per family: which entries of its whitened Jacobian blocks and rows are structurally zero
     or constant (from its expression), so the stage functions skip them."""
@@ -86,18 +89,27 @@ class ChainBuilder:
         i = next(j for j, f in enumerate(program.families) if f.exact)
         self.exact = slice(program.offsets[i], program.offsets[i] + program.families[i].rows)
         self.initial = next(j for j, f in enumerate(program.families) if f.kind == "initial")
+        # the stage's algebra as SX, expanded to scalar code (fastest: circle's backward pass
+        # 49 us at -O3, against 330 us as MX); beyond EXPANDED_LIMIT instructions as MX, calls
+        # to dense and sparse-QR loops instead: an expanded 24-variable chain stage (acados'
+        # chain of 5 masses, 41k instructions) is 1.8 MB of C that gcc takes minutes over
+        self.S = ca.SX
+        self._stage = self.stage()
+        if self._stage.n_instructions() > EXPANDED_LIMIT:
+            self.S = ca.MX
+            self._stage = self.stage()
 
     # ------------------------------------------------------------------ one stage
     def _stage_blocks(self, steps: range):
         """Symbolic inputs of a step (rows, one block per stage variable, and `on`: 1 per family
         acting there, 0 not) and the matrices they make, with the structure of the families
         acting at any of `steps`: one function serves every step in them."""
-        p = self.p
-        r_in = ca.SX.sym("r", self.R)
-        J_in = {v: ca.SX.sym(f"J{j}", self.R, p._dim(v)) for j, v in enumerate(p.stage_vars)}
-        on = ca.SX.sym("on", len(p.families))
+        p, S = self.p, self.S
+        r_in = S.sym("r", self.R)
+        J_in = {v: S.sym(f"J{j}", self.R, p._dim(v)) for j, v in enumerate(p.stage_vars)}
+        on = S.sym("on", len(p.families))
         rmask = np.zeros(self.R)
-        gate = ca.SX.zeros(self.R)
+        select = np.zeros((self.R, len(p.families)))  # row i is family j's: its gate is on[j]
         blocks = {
             v: (np.zeros((self.R, p._dim(v))), np.zeros((self.R, p._dim(v)))) for v in p.stage_vars
         }
@@ -106,68 +118,77 @@ class ChainBuilder:
                 continue
             rows = slice(p.offsets[i], p.offsets[i] + f.rows)
             rmask[rows] = 1.0
-            gate[rows] = on[i]
+            select[rows, i] = 1.0
             for v, (live, const) in self.structure.blocks[i].items():
                 blocks[v][0][rows] = live
                 blocks[v][1][rows] = const
-        # structural zeros made structural (sparsify), so the symbolic algebra skips them
-        r = ca.sparsify(r_in * ca.DM(rmask)) * gate
+        # structural zeros made structural (projected out), so the algebra skips them
+        gate = ca.mtimes(ca.sparsify(ca.DM(select)), on)
+        r = ca.project(r_in, ca.sparsify(ca.DM(rmask)).sparsity()) * gate
         G = ca.diag(gate)
         J = {
-            v: ca.mtimes(G, ca.sparsify(J_in[v] * ca.DM(live) + ca.DM(const)))
+            v: ca.mtimes(
+                G,
+                ca.project(J_in[v], ca.sparsify(ca.DM(live)).sparsity())
+                + ca.sparsify(ca.DM(const)),
+            )
             for v, (live, const) in blocks.items()
         }
         return r_in, J_in, on, r, J
 
-    def _joint(self, J: dict, offset: int) -> ca.SX:
+    def _solve(self, A, B):
+        """A⁻¹ B: expanded symbolically (SX), or CasADi's generated sparse QR (MX)."""
+        return ca.solve(A, B) if self.S is ca.SX else ca.solve(A, B, "qr")
+
+    def _joint(self, J: dict, offset: int) -> ca.SX | ca.MX:
         """The R x nx block of every component at step k + offset (zeros where unread)."""
-        cols = []
+        cols, S = [], self.S
         for c, d in zip(self.comps, self.dims, strict=True):
             v = Var(c, offset)
-            cols.append(J[v] if v in J else ca.SX.zeros(self.R, d))
+            cols.append(J[v] if v in J else S.zeros(self.R, d))
         return ca.horzcat(*cols)
 
     def stage(self) -> ca.Function:
         """Any step k < N: (r, J..., on, rate, u_k, u_{k-1}, P', p', λ) -> (P, p, K, κ, A, B,
         a); `rate` 1 where the control rate acts (1 <= k <= N - 1)."""
-        nx, nu, n = self.nx, self.nu, self.n
+        nx, nu, n, S = self.nx, self.nu, self.n, self.S
         r_in, J_in, on, r, J = self._stage_blocks(range(0, self.N))
         Jx, Jx1 = self._joint(J, 0), self._joint(J, 1)
-        Ju = J[Var(None)] if Var(None) in J else ca.SX.zeros(self.R, nu)
+        Ju = J[Var(None)] if Var(None) in J else S.zeros(self.R, nu)
         E = self.exact
         soft = np.ones(self.R, dtype=bool)
         soft[E] = False
-        S = np.nonzero(soft)[0].tolist()
+        W = np.nonzero(soft)[0].tolist()  # the weighed rows
         # the linearised model, solved for δx_{k+1}
         C = Jx1[E, :]
-        Aba = -ca.solve(C, ca.horzcat(Jx[E, :], Ju[E, :], r[E]))  # one factorisation
+        Aba = -self._solve(C, ca.horzcat(Jx[E, :], Ju[E, :], r[E]))  # one factorisation
         A, B, a = Aba[:, :nx], Aba[:, nx : nx + nu], Aba[:, nx + nu]
         # the other rows with δx_{k+1} substituted: a quadratic in y = [δx_k; δu_{k-1}; δu_k]
-        Sx1 = Jx1[S, :]
-        Gx = Jx[S, :] + ca.mtimes(Sx1, A)
-        Gu = Ju[S, :] + ca.mtimes(Sx1, B)
-        g0 = r[S] + ca.mtimes(Sx1, a)
-        G = ca.horzcat(Gx, ca.SX.zeros(len(S), nu), Gu)
+        Sx1 = Jx1[W, :]
+        Gx = Jx[W, :] + ca.mtimes(Sx1, A)
+        Gu = Ju[W, :] + ca.mtimes(Sx1, B)
+        g0 = r[W] + ca.mtimes(Sx1, a)
+        G = ca.horzcat(Gx, S.zeros(len(W), nu), Gu)
         H = ca.mtimes(G.T, G)
         g = ca.mtimes(G.T, g0)
-        u, up, rate = ca.SX.sym("u", nu), ca.SX.sym("up", nu), ca.SX.sym("rate")
+        u, up, rate = S.sym("u", nu), S.sym("up", nu), S.sym("rate")
         if self.rate_w is not None:
             w = ca.DM(self.rate_w)
-            D = ca.horzcat(ca.SX.zeros(nu, nx), -ca.diag(w), ca.diag(w))
+            D = ca.horzcat(S.zeros(nu, nx), -ca.diag(w), ca.diag(w))
             H = H + rate * ca.mtimes(D.T, D)
             g = g + rate * ca.mtimes(D.T, w * (u - up))
         # the value function of [δx_{k+1}; δu_k] = M y + m, damped
-        P1, p1, lam = ca.SX.sym("P", n, n), ca.SX.sym("q", n), ca.SX.sym("lam")
+        P1, p1, lam = S.sym("P", n, n), S.sym("q", n), S.sym("lam")
         M = ca.vertcat(
-            ca.horzcat(A, ca.SX.zeros(nx, nu), B),
-            ca.horzcat(ca.SX.zeros(nu, nx + nu), ca.SX.eye(nu)),
+            ca.horzcat(A, S.zeros(nx, nu), B),
+            ca.horzcat(S.zeros(nu, nx + nu), S.eye(nu)),
         )
-        m = ca.vertcat(a, ca.SX.zeros(nu))
-        Pd = P1 + lam * ca.SX.eye(n)
+        m = ca.vertcat(a, S.zeros(nu))
+        Pd = P1 + lam * S.eye(n)
         H = H + ca.mtimes([M.T, Pd, M])
         g = g + ca.mtimes(M.T, ca.mtimes(Pd, m) + p1)
         Hss, Hsu, Huu = H[:n, :n], H[:n, n:], H[n:, n:]
-        Kk = -ca.solve(Huu, ca.horzcat(Hsu.T, g[n:]))
+        Kk = -self._solve(Huu, ca.horzcat(Hsu.T, g[n:]))
         K, kap = Kk[:, :n], Kk[:, n]
         P = Hss + ca.mtimes(Hsu, K)
         P = 0.5 * (P + P.T)
@@ -175,15 +196,16 @@ class ChainBuilder:
         ins = [r_in, *J_in.values(), on, rate, u, up, P1, p1, lam]
         outs = [P, q, K, kap, A, B, a]
         name = f"{self.prefix}_chain_stage"
-        return ca.Function(name, ins, [ca.densify(o) for o in outs], {"cse": True})
+        opts = {"cse": True} if S is ca.SX else {}
+        return ca.Function(name, ins, [ca.densify(o) for o in outs], opts)
 
     def terminal(self) -> ca.Function:
         """Step N: (r, J...) -> (P, p) of [δx_N; δu_{N-1}]."""
-        N, nu = self.N, self.nu
+        N, nu, S = self.N, self.nu, self.S
         r_in, J_in, _, r, J = self._stage_blocks(range(N, N + 1))
-        r = ca.substitute(r, _, ca.DM.ones(_.shape[0]))
-        Jx = ca.substitute(self._joint(J, 0), _, ca.DM.ones(_.shape[0]))
-        G = ca.horzcat(Jx, ca.SX.zeros(self.R, nu))
+        r = ca.substitute(r, _, S(ca.DM.ones(_.shape[0])))
+        Jx = ca.substitute(self._joint(J, 0), _, S(ca.DM.ones(_.shape[0])))
+        G = ca.horzcat(Jx, S.zeros(self.R, nu))
         P = ca.mtimes(G.T, G)
         q = ca.mtimes(G.T, r)
         return ca.Function(
@@ -195,7 +217,7 @@ class ChainBuilder:
         """The backward pass over the kernel's stage arrays (the x_0 prior's rows in them, or
         zeroed there by a prepared tick) and the forward pass (the prior's rows given apart)."""
         p, N, nx, nu, n = self.p, self.N, self.nx, self.nu, self.n
-        stage, terminal = self.stage(), self.terminal()
+        stage, terminal = self._stage, self.terminal()
         Rm = ca.MX.sym("R", self.R, N + 1)
         Jm = {
             v: ca.MX.sym(f"J{j}", self.R, p._dim(v) * (N + 1)) for j, v in enumerate(p.stage_vars)
@@ -228,11 +250,12 @@ class ChainBuilder:
         ins = [Rm, *Jm.values(), U, lam, prior]
         out = [ca.Function(f"{self.prefix}_chain_back", ins, outs)]
         # forward: δx_0 from V_0 (plus the prior's rows given apart), then the laws rolled out
-        P0, q0 = ca.SX.sym("P0", nx, nx), ca.SX.sym("q0", nx)
+        S = self.S
+        P0, q0 = S.sym("P0", nx, nx), S.sym("q0", nx)
         fam = p.families[self.initial]
-        Jp, rp, lam = ca.SX.sym("Jp", fam.rows, nx), ca.SX.sym("rp", fam.rows), ca.SX.sym("lam")
-        H0 = P0 + ca.mtimes(Jp.T, Jp) + lam * ca.SX.eye(nx)
-        dx0 = -ca.solve(0.5 * (H0 + H0.T), q0 + ca.mtimes(Jp.T, rp))
+        Jp, rp, lam = S.sym("Jp", fam.rows, nx), S.sym("rp", fam.rows), S.sym("lam")
+        H0 = P0 + ca.mtimes(Jp.T, Jp) + lam * S.eye(nx)
+        dx0 = -self._solve(0.5 * (H0 + H0.T), q0 + ca.mtimes(Jp.T, rp))
         first = ca.Function(f"{self.prefix}_chain_x0", [P0, q0, Jp, rp, lam], [dx0])
         xs, us = ca.SX.sym("x", nx), ca.SX.sym("up", nu)
         Ks_, ks_ = ca.SX.sym("K", nu, n), ca.SX.sym("k", nu)

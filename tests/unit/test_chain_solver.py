@@ -14,6 +14,7 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.problem import Problem
+from service.compiler import chain
 from service.solver import Solver
 from tests.conftest import PROBLEMS
 from tests.unit.test_factor_jacobians import pendulum, rigid_se3
@@ -97,6 +98,20 @@ EQUAL_STEP_CASES = [
 
 @pytest.mark.parametrize("name", EQUAL_STEP_CASES)
 def test_chain_step_is_gtsams_constrained_elimination(name: str) -> None:
+    _check_the_chain_step(name)
+
+
+@pytest.mark.parametrize("name", ["rover", "circle"])
+def test_the_unexpanded_recursion_takes_the_same_step(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A stage beyond chain.EXPANDED_LIMIT instructions is built as MX (dense loops and
+    CasADi's sparse QR, not scalar code): forced here on small problems, the same step."""
+    monkeypatch.setattr(chain, "EXPANDED_LIMIT", 0)
+    _check_the_chain_step(name)
+
+
+def _check_the_chain_step(name: str) -> None:
     # x_0's prior at sigma 1e-2, not 1e-4: at 1e-4 it conditions the system at ~1e8 and both
     # eliminations' rounding reaches 3e-8 (hover, measured), which no step needs
     solver = Solver(_with_solver(_problem(name), initial_sigma=1e-2))
