@@ -51,13 +51,6 @@ class Inbound(Message):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
-def _finite_components(value: Components) -> Components:
-    for name, xs in value.items():
-        if not all(isinstance(x, int | float) and math.isfinite(x) for x in xs):
-            raise ValueError(f"{name}: values must be finite numbers")
-    return value
-
-
 class ObstacleUpdate(Inbound):
     """The obstacle's measured position and velocity at time t (constant-velocity prediction)."""
 
@@ -102,10 +95,9 @@ class SolveRequest(Inbound):
         "states empty. The plan published on .../plan is always full",
     )
 
-    @field_validator("state")
-    @classmethod
-    def _finite(cls, v: Components) -> Components:
-        return _finite_components(v)
+    # No finiteness validators: Inbound's allow_inf_nan=False refuses NaN/inf in every float,
+    # nested ones too, from JSON and Python alike (pydantic names the number: state.p[0]); a
+    # Python validator after it never saw a non-finite value, and cost a solve query ~5 us.
 
     @field_validator("obstacles")
     @classmethod
@@ -117,13 +109,6 @@ class SolveRequest(Inbound):
             if u.name in seen:
                 raise ValueError(f"obstacle {u.name!r} is overridden more than once")
             seen.add(u.name)
-        return v
-
-    @field_validator("t")
-    @classmethod
-    def _finite_t(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("t must be finite")
         return v
 
 

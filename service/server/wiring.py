@@ -17,7 +17,7 @@ from schemas.keys import ALIVE, ERROR, JSON, PLAN, PROBLEM, SOLVE, SWAP, key
 from schemas.load import ProblemError
 from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, SolveRequest, StateUpdate
 from service.errors import InputError
-from service.server.codec import decode, encode, error_reply, plan_json, reply_at
+from service.server.codec import decode, encode, encode_reply, error_reply, plan_json
 from service.server.instance import Instance
 from service.server.profile import StageProfile
 from service.server.workers import Mailbox, QueryQueue
@@ -60,8 +60,9 @@ class Wiring:
     def __init__(self, service: Host, inst: Instance, max_queue: int):
         self.inst = inst
         self.service = service
-        # each query with the time its callback handed it over (StageProfile's first stamp)
-        self.solves: QueryQueue[tuple[zenoh.Query, float]] = QueryQueue(
+        # each query with its payload and the time its callback handed it over (StageProfile's
+        # first stamp)
+        self.solves: QueryQueue[tuple[zenoh.Query, Any, float]] = QueryQueue(
             f"solve-{inst.name}",
             self._answer_solve,
             max_queue,
@@ -81,6 +82,9 @@ class Wiring:
         self._token_lock = threading.Lock()
         self.withdrawn = False  # the token is down while the instance cannot answer
         self.profile: StageProfile | None = None  # set by the Zenoh bench only
+        import zenoh  # loaded: the service's session is open
+
+        self._solve_key = zenoh.KeyExpr(key(inst.name, SOLVE))  # each reply's, parsed once
 
     def watch(self) -> None:
         """Withdraw the alive token while a solve overruns `unresponsive_s`; restore it after.
@@ -115,9 +119,12 @@ class Wiring:
 
     def _too_large(self, query: zenoh.Query) -> bool:
         """Answer limit_exceeded at once for a payload over the limit (before any decoding)."""
+        p = query.payload  # its length, without copying it out (the worker does that)
+        return p is not None and self._refused(query, len(p))
+
+    def _refused(self, query: zenoh.Query, size: int) -> bool:
         try:
-            p = query.payload  # its length, without copying it out (the worker does that)
-            self.inst.limits.check_payload(0 if p is None else len(p))
+            self.inst.limits.check_payload(size)
             return False
         except InputError as e:
             with query:
@@ -125,10 +132,13 @@ class Wiring:
             return True
 
     def on_solve(self, query: zenoh.Query) -> None:
+        # the hand-over is this callback's last step: until it returns Zenoh's thread holds the
+        # GIL the woken worker needs
         try:
-            if self._too_large(query):
+            payload = query.payload  # its length, without copying it out (the worker does that)
+            if payload is not None and self._refused(query, len(payload)):
                 return
-            if not self.solves.offer((query, time.perf_counter())):
+            if not self.solves.offer((query, payload, time.perf_counter())):
                 self.service.stats["busy"] += 1
                 with query:
                     reply_error(query, ErrorReply(code="busy", message=self._busy_message()))
@@ -176,19 +186,19 @@ class Wiring:
 
     # Workers.
 
-    def _answer_solve(self, item: tuple[zenoh.Query, float]) -> None:
+    def _answer_solve(self, item: tuple[zenoh.Query, Any, float]) -> None:
         try:
             self._solve_query(item)
         finally:
             self.service.answer_unknown()  # this query's wildcard copy among them
 
-    def _solve_query(self, item: tuple[zenoh.Query, float]) -> None:
-        query, handed = item
+    def _solve_query(self, item: tuple[zenoh.Query, Any, float]) -> None:
+        query, payload, handed = item
         clock = time.perf_counter
         stamps = [handed, clock()]
         with query:
             try:
-                request = decode(_payload(query), SolveRequest)
+                request = decode(b"" if payload is None else payload.to_bytes(), SolveRequest)
                 stamps.append(clock())
                 reply = self.inst.solve_external(request)
                 stamps.append(clock())
@@ -200,12 +210,11 @@ class Wiring:
                 return
             self.service.stats["solves"] += 1
             detail = request.detail
-            answer = reply_at(reply, detail)
-            stamps.append(clock())
-            body = encode(answer)
+            stamps.append(clock())  # the reply is built: encode_reply takes its fields as they are
+            body = encode_reply(reply, detail)
             stamps.append(clock())
             try:
-                query.reply(key(self.inst.name, SOLVE), body, encoding=JSON)
+                query.reply(self._solve_key, body, encoding=JSON)
             except Exception as e:
                 log.debug("reply failed: %s", e)
             stamps.append(clock())
@@ -218,7 +227,7 @@ class Wiring:
             if detail == "full":
                 self.service.publish(self.inst.name, PLAN, plan_json(body, 0))
             elif self.service.subscribed(self.inst.name, PLAN):
-                self.service.publish(self.inst.name, PLAN, self.inst.plan(reply))
+                self.service.publish(self.inst.name, PLAN, plan_json(encode_reply(reply), 0))
         except Exception as e:  # noqa: BLE001 - a failed publish must not hurt the service
             log.debug("plan publish failed: %s", e)
         if self.profile is not None:
@@ -271,8 +280,8 @@ class Wiring:
         except Exception as e:
             self._publish_error(e, "state")
             return
-        plan = self.inst.plan(reply, update.seq)
-        self.service.publish(self.inst.name, PLAN, plan)
+        # the reply's JSON is its Plan's but for the seq (Instance.plan's, encoded at once)
+        self.service.publish(self.inst.name, PLAN, plan_json(encode_reply(reply), update.seq))
 
     def _publish_error(self, exc: BaseException, what: str) -> None:
         if not isinstance(exc, InputError):

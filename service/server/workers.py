@@ -25,6 +25,10 @@ _STOP = object()
 
 
 class QueryQueue(Generic[T]):
+    """A bounded FIFO on a C-level SimpleQueue: the worker that waits in get() wakes on one
+    lock release, where queue.Queue's condition variables made it wake, then wait again for
+    the lock the putting callback still held (0.05-0.08 ms per query, bench/zenoh_roundtrip)."""
+
     def __init__(
         self,
         name: str,
@@ -32,7 +36,10 @@ class QueryQueue(Generic[T]):
         maxsize: int,
         on_drop: Callable[[T], None] | None = None,
     ):
-        self._queue: queue.Queue = queue.Queue(maxsize)
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._maxsize = maxsize
+        self._waiting = 0  # items put and not yet taken (the bound): under _count
+        self._count = threading.Lock()
         self._handle = handle
         self._on_drop = on_drop
         self._closed = False
@@ -41,21 +48,27 @@ class QueryQueue(Generic[T]):
 
     @property
     def maxsize(self) -> int:
-        return self._queue.maxsize
+        return self._maxsize
 
     def offer(self, item: T) -> bool:
         """Enqueue without blocking; False when full or closed (the caller answers busy)."""
-        if self._closed:
-            return False
-        try:
-            self._queue.put_nowait(item)
-            return True
-        except queue.Full:
-            return False
+        with self._count:
+            if self._closed or self._waiting >= self._maxsize:
+                return False
+            self._waiting += 1
+        self._queue.put(item)
+        return True
+
+    def _take(self, block: bool) -> object:
+        item = self._queue.get(block)
+        if item is not _STOP:
+            with self._count:
+                self._waiting -= 1
+        return item
 
     def _run(self) -> None:
         while True:
-            item = self._queue.get()
+            item = self._take(True)
             if item is _STOP:
                 return
             try:
@@ -65,11 +78,12 @@ class QueryQueue(Generic[T]):
 
     def close(self, timeout: float = 5.0) -> None:
         """Stop after the item in hand; items still queued go to on_drop (e.g. answer busy)."""
-        self._closed = True
+        with self._count:
+            self._closed = True
         pending = []
         while True:
             try:
-                pending.append(self._queue.get_nowait())
+                pending.append(self._take(False))
             except queue.Empty:
                 break
         self._queue.put(_STOP)

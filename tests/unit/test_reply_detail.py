@@ -4,6 +4,7 @@ without validation, and the Plan's JSON made from a full reply's without encodin
 from __future__ import annotations
 
 import json
+import typing
 
 import pytest
 from pydantic import ValidationError
@@ -195,3 +196,64 @@ def test_reply_from_copies_the_solution_and_names_the_instance():
     assert (type(plan), plan.instance, plan.seq, plan.detail) == (Plan, "other", 5, "full")
     assert plan.residuals is reply.residuals  # shared, not copied: nothing is validated
     assert json.loads(encode(plan)) == {**json.loads(encode(reply)), "instance": "other", "seq": 5}
+
+
+def _float_reply() -> SolveReply:
+    """_reply with every number a float where the schema says float, as the solver builds it
+    (pydantic writes an int given for a float as 1.0, orjson as 1: the same JSON number)."""
+    reply = _reply()
+    (obstacle,) = reply.obstacles
+    positions = [[float(x) for x in p] for p in obstacle.positions]
+    return reply.model_copy(
+        update={"obstacles": [obstacle.model_copy(update={"positions": positions})]}
+    )
+
+
+@pytest.mark.parametrize("detail", DETAILS)
+def test_encode_reply_is_pydantics_json_of_the_reply_at_its_level(detail):
+    from service.server.codec import encode_reply
+
+    reply = _float_reply()
+    assert encode_reply(reply, detail) == encode(reply_at(reply, detail))
+    odd = reply.model_copy(  # text to escape, a number past 1e16, a NaN cost as the solver's
+        update={"message": 'é☃ "q" \\ \n\t', "t": 1e22, "cost": None, "solve_ms": 4.6e-05}
+    )
+    assert encode_reply(odd, detail) == encode(reply_at(odd, detail))
+    assert json.loads(encode_reply(_reply(), detail)) == json.loads(
+        encode(reply_at(_reply(), detail))
+    )
+
+
+def test_encode_reply_falls_back_to_pydantic_for_what_orjson_refuses():
+    import numpy as np
+
+    from service.server.codec import encode_reply
+
+    reply = _float_reply()
+    big = reply.model_copy(update={"iterations": 2**70})  # orjson stops at 64 bits
+    assert encode_reply(big, "first_control") == encode(reply_at(big, "first_control"))
+    numpy = reply.model_copy(update={"cost": np.float64(1.5), "iterations": np.int64(2)})
+    assert json.loads(encode_reply(numpy)) == json.loads(encode(reply))
+
+
+def test_no_message_in_a_reply_serialises_a_field_its_own_way():
+    """encode_reply writes each model's __dict__: sound only while no field of a reply's
+    messages has an alias or a serializer (pydantic's JSON would differ from its fields)."""
+    from pydantic import BaseModel
+
+    seen: set[type] = set()
+    todo: list[type] = [Plan]
+    while todo:
+        cls = todo.pop()
+        if cls in seen:
+            continue
+        seen.add(cls)
+        decorators = cls.__pydantic_decorators__
+        assert not decorators.field_serializers and not decorators.model_serializers, cls
+        for name, field in cls.model_fields.items():
+            assert field.alias in (None, name) and field.serialization_alias in (None, name)
+            for arg in typing.get_args(field.annotation) or (field.annotation,):
+                for t in (arg, *typing.get_args(arg)):
+                    if isinstance(t, type) and issubclass(t, BaseModel):
+                        todo.append(t)
+    assert {ConstraintReport, ObstaclePrediction} <= seen
