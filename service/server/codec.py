@@ -103,8 +103,8 @@ def decode(payload: bytes, model: type[M]) -> M:
     tried in one pass first; whatever that refuses goes the exact path, which names why.
     """
     if model in ONE_PASS and 0 < len(payload) <= MAX_PAYLOAD and b"\\" not in payload:
-        try:
-            return model.model_validate_json(payload, strict=True)
+        try:  # model_validate_json less its Python wrapper
+            return model.__pydantic_validator__.validate_json(payload, strict=True)
         except ValidationError:
             pass
     return decode_exact(payload, model)

@@ -204,9 +204,9 @@ class Instance:
                 "obstacles",
             )
         with slot.lock:
-            with self._obstacle_lock:
-                pending, slot.pending = list(slot.pending.values()), {}
-            if pending:
+            if slot.pending:  # read unlocked: an update that races it is the next solve's
+                with self._obstacle_lock:
+                    pending, slot.pending = list(slot.pending.values()), {}
                 solver.set_obstacles(pending)
             self._write_neighbours(solver, request.t, request.state)
             me = threading.get_ident()

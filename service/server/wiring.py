@@ -60,8 +60,7 @@ class Wiring:
     def __init__(self, service: Host, inst: Instance, max_queue: int):
         self.inst = inst
         self.service = service
-        # each query with its payload and the time its callback handed it over (StageProfile's
-        # first stamp)
+        # each query with its payload and the time its callback queued it (profile's first stamp)
         self.solves: QueryQueue[tuple[zenoh.Query, Any, float]] = QueryQueue(
             f"solve-{inst.name}",
             self._answer_solve,
@@ -82,6 +81,7 @@ class Wiring:
         self._token_lock = threading.Lock()
         self.withdrawn = False  # the token is down while the instance cannot answer
         self.profile: StageProfile | None = None  # set by the Zenoh bench only
+        self._max_payload = inst.limits.max_payload_bytes
         import zenoh  # loaded: the service's session is open
 
         self._solve_key = zenoh.KeyExpr(key(inst.name, SOLVE))  # each reply's, parsed once
@@ -132,11 +132,13 @@ class Wiring:
             return True
 
     def on_solve(self, query: zenoh.Query) -> None:
-        # the hand-over is this callback's last step: until it returns Zenoh's thread holds the
-        # GIL the woken worker needs
+        # As little as can be, the hand-over last: the worker it wakes needs the GIL this thread
+        # holds until it returns (a decode here, after the hand-over, made the worker wait for
+        # it and then wake a second time: 0.13 ms against 0.04-0.06)
         try:
             payload = query.payload  # its length, without copying it out (the worker does that)
-            if payload is not None and self._refused(query, len(payload)):
+            if payload is not None and len(payload) > self._max_payload:
+                self._too_large(query)
                 return
             if not self.solves.offer((query, payload, time.perf_counter())):
                 self.service.stats["busy"] += 1
