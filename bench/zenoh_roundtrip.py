@@ -15,8 +15,8 @@ callback ("bare") and from a worker thread as the service does ("bare+worker"). 
     overhead = round trip at the client - solve_ms (bare: - the time it busy-waited)
     beyond bare = the service's overhead - the bare queryable's (medians; and per pair)
 
-i.e. what the service adds to Zenoh itself: JSON both ways, validation, the worker hand-off,
-the reply's construction and encoding. Issue 26's goals: beyond bare <= 0.2 ms median at
+i.e. what the service adds to Zenoh itself: JSON both ways, validation, the locks around the
+solve, the reply's construction and encoding. Issue 26's goals: beyond bare <= 0.2 ms median at
 first_control, <= 0.4 ms at full. `--plan-subscriber` adds a process subscribed to the plan
 key, as an open dashboard is (the service then publishes a Plan after every reply).
 
@@ -97,7 +97,8 @@ def _serve(problem_path: str, ep: str, ready, stop, out) -> None:
 def _bare(ep: str, ready, stop) -> None:
     """Bare Python Zenoh queryables: payload b"<bytes> <spin ms>" -> busy-wait, then that many
     bytes. BARE_KEY answers in Zenoh's callback; BARE_WORKER_KEY hands the query to a worker
-    thread first, as the service does (the hand-off is part of the service's design)."""
+    thread first (a Python hand-off, as the service did before its worker read Zenoh's channel
+    itself: issue 26)."""
     import queue
     import threading
 
@@ -423,9 +424,9 @@ def report(result: dict[str, Any]) -> list[str]:
     if prof:
         from service.server.profile import STAGES
 
-        stages = (*STAGES[:2], "solve_ms", "solve_rest", *STAGES[3:], "in_service")
+        stages = (STAGES[0], "solve_ms", "solve_rest", *STAGES[2:], "in_service")
         lines.append(
-            "  inside the service, ms median / p99 (in_service: handoff to finalise - solve_ms)"
+            "  inside the service, ms median / p99 (in_service: decode to finalise - solve_ms)"
         )
         lines.append("  " + f"{'stage':<12}" + "".join(f"{d:>20}" for d in prof))
         for stage in stages:

@@ -3,7 +3,7 @@
 - `service.py`: `Service`, the session and the wiring of queryables, subscribers and publishers;
 - `instance.py`: one served problem (solver, lock, swap, ownership by a bridge);
 - `wiring.py`: one instance's Zenoh callbacks, workers and alive token;
-- `workers.py`: the bounded queues that run solves off Zenoh's callback threads;
+- `workers.py`: the bounded queues that run solves and swaps off Zenoh's callback threads;
 - `limits.py`: what one request may cost; `precompile.py`: a swap's test compile in a child;
 - `codec.py`: JSON payloads to pydantic messages and errors to ErrorReply.
 

@@ -1,14 +1,15 @@
 """Where a solve query's time goes inside the service, stage by stage (the Zenoh bench).
 
 A Wiring with a StageProfile set stamps each solve query as it passes from stage to stage;
-without one (always, but in `bench.zenoh_roundtrip`) nothing is recorded. Stages, in order:
+without one (always, but in `bench.zenoh_roundtrip`) nothing is recorded. The first stamp is
+the instance's worker taking the query from Zenoh's channel (no hand-off in Python before it:
+workers.ChannelQueue). Stages, in order:
 
-    handoff   Zenoh's callback -> the instance's worker thread picks the query up
-    decode    payload bytes -> JSON -> checks -> a validated SolveRequest
-    solve     Instance.solve_external: the solver's own solve_ms, and around it the locks
-    reply     the SolveReply at the request's detail (constructed, not validated)
-    encode    the reply's JSON
-    send      query.reply
+    decode    the payload's size checked, its bytes -> a validated SolveRequest
+    solve     Instance.solve_external: the solver's own solve_ms, and around it the locks and
+              the SolveReply's construction
+    encode    the reply's JSON at the request's detail (codec.encode_reply)
+    send      query.reply (its return: the client may have the reply before, the GIL retaken)
     finalise  the query's end (zenoh's final message: a client waiting for it is done)
     plan      the dashboard's Plan put on .../plan, after the reply
 """
@@ -18,7 +19,8 @@ from __future__ import annotations
 import statistics
 import threading
 
-STAGES = ("handoff", "decode", "solve", "reply", "encode", "send", "finalise", "plan")
+STAGES = ("decode", "solve", "encode", "send", "finalise", "plan")
+_SOLVE, _FINALISE = STAGES.index("solve"), STAGES.index("finalise")
 
 
 class StageProfile:
@@ -39,7 +41,7 @@ class StageProfile:
 
     def summary(self) -> dict[str, dict[str, dict[str, float]]]:
         """{detail: {stage: {median, p99}}}, ms; `solve` split into solve_ms and its rest,
-        and `in_service`: handoff to finalise less solve_ms (the service's own share)."""
+        and `in_service`: decode to finalise less solve_ms (the service's own share)."""
         out: dict[str, dict[str, dict[str, float]]] = {}
         with self._lock:
             rows = list(self.rows)
@@ -51,8 +53,8 @@ class StageProfile:
                 for stage, x in zip(STAGES, ms, strict=False):
                     cols[stage].append(x)
                 cols["solve_ms"].append(solve_ms)
-                cols["solve_rest"].append(ms[2] - solve_ms)
-                cols["in_service"].append(sum(ms[:7]) - solve_ms)
+                cols["solve_rest"].append(ms[_SOLVE] - solve_ms)
+                cols["in_service"].append(sum(ms[: _FINALISE + 1]) - solve_ms)
             out[detail] = {k: _stats(v) for k, v in cols.items() if v}
         return out
 

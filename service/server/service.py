@@ -80,6 +80,9 @@ DEFAULT_QUEUE = 16  # solve queries waiting per instance before `busy`; see docs
 # wildcard queries held between answer_unknown calls; a flood beyond it drops the oldest (each
 # finalised unanswered: its client times out instead of hearing unknown_instance)
 UNKNOWN_RING = 1024
+# solve queries held in Zenoh's channel until the instance's worker (after each answer) or the
+# watchdog (every 0.1 s) queues them or answers them busy; a flood beyond it drops the oldest
+SOLVE_CHANNEL = 1024
 
 
 class Service:
@@ -145,12 +148,18 @@ class Service:
                     f"{PREFIX}/*/{ALIVE}", self._on_alive, history=True
                 )
             )
+            import zenoh
+
             for name, inst in self.instances.items():
                 w = Wiring(self, inst, self._max_queue)
                 self._wirings[name] = w
                 inst._publish = lambda suffix, msg, _n=name: self.publish(_n, suffix, msg)
+                solve = s.declare_queryable(
+                    key(name, SOLVE), zenoh.handlers.RingChannel(SOLVE_CHANNEL)
+                )
+                w.solves.attach(solve)
                 w.declared += [
-                    s.declare_queryable(key(name, SOLVE), w.on_solve),
+                    solve,
                     s.declare_queryable(key(name, PROBLEM), w.on_problem),
                     s.declare_queryable(key(name, SWAP), w.on_swap),
                     s.declare_subscriber(key(name, STATE), w.on_state),
@@ -160,8 +169,6 @@ class Service:
             # query took the GIL just as the instance's worker woke for its solve (a second
             # wake-up on the reply path, 0.06-0.15 ms measured). Into a ring instead, with no
             # Python on Zenoh's thread, answered by answer_unknown (module docstring).
-            import zenoh
-
             for suffix in (SOLVE, PROBLEM, SWAP):
                 ring = zenoh.handlers.RingChannel(UNKNOWN_RING)
                 q = s.declare_queryable(f"{PREFIX}/*/{suffix}", ring)
@@ -184,6 +191,7 @@ class Service:
         while not self._closing.wait(0.1):
             for w in list(self._wirings.values()):
                 try:
+                    w.solves.drain()  # busy for those beyond the queue, while a solve runs
                     w.watch()
                 except Exception:
                     log.exception("alive watchdog")
@@ -211,7 +219,8 @@ class Service:
             self._watchdog = None
         for inst in self.instances.values():
             inst.stop_neighbours()
-        for w in self._wirings.values():
+        wirings = list(self._wirings.values())
+        for w in wirings:
             w.close()
         self._wirings.clear()
         self._unknown = []
@@ -226,6 +235,10 @@ class Service:
             except Exception as e:
                 log.debug("session close: %s", e)
             self.session = None
+        for w in wirings:
+            # the solve worker's recv ends with the session; it must be gone before the
+            # interpreter is (a daemon thread woken in Rust during finalisation aborts it)
+            w.solves.join(2.0)
 
     def __enter__(self) -> Service:
         return self.start()

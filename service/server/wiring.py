@@ -1,7 +1,8 @@
 """The Zenoh side of one Instance: its queryables' and subscribers' callbacks, workers and token.
 
-Callbacks run on Zenoh's threads and only hand work over (service/server/workers.py); every bad
-query is answered with `reply_err` carrying an ErrorReply, never a silent drop.
+Callbacks run on Zenoh's threads and only hand work over (service/server/workers.py); solve
+queries take no callback: the instance's worker reads them from Zenoh's channel itself. Every
+bad query is answered with `reply_err` carrying an ErrorReply, never a silent drop.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from service.errors import InputError
 from service.server.codec import decode, encode, encode_reply, error_reply, plan_json
 from service.server.instance import Instance
 from service.server.profile import StageProfile
-from service.server.workers import Mailbox, QueryQueue
+from service.server.workers import ChannelQueue, Mailbox, QueryQueue
 
 if TYPE_CHECKING:
     import zenoh
@@ -60,12 +61,14 @@ class Wiring:
     def __init__(self, service: Host, inst: Instance, max_queue: int):
         self.inst = inst
         self.service = service
-        # each query with its payload and the time its callback queued it (profile's first stamp)
-        self.solves: QueryQueue[tuple[zenoh.Query, Any, float]] = QueryQueue(
+        # fed by the solve queryable's channel (Service.start attaches it)
+        self.solves: ChannelQueue[zenoh.Query] = ChannelQueue(
             f"solve-{inst.name}",
             self._answer_solve,
             max_queue,
-            on_drop=lambda item: self._answer_closing(item[0]),
+            on_busy=self._answer_busy,
+            on_drop=self._answer_closing,
+            refuse=self._too_large,
         )
         # Problem get/swap get their own worker: a swap compiles for a while, and solves must
         # not queue behind it (only the final pointer swap takes a lock, a short one).
@@ -81,7 +84,6 @@ class Wiring:
         self._token_lock = threading.Lock()
         self.withdrawn = False  # the token is down while the instance cannot answer
         self.profile: StageProfile | None = None  # set by the Zenoh bench only
-        self._max_payload = inst.limits.max_payload_bytes
         import zenoh  # loaded: the service's session is open
 
         self._solve_key = zenoh.KeyExpr(key(inst.name, SOLVE))  # each reply's, parsed once
@@ -119,33 +121,19 @@ class Wiring:
 
     def _too_large(self, query: zenoh.Query) -> bool:
         """Answer limit_exceeded at once for a payload over the limit (before any decoding)."""
-        p = query.payload  # its length, without copying it out (the worker does that)
-        return p is not None and self._refused(query, len(p))
-
-    def _refused(self, query: zenoh.Query, size: int) -> bool:
         try:
-            self.inst.limits.check_payload(size)
+            p = query.payload  # its length, without copying it out (the worker does that)
+            self.inst.limits.check_payload(0 if p is None else len(p))
             return False
         except InputError as e:
             with query:
                 reply_error(query, error_reply(e))
             return True
 
-    def on_solve(self, query: zenoh.Query) -> None:
-        # As little as can be, the hand-over last: the worker it wakes needs the GIL this thread
-        # holds until it returns (a decode here, after the hand-over, made the worker wait for
-        # it and then wake a second time: 0.13 ms against 0.04-0.06)
-        try:
-            payload = query.payload  # its length, without copying it out (the worker does that)
-            if payload is not None and len(payload) > self._max_payload:
-                self._too_large(query)
-                return
-            if not self.solves.offer((query, payload, time.perf_counter())):
-                self.service.stats["busy"] += 1
-                with query:
-                    reply_error(query, ErrorReply(code="busy", message=self._busy_message()))
-        except Exception:
-            log.exception("solve callback")
+    def _answer_busy(self, query: zenoh.Query) -> None:
+        self.service.stats["busy"] += 1
+        with query:
+            reply_error(query, ErrorReply(code="busy", message=self._busy_message()))
 
     def on_problem(self, query: zenoh.Query) -> None:
         self._offer_control(PROBLEM, query)
@@ -188,18 +176,20 @@ class Wiring:
 
     # Workers.
 
-    def _answer_solve(self, item: tuple[zenoh.Query, Any, float]) -> None:
+    def _answer_solve(self, query: zenoh.Query) -> None:
         try:
-            self._solve_query(item)
+            self._solve_query(query)
         finally:
             self.service.answer_unknown()  # this query's wildcard copy among them
 
-    def _solve_query(self, item: tuple[zenoh.Query, Any, float]) -> None:
-        query, payload, handed = item
+    def _solve_query(self, query: zenoh.Query) -> None:
         clock = time.perf_counter
-        stamps = [handed, clock()]
+        stamps = [clock()]  # profile.STAGES' boundaries
         with query:
             try:
+                payload = query.payload  # its size before any copy or decoding
+                if payload is not None:
+                    self.inst.limits.check_payload(len(payload))
                 request = decode(b"" if payload is None else payload.to_bytes(), SolveRequest)
                 stamps.append(clock())
                 reply = self.inst.solve_external(request)
@@ -212,7 +202,6 @@ class Wiring:
                 return
             self.service.stats["solves"] += 1
             detail = request.detail
-            stamps.append(clock())  # the reply is built: encode_reply takes its fields as they are
             body = encode_reply(reply, detail)
             stamps.append(clock())
             try:

@@ -1,12 +1,16 @@
-"""The two ways the service takes work off Zenoh's callback thread.
+"""The ways the service takes work off Zenoh's callback threads.
 
-Zenoh delivers every sample and query of a session on its callback thread; a solve done there
-would stall every other key, instance and the liveliness traffic behind it. So callbacks only
-hand over, and these workers do the work:
+zenoh-python runs each Python callback on a thread of its own, fed by Zenoh; a solve done there
+would stall every later query of that key, and a long one all of them. So callbacks only hand
+over, and these workers do the work:
 
-- `QueryQueue`: bounded FIFO for queries. Full -> the caller answers `busy` at once; a queued
-  MPC request is worth less with every tick it waits, and a client that hears `busy` can back
-  off, where one that times out learns nothing.
+- `ChannelQueue`: the solve queries' bounded FIFO, read by its worker from the queryable's Zenoh
+  channel (no callback thread to wake first). A query beyond the bound is answered `busy` when
+  the worker next looks (after each solve) or the watchdog does (every 0.1 s); a queued MPC
+  request is worth less with every tick it waits, and a client that hears `busy` can back off,
+  where one that times out learns nothing.
+- `QueryQueue`: bounded FIFO for the other queries (problem, swap). Full -> the caller answers
+  `busy` at once.
 - `Mailbox`: one slot for streamed states. A newer state overwrites one not yet solved: a
   controller wants the plan for the newest state, never a backlog.
 """
@@ -16,8 +20,9 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 log = logging.getLogger("graphmpc.server")
 T = TypeVar("T")
@@ -133,3 +138,125 @@ class Mailbox(Generic[T]):
             self._closed = True
             self._cond.notify()
         self._thread.join(timeout)
+
+
+class ChannelQueue(Generic[T]):
+    """A bounded FIFO fed straight by a Zenoh channel handler: no Python on Zenoh's side.
+
+    A Python callback on a queryable runs on a thread zenoh-python starts for it, so a hand-off
+    from it to a worker woke two threads one after the other; here the worker waits in the
+    channel's recv (GIL released) and is the only one woken (two instances of one service, one
+    each way, interleaved: the first-control round trip 0.03-0.08 ms shorter this way). What
+    a callback did at once is done when the worker next looks, after each item and at every
+    `drain()` (the service's watchdog, 0.1 s): a query `refuse` answers (its payload too large)
+    is not queued, those beyond `maxsize` waiting are answered by `on_busy`, the rest keep
+    their order. `source` is the declared queryable (its recv and try_recv), attached once
+    declared.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        handle: Callable[[T], None],
+        maxsize: int,
+        on_busy: Callable[[T], None],
+        on_drop: Callable[[T], None],
+        refuse: Callable[[T], bool] = lambda item: False,
+    ):
+        self._name = name
+        self._handle, self._on_busy, self._on_drop = handle, on_busy, on_drop
+        self._refuse = refuse
+        self._maxsize = maxsize
+        self._pending: deque[T] = deque()
+        self._lock = threading.Lock()  # _pending, _waiting and the source's try_recv
+        self._waiting = False  # the worker is in recv: drain() must not take what it waits for
+        self._idle = threading.Event()  # set while the worker has no item in hand
+        self._closed = False
+        self._source: Any = None
+        self._thread: threading.Thread | None = None
+
+    @property
+    def maxsize(self) -> int:
+        return self._maxsize
+
+    def attach(self, source: Any) -> None:
+        self._source = source
+        self._thread = threading.Thread(target=self._run, name=self._name, daemon=True)
+        self._thread.start()
+
+    def drain(self) -> None:
+        """Queue what the channel holds, answering busy beyond maxsize (while the worker is
+        busy: an idle one takes the next query itself)."""
+        with self._lock:
+            if not self._waiting:
+                self._drain()
+
+    def _drain(self) -> None:  # under _lock
+        while True:
+            try:
+                item = self._source.try_recv()
+            except Exception:  # the session closed
+                return
+            if item is None:
+                return
+            if self._closed:
+                self._drop(item)
+                continue
+            try:
+                if self._refuse(item):
+                    continue
+                if len(self._pending) >= self._maxsize:
+                    self._on_busy(item)
+                    continue
+            except Exception:
+                log.exception("%s: busy reply failed", self._name)
+                continue
+            self._pending.append(item)
+
+    def _drop(self, item: T) -> None:
+        try:
+            self._on_drop(item)
+        except Exception:
+            log.exception("%s: drop failed", self._name)
+
+    def _run(self) -> None:
+        while True:
+            with self._lock:
+                self._drain()
+                item = self._pending.popleft() if self._pending else None
+                self._waiting = item is None
+            if item is None:
+                self._idle.set()
+                try:
+                    item = self._source.recv()
+                except Exception:  # the session closed: no more queries
+                    return
+                with self._lock:
+                    self._waiting = False
+                    self._idle.clear()
+            if self._closed:
+                self._drop(item)
+                continue
+            try:
+                self._handle(item)
+            except Exception:  # the handler answers its own errors; this is a bug guard
+                log.exception("%s: handler failed", self._name)
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Answer everything waiting with on_drop; the worker finishes the item in hand and
+        drops any later one until the session's close ends its recv."""
+        with self._lock:
+            self._closed = True
+            pending, self._pending = list(self._pending), deque()
+        for item in pending:
+            self._drop(item)
+        if self._source is not None:
+            with self._lock:
+                self._drain()  # what is still in the channel, in its order
+        if self._thread is not None:
+            self._idle.wait(timeout)  # the item in hand is answered
+
+    def join(self, timeout: float) -> None:
+        """Wait for the worker to end (once the source's recv raises: its session closed)."""
+        if self._thread is not None:
+            self._thread.join(timeout)
