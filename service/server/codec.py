@@ -110,6 +110,20 @@ def decode(payload: bytes, model: type[M]) -> M:
     return decode_exact(payload, model)
 
 
+_VALIDATE_SOLVE = SolveRequest.__pydantic_validator__.validate_json
+
+
+def decode_solve(payload: bytes) -> SolveRequest:
+    """decode(payload, SolveRequest) in fewer Python steps, the solve path's (each one costs
+    several times its hot-loop figure on the cache a solve leaves)."""
+    if b"\\" not in payload and len(payload) <= MAX_PAYLOAD:
+        try:
+            return _VALIDATE_SOLVE(payload, strict=True)
+        except ValidationError:
+            pass
+    return decode_exact(payload, SolveRequest)
+
+
 def decode_exact(payload: bytes, model: type[M]) -> M:
     """decode's path for any message: JSON, then bad_value, then strict validation."""
     data = parse_json(payload)

@@ -16,9 +16,16 @@ from pydantic import BaseModel
 
 from schemas.keys import ALIVE, ERROR, JSON, PLAN, PROBLEM, SOLVE, SWAP, key
 from schemas.load import ProblemError
-from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, SolveRequest, StateUpdate
+from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, StateUpdate
 from service.errors import InputError
-from service.server.codec import decode, encode, encode_reply, error_reply, plan_json
+from service.server.codec import (
+    decode,
+    decode_solve,
+    encode,
+    encode_reply,
+    error_reply,
+    plan_json,
+)
 from service.server.instance import Instance
 from service.server.profile import StageProfile
 from service.server.workers import ChannelQueue, Mailbox, QueryQueue
@@ -84,6 +91,7 @@ class Wiring:
         self._token_lock = threading.Lock()
         self.withdrawn = False  # the token is down while the instance cannot answer
         self.profile: StageProfile | None = None  # set by the Zenoh bench only
+        self._max_payload = inst.limits.max_payload_bytes
         import zenoh  # loaded: the service's session is open
 
         self._solve_key = zenoh.KeyExpr(key(inst.name, SOLVE))  # each reply's, parsed once
@@ -188,9 +196,13 @@ class Wiring:
         with query:
             try:
                 payload = query.payload  # its size before any copy or decoding
-                if payload is not None:
-                    self.inst.limits.check_payload(len(payload))
-                request = decode(b"" if payload is None else payload.to_bytes(), SolveRequest)
+                if payload is None:
+                    payload = b""
+                elif len(payload) > self._max_payload:
+                    self.inst.limits.check_payload(len(payload))  # limit_exceeded
+                else:
+                    payload = payload.to_bytes()
+                request = decode_solve(payload)
                 stamps.append(clock())
                 reply = self.inst.solve_external(request)
                 stamps.append(clock())

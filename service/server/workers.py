@@ -170,7 +170,7 @@ class ChannelQueue(Generic[T]):
         self._pending: deque[T] = deque()
         self._lock = threading.Lock()  # _pending, _waiting and the source's try_recv
         self._waiting = False  # the worker is in recv: drain() must not take what it waits for
-        self._idle = threading.Event()  # set while the worker has no item in hand
+        self._handling = threading.Lock()  # held while the worker has an item in hand
         self._closed = False
         self._source: Any = None
         self._thread: threading.Thread | None = None
@@ -226,21 +226,20 @@ class ChannelQueue(Generic[T]):
                 item = self._pending.popleft() if self._pending else None
                 self._waiting = item is None
             if item is None:
-                self._idle.set()
                 try:
                     item = self._source.recv()
                 except Exception:  # the session closed: no more queries
                     return
                 with self._lock:
                     self._waiting = False
-                    self._idle.clear()
-            if self._closed:
-                self._drop(item)
-                continue
-            try:
-                self._handle(item)
-            except Exception:  # the handler answers its own errors; this is a bug guard
-                log.exception("%s: handler failed", self._name)
+            with self._handling:
+                if self._closed:
+                    self._drop(item)
+                    continue
+                try:
+                    self._handle(item)
+                except Exception:  # the handler answers its own errors; this is a bug guard
+                    log.exception("%s: handler failed", self._name)
 
     def close(self, timeout: float = 5.0) -> None:
         """Answer everything waiting with on_drop; the worker finishes the item in hand and
@@ -253,8 +252,8 @@ class ChannelQueue(Generic[T]):
         if self._source is not None:
             with self._lock:
                 self._drain()  # what is still in the channel, in its order
-        if self._thread is not None:
-            self._idle.wait(timeout)  # the item in hand is answered
+        if self._handling.acquire(timeout=timeout):  # the item in hand is answered
+            self._handling.release()
 
     def join(self, timeout: float) -> None:
         """Wait for the worker to end (once the source's recv raises: its session closed)."""

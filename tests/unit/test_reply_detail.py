@@ -152,7 +152,7 @@ REFUSED = [
 
 @pytest.mark.parametrize("body", [json.dumps(b).encode() for b in ACCEPTED] + REFUSED)
 def test_the_one_pass_decode_of_a_solve_request_is_the_exact_paths(body):
-    from service.server.codec import ONE_PASS, decode_exact
+    from service.server.codec import ONE_PASS, decode_exact, decode_solve
 
     assert SolveRequest in ONE_PASS
 
@@ -163,7 +163,7 @@ def test_the_one_pass_decode_of_a_solve_request_is_the_exact_paths(body):
             return (e.code, e.message, e.path)
 
     one, exact = outcome(decode), outcome(decode_exact)
-    assert one == exact
+    assert one == exact == outcome(lambda body, _: decode_solve(body))
     assert isinstance(one, SolveRequest) == (body not in REFUSED)
 
 
