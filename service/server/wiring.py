@@ -1,7 +1,8 @@
 """The Zenoh side of one Instance: its queryables' and subscribers' callbacks, workers and token.
 
-Callbacks run on Zenoh's threads and only hand work over (service/server/workers.py); every bad
-query is answered with `reply_err` carrying an ErrorReply, never a silent drop.
+Callbacks run on Zenoh's threads and only hand work over (service/server/workers.py); solve
+queries take no callback: the instance's worker reads them from Zenoh's channel itself. Every
+bad query is answered with `reply_err` carrying an ErrorReply, never a silent drop.
 """
 
 from __future__ import annotations
@@ -15,12 +16,19 @@ from pydantic import BaseModel
 
 from schemas.keys import ALIVE, ERROR, JSON, PLAN, PROBLEM, SOLVE, SWAP, key
 from schemas.load import ProblemError
-from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, SolveRequest, StateUpdate
+from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, StateUpdate
 from service.errors import InputError
-from service.server.codec import decode, encode, error_reply, plan_json, reply_at
+from service.server.codec import (
+    decode,
+    decode_solve,
+    encode,
+    encode_reply,
+    error_reply,
+    plan_json,
+)
 from service.server.instance import Instance
 from service.server.profile import StageProfile
-from service.server.workers import Mailbox, QueryQueue
+from service.server.workers import ChannelQueue, Mailbox, QueryQueue
 
 if TYPE_CHECKING:
     import zenoh
@@ -60,12 +68,14 @@ class Wiring:
     def __init__(self, service: Host, inst: Instance, max_queue: int):
         self.inst = inst
         self.service = service
-        # each query with the time its callback handed it over (StageProfile's first stamp)
-        self.solves: QueryQueue[tuple[zenoh.Query, float]] = QueryQueue(
+        # fed by the solve queryable's channel (Service.start attaches it)
+        self.solves: ChannelQueue[zenoh.Query] = ChannelQueue(
             f"solve-{inst.name}",
             self._answer_solve,
             max_queue,
-            on_drop=lambda item: self._answer_closing(item[0]),
+            on_busy=self._answer_busy,
+            on_drop=self._answer_closing,
+            refuse=self._too_large,
         )
         # Problem get/swap get their own worker: a swap compiles for a while, and solves must
         # not queue behind it (only the final pointer swap takes a lock, a short one).
@@ -81,6 +91,10 @@ class Wiring:
         self._token_lock = threading.Lock()
         self.withdrawn = False  # the token is down while the instance cannot answer
         self.profile: StageProfile | None = None  # set by the Zenoh bench only
+        self._max_payload = inst.limits.max_payload_bytes
+        import zenoh  # loaded: the service's session is open
+
+        self._solve_key = zenoh.KeyExpr(key(inst.name, SOLVE))  # each reply's, parsed once
 
     def watch(self) -> None:
         """Withdraw the alive token while a solve overruns `unresponsive_s`; restore it after.
@@ -124,16 +138,10 @@ class Wiring:
                 reply_error(query, error_reply(e))
             return True
 
-    def on_solve(self, query: zenoh.Query) -> None:
-        try:
-            if self._too_large(query):
-                return
-            if not self.solves.offer((query, time.perf_counter())):
-                self.service.stats["busy"] += 1
-                with query:
-                    reply_error(query, ErrorReply(code="busy", message=self._busy_message()))
-        except Exception:
-            log.exception("solve callback")
+    def _answer_busy(self, query: zenoh.Query) -> None:
+        self.service.stats["busy"] += 1
+        with query:
+            reply_error(query, ErrorReply(code="busy", message=self._busy_message()))
 
     def on_problem(self, query: zenoh.Query) -> None:
         self._offer_control(PROBLEM, query)
@@ -176,19 +184,25 @@ class Wiring:
 
     # Workers.
 
-    def _answer_solve(self, item: tuple[zenoh.Query, float]) -> None:
+    def _answer_solve(self, query: zenoh.Query) -> None:
         try:
-            self._solve_query(item)
+            self._solve_query(query)
         finally:
             self.service.answer_unknown()  # this query's wildcard copy among them
 
-    def _solve_query(self, item: tuple[zenoh.Query, float]) -> None:
-        query, handed = item
+    def _solve_query(self, query: zenoh.Query) -> None:
         clock = time.perf_counter
-        stamps = [handed, clock()]
+        stamps = [clock()]  # profile.STAGES' boundaries
         with query:
             try:
-                request = decode(_payload(query), SolveRequest)
+                payload = query.payload  # its size before any copy or decoding
+                if payload is None:
+                    payload = b""
+                elif len(payload) > self._max_payload:
+                    self.inst.limits.check_payload(len(payload))  # limit_exceeded
+                else:
+                    payload = payload.to_bytes()
+                request = decode_solve(payload)
                 stamps.append(clock())
                 reply = self.inst.solve_external(request)
                 stamps.append(clock())
@@ -200,12 +214,10 @@ class Wiring:
                 return
             self.service.stats["solves"] += 1
             detail = request.detail
-            answer = reply_at(reply, detail)
-            stamps.append(clock())
-            body = encode(answer)
+            body = encode_reply(reply, detail)
             stamps.append(clock())
             try:
-                query.reply(key(self.inst.name, SOLVE), body, encoding=JSON)
+                query.reply(self._solve_key, body, encoding=JSON)
             except Exception as e:
                 log.debug("reply failed: %s", e)
             stamps.append(clock())
@@ -218,7 +230,7 @@ class Wiring:
             if detail == "full":
                 self.service.publish(self.inst.name, PLAN, plan_json(body, 0))
             elif self.service.subscribed(self.inst.name, PLAN):
-                self.service.publish(self.inst.name, PLAN, self.inst.plan(reply))
+                self.service.publish(self.inst.name, PLAN, plan_json(encode_reply(reply), 0))
         except Exception as e:  # noqa: BLE001 - a failed publish must not hurt the service
             log.debug("plan publish failed: %s", e)
         if self.profile is not None:
@@ -271,8 +283,8 @@ class Wiring:
         except Exception as e:
             self._publish_error(e, "state")
             return
-        plan = self.inst.plan(reply, update.seq)
-        self.service.publish(self.inst.name, PLAN, plan)
+        # the reply's JSON is its Plan's but for the seq (Instance.plan's, encoded at once)
+        self.service.publish(self.inst.name, PLAN, plan_json(encode_reply(reply), update.seq))
 
     def _publish_error(self, exc: BaseException, what: str) -> None:
         if not isinstance(exc, InputError):
