@@ -1,13 +1,15 @@
-"""Gauss-Newton with backtracking and Levenberg-Marquardt (its loop in
-service/levenberg_marquardt.py), both over the compiled kernel (one native call per cost
-evaluation, gtsam's elimination for each step), in realtime (fixed iterations) or converge
-(tolerances) mode, with a deadline after which the best iterate so far is returned; and the
-real-time iteration's preparation and feedback phases (service/realtime_iteration.py)."""
+"""The optimiser: one loop over the compiled kernel (one native call per cost evaluation, the
+generated Riccati recursion or gtsam's elimination for each step) whose iterations a step rule
+makes (service/step_rules.py: Gauss-Newton's line search or Levenberg-Marquardt's damping), in
+realtime (a fixed budget) or converge (tolerances) mode, with a deadline after which the best
+point so far is returned; and the real-time iteration's preparation and feedback phases
+(service/realtime_iteration.py holds their pieces)."""
 
 from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -15,16 +17,27 @@ import numpy as np
 from schemas.problem import Solver as SolverSettings
 from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem, HeldStep
-from service.levenberg_marquardt import LevenbergMarquardt
 from service.merit import Merit
 from service.realtime_iteration import Prepared, PriorRows
 from service.riccati import Riccati
+from service.step_rules import Damping, LineSearch, Move
 
-LINE_SEARCH_STEPS = 4
 PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation time goes
 
 
-class Optimizer(LevenbergMarquardt):
+@dataclass
+class Outcome:
+    """One run of the loop: the point it reports, how it ended, the iterations it made, why
+    (for a failure) and the point's merit."""
+
+    values: object
+    status: str
+    iterations: int
+    message: str = ""
+    error: float = math.nan
+
+
+class Optimizer:
     """Runs one compiled graph's optimisation. Which point the kernel holds is the compiled
     problem's to say (`holds`, read-only here): a report at that point need not evaluate it
     again."""
@@ -37,35 +50,36 @@ class Optimizer(LevenbergMarquardt):
     ):
         self.compiled = compiled
         self.cfg = cfg
+        self.realtime = cfg.mode == "realtime"
         # hard factors: their multipliers and penalties are updated after an accepted step that
         # another iteration follows (converge mode: every one; realtime: the extra iterations
         # only), and the kernel re-evaluated so the linearisation sees them; the update after a
-        # tick's last iteration is the report's, for the next tick
+        # tick's last iteration is the solver's, for the next tick
         self.multipliers = multipliers if multipliers else None
         problem = compiled.problem
         # the graph's structure never changes, so one fill-reducing ordering serves every solve
         self._ordering = compiled.graph.orderingCOLAMD()
-        self._dims = {}
+        self.dims: dict[int, int] = {}  # every variable's tangent dimension, by key
         for keys in compiled.state_keys:
             for c, k in keys.items():
-                self._dims[k] = compiled.manifolds[c].dim
+                self.dims[k] = compiled.manifolds[c].dim
         for k in compiled.control_keys:
-            self._dims[k] = problem.control_dim
-        self._unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self._dims.values())}
+            self.dims[k] = problem.control_dim
+        self.unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self.dims.values())}
         self.timings = dict.fromkeys(PHASES, 0.0)  # seconds in the last run, per phase
         self._initial_columns: tuple | None = None
-        self._lambda = -5  # exponent: 1e-5 is gtsam's initial damping
-        self._damping: dict[int, gtsam.GaussianFactorGraph] = {}
         self.prepared: Prepared | None = None  # real-time iteration: see prepare()
         self._prior: PriorRows | None = None
-        self.steps = self.rejected = 0  # Levenberg-Marquardt: the last run's trials
         # what the line search compares: the cost and an exact penalty on the dynamics defect
         self.merit = Merit(compiled, cfg.dynamics_tolerance)
+        self.rule: LineSearch | Damping = (
+            Damping(self) if cfg.type == "levenberg_marquardt" else LineSearch(self)
+        )
         # the step's linear solver: the generated Riccati recursion where the horizon is a
         # chain with the model held exactly, else gtsam's elimination (the general path)
         self.riccati = None
         if compiled.program.chain is not None:
-            self.riccati = Riccati(compiled, retries=cfg.type == "levenberg_marquardt")
+            self.riccati = Riccati(compiled, retries=isinstance(self.rule, Damping))
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
     @property
@@ -86,18 +100,25 @@ class Optimizer(LevenbergMarquardt):
         if self._prior is None:
             self._prior = PriorRows(self.compiled)
         prior = self._prior
-        damping = self._lambda  # Levenberg-Marquardt's, as a plain solve would start from it
+        damping = self._exponent()  # Levenberg-Marquardt's, as a plain solve starts from it
         if self._prepare(initial, columns, prior, damping):
             return True
-        self._lambda = damping
+        self._set_exponent(damping)
         return False
 
     def discard(self) -> None:
         """Drop the prepared point, the damping its iterations moved restored, so that the
         solve that follows is the plain one."""
         if self.prepared is not None:
-            self._lambda = self.prepared.damping
+            self._set_exponent(self.prepared.damping)
         self.prepared = None
+
+    def _exponent(self) -> int:
+        return self.rule.exponent if isinstance(self.rule, Damping) else 0
+
+    def _set_exponent(self, exponent: int) -> None:
+        if isinstance(self.rule, Damping):
+            self.rule.exponent = exponent
 
     def _prepare(
         self, initial: gtsam.Values, columns: tuple, prior: PriorRows, damping: int
@@ -107,19 +128,19 @@ class Optimizer(LevenbergMarquardt):
         self._initial_columns = columns
         self.merit.reset()
         cfg = self.cfg
-        ahead = cfg.iterations - 1 if cfg.mode == "realtime" else cfg.max_iterations - 1
+        ahead = cfg.iterations - 1 if self.realtime else cfg.max_iterations - 1
         done, values = 0, initial
         if ahead > 0:
             # no constraint extras: in realtime mode the multipliers stay as the tick's base
             # iterations keep them (converge mode updates them at every iteration, as always)
             run = self._iterate(initial, time.perf_counter(), ahead, False)
-            values, status, done, _, error = run
-            if status not in ("ok", "converged", "max_iterations"):
+            values, done, error = run.values, run.iterations, run.error
+            if run.status not in ("ok", "converged", "max_iterations"):
                 return False
             if self.holds is not values:  # a later trial was worse: the kernel holds it
-                error = self._cost(values)
+                error = self.cost(values)
         else:
-            error = self._cost(values)
+            error = self.cost(values)
         if not math.isfinite(error):  # the plain solve reports it (diverged)
             return False
         prior_error = 0.5 * float(np.sum(np.square(self.compiled.program.residual[prior.rows, 0])))
@@ -129,11 +150,11 @@ class Optimizer(LevenbergMarquardt):
         rest = None
         if self.riccati is not None:
             # the recursion down to V_0 without the prior: the feedback adds it at the new x_0
-            bayes = [g.copy() for g in self.riccati.backward(self._damping_value())]
+            bayes = [g.copy() for g in self.riccati.backward(self.rule.damping)]
         else:
             system = linear
-            if cfg.type == "levenberg_marquardt":
-                system = self._damped(linear, self._lambda)
+            if isinstance(self.rule, Damping):
+                system = self.rule.damped(linear, self.rule.exponent)
             try:
                 bayes, rest = system.eliminatePartialSequential(prior.head)
             except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
@@ -159,7 +180,7 @@ class Optimizer(LevenbergMarquardt):
             # solves it again); this step uses the prepared gains, which left them out
             self.riccati.set_prior(prior.rows, r, J)
             try:
-                delta = self.riccati.forward(prep.bayes, self._damping_value(), (J, r))
+                delta = self.riccati.forward(prep.bayes, self.rule.damping, (J, r))
             except RuntimeError:  # a singular stage: the damped step from the whole system
                 delta = self.riccati.solve(1e-3)
         else:
@@ -177,10 +198,10 @@ class Optimizer(LevenbergMarquardt):
 
     def run(
         self, initial: gtsam.Values | None, start: float, columns: tuple | None = None
-    ) -> tuple[gtsam.Values, str, int, str]:
-        """(values, status, iterations, message) from `initial`; `start` is the tick's start.
-        `columns`, the kernel columns and controls `initial` was built from, spare reading them
-        back out of it. `initial` None: from the prepared point (prepare(), Gauss-Newton)."""
+    ) -> Outcome:
+        """The optimisation from `initial`; `start` is the tick's start. `columns`, the kernel
+        columns and controls `initial` was built from, spare reading them back out of it.
+        `initial` None: from the prepared point (prepare())."""
         self.timings = dict.fromkeys(PHASES, 0.0)
         self._initial_columns = columns
         if initial is None:
@@ -190,16 +211,15 @@ class Optimizer(LevenbergMarquardt):
                 first = self._feedback()
             except RuntimeError as e:  # even the damped step is singular: no plan from here
                 reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
-                return initial, "diverged", done, f"linear solve failed: {reason}"
-            values, status, iterations, message = self._optimise(
-                initial, start, first=first, done=done
-            )
-            return values, status, done + iterations, message
+                return Outcome(initial, "diverged", done, f"linear solve failed: {reason}")
+            run = self._optimise(initial, start, first=first, done=done)
+            run.iterations += done
+            return run
         self.discard()
         self.merit.reset()
         return self._optimise(initial, start)
 
-    def _cost(self, values: gtsam.Values) -> float:
+    def cost(self, values: gtsam.Values) -> float:
         """Cost at `values` from one kernel call; the kernel's buffers then hold `values`."""
         t = time.perf_counter()
         if self._initial_columns is not None:  # the columns `values` was built from
@@ -211,7 +231,7 @@ class Optimizer(LevenbergMarquardt):
         self.timings["kernel"] += time.perf_counter() - t
         return cost
 
-    def _cost_step(self, values, base, delta) -> tuple:
+    def cost_step(self, values, base, delta) -> tuple:
         """values ⊞ delta and its cost, the kernel's columns retracted from `base` by the
         generated retraction (the chain solver's HeldStep: the trial is the kernel's new
         point)."""
@@ -267,28 +287,21 @@ class Optimizer(LevenbergMarquardt):
             self.timings["linearize"] += time.perf_counter() - t
 
     def _evaluate(self, values: gtsam.Values, linearize: bool):
-        error = self._cost(values)
+        error = self.cost(values)
         linear = self._linearize(values) if linearize and math.isfinite(error) else None
         return error, linear
 
     def _optimise(
         self, initial: gtsam.Values, start: float, first: tuple | None = None, done: int = 0
-    ) -> tuple[gtsam.Values, str, int, str]:
-        """`first`: (cost, step) of the first iteration, already made (the feedback phase);
-        `done`: the iterations its preparation made."""
+    ) -> Outcome:
+        """`first`: (cost, step, linearisation) of the first iteration, already made (the
+        feedback phase); `done`: the iterations its preparation made."""
         cfg = self.cfg
-        if cfg.mode == "realtime":
+        if self.realtime:
             budget = cfg.iterations - done
         else:  # what its preparation left, and at least the feedback step
             budget = max(cfg.max_iterations - done, 1)
-        return self._iterate(initial, start, budget, True, first)[:4]
-
-    @property
-    def _iterate(self):
-        """The configured loop, _gauss_newton or _levenberg_marquardt (one signature)."""
-        if self.cfg.type == "levenberg_marquardt":
-            return self._levenberg_marquardt
-        return self._gauss_newton
+        return self._iterate(initial, start, budget, True, first)
 
     def _begin(self, initial: gtsam.Values, first: tuple | None) -> tuple:
         """(cost, first step or None, linearised graph) at `initial`: evaluated and
@@ -304,82 +317,91 @@ class Optimizer(LevenbergMarquardt):
         dynamics_tolerance (a tick far from every constraint, whose steps leave the model
         held, costs what soft mode's does)."""
         held = self.multipliers is not None or self.compiled.exact is not None
-        hard = extras and held and self.cfg.mode == "realtime"
+        hard = extras and held and self.realtime
         return self.cfg.constraint_iterations if hard else 0
 
-    def _gauss_newton(
+    def _iterate(
         self,
         initial: gtsam.Values,
         start: float,
         budget: int,
         extras: bool,
         first: tuple | None = None,
-    ) -> tuple[gtsam.Values, str, int, str, float]:
-        """Up to `budget` iterations (and, with `extras`, the hard factors' constraint
-        iterations in realtime mode); (best values, status, iterations, message, best cost)."""
-        cfg = self.cfg
-        realtime = cfg.mode == "realtime"
+    ) -> Outcome:
+        """Up to `budget` iterations (and, with `extras`, realtime mode's constraint
+        iterations), each made by the step rule; the best point (by the merit) is reported."""
+        cfg, realtime, rule, merit = self.cfg, self.realtime, self.rule, self.merit
         deadline = cfg.deadline_ms / 1000.0 if cfg.deadline_ms else None
+
+        def late() -> bool:
+            return deadline is not None and time.perf_counter() - start > deadline
+
         values = initial
         error, step, linear = self._begin(initial, first)
         if not math.isfinite(error):
-            return initial, "diverged", 0, "cost is not finite at the initial guess", error
-        best_values, best_error = values, error
-        best_point = self.merit.at
+            return Outcome(initial, "diverged", 0, "cost is not finite at the initial guess", error)
+        best_values, best_error, best_point = values, error, merit.at
         status = "ok" if realtime else "max_iterations"
-        iterations = 0
+        iterations, limit = 0, budget
         extra = self._extra_iterations(extras)
-        while iterations < budget + extra:
-            if deadline is not None and time.perf_counter() - start > deadline:
-                status = "deadline"
-                break
-            try:
-                if step is not None:
-                    delta, step = step, None
-                else:
-                    delta = self._solve_linear(linear, values)
-            except RuntimeError as e:
-                reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
-                message = f"linear solve failed: {reason}"
-                return best_values, "diverged", iterations, message, best_error
-            iterations += 1
-            previous, point = error, self.merit.at
-            # backtracking: a hinge that switches on inside the full Gauss-Newton step can
-            # make it worse than where it started; halve the step until the merit decreases
-            base = self.compiled.snapshot()
-            for j in range(LINE_SEARCH_STEPS):
-                trial, error = self._cost_step(values, base, delta)
-                if j == 0 and self.merit.admit(point, self.merit.at):
-                    # the full step restores the model: judged under the raised penalty
-                    previous, error = self.merit.of(point), self.merit.of(self.merit.at)
-                    best_error = self.merit.of(best_point)
-                if math.isfinite(error) and error <= previous:
+        rule.begin()
+        try:
+            while iterations < limit:
+                if late():
+                    status = "deadline"
                     break
-                _halve(delta)
-            values = trial
-            if not math.isfinite(error):
-                return best_values, "diverged", iterations, "cost became non-finite", error
-            if error <= best_error:
-                best_values, best_error, best_point = values, error, self.merit.at
-            if not realtime and self._converged(previous, error) and self._constraints_met(True):
-                status = "converged"
-                break
-            more = iterations < budget
-            if not more and iterations < budget + extra:
-                more = not self._constraints_met()
-            if not more:
-                break
-            # hard factors: realtime mode's base iterations keep the tick's multipliers (their
-            # update is the report's) and each extra one updates them; converge mode every one
-            update = not realtime or iterations >= budget
-            if self.multipliers is not None and error <= previous and update:
-                # the Lagrangian changes: the best so far is judged under the new one
-                error = self._update_multipliers(values)
-                best_values, best_error, best_point = values, error, self.merit.at
-            linear = self._linearize(values)  # only the accepted step is linearised
-        return best_values, status, iterations, "", best_error
+                iterations += 1
+                move: Move = rule.iterate(values, error, linear, step, late)
+                step = None
+                if move.kind == "failed":  # no step: the iteration did not happen
+                    return Outcome(
+                        best_values, "diverged", iterations - 1, move.message, best_error
+                    )
+                if move.kind == "late":
+                    status = "deadline"
+                    break
+                if move.kind == "stop":
+                    break
+                if move.kind == "spent":
+                    continue
+                previous, error, values = move.previous, move.error, move.values
+                if move.rejudge:
+                    best_error = merit.of(best_point)
+                if not math.isfinite(error):
+                    return Outcome(
+                        best_values, "diverged", iterations, "cost became non-finite", error
+                    )
+                if move.best or error <= best_error:
+                    best_values, best_error, best_point = values, error, merit.at
+                if (
+                    not realtime
+                    and self._converged(previous, error)
+                    and self._constraints_met(True)
+                ):
+                    status = "converged"
+                    break
+                if iterations >= budget:
+                    # past the budget: one more iteration at a time while a hard row or the
+                    # model is beyond its tolerance, up to the constraint iterations
+                    if iterations >= budget + extra or self._constraints_met():
+                        break
+                    limit = iterations + 1
+                # hard factors: realtime mode's base iterations keep the tick's multipliers
+                # (their update is the solver's) and each extra one updates them; converge mode
+                # every one
+                update = not realtime or iterations >= budget
+                if self.multipliers is not None and error <= previous and update:
+                    # the Lagrangian changes: the best so far is judged under the new one
+                    error = self._update_multipliers(values)
+                    best_values, best_error, best_point = values, error, merit.at
+                linear = self._linearize(values)  # only the accepted step is linearised
+        finally:
+            rule.end()
+        return Outcome(best_values, status, iterations, "", best_error)
 
-    def _solve_linear(self, linear, values):
+    def solve_linear(self, linear):
+        """The undamped step from the linearisation (a damped one where it is nearly
+        singular); RuntimeError if even that fails."""
         t = time.perf_counter()
         if self.riccati is not None:
             try:
@@ -389,30 +411,20 @@ class Optimizer(LevenbergMarquardt):
             finally:
                 self.timings["elimination"] += time.perf_counter() - t
         try:
-            return self._eliminate(linear)
+            return self.eliminate(linear)
         except RuntimeError:
             # a nearly singular system (e.g. a state far outside what the weights expect):
             # take one damped step, as Levenberg-Marquardt would, instead of giving up
             damped = linear.clone()
-            for key, dim in self._dims.items():
+            for key, dim in self.dims.items():
                 damped.add(
-                    gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self._unit[dim])
+                    gtsam.JacobianFactor(key, 1e-3 * np.eye(dim), np.zeros(dim), self.unit[dim])
                 )
-            return self._eliminate(damped)
+            return self.eliminate(damped)
         finally:
             self.timings["elimination"] += time.perf_counter() - t
 
-    def _damping_value(self) -> float:
-        """The damping the next step is solved with: Levenberg-Marquardt's, 0 for Gauss-Newton."""
-        return 10.0**self._lambda if self.cfg.type == "levenberg_marquardt" else 0.0
-
-    def _damped_step(self, linear, exponent: int):
-        """Levenberg-Marquardt's step at damping 10^exponent."""
-        if self.riccati is not None:
-            return self.riccati.solve(10.0**exponent)
-        return self._eliminate(self._damped(linear, exponent))
-
-    def _eliminate(self, linear: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
+    def eliminate(self, linear: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
         # sequential elimination along the fixed COLAMD ordering: ~7 % faster here than the
         # multifrontal default (a chain has nothing for the Bayes tree's cliques to gain)
         return linear.eliminateSequential(self._ordering).optimize()
@@ -423,13 +435,3 @@ class Optimizer(LevenbergMarquardt):
         return abs(decrease) <= cfg.absolute_tolerance or (
             previous > 0 and abs(decrease) / previous <= cfg.relative_tolerance
         )
-
-
-def _halve(delta) -> None:
-    """A step halved in place (gtsam VectorValues, or the chain solver's HeldStep)."""
-    if isinstance(delta, HeldStep):
-        delta.scale *= 0.5
-    elif isinstance(delta, np.ndarray):
-        delta *= 0.5
-    else:
-        delta.scaleInPlace(0.5)

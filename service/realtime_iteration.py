@@ -71,16 +71,13 @@ class PriorRows:
 
     def whitened(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The prior at the kernel's x_0 columns and its target now in the parameters, from the
-        stage function at step 0 with the prior alone switched on: whitened rows r, their
-        Jacobian J over the whole x_0 tangent (components in state order), the cost 0.5‖r‖²."""
-        prog, fam = self.prog, self.family
-        columns = {v: prog.columns[j][:, 0] for v, j in zip(fam.variables, self.at, strict=True)}
-        rows, blocks = prog.step_at(0, columns, only=self.index)
-        J = np.zeros((fam.rows, self.nx))
-        for v, j in zip(fam.variables, self.at, strict=True):
-            J[:, self.offsets[j] : self.offsets[j + 1]] = blocks[v][self.rows]
-        rw = rows[self.rows].copy()
-        return rw, J, 0.5 * float(rw @ rw)
+        prior's own kernel (Program.prior_kernel, bound to those buffers): whitened rows r,
+        their Jacobian J over the whole x_0 tangent (components in state order), the cost
+        0.5‖r‖²."""
+        k = self.prog.prior_kernel
+        k()
+        r = k.outputs[0][:, 0].copy()
+        return r, k.outputs[1].copy(), 0.5 * float(r @ r)
 
     def factors(self, r: np.ndarray, J: np.ndarray) -> list[gtsam.JacobianFactor]:
         """The prior's rows as gtsam factors: one per component where its rows read that

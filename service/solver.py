@@ -21,7 +21,7 @@ from service.augmented_lagrangian import Multipliers
 from service.errors import InputError
 from service.graph import CompiledProblem, Point, compile_problem
 from service.obstacles import ObstacleField
-from service.optimizer import Optimizer
+from service.optimizer import Optimizer, Outcome
 from service.reference import ReferenceTrajectory, stack
 from service.report import Reporter
 from service.wire import parse_state
@@ -155,9 +155,9 @@ class Solver:
         run = self._optimizer.run(initial, start, columns)
         return self._finish(run, t, self._reporter.context(ref, predicted), start)
 
-    def _finish(self, run: tuple, t: float, context: tuple, start: float) -> Solution:
+    def _finish(self, run: Outcome, t: float, context: tuple, start: float) -> Solution:
         """The report of an optimisation `run`, the warm start kept, the phases timed."""
-        values, status, iterations, message = run
+        values, status, iterations, message = run.values, run.status, run.iterations, run.message
         report = time.perf_counter()
         if self.multipliers:
             # the next tick's multipliers and penalties, at the solution; the report reads the

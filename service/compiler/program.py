@@ -48,7 +48,7 @@ class Program:
         if rate is not None:
             self.rate_sigma = np.broadcast_to(np.asarray(rate.sigma, float), (self.model.m,))
         functions = [self._all(), self._stage, self._continuous(), self._discrete()]
-        functions += [self._retract(), self._measure()]
+        functions += [self._retract(), self._measure(), self._prior()]
         # the Riccati recursion of the `chain` linear solver, where the horizon is one
         self.chain_reason = chain.applies(self)
         if problem.solver.linear_solver == "chain" and self.chain_reason is not None:
@@ -96,6 +96,16 @@ class Program:
         if self.chain is not None:  # the recursion's step is the retraction's tangent
             fwd = self.chain[1]
             self.retract_kernel.bind(inputs={n: fwd.outputs[0], n + 1: fwd.outputs[1]})
+        # the x_0 prior alone, reading x_0's columns and its target where the kernel has them
+        self.prior_kernel = self.library[f"{self._prefix}_prior"]
+        i = self.initial
+        at = sum(1 for f in self.families[:i] if f.params)  # its parameters' input
+        self.prior_kernel.bind(
+            inputs={
+                **{j: self.columns[j][:, 0:1] for j in range(len(comps))},
+                len(comps): self.kernel.inputs[len(comps) + 1 + at][:, 0:1],
+            }
+        )
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
@@ -122,12 +132,12 @@ class Program:
         return rows[at], [blocks[v][at] for v in self.step_vars[k]]
 
     def step_at(
-        self, k: int, columns: dict[Var, np.ndarray], only: int | None = None
+        self, k: int, columns: dict[Var, np.ndarray]
     ) -> tuple[np.ndarray, dict[Var, np.ndarray]]:
-        """Every family acting at step k (`only`: that family alone) at these columns of the
-        step's variables (a variable left out reads zeros: no family acting there reads it),
-        with step k's parameters: the whitened stage rows and the Jacobian block of every
-        stage variable (views into the stage kernel's outputs, valid until its next call)."""
+        """Every family acting at step k at these columns of the step's variables (one left out
+        reads zeros: no family acting there reads it), with step k's parameters: the whitened
+        stage rows and the Jacobian block of every stage variable (views into the stage
+        kernel's outputs, valid until its next call)."""
         kern = self.stage_kernel
         ins = iter(kern.inputs)
         for offset in (0, 1):
@@ -145,7 +155,7 @@ class Program:
                 j += 1
         mask = next(ins)
         for i, f in enumerate(self.families):
-            mask[i, 0] = 1.0 if k in f.steps and only in (None, i) else 0.0
+            mask[i, 0] = 1.0 if k in f.steps else 0.0
         kern()
         return kern.outputs[0][:, 0], dict(zip(self.stage_vars, kern.outputs[1:], strict=True))
 
@@ -269,6 +279,31 @@ class Program:
             dU = (U[:, 1:] - U[:, :-1]) * ca.repmat(ca.DM(1.0 / self.rate_sigma), 1, N - 1)
             cost += ca.sumsqr(dU)
         return ca.Function(f"{self._prefix}_measure", [R, U], [0.5 * cost, defect])
+
+    @property
+    def initial(self) -> int:
+        """The index of the x_0 prior's family (every program has one)."""
+        return next(i for i, f in enumerate(self.families) if f.kind == "initial")
+
+    def _prior(self) -> ca.Function:
+        """(x_0's columns per component, the prior's parameters) -> (its whitened rows, their
+        Jacobian over the whole x_0 tangent, components in state order): a prepared tick's
+        feedback phase evaluates the prior alone at the measured x_0's target."""
+        f = self.families[self.initial]
+        cols = self.model.columns("x")
+        params = ca.SX.sym("p", f.params)
+        out = f.fn(*(cols[v.component] for v in f.variables), params)
+        W = ca.DM(f.whiten)
+        blocks = []
+        for c, m in self.model.manifolds.items():
+            v = Var(c, 0)
+            J = out[1 + f.variables.index(v)] if v in f.variables else ca.SX.zeros(f.rows, m.dim)
+            blocks.append(ca.mtimes(W, J))
+        return ca.Function(
+            f"{self._prefix}_prior",
+            [*cols.values(), params],
+            [ca.mtimes(W, out[0]), ca.horzcat(*blocks)],
+        )
 
     def _continuous(self) -> ca.Function:
         model = self.model

@@ -394,8 +394,8 @@ def test_a_realtime_levenberg_marquardt_tick_retries_a_rejected_step() -> None:
         # its iterations, and constraint iterations while the plan is off its model
         assert sol.iterations >= lm.solver.iterations
         state = sol.states[1]
-        steps += solver._optimizer.steps
-        rejected += solver._optimizer.rejected
+        steps += solver._optimizer.rule.steps
+        rejected += solver._optimizer.rule.rejected
         iterations += sol.iterations
     assert rejected > 0  # the scenario does reject steps
     assert steps > iterations - rejected
