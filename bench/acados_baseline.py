@@ -210,19 +210,22 @@ class AcadosMpc:
         if self.spec.has_uref:
             P[:N, sl["uref"]] = ref_controls[:N]
         if "ctx" in sl:
-            P[:, sl["ctx"]] = self.reference.context(t, self.dt, N + 1).T
+            ctx, layout = self.reference.context(t, self.dt, N + 1), self.spec.context_layout
+            P[:, sl["ctx"]] = [
+                layout.pack({n: v[..., k] for n, v in ctx.items()}) for k in range(N + 1)
+            ]
         if self.spec.obstacle_blocks:
             predicted = self.obstacles.predict(t, self.dt, N + 1)
-            d = self.problem.position_dim
             for i in self.spec.obstacle_blocks:
                 fam = self.spec.families[i]
-                block = P[:, sl[("obs", i)]]
-                for j, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+                block, L = P[:, sl[("obs", i)]], fam.layout
+                for name, margin in zip(fam.obstacles, fam.margins, strict=True):
                     pos, vel = predicted[name]
-                    base = j * (2 * d + 1)
-                    block[:, base : base + d] = pos[: N + 1]
-                    block[:, base + d : base + 2 * d] = vel[: N + 1]
-                    block[:, base + 2 * d] = self.obstacles.tracks[name].radius + margin
+                    block[:, L[f"obstacle.{name}.centre"]] = pos[: N + 1]
+                    block[:, L[f"obstacle.{name}.velocity"]] = vel[: N + 1]
+                    block[:, L[f"obstacle.{name}.safe"]] = (
+                        self.obstacles.tracks[name].radius + margin
+                    )
                 P[:, sl[("obs", i)]] = block
         return P
 

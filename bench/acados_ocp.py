@@ -142,10 +142,13 @@ class AcadosProblem:
         y, y_e = self._least_squares(points, u, uprev)
         self.stage, self.terminal = Rows(), Rows()
         self.gates: list[tuple[Family, int]] = []  # (family, its gate's index in p)
-        d = max(problem.position_dim, 1)
         ctx = None
-        if any(f.param_kind == "context" for f in self.families):
-            ctx = P.add("ctx", 2 * d + 2)
+        # the reference context's slots, as every generic family reads them (none augmented)
+        self.context_layout = next(
+            (f.layout for f in self.families if f.param_kind == "context"), None
+        )
+        if self.context_layout is not None:
+            ctx = P.add("ctx", self.context_layout.size)
         self.obstacle_blocks: list[int] = []  # families whose obstacle block is in p
         for i, fam in enumerate(self.families):
             if fam.kind in ("dynamics", "control_bounds"):

@@ -276,10 +276,11 @@ class CasadiMpc:
                 least_squares += 0.5 * ca.sumsqr((U[k] - U[k - 1]) / sig)
 
         # ---- the families on the NLP's symbols
-        d = problem.position_dim
         ctx = {}
-        if any(f.param_kind == "context" for f in fams):
-            ctx = {k: P.add(("ctx", k), 2 * max(d, 1) + 2, f"ctx{k}") for k in range(N + 1)}
+        # the reference context's slots, as every generic family reads them (none augmented)
+        self._context = next((f.layout for f in fams if f.param_kind == "context"), None)
+        if self._context is not None:
+            ctx = {k: P.add(("ctx", k), self._context.size, f"ctx{k}") for k in range(N + 1)}
         self._obstacle_slots: list[tuple[int, int]] = []  # (family, step)
         penalty = 0
         g, lbg, ubg = [], [], []
@@ -518,7 +519,7 @@ class CasadiMpc:
         if ("ctx", 0) in sl:
             context = self.reference.context(t, self.dt, self.N + 1)
             for k in range(self.N + 1):
-                P[sl[("ctx", k)]] = context[:, k]
+                P[sl[("ctx", k)]] = self._context.pack({n: v[..., k] for n, v in context.items()})
         if self._obstacle_slots:
             fld = self.obstacles
             if overrides:
@@ -526,17 +527,15 @@ class CasadiMpc:
                 fld.tracks = {n: type(tr)(**vars(tr)) for n, tr in self.obstacles.tracks.items()}
                 fld.apply(overrides)
             predicted = fld.predict(t, self.dt, self.N + 1)
-            d = self.problem.position_dim
             for i, k in self._obstacle_slots:
                 fam = self.families[i]
-                block = np.empty(fam.params)
-                for j, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+                slots = {}
+                for name, margin in zip(fam.obstacles, fam.margins, strict=True):
                     pos, vel = predicted[name]
-                    base = j * (2 * d + 1)
-                    block[base : base + d] = pos[k]
-                    block[base + d : base + 2 * d] = vel[k]
-                    block[base + 2 * d] = fld.tracks[name].radius + margin
-                P[sl[("obs", i, k)]] = block
+                    slots[f"obstacle.{name}.centre"] = pos[k]
+                    slots[f"obstacle.{name}.velocity"] = vel[k]
+                    slots[f"obstacle.{name}.safe"] = fld.tracks[name].radius + margin
+                P[sl[("obs", i, k)]] = fam.layout.pack(slots)
         return P
 
     def _rollout(self, x: dict, controls: list[np.ndarray], t: float) -> list[dict]:

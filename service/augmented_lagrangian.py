@@ -98,7 +98,7 @@ class Multipliers:
                 continue
             buf = program.params[i]
             assert buf is not None  # a hard family has at least its μ and s
-            a, n = fam.al_offset, fam.rows
+            n = fam.rows
             shape = (n, len(fam.steps))
             sigma = 1.0 / np.diag(np.asarray(fam.whiten, dtype=float))
             self.families.append(
@@ -109,8 +109,8 @@ class Multipliers:
                     first=fam.steps.start,
                     equality=fam.equality,
                     sigma=sigma[:, None],
-                    mu=buf[a : a + n],
-                    scale=buf[a + n : a + 2 * n],
+                    mu=buf[fam.layout["al.mu"]],
+                    scale=buf[fam.layout["al.scale"]],
                     names=list(fam.names),
                     lam=np.zeros(shape),
                     s=np.ones(shape),

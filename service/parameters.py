@@ -8,7 +8,6 @@ from __future__ import annotations
 import numpy as np
 
 from schemas.problem import Problem
-from service.compiler.constraints import neighbour_params, obstacle_params
 from service.compiler.program import Program
 from service.reference import ReferenceTrajectory
 
@@ -23,20 +22,21 @@ def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t
         elif fam.param_kind == "context":
             if context is None:
                 context = reference.context(t, dt, problem.horizon.steps + 1)
-            # its first rows: a hard family's multiplier parameters follow them
-            buf[: context.shape[0]] = context[:, fam.steps.start : fam.steps.stop]
+            for name, value in context.items():
+                buf[fam.layout[name]] = value[..., fam.steps.start : fam.steps.stop]
 
 
-def set_obstacles(prog: Program, predicted: dict, radii: dict, d: int) -> None:
+def set_obstacles(prog: Program, predicted: dict, radii: dict) -> None:
     """Each obstacle family's per-step centre, velocity and safe distance (radius + margin);
     `predicted`: name -> (positions, velocities), (N+1) x d each, d the problem's position
-    dimension (the caller keeps it: `Problem.position_dim` expands the model each call)."""
+    dimension."""
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind != "obstacles":
             continue
-        for i, (name, margin) in enumerate(zip(fam.obstacles, fam.margins, strict=True)):
+        for name, margin in zip(fam.obstacles, fam.margins, strict=True):
             pos, vel = predicted[name]
-            _write_obstacle(buf, i * obstacle_params(d), fam.steps, pos, vel, radii[name] + margin)
+            where = (fam.layout, f"obstacle.{name}")
+            _write_obstacle(buf, where, fam.steps, pos, vel, radii[name] + margin)
 
 
 def set_neighbours(prog: Program, windows: list, d: int) -> None:
@@ -47,25 +47,28 @@ def set_neighbours(prog: Program, windows: list, d: int) -> None:
             continue
         if len(windows) != fam.rows:
             raise ValueError(f"{fam.rows} neighbour slots, {len(windows)} windows given")
-        per = neighbour_params(d)
+        L = fam.layout
         for i, window in enumerate(windows):
-            base = i * per
+            on = L[f"neighbour.{i}.on"]
             if window is None:
-                buf[base : base + per] = 0.0  # off: the row is exactly zero
+                for part in ("centre", "velocity", "safe", "on"):
+                    buf[L[f"neighbour.{i}.{part}"]] = 0.0  # off: the row is exactly zero
                 continue
             pos, vel, safe = window
-            _write_obstacle(buf, base, fam.steps, pos, vel, safe)
-            buf[base + per - 1] = 1.0
+            if pos.shape[1] != d or vel.shape[1] != d:
+                raise ValueError(f"neighbour window {i}: positions and velocities need {d} columns")
+            _write_obstacle(buf, (L, f"neighbour.{i}"), fam.steps, pos, vel, safe)
+            buf[on] = 1.0
 
 
-def _write_obstacle(buf: np.ndarray, base: int, steps: range, pos, vel, safe) -> None:
-    """One moving obstacle's rows of an obstacle family's parameters (constraints.py's layout:
-    centre, velocity, safe distance); `safe` a number or one per step 0..N."""
-    d = pos.shape[1]
+def _write_obstacle(buf: np.ndarray, where: tuple, steps: range, pos, vel, safe) -> None:
+    """One moving obstacle's slots (`where`: the family's layout and the slots' prefix, see
+    constraints.moving_obstacle) at the family's steps; `safe` a number or one per step 0..N."""
+    layout, prefix = where
     a, b = steps.start, steps.stop
-    buf[base : base + d] = pos[a:b].T
-    buf[base + d : base + 2 * d] = vel[a:b].T
-    buf[base + 2 * d] = safe if np.ndim(safe) == 0 else np.asarray(safe)[a:b]
+    buf[layout[f"{prefix}.centre"]] = pos[a:b].T
+    buf[layout[f"{prefix}.velocity"]] = vel[a:b].T
+    buf[layout[f"{prefix}.safe"]] = safe if np.ndim(safe) == 0 else np.asarray(safe)[a:b]
 
 
 def set_targets(

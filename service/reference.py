@@ -194,20 +194,27 @@ class ReferenceTrajectory:
         self._last_path = ((t0, dt, count), (p, v, heading))
         return self._targets(p[:, : self.d], v[:, : self.d], heading)
 
-    def context(self, t0: float, dt: float, count: int) -> np.ndarray:
-        """Per step [t, ref.position, ref.velocity, ref.yaw] for the generic factors."""
+    def context(self, t0: float, dt: float, count: int) -> dict[str, np.ndarray]:
+        """Per step the reference context the generic factors read, by their parameter slots'
+        names (service/compiler/params.py): "context.t" (count), "context.position" and
+        "context.velocity" (d x count, d >= 1), "context.yaw" (count)."""
         d = max(self.d, 1)
-        out = np.zeros((2 * d + 2, count))
-        out[0] = t0 + dt * np.arange(count)
+        ts = t0 + dt * np.arange(count)
+        out = {
+            "context.t": ts,
+            "context.position": np.zeros((d, count)),
+            "context.velocity": np.zeros((d, count)),
+            "context.yaw": np.zeros(count),
+        }
         if self.ref.type in ("hover", "line", "circle", "figure_eight", "waypoints") and self.d:
             last, self._last_path = self._last_path, None
             if last is not None and last[0] == (t0, dt, count):
                 p, v, heading = last[1]
             else:
-                (p, v, _), heading = _translation_n(self._path, out[0]), None
-            out[1 : 1 + d] = p[:, :d].T
-            out[1 + d : 1 + 2 * d] = v[:, :d].T
-            out[1 + 2 * d] = self._headings(out[0], v) if heading is None else heading
+                (p, v, _), heading = _translation_n(self._path, ts), None
+            out["context.position"][...] = p[:, :d].T
+            out["context.velocity"][...] = v[:, :d].T
+            out["context.yaw"][...] = self._headings(ts, v) if heading is None else heading
         return out
 
     def _headings(self, ts: np.ndarray, v: np.ndarray) -> np.ndarray:

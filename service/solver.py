@@ -41,7 +41,6 @@ class Solver:
         self.obstacles = ObstacleField(problem.obstacles)
         self._previous: tuple[float, dict, np.ndarray] | None = None  # t, columns, controls
         self.factor_names = self.compiled.factor_names()
-        self._position_dim = problem.position_dim  # a property that rebuilds the model
         # the hard factors' multipliers and penalties (empty without any: soft mode)
         self.multipliers = Multipliers(self.program, problem.solver)
         self._optimizer = Optimizer(self.compiled, problem.solver, self.multipliers)
@@ -202,7 +201,7 @@ class Solver:
             field.apply(overrides)
         predicted = field.predict(t, dt, N + 1)
         radii = {n: tr.radius for n, tr in field.tracks.items()}
-        parameters.set_obstacles(self.program, predicted, radii, self._position_dim)
+        parameters.set_obstacles(self.program, predicted, radii)
         return {n: (pos, field.tracks[n]) for n, (pos, _) in predicted.items()}
 
     def _initial_values(

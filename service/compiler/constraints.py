@@ -21,16 +21,23 @@ from schemas.problem import (
 )
 from service.compiler.expressions import lower
 from service.compiler.family_base import BIG, Family, FamilyBuilder, _sigmas
+from service.compiler.params import ParamLayout
 
 
-def obstacle_params(d: int) -> int:
-    """Parameters per obstacle of an obstacle family: centre (d), velocity (d), safe distance."""
-    return 2 * d + 1
+def context_slots(d: int) -> list[tuple[str, int]]:
+    """The reference context's slots after `context.t` (d: the position's dimension, >= 1),
+    as ReferenceTrajectory.context names them."""
+    return [("position", d), ("velocity", d), ("yaw", 1)]
 
 
-def neighbour_params(d: int) -> int:
-    """Parameters per neighbour slot: an obstacle's, and on (1) or off (0)."""
-    return obstacle_params(d) + 1
+def moving_obstacle(layout: ParamLayout, prefix: str, d: int) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """A moving obstacle's slots: `<prefix>.centre` (d), `.velocity` (d), `.safe` (its safe
+    distance, radius + margin), each written per step (service/parameters.py)."""
+    return (
+        layout.add(f"{prefix}.centre", d),
+        layout.add(f"{prefix}.velocity", d),
+        layout.add(f"{prefix}.safe", 1),
+    )
 
 
 class ConstraintFamilies(FamilyBuilder):
@@ -48,14 +55,14 @@ class ConstraintFamilies(FamilyBuilder):
         Its own family (kind "l1", whitening 1, not a hinge), so violations stay the hinge's
         rows; names "<hinge name>.l1[k]"."""
         cols, u, t = self._step_symbols((0, 1))
-        params = ca.SX.sym("p", hinge.params)
+        layout = hinge.layout.like()  # the hinge's function reads the hinge's parameters
         args = [u if v.component is None else cols[v.offset][v.component] for v in hinge.variables]
-        s = ca.fmax(hinge.fn(*args, params)[0], 0)  # a soft hinge's rows are its violations
+        s = ca.fmax(hinge.fn(*args, layout.vector())[0], 0)  # a soft hinge's rows: violations
         q = ca.sqrt(1 + (s / width) ** 2)
         r = s * ca.sqrt(2 * weight / (width * (1 + q)))
         names = [(tpl.replace("[{k}]", ".l1[{k}]"), sl) for tpl, sl in hinge.names]
         return self._family(
-            "l1", r, cols, u, params, hinge.steps, gtsam.noiseModel.Unit.Create(hinge.rows),
+            "l1", r, cols, u, layout, hinge.steps, gtsam.noiseModel.Unit.Create(hinge.rows),
             names, param_kind=hinge.param_kind, targets=list(hinge.targets),
             obstacles=list(hinge.obstacles), margins=list(hinge.margins), l1=(weight, width),
         )  # fmt: skip
@@ -75,7 +82,6 @@ class ConstraintFamilies(FamilyBuilder):
                 for c in self.problem.controls.values()
             ]
         )
-        none = ca.SX.sym("none", 0)
         steps = range(0, self.N)
         if not spec.hard:
             # soft: one row per control element (at most one side is ever active)
@@ -83,13 +89,15 @@ class ConstraintFamilies(FamilyBuilder):
             noise = gtsam.noiseModel.Isotropic.Sigma(m, spec.sigma)
             names = [("control_bounds[{k}]", slice(0, m))]
             return self._constraint(
-                "control_bounds", r, cols, u, none, steps, noise, names, False, soft=r
+                "control_bounds", r, cols, u, ParamLayout(), steps, noise, names, False, soft=r
             )
         # hard: each side its own row u - max <= 0, min - u <= 0, so each has a multiplier >= 0
         g = ca.vertcat(u - ca.DM(hi), ca.DM(lo) - u)
         noise = gtsam.noiseModel.Isotropic.Sigma(2 * m, spec.sigma)
         names = [("control_bounds[{k}]", slice(0, 2 * m))]
-        return self._constraint("control_bounds", g, cols, u, none, steps, noise, names, True)
+        return self._constraint(
+            "control_bounds", g, cols, u, ParamLayout(), steps, noise, names, True
+        )
 
     def obstacles(self, spec: CbfFactor | VcbfFactor) -> Family | None:
         """Every obstacle's row at a step in one factor: they share the step's variables."""
@@ -100,18 +108,12 @@ class ConstraintFamilies(FamilyBuilder):
         cols, u, t = self._step_symbols()
         d = self.problem.position_dim
         n = len(names)
-        # per obstacle: centre (d), velocity (d), safe distance
-        params = ca.SX.sym("obstacles", n * obstacle_params(d))
+        layout = ParamLayout()
         motion = self._motion(cols, u, t)
         gamma = spec.gamma if isinstance(spec, VcbfFactor) else None
         rows = []
-        for i, name in enumerate(names):
-            base = i * obstacle_params(d)
-            c, vo, ds = (
-                params[base : base + d],
-                params[base + d : base + 2 * d],
-                params[base + 2 * d],
-            )
+        for name in names:
+            c, vo, ds = moving_obstacle(layout, f"obstacle.{name}", d)
             cylinder = by_name[name].shape == "cylinder"
             rows.append(self._barrier_row(motion, c, vo, ds, spec.alpha, gamma, cylinder))
         g = ca.vertcat(*rows)
@@ -125,7 +127,7 @@ class ConstraintFamilies(FamilyBuilder):
             g,
             cols,
             u,
-            params,
+            layout,
             steps,
             noise,
             templates,
@@ -145,18 +147,17 @@ class ConstraintFamilies(FamilyBuilder):
             return None
         cols, u, t = self._step_symbols()
         d = self.problem.position_dim
-        n, per = spec.slots, neighbour_params(d)
-        params = ca.SX.sym("neighbours", n * per)
+        n = spec.slots
+        layout = ParamLayout()
         motion = self._motion(cols, u, t)
         gamma = spec.gamma if spec.gamma > 0 else None
         rows = []
         for i in range(n):
-            base = i * per
-            c, vo = params[base : base + d], params[base + d : base + 2 * d]
+            c, vo, safe = moving_obstacle(layout, f"neighbour.{i}", d)
+            on = layout.add(f"neighbour.{i}.on", 1)
             # an unwritten slot's safe distance is 0: bounded away from it so the off row is
             # 0 * (a finite row), never 0 * inf
-            ds = ca.fmax(params[base + 2 * d], 1e-3)
-            on = params[base + 2 * d + 1]
+            ds = ca.fmax(safe, 1e-3)
             row = self._barrier_row(motion, c, vo, ds, spec.alpha, gamma, False)
             rows.append(on * row)
         g = ca.vertcat(*rows)
@@ -164,7 +165,7 @@ class ConstraintFamilies(FamilyBuilder):
         noise = gtsam.noiseModel.Isotropic.Sigma(n, spec.sigma)
         templates = [(f"neighbour[{i}][{{k}}]", slice(i, i + 1)) for i in range(n)]
         return self._constraint(
-            "neighbour", g, cols, u, params, steps, noise, templates, spec.hard,
+            "neighbour", g, cols, u, layout, steps, noise, templates, spec.hard,
             param_kind="neighbours",
         )  # fmt: skip
 
@@ -219,22 +220,19 @@ class ConstraintFamilies(FamilyBuilder):
         g = ca.vertcat(*rows)
         noise = gtsam.noiseModel.Isotropic.Sigma(len(rows), spec.sigma)
         templates = [(f"geofence[{j}][{{k}}]", slice(j, j + 1)) for j in range(len(rows))]
-        none = ca.SX.sym("none", 0)
         return self._constraint(
-            "geofence", g, cols, u, none, None, noise, templates, spec.hard
+            "geofence", g, cols, u, ParamLayout(), None, noise, templates, spec.hard
         )  # fmt: skip
 
     def generic(self, spec: ExpressionFactor | InequalityFactor | BarrierFactor) -> Family:
         m = self.model
         cols, u, t = self._step_symbols()
         d = max(self.problem.position_dim, 1)
-        ctx = ca.SX.sym("context", 2 * d + 2)  # t, ref.position, ref.velocity, ref.yaw
-        ref = {
-            "position": ctx[1 : 1 + d],
-            "velocity": ctx[1 + d : 1 + 2 * d],
-            "yaw": ctx[1 + 2 * d],
-        }
-        env = m.env(m.points(cols[0]), u, ctx[0], ref)
+        layout = ParamLayout()
+        t_ctx = layout.add("context.t", 1)
+        # the reference at the step's time, for the expression language's `ref.*`
+        ref = {key: layout.add(f"context.{key}", n) for key, n in context_slots(d)}
+        env = m.env(m.points(cols[0]), u, t_ctx, ref)
         equality = isinstance(spec, ExpressionFactor)
         if equality:
             g = ca.vec(lower(ex.parse(spec.residual), env))
@@ -249,12 +247,12 @@ class ConstraintFamilies(FamilyBuilder):
             g, sig = ca.vertcat(*parts), np.concatenate(sig_parts)
         else:
             h = ca.vec(lower(ex.parse(spec.h), env))
-            hdot = m.time_derivative(h, cols[0], u, ctx[0])
+            hdot = m.time_derivative(h, cols[0], u, t_ctx)
             g, sig = -(hdot + spec.alpha * h), np.array([spec.sigma])
         steps = self._steps(ca.depends_on(g, u), getattr(spec, "steps", "all"))
         noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
         names = [(f"{spec.name}[{{k}}]", slice(0, g.shape[0]))]
         return self._constraint(
-            spec.type, g, cols, u, ctx, steps, noise, names, spec.hard, equality,
+            spec.type, g, cols, u, layout, steps, noise, names, spec.hard, equality,
             param_kind="context",
         )  # fmt: skip

@@ -23,6 +23,7 @@ import numpy as np
 
 from schemas.problem import Problem
 from service.compiler.model import SymbolicModel
+from service.compiler.params import ParamLayout
 
 BIG = 1e20  # an absent bound: finite so no inf * 0 reaches a Jacobian
 
@@ -45,19 +46,19 @@ class Family:
     fn: ca.Function  # (columns..., params) -> (r, J_1, ..., J_m)
     whiten: np.ndarray  # rows x rows, the noise model's sqrt information: whitened = whiten @ r
     names: list[tuple[str, slice]]  # per step: "{name}[k]" templates and their rows
-    params: int = 0
+    params: int = 0  # the parameters' size: layout.size
+    layout: ParamLayout = field(default_factory=ParamLayout)  # their slots, by name
     # what the solver writes into the parameters: "", "time", "obstacles", "context",
-    # "targets" (the columns of `targets`' reference points), "controls" (u_ref)
+    # "targets" (the columns of `targets`' reference points), "controls" (u_ref), "neighbours"
     param_kind: str = ""
     targets: list[str] = field(default_factory=list)
     obstacles: list[str] = field(default_factory=list)  # obstacle families: rows' obstacles
     margins: list[float] = field(default_factory=list)
     hinge: bool = False
-    # hard: true (augmented Lagrangian): params[al_offset : al_offset + rows] are μ = λ/ρ and
-    # the next `rows` are s = σ sqrt(ρ), per row; `equality` rows are g = 0, not g <= 0
+    # hard: true (augmented Lagrangian): the layout's "al.mu" rows are μ = λ/ρ and "al.scale"
+    # s = σ sqrt(ρ), per row; `equality` rows are g = 0, not g <= 0
     hard: bool = False
     equality: bool = False
-    al_offset: int = 0
     # rows every Gauss-Newton step holds exactly (linearised equalities, not weighed): the
     # dynamics unless `soft: true`
     exact: bool = False
@@ -162,11 +163,14 @@ class FamilyBuilder:
             return range(spec_steps[0], spec_steps[1] + 1)
         return range(0, N) if uses_u else range(1, N + 1)
 
-    def _family(self, kind, r, cols, u, params, steps, noise, names, lin=None, **extra) -> Family:
+    def _family(
+        self, kind, r, cols, u, layout: ParamLayout, steps, noise, names, lin=None, **extra
+    ) -> Family:
         variables, by_var = self._variables(r if lin is None else ca.vertcat(r, lin), cols, u)
         if not variables:  # a constant residual still needs a variable for gtsam: x_k's first
             first = next(iter(cols[0]))
             variables, by_var = [Var(first, 0)], {Var(first, 0): cols[0][first]}
+        params = layout.vector()
         fn = self._function(kind, variables, by_var, u, params, r, lin)
         return Family(
             kind=kind,
@@ -176,7 +180,8 @@ class FamilyBuilder:
             fn=fn,
             whiten=_whitening(noise),
             names=names,
-            params=params.shape[0],
+            params=layout.size,
+            layout=layout,
             **extra,
         )
 
@@ -186,7 +191,7 @@ class FamilyBuilder:
         g: ca.SX,
         cols,
         u: ca.SX,
-        params: ca.SX,
+        layout: ParamLayout,
         steps: range | None,
         noise,
         names,
@@ -197,18 +202,18 @@ class FamilyBuilder:
     ) -> Family:
         """A constraint family from its rows g (g <= 0, or g = 0 if `equality`): soft, the hinge
         max(g, 0) (or `soft`, a row layout of its own); hard, the augmented-Lagrangian row
-        s·max(g + μ, 0) (s·(g + μ)), μ and s appended to the parameters. `steps` None: the
-        default steps of a row that does or does not read u."""
+        s·max(g + μ, 0) (s·(g + μ)), μ and s the layout's slots "al.mu" and "al.scale", after
+        its others. `steps` None: the default steps of a row that does or does not read u."""
         if steps is None:
             steps = self._steps(ca.depends_on(g, u))
         if not hard or not self.augment:
             r = soft if soft is not None and not hard else (g if equality else ca.fmax(g, 0))
             return self._family(
-                kind, r, cols, u, params, steps, noise, names, hinge=not equality, hard=hard,
+                kind, r, cols, u, layout, steps, noise, names, hinge=not equality, hard=hard,
                 equality=equality, **extra
             )  # fmt: skip
         n = g.shape[0]
-        mu, scale = ca.SX.sym("al_mu", n), ca.SX.sym("al_scale", n)
+        mu, scale = layout.add("al.mu", n), layout.add("al.scale", n)
         shifted = g + mu
         r = scale * (shifted if equality else ca.fmax(shifted, 0))
         lin = None
@@ -222,6 +227,6 @@ class FamilyBuilder:
             gate = ca.if_else(shifted > -eps, 1.0, 0.0)
             lin = scale * gate * shifted
         return self._family(
-            kind, r, cols, u, ca.vertcat(params, mu, scale), steps, noise, names, lin=lin,
-            hinge=not equality, hard=True, equality=equality, al_offset=params.shape[0], **extra
+            kind, r, cols, u, layout, steps, noise, names, lin=lin,
+            hinge=not equality, hard=True, equality=equality, **extra
         )  # fmt: skip

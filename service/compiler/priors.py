@@ -10,6 +10,7 @@ import numpy as np
 
 from schemas.problem import DynamicsFactor
 from service.compiler.family_base import Family, FamilyBuilder, _sigmas
+from service.compiler.params import ParamLayout
 
 
 class PriorFamilies(FamilyBuilder):
@@ -37,17 +38,17 @@ class PriorFamilies(FamilyBuilder):
         m = self.model
         cols, u, t = self._step_symbols()
         comps = list(sigma)
-        targets = {c: ca.SX.sym(f"ref_{c}", m.manifolds[c].data) for c in comps}
+        layout = ParamLayout()
+        targets = {c: layout.add(f"target.{c}", m.manifolds[c].data) for c in comps}
         pts, ref = m.points(cols[0]), m.points(targets)
         r = ca.vertcat(*[m.manifolds[c].sym_local(ref[c], pts[c]) for c in comps])
         sig = np.concatenate([_sigmas(sigma[c], m.manifolds[c].dim) for c in comps])
-        params = ca.vertcat(*targets.values())
         return self._family(
             kind,
             r,
             cols,
             u,
-            params,
+            layout,
             steps,
             gtsam.noiseModel.Diagonal.Sigmas(sig),
             [(name, slice(0, r.shape[0]))],
@@ -58,14 +59,15 @@ class PriorFamilies(FamilyBuilder):
     def control_reference(self, sigma: float | list[float]) -> Family:
         """u_k - u_k^ref, the targets per-step parameters."""
         cols, u, t = self._step_symbols()
-        target = ca.SX.sym("u_ref", self.model.m)
+        layout = ParamLayout()
+        target = layout.add("u_ref", self.model.m)
         noise = gtsam.noiseModel.Diagonal.Sigmas(_sigmas(sigma, self.model.m))
         return self._family(
             "control_reference",
             u - target,
             cols,
             u,
-            target,
+            layout,
             range(0, self.N),
             noise,
             [("control_reference[{k}]", slice(0, self.model.m))],
@@ -82,12 +84,14 @@ class PriorFamilies(FamilyBuilder):
             self._dynamics_noise(spec) if spec.soft else gtsam.noiseModel.Unit.Create(r.shape[0])
         )
         steps = range(0, self.N)
+        layout = ParamLayout()
+        layout.add("t", t)
         return self._family(
             "dynamics",
             r,
             cols,
             u,
-            t,
+            layout,
             steps,
             noise,
             [("dynamics[{k}]", slice(0, r.shape[0]))],

@@ -190,13 +190,13 @@ def place_obstacles_near(
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind != "obstacles":
             continue
+        L = fam.layout
         for j, k in enumerate(fam.steps):
             p = translation(m, m.from_gtsam(m.at(values, compiled.state_keys[k][pos])))
-            for i in range(len(fam.obstacles)):
-                base = i * (2 * d + 1)
-                buf[base : base + d, j] = p + rng.normal(size=d) * 0.6
-                buf[base + d : base + 2 * d, j] = rng.normal(size=d) * 1.5
-                buf[base + 2 * d, j] = 0.3 + rng.uniform(0.0, 0.8)
+            for name in fam.obstacles:
+                buf[L[f"obstacle.{name}.centre"], j] = p + rng.normal(size=d) * 0.6
+                buf[L[f"obstacle.{name}.velocity"], j] = rng.normal(size=d) * 1.5
+                buf[L[f"obstacle.{name}.safe"], j] = 0.3 + rng.uniform(0.0, 0.8)
 
 
 @dataclass

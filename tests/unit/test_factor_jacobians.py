@@ -533,9 +533,10 @@ def test_expression_residual_reads_the_reference_and_time() -> None:
     want = {}
     for e in entries:
         pose = values.atPose2(compiled.state_keys[e.step]["pose"])
-        t = ctx[0, e.step]
+        t = ctx["context.t"][e.step]
         assert t == pytest.approx(T0 + e.step * dt)
-        r = np.array([pose.x(), pose.y()]) - ctx[1:3, e.step] - 0.5 * t * ctx[3:5, e.step]
+        p_ref, v_ref = ctx["context.position"][:, e.step], ctx["context.velocity"][:, e.step]
+        r = np.array([pose.x(), pose.y()]) - p_ref - 0.5 * t * v_ref
         want[e.index, e.rows.start, e.rows.stop] = r / sigma
         got = np.asarray(compiled.graph.at(e.index).whitenedError(values))[e.rows]
         np.testing.assert_allclose(got, r / sigma, rtol=1e-12, atol=1e-12)

@@ -169,7 +169,7 @@ def test_a_stopped_path_keeps_the_heading_it_last_moved_along() -> None:
     """car.yaml: east to (12, 0) by t = 4, north to (12, 12) by t = 8, then parked."""
     problem = load_problem("problems/car.yaml")
     ref = ReferenceTrajectory(problem)
-    heading = ref.context(0.0, 1.0, 12)[-1]  # t = 0 .. 11
+    heading = ref.context(0.0, 1.0, 12)["context.yaw"]  # t = 0 .. 11
     assert heading[:4].tolist() == [0.0] * 4
     assert heading[5:].tolist() == [math.atan2(12.0, 0.0)] * 7
     pose = ref.window_arrays(20.0, 0.1, 3)["pose"]
