@@ -18,7 +18,7 @@ def set_times(prog: Program, problem: Problem, reference: ReferenceTrajectory, t
     context = None
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind == "time":
-            buf[0] = t + np.asarray(fam.steps, dtype=float) * dt
+            buf[fam.layout["t"]] = t + np.asarray(fam.steps, dtype=float) * dt
         elif fam.param_kind == "context":
             if context is None:
                 context = reference.context(t, dt, problem.horizon.steps + 1)
@@ -84,17 +84,15 @@ def set_targets(
     (`controls_array`)."""
     for fam, buf in zip(prog.families, prog.params, strict=True):
         if fam.param_kind == "controls" and ref_controls is not None:
-            buf[...] = np.asarray(ref_controls, dtype=float).T
+            buf[fam.layout["u_ref"]] = np.asarray(ref_controls, dtype=float).T
         elif fam.param_kind == "targets":
             if fam.kind != "initial" and ref_states is None:
                 continue
-            at = 0
             for c in fam.targets:
-                m = manifolds[c]
+                m, rows = manifolds[c], fam.layout[f"target.{c}"]
                 if fam.kind == "initial":
-                    buf[at : at + m.data, 0] = m.to_data(x0[c])
+                    buf[rows, 0] = m.to_data(x0[c])
                 else:
                     assert ref_states is not None
                     steps = fam.steps
-                    buf[at : at + m.data] = m.to_data_many(ref_states[c][steps.start : steps.stop])
-                at += m.data
+                    buf[rows] = m.to_data_many(ref_states[c][steps.start : steps.stop])
