@@ -259,6 +259,16 @@ class ProblemInfo(Message):
         description="hash of the problem in force (its YAML and catalogue); Plan carries the "
         "same, so a client re-reads this when it changes",
     )
+    path: list[list[float]] = Field(
+        default_factory=list,
+        description="the reference path as [t, position...] samples over its duration (a "
+        "setpoint: its one point; none for a reference without a position)",
+    )
+    safety_radii: dict[str, float] = Field(
+        default_factory=dict,
+        description="per obstacle a cbf/vcbf factor covers: its radius plus the largest margin "
+        "covering it, the distance the plan keeps its centre from the vehicle",
+    )
 
 
 class ProblemSwap(Inbound):

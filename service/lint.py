@@ -143,6 +143,19 @@ def reference_path(problem: Problem) -> list[tuple[float, np.ndarray]]:
     return [(float(t), traj.kinematics(float(t)).p[:d]) for t in np.linspace(0, duration, n)]
 
 
+PATH_POINTS = 400  # ProblemInfo.path's samples at most: a polyline to draw, not a trajectory
+
+
+def path_samples(problem: Problem) -> list[list[float]]:
+    """The reference path as ProblemInfo carries it: [t, position...] rows, reference_path's
+    samples thinned to PATH_POINTS (the ends kept)."""
+    samples = reference_path(problem)
+    if len(samples) > PATH_POINTS:
+        step = (len(samples) - 1) / (PATH_POINTS - 1)
+        samples = [samples[round(i * step)] for i in range(PATH_POINTS)]
+    return [[float(t), *map(float, p)] for t, p in samples]
+
+
 # ------------------------------------------------------------------------------ geofence
 def geofence_warnings(
     problem: Problem, start: np.ndarray | None, path: list[tuple[float, np.ndarray]]

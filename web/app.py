@@ -218,7 +218,10 @@ class Dashboard:
             self.scene.reset_trail()
             self.timing.reset()
         if reset or new_problem:
-            self.scene.set_problem(problem)
+            if info is None:
+                self.scene.set_problem(problem)
+            else:
+                self.scene.set_problem(problem, info.path, info.safety_radii)
             self._catalogue = Catalogue.of(info)
             self.graph.set_problem(self.scene.body, self._catalogue)
             self._show_state_plots(problem)

@@ -51,19 +51,22 @@ def initial_position(problem: Problem) -> np.ndarray | None:
     return np.array(wire, dtype=float)
 
 
-def scene_points(problem: Problem, z_range: tuple[float, float] = (0.0, 3.0)) -> np.ndarray:
-    """(n, 3) points whose bounding box holds everything the file places in the scene."""
-    from service.lint import reference_path, safety_radii
-
+def scene_points(
+    problem: Problem,
+    path: list[list[float]],
+    radii: dict[str, float],
+    z_range: tuple[float, float] = (0.0, 3.0),
+) -> np.ndarray:
+    """(n, 3) points whose bounding box holds everything the file places in the scene; `path`
+    and `radii` as ProblemInfo carries them (the reference path's [t, position...] samples,
+    the obstacles' safety radii)."""
     d = problem.position_dim
     pts: list[np.ndarray] = []
-    path = reference_path(problem)
     if path:
-        pts.append(_lift(np.array([p for _, p in path])))
+        pts.append(_lift(np.array([p[1:] for p in path])))
     x0 = initial_position(problem)
     if x0 is not None:
         pts.append(_lift(x0))
-    radii = safety_radii(problem)
     for o in problem.obstacles:
         r = radii.get(o.name, o.radius)
         c = _lift(np.array(o.center, dtype=float))[0]
@@ -106,6 +109,10 @@ def frame(points: np.ndarray, planar: bool, aspect: float = 1.6) -> Frame:
 
 
 def frame_problem(
-    problem: Problem, planar: bool, z_range: tuple[float, float] = (0.0, 3.0)
+    problem: Problem,
+    path: list[list[float]],
+    radii: dict[str, float],
+    planar: bool,
+    z_range: tuple[float, float] = (0.0, 3.0),
 ) -> Frame:
-    return frame(scene_points(problem, z_range), planar)
+    return frame(scene_points(problem, path, radii, z_range), planar)

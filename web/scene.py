@@ -12,6 +12,7 @@ small property updates that viser coalesces per client if a browser falls behind
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 import viser
@@ -155,7 +156,12 @@ class Scene:
 
     # ------------------------------------------------------------------------------- problem
 
-    def set_problem(self, problem: Problem | None) -> None:
+    def set_problem(
+        self,
+        problem: Problem | None,
+        path: Sequence[Sequence[float]] = (),
+        radii: dict[str, float] | None = None,
+    ) -> None:
         """Draw what the problem file fixes: the geofence (boxes as edges, half-spaces as
         translucent patches around the reference; in 2-D, walls standing on the ground)."""
         self._problem = problem
@@ -178,9 +184,10 @@ class Scene:
             for view in self.obstacles.values():
                 view.remove()
             self.obstacles.clear()  # redrawn at the next plan with the new height
-        self._draw_problem_world(problem)
+        path, radii = list(path), dict(radii or {})
+        self._draw_problem_world(problem, path, radii)
         if problem is not None:
-            self.frame_problem(problem, planar or problem.position_dim == 2)
+            self.frame_problem(problem, path, radii, planar or problem.position_dim == 2)
         if fence is None:
             return
         if isinstance(fence, BoxGeofence):
@@ -208,18 +215,16 @@ class Scene:
                 )
             )
 
-    def _draw_problem_world(self, problem: Problem | None) -> None:
+    def _draw_problem_world(
+        self, problem: Problem | None, path: list[list[float]], radii: dict[str, float]
+    ) -> None:
         """Before any plan: the reference path over its duration and every obstacle where the
         file puts it at t = 0 (each plan then moves them to the service's prediction)."""
-        from service.lint import reference_path, safety_radii
-
-        path = reference_path(problem) if problem is not None else []
-        self.path.visible = len(path) >= 2
+        self.path.visible = problem is not None and len(path) >= 2
         if self.path.visible:
-            self.path.points = polyline(lift(np.array([p for _, p in path])))
+            self.path.points = polyline(lift(np.array([p[1:] for p in path])))
         if problem is None:
             return
-        radii = safety_radii(problem)
         self._update_obstacles(
             [
                 ObstaclePrediction(
@@ -233,10 +238,12 @@ class Scene:
             ]
         )
 
-    def frame_problem(self, problem: Problem, planar: bool) -> None:
+    def frame_problem(
+        self, problem: Problem, path: list[list[float]], radii: dict[str, float], planar: bool
+    ) -> None:
         """Camera and grid on what the file places (web.framing): for browsers that connect
         later (the initial camera) and for those already looking."""
-        f = frame_problem(problem, planar, self._z_range)
+        f = frame_problem(problem, path, radii, planar, self._z_range)
         self.framed = f
         self.grid.remove()
         self.grid = self.server.scene.add_grid(

@@ -35,6 +35,7 @@ from schemas.problem import Problem
 from service.catalogue import catalogue, catalogue_id
 from service.errors import InputError
 from service.fleet.slots import neighbourhood_for, write_slots
+from service.lint import path_samples, safety_radii
 from service.server.codec import construct
 from service.server.limits import Limits
 from service.server.precompile import precompile
@@ -152,6 +153,8 @@ class Instance:
             factors=list(solver.factor_names),
             catalogue=entries,
             catalogue_id=catalogue_id(yaml_text, entries),
+            path=path_samples(problem),
+            safety_radii=safety_radii(problem),
         )
 
     @property

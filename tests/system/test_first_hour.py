@@ -161,13 +161,14 @@ def test_a_solve_query_is_published_as_a_plan() -> None:
 def test_the_dashboard_scene_shows_the_problem_before_any_plan() -> None:
     import viser
 
+    from service.lint import path_samples, safety_radii
     from web.scene import Scene
 
     problem = Problem.model_validate(yaml.safe_load(open(ROOT / "problems/multi_obstacle.yaml")))
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         scene = Scene(server)
-        scene.set_problem(problem)
+        scene.set_problem(problem, path_samples(problem), safety_radii(problem))
         assert set(scene.obstacles) == {o.name for o in problem.obstacles}
         assert scene.path.visible and len(scene.path.points) > 10
         assert scene.fence.visible

@@ -564,7 +564,7 @@ def test_rover_is_drawn_on_the_ground(solved, server):
 
     problem, plan, info = solved["rover"]
     scene = Scene(server)
-    scene.set_problem(problem)
+    scene.set_problem(problem, info.path, info.safety_radii)
     graph = GraphView(server, lambda kind: True)
     graph.set_problem(scene.body, Catalogue.of(info))
     scene.update(plan, None, {0})
@@ -602,7 +602,7 @@ def test_no_position_model_plots_states_and_draws_no_path(solved, server):
     problem, plan, info = solved["cartpole"]
     assert problem.position is None
     scene = Scene(server)
-    scene.set_problem(problem)
+    scene.set_problem(problem, info.path, info.safety_radii)
     scene.update(plan, None, set())
     assert not scene.predicted.visible and not scene.reference.visible
     assert not scene.vehicle.visible and not scene.trail.visible

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from schemas.load import load_problem
+from service.lint import path_samples, safety_radii
 from web.framing import FOV, frame, frame_problem, scene_points
 
 
@@ -25,7 +26,7 @@ def _sees(f, p: np.ndarray, aspect: float = 1.6) -> bool:
 
 def test_the_boat_ten_metres_out_is_framed_with_its_buoys() -> None:
     boat = load_problem("problems/boat.yaml")
-    f = frame_problem(boat, planar=True)
+    f = frame_problem(boat, path_samples(boat), safety_radii(boat), planar=True)
     assert np.linalg.norm(f.look_at[:2] - [11.0, 4.5]) < 2.0  # not the origin
     for o in boat.obstacles:
         assert _sees(f, np.array([*o.center, 0.25]))
@@ -38,7 +39,7 @@ def test_the_boat_ten_metres_out_is_framed_with_its_buoys() -> None:
 def test_every_point_of_each_shipped_scene_is_in_view() -> None:
     for name in ("circle", "car", "rover", "multi_obstacle", "boat", "figure_eight"):
         p = load_problem(f"problems/{name}.yaml")
-        pts = scene_points(p)
+        pts = scene_points(p, path_samples(p), safety_radii(p))
         f = frame(pts, planar=p.position_dim == 2)
         assert all(_sees(f, q) for q in pts), name
 
