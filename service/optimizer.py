@@ -18,7 +18,7 @@ from schemas.problem import Solver as SolverSettings
 from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem, HeldStep
 from service.merit import Merit
-from service.realtime_iteration import Prepared, PriorRows
+from service.realtime_iteration import RealTimeIteration
 from service.riccati import Riccati
 from service.step_rules import Damping, LineSearch, Move
 
@@ -68,8 +68,6 @@ class Optimizer:
         self.unit = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self.dims.values())}
         self.timings = dict.fromkeys(PHASES, 0.0)  # seconds in the last run, per phase
         self._initial_columns: tuple | None = None
-        self.prepared: Prepared | None = None  # real-time iteration: see prepare()
-        self._prior: PriorRows | None = None
         # what the line search compares: the cost and an exact penalty on the dynamics defect
         self.merit = Merit(compiled, cfg.dynamics_tolerance)
         self.rule: LineSearch | Damping = (
@@ -80,6 +78,7 @@ class Optimizer:
         self.riccati = None
         if compiled.program.chain is not None:
             self.riccati = Riccati(compiled, retries=isinstance(self.rule, Damping))
+        self.rti = RealTimeIteration(self)  # acados' RTI: prepare() and the feedback phase
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
     @property
@@ -88,113 +87,12 @@ class Optimizer:
         return self.compiled.held
 
     def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
-        """The preparation phase, before the state arrives. Every iteration but the last is
-        made at the predicted x_0 (acados' advanced-step RTI: realtime mode's first n - 1,
-        converge mode's until converged); then every factor is evaluated and linearised at
-        that point (the shifted warm start itself when n = 1) with the x_0 prior's rows left
-        out, and every variable but x_0's eliminated, so that the feedback phase (the measured
-        x_0 as the prior's target) costs one small elimination and a back-substitution. False
-        where it does not apply (an x_0 prior over more than 3 components; a point that is not
-        finite). Levenberg-Marquardt eliminates the system damped as its next step would be."""
-        self.discard()
-        if self._prior is None:
-            self._prior = PriorRows(self.compiled)
-        prior = self._prior
-        damping = self._exponent()  # Levenberg-Marquardt's, as a plain solve starts from it
-        if self._prepare(initial, columns, prior, damping):
-            return True
-        self._set_exponent(damping)
-        return False
+        """The real-time iteration's preparation phase (RealTimeIteration.prepare)."""
+        return self.rti.prepare(initial, columns)
 
     def discard(self) -> None:
-        """Drop the prepared point, the damping its iterations moved restored, so that the
-        solve that follows is the plain one."""
-        if self.prepared is not None:
-            self._set_exponent(self.prepared.damping)
-        self.prepared = None
-
-    def _exponent(self) -> int:
-        return self.rule.exponent if isinstance(self.rule, Damping) else 0
-
-    def _set_exponent(self, exponent: int) -> None:
-        if isinstance(self.rule, Damping):
-            self.rule.exponent = exponent
-
-    def _prepare(
-        self, initial: gtsam.Values, columns: tuple, prior: PriorRows, damping: int
-    ) -> bool:
-        """prepare()'s work: the iterations ahead, the linearisation, the partial elimination."""
-        self.timings = dict.fromkeys(PHASES, 0.0)
-        self._initial_columns = columns
-        self.merit.reset()
-        cfg = self.cfg
-        ahead = cfg.iterations - 1 if self.realtime else cfg.max_iterations - 1
-        done, values = 0, initial
-        if ahead > 0:
-            # no constraint extras: in realtime mode the multipliers stay as the tick's base
-            # iterations keep them (converge mode updates them at every iteration, as always)
-            run = self._iterate(initial, time.perf_counter(), ahead, False)
-            values, done, error = run.values, run.iterations, run.error
-            if run.status not in ("ok", "converged", "max_iterations"):
-                return False
-            if self.holds is not values:  # a later trial was worse: the kernel holds it
-                error = self.cost(values)
-        else:
-            error = self.cost(values)
-        if not math.isfinite(error):  # the plain solve reports it (diverged)
-            return False
-        prior_error = 0.5 * float(np.sum(np.square(self.compiled.program.residual[prior.rows, 0])))
-        cost, defect = self.merit.at
-        prior.zero()  # the linearisation without the prior; feedback adds it at the new target
-        linear = self._linearize(values, prior=False)
-        rest = None
-        if self.riccati is not None:
-            # the recursion down to V_0 without the prior: the feedback adds it at the new x_0
-            bayes = [g.copy() for g in self.riccati.backward(self.rule.damping)]
-        else:
-            system = linear
-            if isinstance(self.rule, Damping):
-                system = self.rule.damped(linear, self.rule.exponent)
-            try:
-                bayes, rest = system.eliminatePartialSequential(prior.head)
-            except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
-                self.compiled.forget()  # its rows lack the prior: not a point to report from
-                return False
-        point = (cost - prior_error, defect)
-        self.prepared = Prepared(values, point, bayes, rest, done, linear, damping)
-        return True
-
-    def _feedback(self) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
-        """The prepared point's cost and first step under the x_0 target now in the kernel's
-        parameters (the prior's rows from the stage function at the prepared x_0), and the
-        whole linearised graph there (prior included) for any later step from that point."""
-        prep, prior = self.prepared, self._prior
-        assert prep is not None and prior is not None
-        self.prepared = None
-        t = time.perf_counter()
-        r, J, error = prior.whitened()
-        self.timings["kernel"] += time.perf_counter() - t
-        t = time.perf_counter()
-        if self.riccati is not None:
-            # the whole linearised system gets the prior's rows (a later step from this point
-            # solves it again); this step uses the prepared gains, which left them out
-            self.riccati.set_prior(prior.rows, r, J)
-            try:
-                delta = self.riccati.forward(prep.bayes, self.rule.damping, (J, r))
-            except RuntimeError:  # a singular stage: the damped step from the whole system
-                delta = self.riccati.solve(1e-3)
-        else:
-            factors = prior.factors(r, J)
-            root = gtsam.GaussianFactorGraph()
-            root.push_back(prep.rest)
-            for factor in factors:
-                root.add(factor)
-            delta = prep.bayes.optimize(root.eliminateSequential(prior.tail).optimize())
-            for factor in factors:
-                prep.linear.add(factor)
-        self.timings["elimination"] += time.perf_counter() - t
-        self.merit.at = (prep.point[0] + error, prep.point[1])
-        return self.merit.of(self.merit.at), delta, prep.linear
+        """Drop a prepared iteration (RealTimeIteration.discard)."""
+        self.rti.discard()
 
     def run(
         self, initial: gtsam.Values | None, start: float, columns: tuple | None = None
@@ -202,13 +100,13 @@ class Optimizer:
         """The optimisation from `initial`; `start` is the tick's start. `columns`, the kernel
         columns and controls `initial` was built from, spare reading them back out of it.
         `initial` None: from the prepared point (prepare())."""
-        self.timings = dict.fromkeys(PHASES, 0.0)
-        self._initial_columns = columns
+        self.begin(columns)
         if initial is None:
-            assert self.prepared is not None
-            initial, done = self.prepared.values, self.prepared.done
+            prepared = self.rti.prepared
+            assert prepared is not None
+            initial, done = prepared.values, prepared.done
             try:
-                first = self._feedback()
+                first = self.rti.feedback()
             except RuntimeError as e:  # even the damped step is singular: no plan from here
                 reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
                 return Outcome(initial, "diverged", done, f"linear solve failed: {reason}")
@@ -218,6 +116,12 @@ class Optimizer:
         self.discard()
         self.merit.reset()
         return self._optimise(initial, start)
+
+    def begin(self, columns: tuple | None) -> None:
+        """A run (or a preparation) starts: its phase timings zeroed; `columns`, the kernel
+        columns and controls its initial point was built from (its first cost reads them)."""
+        self.timings = dict.fromkeys(PHASES, 0.0)
+        self._initial_columns = columns
 
     def cost(self, values: gtsam.Values) -> float:
         """Cost at `values` from one kernel call; the kernel's buffers then hold `values`."""

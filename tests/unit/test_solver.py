@@ -265,7 +265,7 @@ def test_the_preparation_makes_every_iteration_but_the_last_at_the_predicted_sta
     the feedback phase is one step (and its line search); the tick still reports n."""
     a, _, state, t = _twins(circle)
     assert a.prepare(t)
-    assert a._optimizer.prepared.done == circle.solver.iterations - 1 == 1
+    assert a._optimizer.rti.prepared.done == circle.solver.iterations - 1 == 1
     sol = a.solve(state, t)
     assert sol.status == "ok" and sol.iterations == circle.solver.iterations
     assert a.timings["linearize"] == 0.0  # the feedback phase linearised nothing
@@ -278,7 +278,7 @@ def test_a_prepared_converge_solve_reaches_the_plain_solves_optimum() -> None:
     problem = load_problem("problems/cartpole.yaml")
     a, b, state, t = _twins(problem)
     assert a.prepare(t)
-    assert a._optimizer.prepared.done >= 1
+    assert a._optimizer.rti.prepared.done >= 1
     sol_a, sol_b = a.solve(state, t), b.solve(state, t)
     assert sol_a.status == sol_b.status == "converged"
     tolerance = problem.solver.relative_tolerance
@@ -294,8 +294,8 @@ def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle
     opt, compiled = a._optimizer, a.compiled
     moved = {**state, "p": list(np.add(state["p"], [0.03, -0.02, 0.01]))}
     parameters.set_targets(a.program, a.manifolds, parse_state(circle, moved), None, None)
-    values = opt.prepared.values
-    _, held, _ = opt._feedback()
+    values = opt.rti.prepared.values
+    _, held, _ = opt.rti.feedback()
     step = held.flat() if isinstance(held, HeldStep) else held
     a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
     # the chain solver's iterates are kernel points: gtsam's Values of the same point
