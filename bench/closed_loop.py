@@ -189,11 +189,8 @@ class ConstraintFigures:
                     self.first_hard.add(name)
                 else:
                     self.first[name] = float(np.max(sigma[sl]))
-        self.bounds = [
-            (name, np.array(c.min if c.min else [-np.inf] * c.dim, float),
-             np.array(c.max if c.max else [np.inf] * c.dim, float))
-            for name, c in problem.controls.items()
-        ]  # fmt: skip
+        lo, hi = np.array(problem.control_box(), dtype=float)
+        self.bounds = [(name, lo[sl], hi[sl]) for name, sl in problem.control_slices().items()]
 
     def __call__(self, sol: Solution) -> dict:
         barrier = max((sol.residuals.get(n, 0.0) * s for n, s in self.first.items()), default=0.0)

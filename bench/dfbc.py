@@ -36,9 +36,7 @@ class Dfbc:
         self.g = problem.model.gravity
         self.drag = np.array(problem.model.drag, float)
         self.kp, self.kv, self.kr = np.array(kp), np.array(kv), kr
-        lo = np.concatenate([c.min or [-np.inf] * c.dim for c in problem.controls.values()])
-        hi = np.concatenate([c.max or [np.inf] * c.dim for c in problem.controls.values()])
-        self.lo, self.hi = np.asarray(lo, float), np.asarray(hi, float)
+        self.lo, self.hi = np.array(problem.control_box(), dtype=float)
 
     def control(self, state: dict[str, list[float]], t: float) -> np.ndarray:
         R = quat_to_matrix(state["R"])

@@ -402,6 +402,24 @@ class Problem(Strict):
     def control_dim(self) -> int:
         return sum(c.dim for c in self.controls.values())
 
+    def control_slices(self) -> dict[str, slice]:
+        """Each control's elements in the stacked control vector (the file's order)."""
+        out, at = {}, 0
+        for name, c in self.controls.items():
+            out[name] = slice(at, at + c.dim)
+            at += c.dim
+        return out
+
+    def control_box(self) -> tuple[list[float], list[float]]:
+        """The stacked control vector's bounds per element: the file's min and max, -inf and
+        inf where it gives none (the one place that unpacks them)."""
+        lo: list[float] = []
+        hi: list[float] = []
+        for c in self.controls.values():
+            lo += list(c.min) if c.min else [float("-inf")] * c.dim
+            hi += list(c.max) if c.max else [float("inf")] * c.dim
+        return lo, hi
+
     def factor(self, kind: str) -> Any:
         return next((f for f in self.factors if f.type == kind), None)
 

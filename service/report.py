@@ -87,8 +87,7 @@ class Reporter:
         self.box = None  # hard control bounds: (lo, hi) as m x 1 columns
         bounds = problem.factor("control_bounds")
         if bounds is not None and bounds.hard:
-            lo = [x for c in problem.controls.values() for x in (c.min or [-np.inf] * c.dim)]
-            hi = [x for c in problem.controls.values() for x in (c.max or [np.inf] * c.dim)]
+            lo, hi = problem.control_box()
             self.box = (np.array(lo, float)[:, None], np.array(hi, float)[:, None])
         self.margins: dict[str, float] = {}  # per obstacle, the largest margin a CBF keeps
         for fam in program.families:

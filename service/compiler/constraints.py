@@ -70,18 +70,8 @@ class ConstraintFamilies(FamilyBuilder):
     def control_bounds(self, spec: ControlBoundsFactor) -> Family:
         cols, u, t = self._step_symbols()
         m = self.model.m
-        lo = np.concatenate(
-            [
-                np.array(c.min, float) if c.min else np.full(c.dim, -BIG)
-                for c in self.problem.controls.values()
-            ]
-        )
-        hi = np.concatenate(
-            [
-                np.array(c.max, float) if c.max else np.full(c.dim, BIG)
-                for c in self.problem.controls.values()
-            ]
-        )
+        # an absent bound as ±BIG: finite, so no inf * 0 reaches a Jacobian
+        lo, hi = np.clip(np.array(self.problem.control_box(), dtype=float), -BIG, BIG)
         steps = range(0, self.N)
         if not spec.hard:
             # soft: one row per control element (at most one side is ever active)

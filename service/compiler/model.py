@@ -28,12 +28,8 @@ class SymbolicModel:
             n: table(n, tab.method, tab.x, tab.values) for n, tab in problem.tables.items()
         }
         self.nodes = {c: ex.parse(spec.dynamics[c]) for c in problem.state}
-        self.control_slices: dict[str, slice] = {}
-        i = 0
-        for name, c in problem.controls.items():
-            self.control_slices[name] = slice(i, i + c.dim)
-            i += c.dim
-        self.m = i
+        self.control_slices: dict[str, slice] = problem.control_slices()
+        self.m = problem.control_dim
         self.position = problem.position
         # position/velocity pairs (p: v with both R<n>): eq. (10) integrates them second order
         self.pairs: dict[str, str] = {}

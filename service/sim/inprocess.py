@@ -218,8 +218,6 @@ def _neutral(problem: Problem) -> np.ndarray:
     out = []
     for c in problem.controls.values():
         ref = getattr(c, "reference", None)
-        v = np.asarray(ref if ref is not None else [0.0] * c.dim, dtype=float)
-        lo = np.asarray(c.min, dtype=float) if c.min else -np.inf
-        hi = np.asarray(c.max, dtype=float) if c.max else np.inf
-        out.append(np.clip(v, lo, hi))
-    return np.concatenate(out)
+        out.append(np.asarray(ref if ref is not None else [0.0] * c.dim, dtype=float))
+    lo, hi = problem.control_box()
+    return np.clip(np.concatenate(out), lo, hi)

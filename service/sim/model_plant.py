@@ -164,14 +164,9 @@ class Plant:
         self.noise_std = float(noise_std)
         self._rng = np.random.default_rng(seed)
 
-        slices, i = {}, 0
-        lo, hi = [], []
-        for name, spec in problem.controls.items():
-            slices[name] = slice(i, i + spec.dim)
-            i += spec.dim
-            lo += list(spec.min) if spec.min else [-np.inf] * spec.dim
-            hi += list(spec.max) if spec.max else [np.inf] * spec.dim
-        self.m = i
+        slices = problem.control_slices()
+        lo, hi = problem.control_box()
+        self.m = i = problem.control_dim
         self.u_min, self.u_max = np.array(lo, dtype=float), np.array(hi, dtype=float)
         self.steps = 0  # step() calls
         self.clipped = 0  # of them, commands outside the bounds (clipped, as an actuator does)
