@@ -402,6 +402,16 @@ class Problem(Strict):
     def control_dim(self) -> int:
         return sum(c.dim for c in self.controls.values())
 
+    def obstacle_margins(self) -> dict[str, float]:
+        """Per obstacle a cbf/vcbf factor covers: the largest margin covering it (its safety
+        radius is its radius plus this; the kernel, the report and lint read it here)."""
+        out: dict[str, float] = {}
+        for f in self.factors:
+            if isinstance(f, CbfFactor | VcbfFactor):
+                for name in f.obstacles or [o.name for o in self.obstacles]:
+                    out[name] = max(out.get(name, 0.0), f.margin)
+        return out
+
     def control_slices(self) -> dict[str, slice]:
         """Each control's elements in the stacked control vector (the file's order)."""
         out, at = {}, 0

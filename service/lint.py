@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.problem import (
-    CbfFactor,
     CircleReference,
     FigureEightReference,
     GeofenceFactor,
@@ -32,7 +31,6 @@ from schemas.problem import (
     LineReference,
     Problem,
     SetpointReference,
-    VcbfFactor,
     WaypointsReference,
 )
 from schemas.reference import TRANSLATION_REFERENCES
@@ -204,11 +202,7 @@ def _plane(problem: Problem, j: int) -> str:
 # ----------------------------------------------------------------------------- obstacles
 def safety_radii(problem: Problem) -> dict[str, float]:
     """Per obstacle covered by a cbf/vcbf factor: radius + the largest margin covering it."""
-    margins: dict[str, float] = {}
-    for f in problem.factors:
-        if isinstance(f, CbfFactor | VcbfFactor):
-            for name in f.obstacles or [o.name for o in problem.obstacles]:
-                margins[name] = max(margins.get(name, 0.0), f.margin)
+    margins = problem.obstacle_margins()
     return {o.name: o.radius + margins[o.name] for o in problem.obstacles if o.name in margins}
 
 

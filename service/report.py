@@ -89,10 +89,7 @@ class Reporter:
         if bounds is not None and bounds.hard:
             lo, hi = problem.control_box()
             self.box = (np.array(lo, float)[:, None], np.array(hi, float)[:, None])
-        self.margins: dict[str, float] = {}  # per obstacle, the largest margin a CBF keeps
-        for fam in program.families:
-            for name, margin in zip(fam.obstacles, fam.margins, strict=True):
-                self.margins[name] = max(self.margins.get(name, 0.0), margin)
+        self.margins = problem.obstacle_margins()  # per obstacle, the largest a CBF keeps
         self._components = list(problem.state)
         self._control_slices = list(program.model.control_slices.items())
         # the dynamics rows and what takes them back to tangent units (soft: their whitening's
