@@ -31,39 +31,21 @@ class Reporter:
         self.multipliers = multipliers
         self.names = list(compiled.grouped())
         slot = {n: i for i, n in enumerate(self.names)}
-        # every compiled row group's squared norm per step lands on its name's slot, summed in
-        # the order the loop it replaces summed (np.sum of the group's rows copied out: row after
-        # row below 8 rows, pairwise from 8), so to the bit: groups under 8 rows all at once,
-        # gathered into one zero-padded block (depth x group x step, a zero row past the stage
-        # rows pads: x + 0 = x) summed over its outer axis, row after row; larger ones one at a
-        # time as before; then each group's steps picked in group order and added up per name
-        # in one bincount in that order (as np.add.at, one group at a time, would)
-        groups: list[tuple[range, range]] = []
-        index = []
+        # every compiled row of every named group at every step it acts on: its entry of the
+        # squared stage rows (C order) and its name's slot, summed per name in one bincount
+        width = program.N + 1
+        index, gather = [], []
         for i, fam in enumerate(program.families):
             offset = program.offsets[i]
             for template, rows in fam.names:
-                index += [slot[template.format(k=k)] for k in fam.steps]
-                groups.append((range(offset + rows.start, offset + rows.stop), fam.steps))
+                for k in fam.steps:
+                    name = slot[template.format(k=k)]
+                    for row in range(offset + rows.start, offset + rows.stop):
+                        gather.append(row * width + k)
+                        index.append(name)
         self._index = np.array(index, dtype=np.intp)
-        rows_total, width = program.stage_rows, program.N + 1
-        small = [g for g, (rows, _) in enumerate(groups) if len(rows) < 8]
-        depth = max((len(groups[g][0]) for g in small), default=0)
-        self._small = np.array(small, dtype=np.intp)
-        self._small_rows = np.full((depth, len(small)), rows_total, dtype=np.intp)
-        for j, g in enumerate(small):
-            rows = groups[g][0]
-            self._small_rows[: len(rows), j] = rows
-        self._large = [
-            (g, slice(rows.start, rows.stop), np.asarray(steps))
-            for g, (rows, steps) in enumerate(groups)
-            if len(rows) >= 8
-        ]
-        self._gather = np.array(
-            [g * width + k for g, (_, steps) in enumerate(groups) for k in steps], dtype=np.intp
-        )
-        self._sums = np.zeros((len(groups), width))
-        self._w2 = np.zeros((rows_total + 1, width))  # squared stage rows; the last stays zero
+        self._gather = np.array(gather, dtype=np.intp)
+        self._w2 = np.zeros((program.stage_rows, width))  # squared stage rows, C order
         # the C++ factors (control rate, constant weights): their squared whitened errors from
         # the kernel's controls in numpy, not one wrapper call per factor
         native = [slot[f.name] for f in compiled.catalogue if f.family is None]
@@ -134,18 +116,13 @@ class Reporter:
         prog = self.program
         self.compiled.hold(values)
         with np.errstate(over="ignore", invalid="ignore"):  # past float range: named later
-            w = np.square(prog.residual, out=self._w2[:-1])  # whitened stage rows
+            w = np.square(prog.residual, out=self._w2)  # whitened stage rows
             if self.multipliers:
                 # a hard row reports its whitened violation, not its shifted AL row
                 self.multipliers.whitened_violation(w)
-            S = self._sums
-            if self._small.size:
-                S[self._small] = self._w2[self._small_rows].sum(axis=0)
-            for g, rows, steps in self._large:
-                # w[rows][:, steps] exactly: the C-ordered copy numpy sums pairwise (a view,
-                # or np.ix_'s differently laid-out copy, is summed in another order)
-                S[g, steps] = w[rows][:, steps].sum(axis=0)
-            sq = np.bincount(self._index, S.ravel()[self._gather], minlength=len(self.names))
+            sq = np.bincount(
+                self._index, weights=w.ravel()[self._gather], minlength=len(self.names)
+            )
             if self._rate is not None:
                 whiten, inv = self._rate
                 U = prog.controls
