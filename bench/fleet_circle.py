@@ -25,7 +25,15 @@ from service.processes import endpoint, free_port, python_cli
 TEMPLATE = Path(__file__).resolve().parents[1] / "problems" / "fleet" / "rover_a.yaml"
 
 
-def rover(i: int, n: int, radius: float, lane: float, speed: float, slots: int | None) -> dict:
+def rover(
+    i: int,
+    n: int,
+    radius: float,
+    lane: float,
+    speed: float,
+    slots: int | None,
+    hard: bool | None = None,
+) -> dict:
     """Rover i of n: from angle 2 pi i / n on the circle to the opposite point, `lane` m to the
     right of the diameter."""
     data = yaml.safe_load(TEMPLATE.read_text())
@@ -40,6 +48,11 @@ def rover(i: int, n: int, radius: float, lane: float, speed: float, slots: int |
     data["initial_state"] = {"pose": [*start, math.atan2(dy, dx)]}
     if slots is not None:  # another kernel than the 4-rover scenario's
         data["neighbours"]["slots"] = slots
+    if hard is not None:  # the neighbour barriers and the control bounds, hard or soft
+        data["neighbours"]["hard"] = hard
+        for f in data["factors"]:
+            if f["type"] == "control_bounds":
+                f["hard"] = hard
     return data
 
 
@@ -47,19 +60,26 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--vehicles", type=int, default=8)
     p.add_argument("--radius", type=float, default=4.0, help="m")
-    p.add_argument("--lane", type=float, default=0.15, help="m right of each diameter")
+    p.add_argument("--lane", type=float, default=0.25, help="m right of each diameter")
     p.add_argument("--ref-speed", type=float, default=0.7, help="m/s along each line")
     p.add_argument("--duration", type=float, default=20.0, help="simulated s")
     p.add_argument("--speed", type=float, default=1.0, help="simulated s per wall s")
     p.add_argument("--routers", type=int, default=0)
     p.add_argument("--slots", type=int, help="neighbour slots (default the template's, 3)")
     p.add_argument("--no-neighbours", action="store_true")
+    hard = p.add_mutually_exclusive_group()
+    hard.add_argument("--hard", dest="hard", action="store_const", const=True,
+                      help="hard neighbour barriers and control bounds")  # fmt: skip
+    hard.add_argument("--soft", dest="hard", action="store_const", const=False,
+                      help="soft neighbour barriers and control bounds")  # fmt: skip
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="graphmpc-fleet-") as tmp:
         files = []
         for i in range(args.vehicles):
             path = Path(tmp) / f"rover_{i:02d}.yaml"
-            data = rover(i, args.vehicles, args.radius, args.lane, args.ref_speed, args.slots)
+            data = rover(
+                i, args.vehicles, args.radius, args.lane, args.ref_speed, args.slots, args.hard
+            )
             path.write_text(yaml.safe_dump(data, sort_keys=False))
             files.append(str(path))
         summary = Path(tmp) / "summary.json"

@@ -64,10 +64,11 @@ def joint_yaml(linear_solver: str = "auto") -> str:
                         "sigma": term, "steps": "terminal"})  # fmt: skip
         ref_sigma += next(f for f in r["factors"] if f["type"] == "control_reference")["sigma"]
         rate_sigma += next(f for f in r["factors"] if f["type"] == "control_rate")["sigma"]
+    bounds = next(f for f in first["factors"] if f["type"] == "control_bounds")
     factors += [
         {"type": "control_reference", "sigma": ref_sigma},
         {"type": "control_rate", "sigma": rate_sigma},
-        {"type": "control_bounds", "sigma": 0.002},
+        {"type": "control_bounds", "sigma": 0.002, "hard": bounds.get("hard", False)},
     ]
     for a, b in itertools.combinations([r["name"][-1] for r in rovers], 2):
         h = f"{1.0 / safe} - 1 / norm(pose_{a}.t - pose_{b}.t)"

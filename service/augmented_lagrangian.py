@@ -147,6 +147,19 @@ class Multipliers:
         self._new_tick()
         self.write()
 
+    def reset_rows(self, kind: str, rows: list[int]) -> None:
+        """λ = 0, ρ = ρ_0 for the given rows (at every step) of the families of `kind`: a row
+        that now stands for another constraint (a neighbour slot given to another vehicle,
+        service/fleet) starts cold, the others keep theirs."""
+        for f in self.families:
+            if f.kind != kind:
+                continue
+            f.lam[rows] = 0.0
+            f.s[rows] = f.s0[rows]
+            f.last[rows] = np.inf
+            f.violation[rows] = 0.0
+        self.write()
+
     def save(self) -> list[tuple[np.ndarray, ...]]:
         """Copies of every row's λ, ρ and last violation (restore() puts them back)."""
         return [(f.lam.copy(), f.s.copy(), f.last.copy()) for f in self.families]

@@ -198,6 +198,10 @@ class Neighbourhood:
         self._first_use: dict[str, float] = {}
         self.own_shape: Shape | None = None  # this vehicle's position component (slots.py)
         self.last_position: np.ndarray | None = None  # its latest, to order the slots by
+        # which neighbour each compiled slot holds: a neighbour keeps its slot while it is among
+        # the nearest, because a hard slot's multipliers and penalties are that neighbour's
+        self.occupants: list[str | None] = [None] * spec.slots
+        self.reassigned: list[int] = []  # slots the last windows() gave to another neighbour
 
     def matches(self, instance: str) -> bool:
         return instance != self.own and any(
@@ -277,7 +281,12 @@ class Neighbourhood:
     ) -> list[Window | None]:
         """One entry per compiled slot: the nearest neighbours (to own_position, at their first
         window point) as windows, None for an unused slot. A plan that starts ahead of t (by
-        more than FUTURE_SLACK_S: a clock that disagrees) is left out."""
+        more than FUTURE_SLACK_S: a clock that disagrees) is left out.
+
+        A neighbour among the nearest keeps the slot it had (`occupants`); one new to them
+        takes a free slot, nearest first, and that slot is in `reassigned`. A hard barrier's
+        multiplier and penalty belong to the neighbour its slot held: re-sorted every tick, the
+        slots handed one neighbour's multipliers to another (issue 25)."""
         found = []
         for name, plan in self.plans().items():
             if plan.t > t + FUTURE_SLACK_S:
@@ -290,5 +299,13 @@ class Neighbourhood:
         if own_position is not None:
             p = np.asarray(own_position, dtype=float)[: self.d]
             found.sort(key=lambda nw: float(np.linalg.norm(nw[1][0][0] - p)))
-        slots: list[Window | None] = [w for _, w in found[: self.spec.slots]]
-        return slots + [None] * (self.spec.slots - len(slots))
+        nearest = dict(found[: self.spec.slots])
+        before = self.occupants
+        after: list[str | None] = [n if n in nearest else None for n in before]
+        for name in nearest:
+            if name not in after:
+                after[after.index(None)] = name
+        self.occupants = after
+        changed = zip(before, after, strict=True)
+        self.reassigned = [i for i, (a, b) in enumerate(changed) if b is not None and a != b]
+        return [None if n is None else nearest[n] for n in after]

@@ -22,12 +22,14 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from schemas.messages import SolveReply, SolveRequest
 from schemas.problem import HoverReference, LineReference, Problem, WaypointsReference
 
 log = logging.getLogger("graphmpc.fleet")
@@ -209,12 +211,14 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
 
             dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
         sent: dict[tuple[str, float], float] = {}  # (instance, plan t) -> when it was put
+        solves: dict[str, SolveTally] = {}
         for (name, problem, _), svc in zip(problems, services, strict=True):
             inst = svc.instances[name]
+            solves[name] = SolveTally()
             vehicles.append(
                 InProcessVehicle(
                     problem,
-                    inst.claim("sim"),
+                    solves[name].counting(inst.claim("sim")),
                     instance=name,
                     rate_hz=rate,
                     publish=_timed(svc.publisher(name), name, sent),
@@ -253,6 +257,9 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
                     **_latencies("publish_to_use", hood.used, sent),
                 }
         summary = record.summary(hoods)
+        summary["solves"] = {n: tally.summary() for n, tally in solves.items()}
+        summary["failsafes"] = {v.instance: v.failures for v in vehicles}
+        summary["clipped"] = {v.instance: v.plant.clipped for v in vehicles}
         print(
             f"graphmpc run: fleet stopped at t = {record.t:.1f} s; min pairwise distance "
             f"{record.min_distance_m:.3f} m ({' / '.join(record.min_pair or ())} at "
@@ -261,6 +268,12 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             + ", ".join(
                 f"{n} {'-' if a is None else f'{a:.1f} s'}" for n, a in record.arrived_t.items()
             ),
+            flush=True,
+        )
+        violated = sum(t.status.get("constraint_violation", 0) for t in solves.values())
+        print(
+            f"graphmpc run: {record.ticks * len(vehicles)} solves, {violated} "
+            f"constraint_violation, {sum(v.failures for v in vehicles)} failsafe (held) ticks",
             flush=True,
         )
         if args.summary:
@@ -275,6 +288,50 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             svc.close()
         for proc in reversed(routers):
             proc.stop()
+
+
+@dataclass
+class SolveTally:
+    """One vehicle's solves by status, and the worst of what a hard fleet can go wrong by: the
+    plan's dynamics defect and its hard rows' violation (a neighbour barrier that cannot hold)."""
+
+    status: dict[str, int] = field(default_factory=dict)
+    max_defect: float = 0.0
+    max_violation: float = 0.0
+    max_first_violation: float = 0.0  # at step 0: the row the control applied now is held by
+    reasons: dict[str, int] = field(default_factory=dict)  # a constraint_violation's, by kind
+
+    def counting(self, solve: Callable[[SolveRequest], SolveReply]) -> Callable:
+        """`solve`, counted."""
+
+        def counted(request: SolveRequest) -> SolveReply:
+            reply = solve(request)
+            self.status[reply.status] = self.status.get(reply.status, 0) + 1
+            if reply.status == "constraint_violation":
+                for part in reply.message.split("; "):
+                    # "dynamics[3] defect ...", "[hard ]constraints violated beyond 0.001:
+                    # neighbour[0][3] = 0.2, ...": by the kind of its worst row
+                    row = part.rsplit(": ", 1)[-1].split("[", 1)[0]
+                    kind = ("hard " if part.startswith("hard") else "") + row
+                    self.reasons[kind] = self.reasons.get(kind, 0) + 1
+            if reply.dynamics_defect is not None and np.isfinite(reply.dynamics_defect):
+                self.max_defect = max(self.max_defect, float(reply.dynamics_defect))
+            for c in reply.constraints:
+                self.max_violation = max(self.max_violation, float(c.violation))
+                if c.name.endswith("[0]"):
+                    self.max_first_violation = max(self.max_first_violation, float(c.violation))
+            return reply
+
+        return counted
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "status": dict(self.status),
+            "violated": dict(self.reasons),
+            "max_dynamics_defect": self.max_defect,
+            "max_hard_violation": self.max_violation,
+            "max_hard_violation_step0": self.max_first_violation,
+        }
 
 
 def _timed(publish, name: str, sent: dict):  # noqa: ANN001, ANN202

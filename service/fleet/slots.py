@@ -50,3 +50,6 @@ def write_slots(solver: Any, hood: Neighbourhood, t: float, state: Any = None) -
     count = problem.horizon.steps + 1
     windows = hood.windows(float(t), problem.horizon.dt, count, hood.last_position)
     parameters.set_neighbours(solver.program, windows, hood.d)
+    al = getattr(solver, "multipliers", None)
+    if al and hood.reassigned:  # hard slots: a new neighbour starts from lambda 0, rho_0
+        al.reset_rows("neighbour", hood.reassigned)

@@ -53,6 +53,34 @@ def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) ->
     assert all(v["accepted"] == 0 for v in without["neighbours"].values())
 
 
+def test_four_rovers_swap_corners_with_hard_barriers(tmp_path: Path) -> None:
+    # issue 25's goal on the shipped scenario: the four through the centre at once, hard
+    # neighbour barriers (and hard control bounds), 6x real time; measured at real time and 6x:
+    # 0.705-0.754 m, every rover within 0.3 m of its goal at 11.7 s (docs/fleet.md)
+    files = [f"problems/fleet/rover_{n}.yaml" for n in "abcd"]
+    summary = tmp_path / "four.json"
+    cmd = [*python_cli(), "run", *files, "--duration", "12", "--speed", "6", "--no-dashboard"]
+    cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    code, out, err = finish(proc, 90)
+    assert code == 0, err[-3000:]
+    spec = load_problem(files[0]).neighbours
+    assert spec is not None and spec.hard
+    fleet = json.loads(summary.read_text())
+    assert fleet["min_distance_m"] >= spec.safe_distance - 0.05, fleet["min_distance_m"]
+    assert fleet["contacts"] == 0
+    late = {n: t for n, t in fleet["arrived_t"].items() if t is None or t > 12.0}
+    assert not late, late  # every rover within 0.3 m of its goal by 12 s
+    assert set(fleet["failsafes"].values()) == {0}  # every tick's solve was flown
+    for name, solves in fleet["solves"].items():
+        assert set(solves["status"]) <= {"ok", "constraint_violation"}, solves
+        assert solves["max_dynamics_defect"] < 0.05, solves  # plans a rover can drive
+        hood = fleet["neighbours"][name]
+        assert hood["accepted"] > 0 and not hood["rejected"], hood  # no implausible plan
+
+
 def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
     from schemas.load import parse_problem
     from service.server import Service

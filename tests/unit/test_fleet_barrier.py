@@ -3,6 +3,7 @@ written per tick as kernel parameters, an off slot exactly zero, an on slot kept
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -90,3 +91,47 @@ def test_off_slots_add_nothing_and_an_on_slot_keeps_its_distance(solver: Solver)
     assert _gap(solve([None] * slots), centre) == pytest.approx(_gap(free, centre), abs=1e-9)
     with pytest.raises(ValueError, match="3 neighbour slots, 1 windows"):
         parameters.set_neighbours(solver.program, [None], d)
+
+
+def test_a_hard_slot_keeps_its_neighbour_and_one_given_to_another_starts_cold(
+    solver: Solver,
+) -> None:
+    from service.fleet.neighbours import Shape
+    from service.fleet.slots import neighbourhood_for, write_slots
+
+    p = solver.problem
+    assert p.neighbours is not None and p.neighbours.hard
+    hood = neighbourhood_for("fleet_rover_a", p)
+    assert hood is not None
+    x0 = np.array(p.initial_state["pose"][:2])
+    heading = p.initial_state["pose"][2]
+    ahead = np.array([np.cos(heading), np.sin(heading)])
+
+    def stand(name: str, metres: float) -> None:  # a neighbour standing on a's line
+        hood.set_shape(name, Shape.of(p))
+        pose = [*(x0 + metres * ahead).tolist(), 0.0]
+        plan = {"t": 0.0, "status": "ok", "states": [{"pose": pose}] * (p.horizon.steps + 1)}
+        assert hood.offer(name, json.dumps(plan))
+
+    for name, metres in [("fleet_rover_b", 1.2), ("fleet_rover_c", 4.0), ("fleet_rover_d", 5.0)]:
+        stand(name, metres)
+    stand("fleet_rover_e", 8.0)  # a fourth: beyond the three slots
+    state = dict(p.initial_state)
+    solver.reset()
+    write_slots(solver, hood, 0.0, state)
+    assert hood.occupants == ["fleet_rover_b", "fleet_rover_c", "fleet_rover_d"]
+    assert hood.reassigned == [0, 1, 2]
+    solver.solve(state, 0.0)
+    rows = next(f for f in solver.multipliers.families if f.kind == "neighbour")
+    assert rows.lam[0].max() > 0.0  # b, on the line, holds the plan back
+    rows.lam[2] = 1.0  # as if d's barrier had been active too
+    kept = rows.lam[0].copy()
+    # e comes nearer than c and d: it takes d's slot (b and c keep theirs, whatever the order)
+    stand("fleet_rover_e", 3.0)
+    write_slots(solver, hood, 0.0, state)
+    assert hood.occupants == ["fleet_rover_b", "fleet_rover_c", "fleet_rover_e"]
+    assert hood.reassigned == [2]
+    assert np.array_equal(rows.lam[0], kept)  # b's multipliers are still b's
+    assert np.all(rows.lam[2] == 0.0) and np.array_equal(
+        rows.s[2], np.broadcast_to(rows.s0[2], rows.s[2].shape)
+    )

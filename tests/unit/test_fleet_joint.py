@@ -15,3 +15,6 @@ def test_the_joint_problem_is_a_valid_problem_of_every_rover_and_pair() -> None:
     assert all(f.h.startswith(f"{1 / 0.7} - 1 / norm(") for f in p.factors if f.type == "barrier")
     lines = [f for f in p.factors if f.type == "expression"]
     assert len(lines) == 8 and sum(f.steps == "terminal" for f in lines) == 4
+    # hard as the rovers' files declare: the pairwise barriers and the control bounds
+    hard = {f.type: f.hard for f in p.factors if f.type in ("barrier", "control_bounds")}
+    assert hard == {"barrier": True, "control_bounds": True}
