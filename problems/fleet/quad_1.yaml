@@ -16,7 +16,7 @@ factors:
   - {type: terminal, sigma: {R: 0.3, p: 0.1, v: 0.3}}
   - {type: control_reference, sigma: [1.0, 1.0, 1.0, 2.0]}
   - {type: control_rate, sigma: [0.5, 0.5, 0.5, 1.0]}
-  - {type: control_bounds, sigma: 0.01}
+  - {type: control_bounds, sigma: 0.01, hard: true}
 neighbours:
   instances: ["fleet_quad_*"]
   slots: 7
@@ -24,7 +24,8 @@ neighbours:
   margin: 0.1
   alpha: 2.0
   gamma: 0.3           # the velocity-extended barrier (the velocity is a state)
-  sigma: 0.02
+  sigma: 0.02          # of each row: no effect on the plan, hard
+  hard: true           # held by the augmented Lagrangian (docs/constraints.md)
   stale_after: 0.5
   speed_bound: 4.0     # m/s
   drop_after: 1.0

@@ -36,4 +36,6 @@ neighbours:
   drop_after: 1.0      # s without a liveliness token
 initial_state:
   pose: [-3.177, 2.823, -0.785398]
-solver: {type: gauss_newton, mode: realtime, iterations: 3}
+# up to 50 more iterations while a hard row is violated (default 20: at the meeting, 1-14
+# ticks a run ended `constraint_violation`, some plans leaning on v <= 1 beyond speed_bound)
+solver: {type: gauss_newton, mode: realtime, iterations: 3, constraint_iterations: 50}

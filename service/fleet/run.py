@@ -58,6 +58,7 @@ class FleetRecord:
     wall_s: float = 0.0  # the flight's wall time: t / wall_s is the real-time factor reached
     ticks: int = 0
     late: int = 0
+    undelivered: int = 0  # rounds whose plans had not all been heard within a control period
     min_distance_m: float = float("inf")
     min_pair: tuple[str, str] | None = None
     min_t: float | None = None
@@ -103,6 +104,7 @@ class FleetRecord:
             "wall_s": round(self.wall_s, 3),
             "ticks": self.ticks,
             "late_rounds": self.late,
+            "undelivered_rounds": self.undelivered,
             "min_distance_m": self.min_distance_m,
             "min_pair": list(self.min_pair) if self.min_pair else None,
             "min_t": self.min_t,
@@ -242,7 +244,18 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
             flush=True,
         )
-        code = _fly(vehicles, record, goals, rate, speed, args.duration, stop, StatusLine)
+        hoods_of = (
+            []
+            if args.no_neighbours
+            else [
+                (svc.instances[n].neighbours, n)
+                for (n, _, _), svc in zip(problems, services, strict=True)
+            ]
+        )
+        delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
+        code = _fly(
+            vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
+        )
         hoods = {}
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
@@ -380,10 +393,34 @@ def _start_routers(n: int, first: str, scheme: str, secure, out: list) -> list[s
     return routes
 
 
-def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> int:  # noqa: ANN001
+def _delivered(hoods: list, names: list[str], sent: dict) -> Callable[[float], bool]:
+    """Whether every plan the vehicles put at plan time t is believed by every neighbour that
+    listens for it."""
+
+    def check(t: float) -> bool:
+        key_t = round(t, 6)
+        for hood, own in hoods:
+            believed = hood.plans()
+            for other in names:
+                if other == own or not hood.matches(other) or (other, key_t) not in sent:
+                    continue
+                plan = believed.get(other)
+                if plan is None or plan.t < t - 1e-9:  # (a refused plan: the wait times out)
+                    return False
+        return True
+
+    return check
+
+
+def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line, delivered) -> int:  # noqa: ANN001
     """Tick every vehicle each period (of simulated time, `speed` times faster than the wall)
     until `duration` simulated seconds or Ctrl-C; a round that overruns its period slows the
-    simulation (counted late), as the in-process vehicle does alone."""
+    simulation (counted late), as the in-process vehicle does alone. Faster than real time, a
+    round also waits, up to one control period of wall time from its start, until every plan
+    of the round has reached its neighbours (`delivered`): so `--speed` does not multiply the
+    network's delay in simulated time (a 100 ms stall of Zenoh under load is 0.6 s at 6x, and
+    a plan that old misleads: measured 0.562 m against 0.72-0.76 m). At real time the round
+    never waits beyond its period either way; rounds not delivered in time are counted."""
     period = 1.0 / rate
     wall = period / speed
     line = status_line(sys.stdout)
@@ -391,11 +428,17 @@ def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> i
     next_t = start
     try:
         while not stop.is_set():
+            round_start, t_round = time.monotonic(), vehicles[0].sim_time
             for v in vehicles:
                 t0 = time.perf_counter()
                 v.tick()
                 record.tick_ms.append((time.perf_counter() - t0) * 1e3)
             record.ticks += 1
+            while not delivered(t_round):
+                if time.monotonic() - round_start >= period:
+                    record.undelivered += 1
+                    break
+                time.sleep(0.0005)
             positions = []
             for v in vehicles:
                 with v.lock:
