@@ -183,3 +183,19 @@ def test_a_plan_ahead_of_this_clock_is_left_out_not_counted() -> None:
     assert hood.windows(4.0, 0.1, 3) == [None, None]  # 1 s ahead
     assert hood.windows(4.9, 0.1, 3)[0] is not None  # within FUTURE_SLACK_S
     assert not hood.rejected
+
+
+def test_a_fleet_round_is_delivered_once_every_listener_believes_its_plans() -> None:
+    from service.fleet.run import _delivered
+
+    hood = Neighbourhood(SPEC, "rover_a", 2)
+    hood.set_shape("rover_b", SE2)
+    names = ["rover_a", "rover_b", "car"]  # car: not a neighbour of rover_a
+    sent = {("rover_a", 1.0): 0.0, ("rover_b", 1.0): 0.0, ("car", 1.0): 0.0}
+    delivered = _delivered([(hood, "rover_a")], names, sent)
+    assert not delivered(1.0)  # rover_b's plan of t = 1 not heard yet
+    hood.offer("rover_b", plan_json(0.9, [0.0, 0.0]))
+    assert not delivered(1.0)  # an older one is not this round's
+    hood.offer("rover_b", plan_json(1.0, [0.0, 0.0]))
+    assert delivered(1.0)
+    assert delivered(1.1)  # nobody put a plan at t = 1.1: nothing to wait for
