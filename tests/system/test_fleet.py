@@ -53,6 +53,9 @@ def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) ->
     assert all(v["accepted"] == 0 for v in without["neighbours"].values())
 
 
+# slow: 6.4-8.5 s alone but 9.6-10.8 s beside another test (four services, 120 rounds of four
+# solves); the fast variant with hard barriers is the two-rover swap above
+@pytest.mark.slow
 def test_four_rovers_swap_corners_with_hard_barriers(tmp_path: Path) -> None:
     # issue 25's goal on the shipped scenario: the four through the centre at once, hard
     # neighbour barriers (and hard control bounds), 6x real time; measured at real time and 6x:
