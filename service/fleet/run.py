@@ -22,12 +22,14 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from schemas.messages import SolveReply, SolveRequest
 from schemas.problem import HoverReference, LineReference, Problem, WaypointsReference
 
 log = logging.getLogger("graphmpc.fleet")
@@ -56,6 +58,7 @@ class FleetRecord:
     wall_s: float = 0.0  # the flight's wall time: t / wall_s is the real-time factor reached
     ticks: int = 0
     late: int = 0
+    undelivered: int = 0  # rounds whose plans had not all been heard within a control period
     min_distance_m: float = float("inf")
     min_pair: tuple[str, str] | None = None
     min_t: float | None = None
@@ -101,6 +104,7 @@ class FleetRecord:
             "wall_s": round(self.wall_s, 3),
             "ticks": self.ticks,
             "late_rounds": self.late,
+            "undelivered_rounds": self.undelivered,
             "min_distance_m": self.min_distance_m,
             "min_pair": list(self.min_pair) if self.min_pair else None,
             "min_t": self.min_t,
@@ -209,12 +213,14 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
 
             dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
         sent: dict[tuple[str, float], float] = {}  # (instance, plan t) -> when it was put
+        solves: dict[str, SolveTally] = {}
         for (name, problem, _), svc in zip(problems, services, strict=True):
             inst = svc.instances[name]
+            solves[name] = SolveTally()
             vehicles.append(
                 InProcessVehicle(
                     problem,
-                    inst.claim("sim"),
+                    solves[name].counting(inst.claim("sim")),
                     instance=name,
                     rate_hz=rate,
                     publish=_timed(svc.publisher(name), name, sent),
@@ -238,7 +244,18 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
             flush=True,
         )
-        code = _fly(vehicles, record, goals, rate, speed, args.duration, stop, StatusLine)
+        hoods_of = (
+            []
+            if args.no_neighbours
+            else [
+                (svc.instances[n].neighbours, n)
+                for (n, _, _), svc in zip(problems, services, strict=True)
+            ]
+        )
+        delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
+        code = _fly(
+            vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
+        )
         hoods = {}
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
@@ -253,6 +270,9 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
                     **_latencies("publish_to_use", hood.used, sent),
                 }
         summary = record.summary(hoods)
+        summary["solves"] = {n: tally.summary() for n, tally in solves.items()}
+        summary["failsafes"] = {v.instance: v.failures for v in vehicles}
+        summary["clipped"] = {v.instance: v.plant.clipped for v in vehicles}
         print(
             f"graphmpc run: fleet stopped at t = {record.t:.1f} s; min pairwise distance "
             f"{record.min_distance_m:.3f} m ({' / '.join(record.min_pair or ())} at "
@@ -261,6 +281,12 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             + ", ".join(
                 f"{n} {'-' if a is None else f'{a:.1f} s'}" for n, a in record.arrived_t.items()
             ),
+            flush=True,
+        )
+        violated = sum(t.status.get("constraint_violation", 0) for t in solves.values())
+        print(
+            f"graphmpc run: {record.ticks * len(vehicles)} solves, {violated} "
+            f"constraint_violation, {sum(v.failures for v in vehicles)} failsafe (held) ticks",
             flush=True,
         )
         if args.summary:
@@ -275,6 +301,50 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             svc.close()
         for proc in reversed(routers):
             proc.stop()
+
+
+@dataclass
+class SolveTally:
+    """One vehicle's solves by status, and the worst of what a hard fleet can go wrong by: the
+    plan's dynamics defect and its hard rows' violation (a neighbour barrier that cannot hold)."""
+
+    status: dict[str, int] = field(default_factory=dict)
+    max_defect: float = 0.0
+    max_violation: float = 0.0
+    max_first_violation: float = 0.0  # at step 0: the row the control applied now is held by
+    reasons: dict[str, int] = field(default_factory=dict)  # a constraint_violation's, by kind
+
+    def counting(self, solve: Callable[[SolveRequest], SolveReply]) -> Callable:
+        """`solve`, counted."""
+
+        def counted(request: SolveRequest) -> SolveReply:
+            reply = solve(request)
+            self.status[reply.status] = self.status.get(reply.status, 0) + 1
+            if reply.status == "constraint_violation":
+                for part in reply.message.split("; "):
+                    # "dynamics[3] defect ...", "[hard ]constraints violated beyond 0.001:
+                    # neighbour[0][3] = 0.2, ...": by the kind of its worst row
+                    row = part.rsplit(": ", 1)[-1].split("[", 1)[0]
+                    kind = ("hard " if part.startswith("hard") else "") + row
+                    self.reasons[kind] = self.reasons.get(kind, 0) + 1
+            if reply.dynamics_defect is not None and np.isfinite(reply.dynamics_defect):
+                self.max_defect = max(self.max_defect, float(reply.dynamics_defect))
+            for c in reply.constraints:
+                self.max_violation = max(self.max_violation, float(c.violation))
+                if c.name.endswith("[0]"):
+                    self.max_first_violation = max(self.max_first_violation, float(c.violation))
+            return reply
+
+        return counted
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "status": dict(self.status),
+            "violated": dict(self.reasons),
+            "max_dynamics_defect": self.max_defect,
+            "max_hard_violation": self.max_violation,
+            "max_hard_violation_step0": self.max_first_violation,
+        }
 
 
 def _timed(publish, name: str, sent: dict):  # noqa: ANN001, ANN202
@@ -323,10 +393,34 @@ def _start_routers(n: int, first: str, scheme: str, secure, out: list) -> list[s
     return routes
 
 
-def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> int:  # noqa: ANN001
+def _delivered(hoods: list, names: list[str], sent: dict) -> Callable[[float], bool]:
+    """Whether every plan the vehicles put at plan time t is believed by every neighbour that
+    listens for it."""
+
+    def check(t: float) -> bool:
+        key_t = round(t, 6)
+        for hood, own in hoods:
+            believed = hood.plans()
+            for other in names:
+                if other == own or not hood.matches(other) or (other, key_t) not in sent:
+                    continue
+                plan = believed.get(other)
+                if plan is None or plan.t < t - 1e-9:  # (a refused plan: the wait times out)
+                    return False
+        return True
+
+    return check
+
+
+def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line, delivered) -> int:  # noqa: ANN001
     """Tick every vehicle each period (of simulated time, `speed` times faster than the wall)
     until `duration` simulated seconds or Ctrl-C; a round that overruns its period slows the
-    simulation (counted late), as the in-process vehicle does alone."""
+    simulation (counted late), as the in-process vehicle does alone. Faster than real time, a
+    round also waits, up to one control period of wall time from its start, until every plan
+    of the round has reached its neighbours (`delivered`): so `--speed` does not multiply the
+    network's delay in simulated time (a 100 ms stall of Zenoh under load is 0.6 s at 6x, and
+    a plan that old misleads: measured 0.562 m against 0.72-0.76 m). At real time the round
+    never waits beyond its period either way; rounds not delivered in time are counted."""
     period = 1.0 / rate
     wall = period / speed
     line = status_line(sys.stdout)
@@ -334,11 +428,17 @@ def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line) -> i
     next_t = start
     try:
         while not stop.is_set():
+            round_start, t_round = time.monotonic(), vehicles[0].sim_time
             for v in vehicles:
                 t0 = time.perf_counter()
                 v.tick()
                 record.tick_ms.append((time.perf_counter() - t0) * 1e3)
             record.ticks += 1
+            while not delivered(t_round):
+                if time.monotonic() - round_start >= period:
+                    record.undelivered += 1
+                    break
+                time.sleep(0.0005)
             positions = []
             for v in vehicles:
                 with v.lock:
