@@ -298,8 +298,15 @@ class Client:
         if payload is not None:
             kwargs |= {"payload": payload, "encoding": JSON}
         unknown: GraphmpcError | None = None
+        # Zenoh's own timer may fire late on a loaded machine: a reply after the timeout is a
+        # timeout all the same (the timeout is the caller's contract, not a hint)
+        deadline = time.monotonic() + timeout
         for reply in self.session.get(key(instance, suffix), **kwargs):
             if reply.ok is not None:
+                if time.monotonic() > deadline:
+                    raise ReplyTimeoutError(
+                        "timeout", f"the reply came after the {timeout:g} s timeout", None, instance
+                    )
                 return reply.ok.payload.to_bytes()
             err = _error_of(reply.err.payload.to_bytes(), instance)
             if isinstance(err, UnknownInstanceError):

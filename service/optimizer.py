@@ -71,14 +71,14 @@ class Optimizer:
         # what the line search compares: the cost and an exact penalty on the dynamics defect
         self.merit = Merit(compiled, cfg.dynamics_tolerance)
         self.rule: LineSearch | Damping = (
-            Damping(self) if cfg.type == "levenberg_marquardt" else LineSearch(self)
+            Damping() if cfg.type == "levenberg_marquardt" else LineSearch()
         )
         # the step's linear solver: the generated Riccati recursion where the horizon is a
         # chain with the model held exactly, else gtsam's elimination (the general path)
         self.riccati = None
         if compiled.program.chain is not None:
             self.riccati = Riccati(compiled, retries=isinstance(self.rule, Damping))
-        self.rti = RealTimeIteration(self)  # acados' RTI: prepare() and the feedback phase
+        self.rti = RealTimeIteration()  # acados' RTI: prepare() and the feedback phase
 
     # ---------------------------------------------- real-time iteration, as acados' RTI
     @property
@@ -88,11 +88,11 @@ class Optimizer:
 
     def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
         """The real-time iteration's preparation phase (RealTimeIteration.prepare)."""
-        return self.rti.prepare(initial, columns)
+        return self.rti.prepare(self, initial, columns)
 
     def discard(self) -> None:
         """Drop a prepared iteration (RealTimeIteration.discard)."""
-        self.rti.discard()
+        self.rti.discard(self)
 
     def run(
         self, initial: gtsam.Values | None, start: float, columns: tuple | None = None
@@ -106,7 +106,7 @@ class Optimizer:
             assert prepared is not None
             initial, done = prepared.values, prepared.done
             try:
-                first = self.rti.feedback()
+                first = self.rti.feedback(self)
             except RuntimeError as e:  # even the damped step is singular: no plan from here
                 reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
                 return Outcome(initial, "diverged", done, f"linear solve failed: {reason}")
@@ -255,7 +255,7 @@ class Optimizer:
                     status = "deadline"
                     break
                 iterations += 1
-                move: Move = rule.iterate(values, error, linear, step, late)
+                move: Move = rule.iterate(self, values, error, linear, step, late)
                 step = None
                 if move.kind == "failed":  # no step: the iteration did not happen
                     return Outcome(

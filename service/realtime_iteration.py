@@ -104,14 +104,14 @@ class PriorRows:
 
 class RealTimeIteration:
     """One optimiser's prepared tick: `prepare` before the state arrives, `feedback` (the first
-    step of the solve that follows), `discard` to drop it."""
+    step of the solve that follows), `discard` to drop it. Each is given the optimiser (no
+    reference kept: no cycle keeps a swapped-out problem's kernels loaded)."""
 
-    def __init__(self, opt: Optimizer):
-        self.opt = opt
+    def __init__(self) -> None:
         self.prepared: Prepared | None = None
         self._prior: PriorRows | None = None
 
-    def prepare(self, initial: gtsam.Values, columns: tuple) -> bool:
+    def prepare(self, o: Optimizer, initial: gtsam.Values, columns: tuple) -> bool:
         """The preparation phase, before the state arrives. Every iteration but the last is
         made at the predicted x_0 (acados' advanced-step RTI: realtime mode's first n - 1,
         converge mode's until converged); then every factor is evaluated and linearised at
@@ -120,38 +120,34 @@ class RealTimeIteration:
         x_0 as the prior's target) costs one small elimination and a back-substitution. False
         where it does not apply (an x_0 prior over more than 3 components; a point that is not
         finite). Levenberg-Marquardt eliminates the system damped as its next step would be."""
-        o = self.opt
-        self.discard()
+        self.discard(o)
         if self._prior is None:
             self._prior = PriorRows(o.compiled)
         prior = self._prior
-        damping = self._exponent()  # Levenberg-Marquardt's, as a plain solve starts from it
-        if self._prepare(initial, columns, prior, damping):
+        damping = self._exponent(o)  # Levenberg-Marquardt's, as a plain solve starts from it
+        if self._prepare(o, initial, columns, prior, damping):
             return True
-        self._set_exponent(damping)
+        self._set_exponent(o, damping)
         return False
 
-    def discard(self) -> None:
+    def discard(self, o: Optimizer) -> None:
         """Drop the prepared point, the damping its iterations moved restored, so that the
         solve that follows is the plain one."""
         if self.prepared is not None:
-            self._set_exponent(self.prepared.damping)
+            self._set_exponent(o, self.prepared.damping)
         self.prepared = None
 
-    def _exponent(self) -> int:
-        o = self.opt
+    def _exponent(self, o: Optimizer) -> int:
         return o.rule.exponent if isinstance(o.rule, Damping) else 0
 
-    def _set_exponent(self, exponent: int) -> None:
-        o = self.opt
+    def _set_exponent(self, o: Optimizer, exponent: int) -> None:
         if isinstance(o.rule, Damping):
             o.rule.exponent = exponent
 
     def _prepare(
-        self, initial: gtsam.Values, columns: tuple, prior: PriorRows, damping: int
+        self, o: Optimizer, initial: gtsam.Values, columns: tuple, prior: PriorRows, damping: int
     ) -> bool:
         """prepare()'s work: the iterations ahead, the linearisation, the partial elimination."""
-        o = self.opt
         o.begin(columns)
         o.merit.reset()
         cfg = o.cfg
@@ -181,7 +177,7 @@ class RealTimeIteration:
         else:
             system = linear
             if isinstance(o.rule, Damping):
-                system = o.rule.damped(linear, o.rule.exponent)
+                system = o.rule.damped(o, linear, o.rule.exponent)
             try:
                 bayes, rest = system.eliminatePartialSequential(prior.head)
             except RuntimeError:  # nearly singular: the plain solve's damped fallback handles it
@@ -191,11 +187,10 @@ class RealTimeIteration:
         self.prepared = Prepared(values, point, bayes, rest, done, linear, damping)
         return True
 
-    def feedback(self) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
+    def feedback(self, o: Optimizer) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
         """The prepared point's cost and first step under the x_0 target now in the kernel's
         parameters (the prior's rows from the stage function at the prepared x_0), and the
         whole linearised graph there (prior included) for any later step from that point."""
-        o = self.opt
         prep, prior = self.prepared, self._prior
         assert prep is not None and prior is not None
         self.prepared = None

@@ -54,10 +54,8 @@ def _reason(e: Exception) -> str:
 class LineSearch:
     """Gauss-Newton: the undamped step, then backtracking: a hinge that switches on inside the
     full step can make it worse than where it started, so it is halved until the merit
-    decreases (the last trial is taken whatever it is)."""
-
-    def __init__(self, opt: Optimizer):
-        self.opt = opt
+    decreases (the last trial is taken whatever it is). A rule holds no reference to its
+    optimiser (each call is given it): no cycle keeps a swapped-out problem's kernels loaded."""
 
     damping = 0.0  # the recursion's λ: none
 
@@ -67,8 +65,10 @@ class LineSearch:
     def end(self) -> None:
         pass
 
-    def iterate(self, values, error: float, linear, step, late: Callable[[], bool]) -> Move:
-        opt, merit = self.opt, self.opt.merit
+    def iterate(
+        self, opt: Optimizer, values, error: float, linear, step, late: Callable[[], bool]
+    ) -> Move:
+        merit = opt.merit
         try:
             delta = step if step is not None else opt.solve_linear(linear)
         except RuntimeError as e:
@@ -93,8 +93,7 @@ class Damping:
     raises λ and is retried within the iteration (up to RETRIES times, as the line search
     halves), an accepted one lowers it; λ carries over from tick to tick."""
 
-    def __init__(self, opt: Optimizer):
-        self.opt = opt
+    def __init__(self) -> None:
         self.exponent = -5  # 1e-5: gtsam's initial damping
         self._lam = self.exponent
         self._priors: dict[int, gtsam.GaussianFactorGraph] = {}
@@ -112,8 +111,10 @@ class Damping:
     def end(self) -> None:
         self.exponent = self._lam
 
-    def iterate(self, values, error: float, linear, step, late: Callable[[], bool]) -> Move:
-        opt, merit = self.opt, self.opt.merit
+    def iterate(
+        self, opt: Optimizer, values, error: float, linear, step, late: Callable[[], bool]
+    ) -> Move:
+        merit = opt.merit
         lo, hi = LAMBDA_EXPONENTS
         for trial in range(RETRIES + 2):
             if trial and late():
@@ -123,7 +124,7 @@ class Damping:
                 if step is not None:  # the prepared step (damped at this λ)
                     delta, step = step, None
                 else:
-                    delta = self.solve(linear, self._lam)
+                    delta = self.solve(opt, linear, self._lam)
             except RuntimeError:
                 self._lam = min(self._lam + 1, hi)
                 continue
@@ -146,22 +147,21 @@ class Damping:
             return Move("accepted", new, new_error, error, best=True)
         return Move("spent")
 
-    def solve(self, linear, exponent: int):
+    def solve(self, opt: Optimizer, linear, exponent: int):
         """The step at damping 10^exponent: the recursion damped, or gtsam's system with a
         prior per variable."""
-        opt = self.opt
         if opt.riccati is not None:
             return opt.riccati.solve(10.0**exponent)
-        return opt.eliminate(self.damped(linear, exponent))
+        return opt.eliminate(self.damped(opt, linear, exponent))
 
-    def damped(self, linear: gtsam.GaussianFactorGraph, exponent: int):
+    def damped(self, opt: Optimizer, linear: gtsam.GaussianFactorGraph, exponent: int):
         """linear + 10^exponent ‖δ‖²: one prior per variable, built once per damping value."""
         prior = self._priors.get(exponent)
         if prior is None:
             prior = gtsam.GaussianFactorGraph()
             root = math.sqrt(10.0**exponent)
-            for key, dim in self.opt.dims.items():
-                prior.add(key, root * np.eye(dim), np.zeros(dim), self.opt.unit[dim])
+            for key, dim in opt.dims.items():
+                prior.add(key, root * np.eye(dim), np.zeros(dim), opt.unit[dim])
             self._priors[exponent] = prior
         damped = linear.clone()
         damped.push_back(prior)

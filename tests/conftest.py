@@ -29,6 +29,9 @@ def pytest_configure(config: pytest.Config) -> None:
     # set before any test module is imported, and inherited by every process a test starts
     os.environ["GRAPHMPC_CACHE_DIR"] = str(KERNEL_CACHE)
     os.environ.setdefault("GRAPHMPC_KERNEL_OPT", "-O0")
+    # one compiler per build: the suite's workers already fill the cores, and real-time tests
+    # beside a build missed deadlines when each build ran one compiler per core (CI, 21:59)
+    os.environ.setdefault("GRAPHMPC_KERNEL_JOBS", "1")
 
 
 @pytest.fixture(scope="session")

@@ -56,8 +56,26 @@ log = logging.getLogger("graphmpc")
 _OPT_DEFAULT = "-O3"
 _OPT_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os")
 _FAST_LEVEL = "-O0"  # a fast start's first build (build(fast_start=True))
-# translation units compiled at once: gcc uses one core, and a cold build is mostly gcc
-_JOBS = max(1, min(4, os.cpu_count() or 1))
+# A library's C is split into _UNITS translation units of about equal size, compiled at once
+# (gcc uses one core, and a cold build is mostly gcc): a fixed number, so that the cache key
+# (which hashes the units) is the same on every machine; GRAPHMPC_KERNEL_JOBS says how many
+# compilers run at once (the test suite: 1, its workers already fill the cores)
+_UNITS = 2
+_JOBS_MAX = 4
+_BACKGROUND_NICE = 10  # a fast start's optimised build yields the CPU to the solver it serves
+
+
+def compile_jobs() -> int:
+    """Compilers one build runs at once: GRAPHMPC_KERNEL_JOBS (a positive integer), else the
+    CPU count, at most 4. A bad value is an error naming the variable."""
+    text = os.environ.get("GRAPHMPC_KERNEL_JOBS", "").strip()
+    if not text:
+        return max(1, min(_JOBS_MAX, os.cpu_count() or 1))
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"GRAPHMPC_KERNEL_JOBS must be a positive integer, got {text!r}")
+    return int(text)
+
+
 _FLAGS = ("-fPIC", "-shared")
 _SOURCE = "graphmpc_kernels"  # fixed file name, so the C (whose symbol prefix it sets) is hashable
 # casadi_int pinned explicitly so _CINT is right by construction (also checked at load).
@@ -394,8 +412,11 @@ def _discard(path: Path) -> None:
             log.debug("kernel cache: cannot remove %s: %s", p, e)
 
 
-def _compile(cc: list[str], flags: tuple[str, ...], src: list[Path], out: Path) -> float:
-    """Compile the units `src` (in parallel, one compiler each) and link them into out, and
+def _compile(
+    cc: list[str], flags: tuple[str, ...], src: list[Path], out: Path, background: bool = False
+) -> float:
+    """Compile the units `src` (in parallel, one compiler each; `background`: one after the
+    other at nice +10) and link them into out, and
     write its digest beside it, each by an atomic rename (concurrent builders each write
     private temp files; a reader between the renames sees a mismatch, which is stale, never an
     unverified load)."""
@@ -413,8 +434,10 @@ def _compile(cc: list[str], flags: tuple[str, ...], src: list[Path], out: Path) 
         steps.append([[*cc, level, *flags[1:], "-o", str(tmp), *map(str, objects), "-lm"]])
     try:
         t0 = time.perf_counter()
+        at_once = 1 if background else compile_jobs()
         for commands in steps:
-            _run_compilers(cc, commands)
+            for i in range(0, len(commands), at_once):
+                _run_compilers(cc, commands[i : i + at_once], _BACKGROUND_NICE if background else 0)
         seconds = time.perf_counter() - t0
         os.chmod(tmp, 0o700)  # the compiler's mode follows the umask
         with open(tmp, "rb") as f:
@@ -431,14 +454,20 @@ def _compile(cc: list[str], flags: tuple[str, ...], src: list[Path], out: Path) 
         side_tmp.unlink(missing_ok=True)
 
 
-def _run_compilers(cc: list[str], commands: list[list[str]]) -> None:
-    """Run `commands` at once and wait for all; RuntimeError naming the first that failed."""
+def _run_compilers(cc: list[str], commands: list[list[str]], nice: int = 0) -> None:
+    """Run `commands` at once (`nice`: that much lower priority) and wait for all;
+    RuntimeError naming the first that failed."""
     procs = []
+    niceness = (lambda: os.nice(nice)) if nice and hasattr(os, "nice") else None
     try:
         for cmd in commands:
             try:
                 proc = subprocess.Popen(
-                    cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+                    cmd,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    preexec_fn=niceness,  # noqa: PLW1509 - only os.nice, before exec
                 )
             except OSError as e:
                 raise RuntimeError(f"could not run C compiler {cc[0]}: {e}") from e
@@ -594,7 +623,7 @@ def _native(
     if _verify(_cache_path(code, cc, optimised, cache_dir)):
         return _obtain(fns, code, cc, optimised, cache_dir)
     library = _obtain(fns, code, cc, fast, cache_dir)
-    library.start_upgrade(lambda: _obtain(fns, code, cc, optimised, cache_dir))
+    library.start_upgrade(lambda: _obtain(fns, code, cc, optimised, cache_dir, background=True))
     return library
 
 
@@ -612,10 +641,9 @@ def _generated(fns: list[ca.Function], name: str) -> bytes:
 
 
 def _generate(fns: list[ca.Function], together: Sequence[Sequence[str]] = ()) -> list[bytes]:
-    """The C of `fns` as up to _JOBS translation units of about equal size (each item's own C
-    measured, then the largest first into the smallest unit), compiled in parallel: gcc's time
-    is a cold build's, and one compiler uses one core. An item is one function, or the
-    functions named together in `together` (one that calls another shares its code there)."""
+    """The C of `fns` as up to _UNITS translation units of about equal size (each item's own
+    C measured, then the largest first into the smallest unit). An item is one function, or
+    the functions named together in `together` (one that calls another shares its code)."""
     index = {fn.name(): i for i, fn in enumerate(fns)}
     items, placed = [], set()
     for names in together:
@@ -624,7 +652,7 @@ def _generate(fns: list[ca.Function], together: Sequence[Sequence[str]] = ()) ->
             items.append(item)
             placed.update(item)
     items += [[i] for i in range(len(fns)) if i not in placed]
-    jobs = min(_JOBS, len(items))
+    jobs = min(_UNITS, len(items))
     if jobs <= 1:
         return [_generated(fns, _SOURCE)]
     sizes = [len(_generated([fns[i] for i in item], _SOURCE)) for item in items]
@@ -681,8 +709,10 @@ def _obtain(
     cc: list[str],
     flags: tuple[str, ...],
     cache_dir: Path,
+    background: bool = False,
 ) -> KernelLibrary:
-    """The library of `code` built with `flags`: loaded from the cache, or compiled into it."""
+    """The library of `code` built with `flags`: loaded from the cache, or compiled into it
+    (`background`: one compiler at a time, at a lower priority)."""
     path = _cache_path(code, cc, flags, cache_dir)
     with tempfile.TemporaryDirectory(prefix="graphmpc-kernels-") as tmp:
         src = [Path(tmp) / f"unit{j}.c" for j in range(len(code))]
@@ -698,7 +728,7 @@ def _obtain(
                 try:
                     cache_hit = _verify(path)
                     if not cache_hit:
-                        seconds, built = _compile(cc, flags, src, path), True
+                        seconds, built = _compile(cc, flags, src, path, background), True
                     lib = _load(path, fns)
                     break
                 except _StaleError as e:

@@ -253,3 +253,16 @@ def test_a_fast_start_runs_at_o0_then_the_same_kernels_at_o3(
     monkeypatch.setenv("GRAPHMPC_KERNEL_OPT", "-O1")
     fixed = build([small()], cache_dir=tmp_path, fast_start=True)
     assert fixed.level == "-O1" and fixed.wait(timeout=0.0)
+
+
+def test_compile_jobs_come_from_the_environment_or_the_cores(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("GRAPHMPC_KERNEL_JOBS", "3")
+    assert kernels.compile_jobs() == 3
+    for bad in ("0", "-1", "two", "1.5"):
+        monkeypatch.setenv("GRAPHMPC_KERNEL_JOBS", bad)
+        with pytest.raises(ValueError, match="GRAPHMPC_KERNEL_JOBS must be a positive integer"):
+            kernels.compile_jobs()
+    monkeypatch.delenv("GRAPHMPC_KERNEL_JOBS")
+    assert 1 <= kernels.compile_jobs() <= 4

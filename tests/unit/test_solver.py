@@ -295,7 +295,7 @@ def test_the_feedback_step_is_the_gauss_newton_step_at_the_prepared_point(circle
     moved = {**state, "p": list(np.add(state["p"], [0.03, -0.02, 0.01]))}
     parameters.set_targets(a.program, a.manifolds, parse_state(circle, moved), None, None)
     values = opt.rti.prepared.values
-    _, held, _ = opt.rti.feedback()
+    _, held, _ = opt.rti.feedback(opt)
     step = held.flat() if isinstance(held, HeldStep) else held
     a.program.evaluate()  # the kernel still holds the prepared point: now with the prior
     # the chain solver's iterates are kernel points: gtsam's Values of the same point
