@@ -34,37 +34,6 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.setdefault("GRAPHMPC_KERNEL_JOBS", "1")
 
 
-# The files whose tests take longest in `make test` (its --durations, fresh clone, Dec 20
-# 22:11), heaviest first. pytest-xdist's loadfile hands whole files to whichever worker is free
-# in collection order: these go first, so the run does not end with one worker on a long file
-# and the other idle (longest-processing-time-first scheduling).
-HEAVY_FIRST = [
-    "tests/system/test_dashboard_browser.py",
-    "tests/system/test_fuzz_service.py",
-    "tests/system/test_rust_client.py",
-    "tests/system/test_faults.py",
-    "tests/system/test_run_any_model.py",
-    "tests/system/test_sim_vehicle.py",
-    "tests/system/test_failsafe.py",
-    "tests/system/test_closed_loop.py",
-    "tests/system/test_readme.py",
-]
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
-
-    def key(item: pytest.Item) -> int:
-        path = Path(str(item.fspath)).resolve()
-        try:
-            rel = path.relative_to(ROOT).as_posix()
-        except ValueError:
-            return len(rank)
-        return rank.get(rel, len(rank))
-
-    items.sort(key=key)  # stable: each file's own order, and the rest's, are kept
-
-
 @pytest.fixture(scope="session")
 def problems_dir() -> Path:
     """The shipped problem files."""
