@@ -44,9 +44,17 @@ format: $(STAMP)
 # were 18% faster but made real-time tests miss deadlines and telemetry timeouts (3 failures on a
 # fresh clone, Dec 20 19:09). A test file per worker, so module fixtures start once. `make test`
 # leaves out the tests marked slow (pyproject.toml); `make test-all` runs every test.
+# The Rust client builds beside that warm-up, so its test finds it built: inside pytest its
+# build (28-42 s of CPU) overlapped the browser tests (Dec 20 22:04-22:41 fresh clones). Without
+# cargo it is not built and its test skips; a failed build is its test's to report.
 # $(call suite,LEVEL,PYTEST ARGS): the shipped problems checked, then pytest, at one -O level
-suite = ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
-	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check && \
+CARGO_TARGET = $(or $(GRAPHMPC_CARGO_TARGET),$(HOME)/.cache/graphmpc/cargo-target)
+rust_client = if command -v cargo >/dev/null 2>&1; then CARGO_TARGET_DIR=$(CARGO_TARGET) \
+	cargo build -q --release --locked --manifest-path clients/rust/Cargo.toml || true; fi
+suite = ( $(rust_client) ) & rust=$$!; \
+	ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
+	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check; checked=$$?; wait $$rust; \
+	[ $$checked -eq 0 ] && \
 	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2)
 test: $(STAMP) $(ACADOS) system lint
 	$(call suite,-O0,-m "not slow")
