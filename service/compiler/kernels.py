@@ -416,22 +416,22 @@ def _compile(
     cc: list[str], flags: tuple[str, ...], src: list[Path], out: Path, background: bool = False
 ) -> float:
     """Compile the units `src` (in parallel, one compiler each; `background`: one after the
-    other at nice +10) and link them into out, and
-    write its digest beside it, each by an atomic rename (concurrent builders each write
-    private temp files; a reader between the renames sees a mismatch, which is stale, never an
-    unverified load)."""
+    other at nice +10), link them into out and write its digest beside it, each by an atomic
+    rename (concurrent builders each write private temp files; a reader between the renames
+    sees a mismatch, which is stale, never an unverified load)."""
     token = f"{os.getpid()}.{secrets.token_hex(4)}.tmp"
     tmp = out.with_name(f"{out.name}.{token}")
     side_tmp = out.with_name(f"{out.name}{_DIGEST}.{token}")
-    objects = [s.with_suffix(".o") for s in src]
-    level, rest = flags[0], [f for f in flags[1:] if f != "-shared"]
-    steps = [
-        [[*cc, level, *rest, "-c", "-o", str(o), str(s)] for s, o in zip(src, objects, strict=True)]
-    ]
-    if len(src) == 1:  # one unit: compiled and linked in one step, as before
+    if len(src) == 1:  # one unit: compiled and linked in one step
         steps = [[[*cc, *flags, "-o", str(tmp), str(src[0]), "-lm"]]]
-    else:
-        steps.append([[*cc, level, *flags[1:], "-o", str(tmp), *map(str, objects), "-lm"]])
+    else:  # every unit to an object file, then one link
+        objects = [s.with_suffix(".o") for s in src]
+        unit_flags = [f for f in flags if f != "-shared"]
+        compiles = [
+            [*cc, *unit_flags, "-c", "-o", str(o), str(s)]
+            for s, o in zip(src, objects, strict=True)
+        ]
+        steps = [compiles, [[*cc, *flags, "-o", str(tmp), *map(str, objects), "-lm"]]]
     try:
         t0 = time.perf_counter()
         at_once = 1 if background else compile_jobs()
@@ -652,17 +652,17 @@ def _generate(fns: list[ca.Function], together: Sequence[Sequence[str]] = ()) ->
             items.append(item)
             placed.update(item)
     items += [[i] for i in range(len(fns)) if i not in placed]
-    jobs = min(_UNITS, len(items))
-    if jobs <= 1:
+    count = min(_UNITS, len(items))
+    if count <= 1:
         return [_generated(fns, _SOURCE)]
     sizes = [len(_generated([fns[i] for i in item], _SOURCE)) for item in items]
-    units: list[list[int]] = [[] for _ in range(jobs)]
-    load = [0] * jobs
+    units: list[list[int]] = [[] for _ in range(count)]
+    load = [0] * count
     for k in sorted(range(len(items)), key=lambda k: -sizes[k]):
         j = load.index(min(load))
         units[j] += items[k]
         load[j] += sizes[k]
-    names = [_SOURCE] + [f"{_SOURCE}_{j}" for j in range(1, jobs)]
+    names = [_SOURCE] + [f"{_SOURCE}_{j}" for j in range(1, count)]
     return [
         _generated([fns[i] for i in sorted(unit)], name)
         for unit, name in zip(units, names, strict=True)
