@@ -75,15 +75,14 @@ class Program:
         comps = list(problem.state)
         self.columns = self.kernel.inputs[: len(comps)]  # per component: data x (N+1)
         self.controls = self.kernel.inputs[len(comps)]  # m x N
-        # per family: its parameters at its own steps, a view into the kernel's (N+1)-wide input
-        self.params: list[np.ndarray | None] = []
-        j = len(comps) + 1
-        for f in self.families:
-            if f.params:
-                self.params.append(self.kernel.inputs[j][:, f.steps.start : f.steps.stop])
-                j += 1
-            else:
-                self.params.append(None)
+        # the kernel's (N+1)-wide parameter inputs, one per family that has parameters, and per
+        # family its parameters at its own steps (a view into its input; None: it has none)
+        self._param_inputs = self.kernel.inputs[len(comps) + 1 :]
+        inputs = iter(self._param_inputs)
+        self.params: list[np.ndarray | None] = [
+            next(inputs)[:, f.steps.start : f.steps.stop] if f.params else None
+            for f in self.families
+        ]
         # the stage arrays: whitened residual rows per step, one Jacobian array per variable
         self.residual = self.kernel.outputs[0]
         self.jacobian = dict(zip(self.stage_vars, self.kernel.outputs[1:], strict=True))
@@ -98,14 +97,9 @@ class Program:
             self.retract_kernel.bind(inputs={n: fwd.outputs[0], n + 1: fwd.outputs[1]})
         # the x_0 prior alone, reading x_0's columns and its target where the kernel has them
         self.prior_kernel = self.library[f"{self._prefix}_prior"]
-        i = self.initial
-        at = sum(1 for f in self.families[:i] if f.params)  # its parameters' input
-        self.prior_kernel.bind(
-            inputs={
-                **{j: self.columns[j][:, 0:1] for j in range(len(comps))},
-                len(comps): self.kernel.inputs[len(comps) + 1 + at][:, 0:1],
-            }
-        )
+        x0 = {j: col[:, 0:1] for j, col in enumerate(self.columns)}
+        # the prior acts at step 0 alone: its parameters' view is that step's column
+        self.prior_kernel.bind(inputs={**x0, len(comps): self.params[self.initial]})
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
@@ -148,11 +142,8 @@ class Program:
         buf = next(ins)
         u = columns.get(Var(None))
         buf[:, 0] = 0.0 if u is None else u
-        j = len(self._components) + 1  # the factor kernel's first parameter input
-        for f in self.families:
-            if f.params:
-                next(ins)[:, 0] = self.kernel.inputs[j][:, k]
-                j += 1
+        for full in self._param_inputs:  # step k's parameters, family by family
+            next(ins)[:, 0] = full[:, k]
         mask = next(ins)
         for i, f in enumerate(self.families):
             mask[i, 0] = 1.0 if k in f.steps else 0.0
