@@ -20,7 +20,7 @@ from service.graph import CompiledProblem, HeldStep
 from service.merit import Merit
 from service.realtime_iteration import RealTimeIteration
 from service.riccati import Riccati
-from service.step_rules import Damping, LineSearch, Move
+from service.step_rules import Damping, LineSearch, Move, solve_failure
 
 PHASES = ("kernel", "linearize", "elimination")  # where a tick's optimisation time goes
 
@@ -108,8 +108,7 @@ class Optimizer:
             try:
                 first = self.rti.feedback(self)
             except RuntimeError as e:  # even the damped step is singular: no plan from here
-                reason = str(e).strip().splitlines()[0] if str(e).strip() else "indeterminate"
-                return Outcome(initial, "diverged", done, f"linear solve failed: {reason}")
+                return Outcome(initial, "diverged", done, solve_failure(e))
             run = self._optimise(initial, start, first=first, done=done)
             run.iterations += done
             return run
@@ -131,9 +130,7 @@ class Optimizer:
             self._initial_columns = None
         else:
             self.compiled.prepare(values)
-        cost = self.merit.evaluate(*self.compiled.measure())
-        self.timings["kernel"] += time.perf_counter() - t
-        return cost
+        return self._merit(t)
 
     def cost_step(self, values, base, delta) -> tuple:
         """values ⊞ delta and its cost, the kernel's columns retracted from `base` by the
@@ -145,15 +142,18 @@ class Optimizer:
         else:
             trial = values.retract(delta)
             self.compiled.prepare_step(base, delta, trial)
-        cost = self.merit.evaluate(*self.compiled.measure())
-        self.timings["kernel"] += time.perf_counter() - t
-        return trial, cost
+        return trial, self._merit(t)
 
     def _refresh(self, values: gtsam.Values) -> float:
         """Cost at `values`, whose columns the kernel holds, after its parameters changed."""
         t = time.perf_counter()
         assert self.holds is values
         self.compiled.program.evaluate()
+        return self._merit(t)
+
+    def _merit(self, t: float) -> float:
+        """The merit of the point the kernel was just evaluated at, the kernel phase's time
+        since `t` counted."""
         cost = self.merit.evaluate(*self.compiled.measure())
         self.timings["kernel"] += time.perf_counter() - t
         return cost
@@ -176,7 +176,7 @@ class Optimizer:
         return self._refresh(values)
 
     def _linearize(self, values, prior: bool = True):
-        """The linearised graph at `values`, which the last `_cost` call must have been at
+        """The linearised graph at `values`, which the last cost evaluation must have been at
         (`prior` False: the x_0 prior's rows zeroed, a prepared tick's; the chain solver is
         told so, since it holds the prior's constant Jacobian entries itself)."""
         assert self.holds is values

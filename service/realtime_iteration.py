@@ -189,7 +189,7 @@ class RealTimeIteration:
 
     def feedback(self, o: Optimizer) -> tuple[float, gtsam.VectorValues, gtsam.GaussianFactorGraph]:
         """The prepared point's cost and first step under the x_0 target now in the kernel's
-        parameters (the prior's rows from the stage function at the prepared x_0), and the
+        parameters (the prior's rows from its own kernel at the prepared x_0), and the
         whole linearised graph there (prior included) for any later step from that point."""
         prep, prior = self.prepared, self._prior
         assert prep is not None and prior is not None

@@ -46,9 +46,10 @@ class Move:
     message: str = ""
 
 
-def _reason(e: Exception) -> str:
+def solve_failure(e: Exception) -> str:
+    """A failed linear solve's message: its error's first line."""
     text = str(e).strip()
-    return text.splitlines()[0] if text else "indeterminate"
+    return f"linear solve failed: {text.splitlines()[0] if text else 'indeterminate'}"
 
 
 class LineSearch:
@@ -72,7 +73,7 @@ class LineSearch:
         try:
             delta = step if step is not None else opt.solve_linear(linear)
         except RuntimeError as e:
-            return Move("failed", message=f"linear solve failed: {_reason(e)}")
+            return Move("failed", message=solve_failure(e))
         previous, point = error, merit.at
         base = opt.compiled.snapshot()
         rejudge = False
