@@ -16,6 +16,42 @@ from service.bridge.machine import FAILSAFES, Policy
 _DEFAULTS = {f.name: f.default for f in fields(Policy) if f.name not in ("period_s", "dt")}
 
 
+# (flag, Policy field, type, metavar, help with {} for the default): each flag's one line, read
+# by both functions below, so the flag, its field and its help cannot disagree
+_FLAGS = [
+    (
+        "--telemetry-timeout",
+        "telemetry_timeout_s",
+        float,
+        "S",
+        "failsafe when telemetry is older than this (default {} s)",
+    ),
+    (
+        "--max-failures",
+        "max_failures",
+        int,
+        "K",
+        "failsafe after K failed or late solves in a row (default {})",
+    ),
+    (
+        "--plan-max-age",
+        "plan_max_age_s",
+        float,
+        "S",
+        "a late solve flies the previous plan's control for now while that plan is younger "
+        "than S, then a level attitude at hover thrust (default {} s)",
+    ),
+    (
+        "--divergence",
+        "divergence_m",
+        float,
+        "M",
+        "failsafe when the measured position is more than M from the plan's prediction for "
+        "now (default {} m)",
+    ),
+]
+
+
 def add_policy_arguments(group, failsafe: str) -> None:  # noqa: ANN001 - an argparse group
     """--failsafe (default `failsafe`), --telemetry-timeout, --max-failures, --plan-max-age and
     --divergence on `group`."""
@@ -25,47 +61,16 @@ def add_policy_arguments(group, failsafe: str) -> None:  # noqa: ANN001 - an arg
         default=failsafe,
         help=f"what the bridge commands on stale telemetry or failed solves (default {failsafe})",
     )
-    group.add_argument(
-        "--telemetry-timeout",
-        type=float,
-        default=_DEFAULTS["telemetry_timeout_s"],
-        metavar="S",
-        help="failsafe when telemetry is older than this "
-        f"(default {_DEFAULTS['telemetry_timeout_s']} s)",
-    )
-    group.add_argument(
-        "--max-failures",
-        type=int,
-        default=_DEFAULTS["max_failures"],
-        metavar="K",
-        help="failsafe after K failed or late solves in a row "
-        f"(default {_DEFAULTS['max_failures']})",
-    )
-    group.add_argument(
-        "--plan-max-age",
-        type=float,
-        default=_DEFAULTS["plan_max_age_s"],
-        metavar="S",
-        help="a late solve flies the previous plan's control for now while that plan is "
-        "younger than S, then a level attitude at hover thrust "
-        f"(default {_DEFAULTS['plan_max_age_s']} s)",
-    )
-    group.add_argument(
-        "--divergence",
-        type=float,
-        default=_DEFAULTS["divergence_m"],
-        metavar="M",
-        help="failsafe when the measured position is more than M from the plan's prediction "
-        f"for now (default {_DEFAULTS['divergence_m']} m)",
-    )
+    for flag, name, kind, metavar, text in _FLAGS:
+        default = _DEFAULTS[name]
+        group.add_argument(
+            flag, type=kind, default=default, metavar=metavar, help=text.format(default)
+        )
 
 
 def policy_arguments(args: argparse.Namespace) -> dict:
     """The flags above as `start_bridge`'s keyword arguments."""
-    return {
-        "failsafe": args.failsafe,
-        "telemetry_timeout_s": args.telemetry_timeout,
-        "max_failures": args.max_failures,
-        "plan_max_age_s": args.plan_max_age,
-        "divergence_m": args.divergence,
-    }
+    out = {"failsafe": args.failsafe}
+    for flag, name, *_ in _FLAGS:
+        out[name] = getattr(args, flag.removeprefix("--").replace("-", "_"))
+    return out
