@@ -122,14 +122,15 @@ def uplot_pixels(page: Any, index: int) -> str:
 
 
 def three_canvas(page: Any) -> Any:
-    """The largest canvas on the page: viser's three.js viewport."""
-    canvases = page.locator("canvas")
-    best, area = None, 0.0
-    for i in range(canvases.count()):
-        box = canvases.nth(i).bounding_box()
-        if box and box["width"] * box["height"] > area:
-            best, area = canvases.nth(i), box["width"] * box["height"]
-    return best
+    """The largest canvas on the page: viser's three.js viewport (found in one evaluation: a
+    bounding box per canvas is a round trip each to a renderer busy drawing)."""
+    index = page.evaluate(
+        "() => { let best = -1, area = 0;"
+        " document.querySelectorAll('canvas').forEach((c, i) => {"
+        " const r = c.getBoundingClientRect(); if (r.width * r.height > area) {"
+        " area = r.width * r.height; best = i; } }); return best; }"
+    )
+    return None if index < 0 else page.locator("canvas").nth(index)
 
 
 def image_stats(png: bytes) -> tuple[float, int]:
@@ -138,7 +139,9 @@ def image_stats(png: bytes) -> tuple[float, int]:
     from PIL import Image
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-    colours = len(np.unique(img.reshape(-1, 3), axis=0))
+    # one integer per pixel: np.unique over rows (axis=0) took ~1 s a screenshot
+    packed = img.reshape(-1, 3).astype(np.uint32) @ np.array([1 << 16, 1 << 8, 1], np.uint32)
+    colours = len(np.unique(packed))
     return float(img.std()), colours
 
 

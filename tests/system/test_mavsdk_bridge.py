@@ -51,6 +51,9 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
             offboard=False,
             publish=lambda suffix, msg: published.append((suffix, msg)),
             prepare=solver.prepare,
+            # This test is about the pilot's switch; a CPU-starved CI host can hold the loop for
+            # 0.3 s right after it, which the stall guard (tested in test_faults) rightly flags.
+            plan_max_age_s=1.0,
         ) as (veh, handle),
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs,
     ):
