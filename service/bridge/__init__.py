@@ -7,6 +7,7 @@ thrust normalised 0..1 through the model's hover thrust, clipped into the contro
 One concern per module:
 
     setpoint.py   the edge math: control -> setpoint, bounds projection, the level attitude
+    policy.py     the knobs (Policy) and the failsafes, light enough for the CLI flags
     machine.py    the failsafe/late-solve policy, pure (no asyncio, MAVSDK or sockets)
     records.py    telemetry, tick records, counters
     loop.py       the asyncio I/O loop feeding the machine and sending what it decides
@@ -20,17 +21,37 @@ Safety (docs/px4.md): MAVSDK re-sends the last setpoint at 20 Hz for as long as 
 PX4's own offboard-loss failsafe never fires while this process runs; the bridge watches itself.
 """
 
-from service.bridge.handle import BridgeHandle, start_bridge
-from service.bridge.machine import FAILSAFES, Machine, Policy
-from service.bridge.records import BridgeStats, Telemetry, TickRecord
-from service.bridge.setpoint import (
-    Edge,
-    attitude_rate_setpoint,
-    project_control,
-    px4_refusal,
-    thrust_to_normalised,
-)
-from service.bridge.worker import route_mavsdk_logs
+import importlib
+
+# Each name is imported from its module on first use (PEP 562): `graphmpc schema` and the other
+# commands that only read the bridge's flags (service.bridge.machine) do not pay the 0.5 s of
+# importing MAVSDK and the solver through handle.py and loop.py.
+_HOMES = {
+    "BridgeHandle": "handle",
+    "start_bridge": "handle",
+    "FAILSAFES": "policy",
+    "Machine": "machine",
+    "Policy": "policy",
+    "BridgeStats": "records",
+    "Telemetry": "records",
+    "TickRecord": "records",
+    "Edge": "setpoint",
+    "attitude_rate_setpoint": "setpoint",
+    "project_control": "setpoint",
+    "px4_refusal": "setpoint",
+    "thrust_to_normalised": "setpoint",
+    "route_mavsdk_logs": "worker",
+}
+
+
+def __getattr__(name: str) -> object:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'service.bridge' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"service.bridge.{home}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "FAILSAFES",

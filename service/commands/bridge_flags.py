@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
-from service.bridge.machine import FAILSAFES, Policy
+from service.bridge.policy import FAILSAFES, Policy
 
 _DEFAULTS = {f.name: f.default for f in fields(Policy) if f.name not in ("period_s", "dt")}
 
