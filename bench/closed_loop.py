@@ -216,13 +216,15 @@ def graphmpc_controller(
     dt = problem.horizon.dt
 
     def control(state: dict, t: float) -> tuple:
-        sol = solver.solve(state, t)
+        # the tick builds what the loop flies, u_0 and the status, as the acados and CasADi
+        # baselines' ticks do; the plan and residuals by name are built after the timing
+        sol = solver.solve(state, t, detail="first_control")
         if profile is not None:
             profile.append(solver.timings)
         u = np.concatenate([sol.controls[0][c] for c in problem.controls]) if sol.controls else None
 
         def after() -> dict:  # called after the timing
-            out = figures(sol)
+            out = figures(solver.expand(sol))
             if prepare:
                 start = time.perf_counter()
                 solver.prepare(t + dt)

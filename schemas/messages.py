@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator
 
 from schemas.common import MAX_MAGNITUDE
 
@@ -171,13 +171,17 @@ class Solution(Message):
         "the solver that solved, never looked up after the solve): a client re-reads "
         "ProblemInfo when it changes (a swap); empty for a solver no service labelled",
     )
+    detail: Detail = Field(
+        "full", description="the request's detail: what the empty fields of a lower level mean"
+    )
+    # In process only, never on the wire: the plan's kernel columns and controls (the solver's
+    # warm start) and what service/report.py needs to give a lower detail's full form later.
+    _plan: Any = PrivateAttr(None)
+    _rest: Any = PrivateAttr(None)
 
 
 class SolveReply(Solution):
     instance: str
-    detail: Detail = Field(
-        "full", description="the request's detail: what the empty fields of a lower level mean"
-    )
 
 
 class Plan(SolveReply):
@@ -382,5 +386,10 @@ def construct(cls: type[M], values: dict[str, Any]) -> M:
     object.__setattr__(m, "__dict__", ordered)
     object.__setattr__(m, "__pydantic_fields_set__", given)
     object.__setattr__(m, "__pydantic_extra__", None)
-    object.__setattr__(m, "__pydantic_private__", None)
+    private = cls.__private_attributes__
+    object.__setattr__(
+        m,
+        "__pydantic_private__",
+        {k: v.get_default() for k, v in private.items()} if private else None,
+    )
     return m

@@ -13,7 +13,7 @@ import time
 import gtsam
 import numpy as np
 
-from schemas.messages import OK_STATUSES, ObstaclePrediction, Solution, construct
+from schemas.messages import OK_STATUSES, Detail, ObstaclePrediction, Solution, construct
 from schemas.problem import ControlRateFactor
 from service import violations
 from service.augmented_lagrangian import Multipliers
@@ -84,10 +84,16 @@ class Reporter:
                 self._dynamics = (rows, unwhiten, fam.exact)
 
     # ------------------------------------------------------------------------ context
-    def context(self, ref: dict[str, np.ndarray], predicted: dict) -> tuple[list, list]:
-        """The Solution's reference window (stacked points per component, `window_arrays`) and
-        obstacle predictions in wire form: they do not depend on the solution (prepare()
-        makes them ahead of the state)."""
+    def context(self, ref: dict[str, np.ndarray], predicted: dict) -> tuple[dict, dict]:
+        """What the Solution's reference window and obstacle predictions are made of (the
+        stacked reference points per component, `window_arrays`, and each obstacle's predicted
+        positions with its track): they do not depend on the solution, and only the full
+        detail turns them into wire form (`wire_context`)."""
+        return ref, predicted
+
+    def wire_context(self, context: tuple[dict, dict]) -> tuple[list, list]:
+        """The reference window and obstacle predictions of `context` in wire form."""
+        ref, predicted = context
         targeted = [c for c in self._components if c in ref]
         if targeted:
             wire = [self.manifolds[c].to_wire_many(ref[c]) for c in targeted]
@@ -149,7 +155,13 @@ class Reporter:
         return float(per_step[k]), k
 
     # ------------------------------------------------------------------------- report
-    def solution(self, values, status, iterations, t, context, start, message) -> Solution:
+    def solution(
+        self, values, status, iterations, t, context, start, message, detail: Detail = "full"
+    ) -> Solution:
+        """The Solution of a solve at `values`, at `detail` (SolveRequest.detail: what a lower
+        level leaves empty). Every level judges the status alike, and keeps what `expand`
+        needs for the full one; the plan's kernel columns and controls are copied into the
+        Solution's `_plan` (the next tick's warm start)."""
         p = self.problem
         prog = self.program
         norms = self.residuals(values)  # after this the kernel's buffers hold `values`
@@ -160,34 +172,23 @@ class Reporter:
         finite = np.isfinite(prog.controls).all() and all(
             np.isfinite(c).all() for c in prog.columns
         )
+        plan = None
         if finite:
-            # every number below comes from the kernel's input buffers, vectorised
-            comps = self._components
-            columns = [
-                self.manifolds[c].data_to_wire(buf)
-                for c, buf in zip(comps, prog.columns, strict=True)
-            ]
-            states = [dict(zip(comps, row, strict=True)) for row in zip(*columns, strict=True)]
-            names = [name for name, _ in self._control_slices]
-            split = [prog.controls[sl].T.tolist() for _, sl in self._control_slices]
-            controls = [dict(zip(names, row, strict=True)) for row in zip(*split, strict=True)]
-            if not names:  # no controls: an empty one per step
-                controls = [{} for _ in range(p.horizon.steps)]
+            plan = ([c.copy() for c in prog.columns], prog.controls.copy())
         else:
             # the wire carries finite numbers only: a plan past float range is no plan
-            controls, states = [], []
             status, message = (
                 "diverged",
                 "the plan left float range (non-finite controls or states)",
             )
-        residuals = dict(zip(self.names, norms.tolist(), strict=True))
         # Σ r² in name order, one addition after another as Python's sum adds floats (cumsum is
         # sequential; np.sum's pairwise order would differ in the last bits)
         total = 0.5 * float(np.cumsum(norms * norms)[-1]) if norms.size else 0.0
         if not np.isfinite(norms).all():
             # the wire carries numbers only: a residual past float range is left out and named
-            overflow = [n for n, r in residuals.items() if not math.isfinite(r)]
-            residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
+            overflow = [
+                n for n, r in zip(self.names, norms.tolist(), strict=True) if not math.isfinite(r)
+            ]
             status = "diverged"
             note = f"residuals beyond float range: {', '.join(overflow[:5])}"
             message = f"{message}; {note}" if message else note
@@ -216,25 +217,76 @@ class Reporter:
                 note = "hard " + violations.describe(al.worst(), al.tolerance)
                 message = f"{message}; {note}" if message else note
                 status = "constraint_violation"
-        reference, obstacles = context
-        cost = total if math.isfinite(total) else None
-        return construct(
+        # the multipliers move on with the next tick: their report is taken now, at any level
+        constraints = self.multipliers.report() if self.multipliers else []
+        sol = construct(
             Solution,
             dict(
                 status=status,
                 t=t,
-                controls=controls,
-                states=states,
-                reference=reference,
-                obstacles=obstacles,
-                cost=cost,
+                controls=self._controls(plan, first_only=detail == "first_control"),
+                states=self._states(plan) if detail != "first_control" else [],
+                reference=[],
+                obstacles=[],
+                cost=total if math.isfinite(total) else None,
                 iterations=iterations,
-                solve_ms=(time.perf_counter() - start) * 1000.0,
-                residuals=residuals,
-                constraints=self.multipliers.report() if self.multipliers else [],
+                solve_ms=0.0,
+                residuals={},
+                constraints=constraints if detail == "full" else [],
                 dynamics_defect=None if defect is None else defect[0],
                 dynamics_defect_step=None if defect is None else defect[1],
                 message=message,
                 catalogue_id="",  # the Solver's to set: it knows what it serves
+                detail=detail,
             ),
         )
+        sol._plan = plan
+        sol._rest = (self, norms, context, constraints)
+        if detail == "full":
+            self._fill(sol)
+        sol.solve_ms = (time.perf_counter() - start) * 1000.0
+        return sol
+
+    def _controls(self, plan, first_only: bool) -> list[dict]:
+        if plan is None:
+            return []
+        names = [name for name, _ in self._control_slices]
+        if not names:  # no controls: an empty one per step
+            return [{}] if first_only else [{} for _ in range(self.problem.horizon.steps)]
+        U = plan[1][:, :1] if first_only else plan[1]
+        split = [U[sl].T.tolist() for _, sl in self._control_slices]
+        return [dict(zip(names, row, strict=True)) for row in zip(*split, strict=True)]
+
+    def _states(self, plan) -> list[dict]:
+        if plan is None:
+            return []
+        comps = self._components
+        columns = [
+            self.manifolds[c].data_to_wire(buf) for c, buf in zip(comps, plan[0], strict=True)
+        ]
+        return [dict(zip(comps, row, strict=True)) for row in zip(*columns, strict=True)]
+
+    def _fill(self, sol: Solution) -> None:
+        """Sets the fields only the full detail carries, from what `solution` kept."""
+        _, norms, context, constraints = sol._rest
+        residuals = dict(zip(self.names, norms.tolist(), strict=True))
+        if not np.isfinite(norms).all():  # left out, and named in the message
+            residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
+        sol.residuals = residuals
+        sol.reference, sol.obstacles = self.wire_context(context)
+        sol.constraints = constraints
+
+    @staticmethod
+    def expand(sol: Solution) -> Solution:
+        """`sol` at full detail: itself if it is, else a copy with the plan, the residuals by
+        name, the reference and obstacle predictions and the constraints filled in from what
+        the solve kept (valid after later solves too)."""
+        if sol.detail == "full":
+            return sol
+        reporter = sol._rest[0]
+        full = construct(type(sol), {**sol.__dict__, "detail": "full"})
+        full._plan, full._rest = sol._plan, sol._rest
+        full.controls = reporter._controls(sol._plan, first_only=False)
+        full.states = reporter._states(sol._plan)
+        reporter._fill(full)
+        return full

@@ -14,7 +14,7 @@ import time
 import gtsam
 import numpy as np
 
-from schemas.messages import ObstacleUpdate, Solution
+from schemas.messages import Detail, ObstacleUpdate, Solution
 from schemas.problem import Problem
 from service import parameters
 from service.augmented_lagrangian import Multipliers
@@ -109,7 +109,10 @@ class Solver:
         t: float = 0.0,
         obstacles: list[ObstacleUpdate] | None = None,
         reference: list[dict[str, list[float]]] | None = None,
+        detail: Detail = "full",
     ) -> Solution:
+        """The plan from `state` at time t, at `detail` (SolveRequest.detail; a lower level is
+        judged as the full one is, and `expand` gives its full form later)."""
         start = time.perf_counter()
         p = self.problem
         N, dt = p.horizon.steps, p.horizon.dt
@@ -135,7 +138,7 @@ class Solver:
             self._prepared = None
             parameters.set_targets(self.program, self.manifolds, x0, None, None)
             run = self._optimizer.run(None, start)
-            return self._finish(run, t, prepared[1], start)
+            return self._finish(run, t, prepared[1], start, detail)
         ref = (
             stack(self._parse_reference(reference))
             if reference is not None
@@ -152,9 +155,17 @@ class Solver:
             else:
                 self.multipliers.shift(self._shift)
         run = self._optimizer.run(initial, start, columns)
-        return self._finish(run, t, self._reporter.context(ref, predicted), start)
+        return self._finish(run, t, self._reporter.context(ref, predicted), start, detail)
 
-    def _finish(self, run: Outcome, t: float, context: tuple, start: float) -> Solution:
+    @staticmethod
+    def expand(solution: Solution) -> Solution:
+        """A Solution of any detail at full detail (Reporter.expand): what a lower level left
+        empty, built from what its solve kept, after the reply it was for."""
+        return Reporter.expand(solution)
+
+    def _finish(
+        self, run: Outcome, t: float, context: tuple, start: float, detail: Detail
+    ) -> Solution:
         """The report of an optimisation `run`, the warm start kept, the phases timed."""
         values, status, iterations, message = run.values, run.status, run.iterations, run.message
         report = time.perf_counter()
@@ -163,14 +174,15 @@ class Solver:
             # violations this measures
             self.compiled.hold(values)
             self.multipliers.update(self.program.residual)
-        sol = self._reporter.solution(values, status, iterations, t, context, start, message)
+        sol = self._reporter.solution(
+            values, status, iterations, t, context, start, message, detail
+        )
         sol.catalogue_id = self.catalogue_id
-        # the report left the kernel's columns at the solution: the next tick's warm start
-        prog = self.program
+        # the report copied the kernel's columns at the solution: the next tick's warm start
         self._previous = None
-        if sol.status != "diverged":
-            cols = {c: col.copy() for c, col in zip(self.problem.state, prog.columns, strict=True)}
-            self._previous = (t, cols, prog.controls.copy())
+        if sol.status != "diverged" and sol._plan is not None:
+            columns, controls = sol._plan
+            self._previous = (t, dict(zip(self.problem.state, columns, strict=True)), controls)
         end = time.perf_counter()
         # per phase, ms: what `graphmpc bench --profile` prints
         phases = {k: v * 1e3 for k, v in self._optimizer.timings.items()}

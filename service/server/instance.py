@@ -96,9 +96,11 @@ class _Slot:
 
 def reply_from(solution: Solution, instance: str, cls: type[SolveReply] = SolveReply, **extra):
     """Solution -> SolveReply/Plan without re-validating what the solver already built."""
-    # a Solution's __dict__ holds its fields in order (constructed or validated): with these two
-    # it is a full SolveReply's, which construct takes as it is (a Plan's: and seq)
-    return construct(cls, {**solution.__dict__, "instance": instance, "detail": "full", **extra})
+    # a Solution's __dict__ holds its fields in order (constructed or validated): with the
+    # instance it is a SolveReply's, which construct takes as it is (a Plan's: and seq)
+    reply = construct(cls, {**solution.__dict__, "instance": instance, **extra})
+    reply._plan, reply._rest = solution._plan, solution._rest  # for Solver.expand
+    return reply
 
 
 class Instance:
@@ -220,6 +222,7 @@ class Instance:
                     request.t,
                     obstacles=request.obstacles,
                     reference=request.reference,
+                    detail=request.detail,
                 )
             except InputError:
                 raise

@@ -230,7 +230,10 @@ class Wiring:
             if detail == "full":
                 self.service.publish(self.inst.name, PLAN, plan_json(body, 0))
             elif self.service.subscribed(self.inst.name, PLAN):
-                self.service.publish(self.inst.name, PLAN, plan_json(encode_reply(reply), 0))
+                from service.report import Reporter  # loaded by the solver that answered
+
+                full = Reporter.expand(reply)  # what the client's level left out, built now
+                self.service.publish(self.inst.name, PLAN, plan_json(encode_reply(full), 0))
         except Exception as e:  # noqa: BLE001 - a failed publish must not hurt the service
             log.debug("plan publish failed: %s", e)
         if self.profile is not None:
