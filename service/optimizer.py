@@ -277,11 +277,7 @@ class Optimizer:
                     )
                 if move.best or error <= best_error:
                     best_values, best_error, best_point = values, error, merit.at
-                if (
-                    not realtime
-                    and self._converged(previous, error)
-                    and self._constraints_met(True)
-                ):
+                if not realtime and self.unchanged(previous, error) and self._constraints_met(True):
                     status = "converged"
                     break
                 if iterations >= budget:
@@ -333,9 +329,12 @@ class Optimizer:
         # multifrontal default (a chain has nothing for the Bayes tree's cliques to gain)
         return linear.eliminateSequential(self._ordering).optimize()
 
-    def _converged(self, previous: float, error: float) -> bool:
+    def unchanged(self, previous: float, error: float) -> bool:
+        """The merit moved from `previous` to `error` within the convergence tolerances (either
+        way): converge mode's test for the end, and the line search's for a full step at the
+        optimum."""
         cfg = self.cfg
-        decrease = previous - error
-        return abs(decrease) <= cfg.absolute_tolerance or (
-            previous > 0 and abs(decrease) / previous <= cfg.relative_tolerance
+        change = abs(previous - error)
+        return change <= cfg.absolute_tolerance or (
+            previous > 0 and change / previous <= cfg.relative_tolerance
         )

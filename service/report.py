@@ -148,11 +148,16 @@ class Reporter:
         raw = self.program.residual[rows, : self.problem.horizon.steps]
         if unwhiten is not None:
             raw = unwhiten @ raw
-        per_step = np.max(np.abs(raw), axis=0)
-        if not per_step.size or not np.isfinite(per_step).all():
+        if not raw.size:
             return None
-        k = int(np.argmax(per_step))
-        return float(per_step[k]), k
+        # the first largest |row| in step order; a NaN is the largest to argmax, so one pass
+        # finds it or the largest finite row (its column is the step)
+        size = np.abs(raw.T)
+        i = int(np.argmax(size))
+        value = float(size.flat[i])
+        if not math.isfinite(value):
+            return None
+        return value, i // size.shape[1]
 
     # ------------------------------------------------------------------------- report
     def solution(

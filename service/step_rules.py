@@ -85,6 +85,12 @@ class LineSearch:
                 rejudge = True
             if math.isfinite(error) and error <= previous:
                 break
+            if j == 0 and opt.unchanged(previous, error):
+                # at the optimum a full step moves the merit within the convergence tolerances
+                # either way (a hinge at its kink): it is taken as the best point, as acados'
+                # full RTI step is, not halved three times (a kernel call each) and then
+                # dropped for the point before it (and that point evaluated again to report)
+                return Move("accepted", trial, error, previous, rejudge, best=True)
             _halve(delta)
         return Move("accepted", trial, error, previous, rejudge)
 
