@@ -174,9 +174,8 @@ class Solution(Message):
     detail: Detail = Field(
         "full", description="the request's detail: what the empty fields of a lower level mean"
     )
-    # In process only, never on the wire: the plan's kernel columns and controls (the solver's
-    # warm start) and what service/report.py needs to give a lower detail's full form later.
-    _plan: Any = PrivateAttr(None)
+    # In process only, never on the wire: what service/report.py needs to give a lower
+    # detail's full form later (Solver.expand).
     _rest: Any = PrivateAttr(None)
 
 
@@ -368,11 +367,12 @@ def _shape(cls: type[BaseModel]) -> tuple[tuple[str, ...], frozenset[str], dict[
     return shape
 
 
-def construct(cls: type[M], values: dict[str, Any]) -> M:
+def construct(cls: type[M], values: dict[str, Any], private: dict | None = None) -> M:
     """cls.model_construct(**values) for values the service computed itself, without its loop
     over every field's aliases (microseconds a message, several times that on the cold cache a
     solve leaves): the same instance, its __dict__ in field order (its JSON's order), unknown
-    keys ignored. A missing field without a plain default goes to model_construct itself."""
+    keys ignored, its private attributes `private` (else their defaults). A missing field
+    without a plain default goes to model_construct itself."""
     names, known, defaults = _shape(cls)
     if tuple(values) == names:  # every field, in order (as the service builds them)
         ordered, given = values, set(values)
@@ -386,10 +386,7 @@ def construct(cls: type[M], values: dict[str, Any]) -> M:
     object.__setattr__(m, "__dict__", ordered)
     object.__setattr__(m, "__pydantic_fields_set__", given)
     object.__setattr__(m, "__pydantic_extra__", None)
-    private = cls.__private_attributes__
-    object.__setattr__(
-        m,
-        "__pydantic_private__",
-        {k: v.get_default() for k, v in private.items()} if private else None,
-    )
+    if private is None and cls.__private_attributes__:
+        private = {k: v.get_default() for k, v in cls.__private_attributes__.items()}
+    object.__setattr__(m, "__pydantic_private__", private)
     return m

@@ -161,12 +161,21 @@ class Reporter:
 
     # ------------------------------------------------------------------------- report
     def solution(
-        self, values, status, iterations, t, context, start, message, detail: Detail = "full"
-    ) -> Solution:
+        self,
+        values,
+        status,
+        iterations,
+        t,
+        context,
+        start,
+        message,
+        detail: Detail = "full",
+        catalogue_id: str = "",
+    ) -> tuple[Solution, tuple | None]:
         """The Solution of a solve at `values`, at `detail` (SolveRequest.detail: what a lower
-        level leaves empty). Every level judges the status alike, and keeps what `expand`
-        needs for the full one; the plan's kernel columns and controls are copied into the
-        Solution's `_plan` (the next tick's warm start)."""
+        level leaves empty), and the plan's kernel columns and controls, copied (the next
+        tick's warm start; None for a plan past float range). Every level judges the status
+        alike, and keeps in the Solution what `expand` needs for the full one."""
         p = self.problem
         prog = self.program
         norms = self.residuals(values)  # after this the kernel's buffers hold `values`
@@ -241,16 +250,15 @@ class Reporter:
                 dynamics_defect=None if defect is None else defect[0],
                 dynamics_defect_step=None if defect is None else defect[1],
                 message=message,
-                catalogue_id="",  # the Solver's to set: it knows what it serves
+                catalogue_id=catalogue_id,
                 detail=detail,
             ),
+            {"_rest": (self, plan, norms, context, constraints)},
         )
-        sol._plan = plan
-        sol._rest = (self, norms, context, constraints)
         if detail == "full":
             self._fill(sol)
-        sol.solve_ms = (time.perf_counter() - start) * 1000.0
-        return sol
+        sol.__dict__["solve_ms"] = (time.perf_counter() - start) * 1000.0
+        return sol, plan
 
     def _controls(self, plan, first_only: bool) -> list[dict]:
         if plan is None:
@@ -273,13 +281,15 @@ class Reporter:
 
     def _fill(self, sol: Solution) -> None:
         """Sets the fields only the full detail carries, from what `solution` kept."""
-        _, norms, context, constraints = sol._rest
+        _, _, norms, context, constraints = sol._rest
         residuals = dict(zip(self.names, norms.tolist(), strict=True))
         if not np.isfinite(norms).all():  # left out, and named in the message
             residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
-        sol.residuals = residuals
-        sol.reference, sol.obstacles = self.wire_context(context)
-        sol.constraints = constraints
+        reference, obstacles = self.wire_context(context)
+        # fields of a Solution this reporter constructed: written as construct() would
+        sol.__dict__.update(
+            residuals=residuals, reference=reference, obstacles=obstacles, constraints=constraints
+        )
 
     @staticmethod
     def expand(sol: Solution) -> Solution:
@@ -288,10 +298,11 @@ class Reporter:
         the solve kept (valid after later solves too)."""
         if sol.detail == "full":
             return sol
-        reporter = sol._rest[0]
-        full = construct(type(sol), {**sol.__dict__, "detail": "full"})
-        full._plan, full._rest = sol._plan, sol._rest
-        full.controls = reporter._controls(sol._plan, first_only=False)
-        full.states = reporter._states(sol._plan)
+        reporter, plan = sol._rest[:2]
+        full = construct(type(sol), {**sol.__dict__, "detail": "full"}, sol.__pydantic_private__)
+        full.__dict__.update(
+            controls=reporter._controls(plan, first_only=False),
+            states=reporter._states(plan),
+        )
         reporter._fill(full)
         return full

@@ -174,14 +174,13 @@ class Solver:
             # violations this measures
             self.compiled.hold(values)
             self.multipliers.update(self.program.residual)
-        sol = self._reporter.solution(
-            values, status, iterations, t, context, start, message, detail
+        sol, plan = self._reporter.solution(
+            values, status, iterations, t, context, start, message, detail, self.catalogue_id
         )
-        sol.catalogue_id = self.catalogue_id
         # the report copied the kernel's columns at the solution: the next tick's warm start
         self._previous = None
-        if sol.status != "diverged" and sol._plan is not None:
-            columns, controls = sol._plan
+        if sol.status != "diverged" and plan is not None:
+            columns, controls = plan
             self._previous = (t, dict(zip(self.problem.state, columns, strict=True)), controls)
         end = time.perf_counter()
         # per phase, ms: what `graphmpc bench --profile` prints

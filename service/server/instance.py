@@ -98,9 +98,10 @@ def reply_from(solution: Solution, instance: str, cls: type[SolveReply] = SolveR
     """Solution -> SolveReply/Plan without re-validating what the solver already built."""
     # a Solution's __dict__ holds its fields in order (constructed or validated): with the
     # instance it is a SolveReply's, which construct takes as it is (a Plan's: and seq)
-    reply = construct(cls, {**solution.__dict__, "instance": instance, **extra})
-    reply._plan, reply._rest = solution._plan, solution._rest  # for Solver.expand
-    return reply
+    # its private attributes too: what Solver.expand builds the full detail from
+    return construct(
+        cls, {**solution.__dict__, "instance": instance, **extra}, solution.__pydantic_private__
+    )
 
 
 class Instance:
