@@ -32,6 +32,7 @@ run: $(STAMP)
 	$(VENV)/bin/graphmpc run $(PROBLEM)
 
 lint: $(STAMP)
+	@echo "make: $$(date +%T) lint"
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
@@ -51,10 +52,11 @@ format: $(STAMP)
 CARGO_TARGET = $(or $(GRAPHMPC_CARGO_TARGET),$(HOME)/.cache/graphmpc/cargo-target)
 rust_client = if command -v cargo >/dev/null 2>&1; then CARGO_TARGET_DIR=$(CARGO_TARGET) \
 	cargo build -q --release --locked --manifest-path clients/rust/Cargo.toml || true; fi
-suite = ( $(rust_client) ) & rust=$$!; \
+# Each stage prints the clock as it starts (where a fresh clone's minutes go).
+suite = echo "make: $$(date +%T) kernels and the Rust client"; ( $(rust_client) ) & rust=$$!; \
 	ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
 	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check; checked=$$?; wait $$rust; \
-	[ $$checked -eq 0 ] && \
+	echo "make: $$(date +%T) pytest"; [ $$checked -eq 0 ] && \
 	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2)
 test: $(STAMP) $(ACADOS) system lint
 	$(call suite,-O0,-m "not slow")
