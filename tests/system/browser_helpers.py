@@ -121,16 +121,23 @@ def uplot_pixels(page: Any, index: int) -> str:
     )
 
 
-def three_canvas(page: Any) -> Any:
-    """The largest canvas on the page: viser's three.js viewport (found in one evaluation: a
-    bounding box per canvas is a round trip each to a renderer busy drawing)."""
-    index = page.evaluate(
-        "() => { let best = -1, area = 0;"
-        " document.querySelectorAll('canvas').forEach((c, i) => {"
+def three_canvas(page: Any) -> dict[str, float] | None:
+    """The largest canvas on the page (viser's three.js viewport) as its box {x, y, width,
+    height}, found in one evaluation: a locator's bounding box is a round trip of its own to a
+    renderer busy drawing (~7 s on the 2-core machine)."""
+    return page.evaluate(
+        "() => { let best = null, area = 0;"
+        " for (const c of document.querySelectorAll('canvas')) {"
         " const r = c.getBoundingClientRect(); if (r.width * r.height > area) {"
-        " area = r.width * r.height; best = i; } }); return best; }"
+        " area = r.width * r.height;"
+        " best = {x: r.x, y: r.y, width: r.width, height: r.height}; } } return best; }"
     )
-    return None if index < 0 else page.locator("canvas").nth(index)
+
+
+def canvas_shot(page: Any, box: dict[str, float]) -> bytes:
+    """The page clipped to `box` as PNG: an element screenshot waits for the element to be
+    "stable", which a live scene is not (5.4 s a shot against 2.0 s clipped, Dec 21)."""
+    return page.screenshot(clip=box, timeout=60_000)
 
 
 def image_stats(png: bytes) -> tuple[float, int]:

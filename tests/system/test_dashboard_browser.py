@@ -21,6 +21,7 @@ import zenoh
 from tests.system.browser_helpers import (
     ROOT,
     body_text,
+    canvas_shot,
     chromium_page,
     hide_notifications,
     image_stats,
@@ -124,15 +125,14 @@ def test_hover_names_the_factor_and_its_value(live):
 
 def test_3d_canvas_renders_the_scene(live):
     _, page, _, _ = live
-    canvas = wait_for(lambda: three_canvas(page), 30, "the three.js canvas")
-    box = canvas.bounding_box()
+    box = wait_for(lambda: three_canvas(page), 30, "the three.js canvas")
     assert box["width"] > 300 and box["height"] > 300
     std, colours = wait_for(
-        lambda: (s := image_stats(canvas.screenshot())) and s[1] > 50 and s, 30, "a drawn scene"
+        lambda: (s := image_stats(canvas_shot(page, box))) and s[1] > 50 and s, 30, "a drawn scene"
     )
     assert std > 5.0
-    a = canvas.screenshot()
-    wait_for(lambda: canvas.screenshot() != a, 20, "the vehicle to move on screen")
+    a = canvas_shot(page, box)
+    wait_for(lambda: canvas_shot(page, box) != a, 20, "the vehicle to move on screen")
 
 
 def test_pause_freezes_the_view_and_resume_continues(live):
@@ -351,8 +351,8 @@ def test_rover_shows_its_states_and_draws_on_the_ground(live, tmp_path):
                 wait_for(
                     lambda: '"cbf[rock] (hard)"' in page.evaluate(labels), 30, "hard rows labelled"
                 )
-                canvas = wait_for(lambda: three_canvas(page), 30, "the three.js canvas")
-                wait_for(lambda: image_stats(canvas.screenshot())[1] > 50, 30, "a drawn scene")
+                box = wait_for(lambda: three_canvas(page), 30, "the three.js canvas")
+                wait_for(lambda: image_stats(canvas_shot(page, box))[1] > 50, 30, "a drawn scene")
                 hide_notifications(page)
                 save_screenshot(page, "rover_dashboard.png")
                 assert console.errors == []

@@ -12,6 +12,7 @@ import pytest
 from tests.system.browser_helpers import (
     ROOT,
     body_text,
+    canvas_shot,
     chromium_page,
     hide_notifications,
     image_stats,
@@ -55,14 +56,11 @@ def test_the_default_view_shows_the_obstacles(name: str, obstacles: int) -> None
                 framed = wait_for(lambda: dash.scene.framed, 30, "the scene framed")
                 if name == "boat":
                     assert np.linalg.norm(framed.look_at[:2]) > 8.0  # not the origin
-                canvas = wait_for(lambda: three_canvas(page), 90, "the three.js canvas")
-                box = wait_for(lambda: canvas.bounding_box(), 90, "the canvas box")
+                box = wait_for(lambda: three_canvas(page), 90, "the three.js canvas")
                 hide_notifications(page)
 
                 def view() -> bytes:
-                    # The page clipped to the canvas: an element screenshot waits for the
-                    # canvas to be "stable", which a live scene on a loaded machine may not be.
-                    return page.screenshot(clip=box, timeout=60_000)
+                    return canvas_shot(page, box)
 
                 def red_view() -> bytes | None:
                     s = view()
