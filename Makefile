@@ -6,10 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test test-all unit bench lint format schema clean system dashboard report fuzz soak load acados
 
+# --no-compile: pip byte-compiles every file of every package it installs (20 of a fresh
+# install's 38 s, Dec 21); Python compiles the modules a run imports, once, as it imports them.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q --no-compile -e '.[dev]'
 	touch $(STAMP)
 
 # acados (`bench --baseline acados`, tests/system/test_acados_baseline.py): its wheel vendors a
