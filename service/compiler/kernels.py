@@ -640,10 +640,37 @@ def _generated(fns: list[ca.Function], name: str) -> bytes:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+# C bytes per CasADi instruction, and per function for what every function's C carries (its
+# sparsity patterns, work sizes, entry points): circle's and the 3-mass chain's large kernels
+# measure 25-33 bytes an instruction, a small one 6-16 kB in all
+_C_PER_INSTRUCTION = 28
+_C_PER_FUNCTION = 8000
+
+
+def _size(item: list[ca.Function]) -> int:
+    """About how many bytes of C `item` generates, from its instruction counts (every function
+    it calls counted once, as its C holds each once), without generating it: generating each
+    item to measure it doubled the C generation, a GIL-holding CasADi call each (50 ms for one
+    large Riccati recursion)."""
+    reached: dict[str, ca.Function] = {}
+    for fn in item:
+        reached[fn.name()] = fn
+        for called in fn.find_functions():
+            reached.setdefault(called.name(), called)
+    size = 0
+    for fn in reached.values():
+        try:
+            size += _C_PER_INSTRUCTION * fn.n_instructions() + _C_PER_FUNCTION
+        except RuntimeError:  # a Map has no instructions of its own: its body is counted
+            size += _C_PER_FUNCTION
+    return size
+
+
 def _generate(fns: list[ca.Function], together: Sequence[Sequence[str]] = ()) -> list[bytes]:
-    """The C of `fns` as up to _UNITS translation units of about equal size (each item's own
-    C measured, then the largest first into the smallest unit). An item is one function, or
-    the functions named together in `together` (one that calls another shares its code)."""
+    """The C of `fns` as up to _UNITS translation units of about equal size (each item's size
+    estimated, `_size`, then the largest first into the smallest unit). An item is one
+    function, or the functions named together in `together` (one that calls another shares its
+    code)."""
     index = {fn.name(): i for i, fn in enumerate(fns)}
     items, placed = [], set()
     for names in together:
@@ -655,7 +682,7 @@ def _generate(fns: list[ca.Function], together: Sequence[Sequence[str]] = ()) ->
     count = min(_UNITS, len(items))
     if count <= 1:
         return [_generated(fns, _SOURCE)]
-    sizes = [len(_generated([fns[i] for i in item], _SOURCE)) for item in items]
+    sizes = [_size([fns[i] for i in item]) for item in items]
     units: list[list[int]] = [[] for _ in range(count)]
     load = [0] * count
     for k in sorted(range(len(items)), key=lambda k: -sizes[k]):

@@ -287,8 +287,9 @@ def test_a_heavy_swap_mid_stream_builds_its_kernel_outside_and_misses_no_tick():
     late_during = sum(t > deadline for t in during)
     # a tick missed because of the swap: more late ticks than the machine's own rate explains
     # (other processes share the cores: two ticks of slack for them; a fresh-clone CI run saw 2
-    # of 165 late with the other pytest worker busy, Dec 21 00:06. The swap still generates the
-    # new problem's C in this process, in CasADi calls that hold the GIL: what is left to move)
+    # of 165 late with the other pytest worker busy, Dec 21 00:06. The swap still builds the new
+    # problem's CasADi functions and C in this process, in calls that hold the GIL: for this
+    # problem 99 ms to construct its Riccati stage function, 50 ms to generate one kernel's C)
     print(f"ticks before {len(before)} (late {late_before:.1%}), during {len(during)} "
           f"(late {late_during}); median {statistics.median(before) * 1e3:.1f} -> "
           f"{statistics.median(during) * 1e3:.1f} ms")  # fmt: skip
