@@ -295,9 +295,12 @@ class Reporter:
     def expand(sol: Solution) -> Solution:
         """`sol` at full detail: itself if it is, else a copy with the plan, the residuals by
         name, the reference and obstacle predictions and the constraints filled in from what
-        the solve kept (valid after later solves too)."""
+        the solve kept (valid after later solves too). ValueError for a lower-detail Solution
+        no solver made (one parsed from the wire keeps nothing to expand from)."""
         if sol.detail == "full":
             return sol
+        if sol._rest is None:
+            raise ValueError(f"a {sol.detail} Solution that no solver made cannot be expanded")
         reporter, plan = sol._rest[:2]
         full = construct(type(sol), {**sol.__dict__, "detail": "full"}, sol.__pydantic_private__)
         full.__dict__.update(

@@ -67,3 +67,14 @@ def test_expand_after_later_solves_still_gives_its_own_plan() -> None:
     again = Solver.expand(first)  # two solves later: built from what its own solve kept
     assert again.model_dump() == flight[0][1].model_dump()
     assert again.states != later.states
+
+
+def test_a_lower_detail_from_the_wire_cannot_be_expanded() -> None:
+    from schemas.messages import SolveReply
+
+    sol = _flight("problems/circle.yaml", "first_control", 1)[0][0]
+    parsed = SolveReply.model_validate_json(
+        SolveReply.model_validate({**sol.model_dump(), "instance": "x"}).model_dump_json()
+    )
+    with pytest.raises(ValueError, match="no solver made"):
+        Solver.expand(parsed)
