@@ -84,7 +84,7 @@ class AcadosMpc:
         self.N, self.dt, self.m = spec.N, spec.dt, spec.m
         self.components, self.manifolds = spec.components, spec.manifolds
         self.control_names = [(name, c.dim) for name, c in problem.controls.items()]
-        self.reference = ReferenceTrajectory(problem)
+        self.reference = ReferenceTrajectory.compiled(problem)  # as graphmpc's, generated
         self.obstacles = ObstacleField(problem.obstacles)
         solver, self.build_s, self.cache_hit = self._solver()
         self.solver = solver  # kept alive: the IO below points into its memory

@@ -212,7 +212,7 @@ class CasadiMpc:
         self.components = comps = list(problem.state)
         self.control_names = [(name, spec.dim) for name, spec in problem.controls.items()]
         self.m = m = problem.control_dim
-        self.reference = ReferenceTrajectory(problem)
+        self.reference = ReferenceTrajectory.compiled(problem)  # as graphmpc's, generated
         self.obstacles = ObstacleField(problem.obstacles)
         self.dual_warm_start = dual_warm_start
         self._previous: dict | None = None

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from schemas.problem import Problem
-from service.reference import ReferenceTrajectory, flat_attitude
+from service.reference import ReferenceTrajectory
 from service.rotations import quat_to_matrix
 
 
@@ -31,7 +31,7 @@ class Dfbc:
         if problem.model.type != "quadrotor":
             raise NotImplementedError("the DFBC baseline flies the quadrotor model only")
         self.problem = problem
-        self.ref = ReferenceTrajectory(problem)
+        self.ref = ReferenceTrajectory.compiled(problem, 1, 2)  # its windows' kernels generated
         self.m = problem.model.mass
         self.g = problem.model.gravity
         self.drag = np.array(problem.model.drag, float)
@@ -49,7 +49,8 @@ class Dfbc:
         # thrust vector: cancel gravity and the body-frame drag at the current velocity
         f = self.m * (acc + np.array([0.0, 0.0, self.g])) + R @ (self.drag * (R.T @ v))
         thrust = float(f @ R[:, 2])
-        R_des = flat_attitude(f / self.m - np.array([0.0, 0.0, self.g]), self.ref.ref.yaw, self.g)
+        acc_des = f / self.m - np.array([0.0, 0.0, self.g])
+        R_des = self.ref.flatness.attitudes(acc_des[None], self.ref.ref.yaw)[0]
         e_R = 0.5 * _vee(R_des.T @ R - R.T @ R_des)
         omega = R.T @ R_des @ omega_ff - self.kr * e_R
         return np.clip(np.concatenate([omega, [thrust]]), self.lo, self.hi)

@@ -24,6 +24,7 @@ from schemas.problem import (
     WaypointsReference,
 )
 from schemas.reference import TRANSLATION_REFERENCES
+from service.compiler import flatness
 from service.manifolds import manifold
 from service.rotations import exp_so3_n, log_so3, log_so3_n, quat_to_matrix
 
@@ -86,49 +87,87 @@ def _translation_n(ref: object, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return p, v, a
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross costs ~10 µs on 3-vectors; this runs 2(N+1) times per solve
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+class FlatWindow:
+    """Differential flatness (service/compiler/flatness.py) over stacked points: windows of a
+    length kernels were generated for through them (a solver's library's, `attach`, or a
+    library of their own, `build`, for a reference no solver owns: the baselines'), any other
+    through CasADi's virtual machine (lint, tracking errors: nothing timed)."""
+
+    def __init__(self, kind: str, g: float, mass: float, drag: np.ndarray) -> None:
+        self.kind = kind
+        self.g, self.mass, self.drag = g, mass, drag
+        self._kernels: dict[int, tuple] = {}  # window length -> (attitudes, feed-forward)
+
+    def build(self, count: int) -> None:
+        """Kernels of their own for windows of `count` points (cached like any kernel)."""
+        from service.compiler import kernels
+
+        lib = kernels.build(flatness.window_functions(count, self.kind, "gm"))
+        self.attach(lib["gm_flat_attitude"], lib.kernels.get("gm_flat_feedforward"))
+
+    def attach(self, attitude, feedforward) -> None:  # noqa: ANN001 - compiler.kernels.Kernel
+        """Evaluate windows of these kernels' length with them (Program.flat); `feedforward`
+        None for one-point windows (nothing between them)."""
+        attitude.inputs[2][...] = self.g
+        if feedforward is not None:
+            feedforward.inputs[3][...] = self.g
+            feedforward.inputs[4][:, 0] = self.drag
+            feedforward.inputs[5][...] = self.mass
+        self._kernels[attitude.inputs[0].shape[1]] = (attitude, feedforward)
+
+    def attitudes(self, acc: np.ndarray, yaw: float) -> np.ndarray:
+        """(n, 3) accelerations (drag included) -> (n, 3, 3) attitudes."""
+        n = acc.shape[0]
+        kernels = self._kernels.get(n)
+        if kernels is not None:
+            k = kernels[0]
+            k.inputs[0][...] = acc.T
+            k.inputs[1][...] = yaw
+            k()
+            data = k.outputs[0]
+        else:
+            fn = flatness.numeric_attitudes(n)
+            data = np.asarray(fn(acc.T, yaw, self.g))
+        # SO3's data is each matrix column by column: back to (n, 3, 3), a copy of its own
+        return data.T.reshape(n, 3, 3).transpose(0, 2, 1).copy()
+
+    def feedforward(self, R: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+        """(n, 3, 3) attitudes and (n, 3) velocities -> the (n - 1) x m controls between them."""
+        n = R.shape[0]
+        m = 4 if self.kind == "quadrotor" else 6
+        if n < 2:
+            return np.zeros((0, m))
+        data = R.transpose(0, 2, 1).reshape(n, 9).T
+        kernels = self._kernels.get(n)
+        if kernels is not None and kernels[1] is not None:
+            k = kernels[1]
+            k.inputs[0][...] = data
+            k.inputs[1][...] = v.T
+            k.inputs[2][...] = dt
+            k()
+            U, near = k.outputs[0].T.copy(), k.outputs[1]
+        else:
+            fn = flatness.numeric_feedforward(n, self.kind)
+            U, near = fn(data, v.T, dt, self.g, self.drag, self.mass)
+            U, near = np.asarray(U).T.copy(), np.asarray(near)
+        hard = np.flatnonzero(near[0] > 0)
+        if hard.size:  # near pi the closed-form Log loses its axis: those steps numerically
+            U[hard, :3] = log_so3_n(np.einsum("nji,njk->nik", R[hard], R[hard + 1])) / dt
+        return U
 
 
 def flat_attitude(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
-    """Rotation whose body z is along acc + g e3 with the given heading."""
-    f = acc + np.array([0.0, 0.0, g])
-    zb = f / max(np.linalg.norm(f), 1e-6)
-    xc = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    yb = _cross(zb, xc)
-    yb /= max(np.linalg.norm(yb), 1e-9)
-    xb = _cross(yb, zb)
-    return np.column_stack([xb, yb, zb])
-
-
-def flat_attitudes(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
-    """flat_attitude for a stack of accelerations (n, 3) -> (n, 3, 3)."""
-    f = acc + np.array([0.0, 0.0, g])
-    zb = f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-6)
-    out = np.empty((acc.shape[0], 3, 3))
-    out[:, :, 2] = zb
-    # yb = zb x [cos yaw, sin yaw, 0] and xb = yb x zb written out: np.cross's checks and
-    # axis moves cost more than the arithmetic at this size (the same products, bit for bit)
-    c, s = math.cos(yaw), math.sin(yaw)
-    yb = out[:, :, 1]
-    yb[:, 0] = -zb[:, 2] * s
-    yb[:, 1] = zb[:, 2] * c
-    yb[:, 2] = zb[:, 0] * s - zb[:, 1] * c
-    yb /= np.maximum(np.linalg.norm(yb, axis=1, keepdims=True), 1e-9)
-    xb = out[:, :, 0]
-    xb[:, 0] = yb[:, 1] * zb[:, 2] - yb[:, 2] * zb[:, 1]
-    xb[:, 1] = yb[:, 2] * zb[:, 0] - yb[:, 0] * zb[:, 2]
-    xb[:, 2] = yb[:, 0] * zb[:, 1] - yb[:, 1] * zb[:, 0]
-    return out
+    """The attitude whose body z is along acc + g e3 with heading yaw (one point)."""
+    fn = flatness.numeric_attitudes(1)
+    return np.asarray(fn(np.asarray(acc, float).reshape(3, 1), yaw, g)).reshape(3, 3, order="F")
 
 
 class ReferenceTrajectory:
-    """Samples the reference at t, t+dt, ... and the matching control reference."""
+    """Samples the reference at t, t+dt, ... and the matching control reference. `flat`: the
+    kernels a solver's library holds for its windows' flatness (Program.flat); a reference
+    without them that is ticked (a baseline's) builds its own (`compiled`)."""
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem, flat: tuple | None = None):
         self.problem = problem
         self.ref = problem.reference
         self.kind = problem.preset
@@ -140,7 +179,11 @@ class ReferenceTrajectory:
         self.position = problem.position
         self.velocity = problem.velocity_component(problem.position) if problem.position else None
         self.targets = problem._reference_targets()
-        self.flat = self.kind in ("quadrotor", "universal")
+        self.flat = flatness.flat(problem)
+        # a solve's window (N + 1 points) in the problem's kernels once Solver attaches them
+        self.flatness = FlatWindow(self.kind, self.g, self.mass, self.drag)
+        if flat is not None:  # a solve's window (N + 1 points) in the solver's kernels
+            self.flatness.attach(*flat)
         self._path = _padded(self.ref) if self.ref.type in TRANSLATION_REFERENCES else self.ref
         self.control_ref = (
             np.concatenate(
@@ -167,6 +210,17 @@ class ReferenceTrajectory:
             state = problem.state
             self._setpoint = {c: manifold(state[c]).from_wire(v) for c, v in self.ref.state.items()}
 
+    @classmethod
+    def compiled(cls, problem: Problem, *counts: int) -> ReferenceTrajectory:
+        """A reference whose flatness (a flat preset's) runs generated kernels for windows of
+        N + 1 points and of `counts`, as a solver's does: for the baselines, whose ticks are
+        timed beside graphmpc's."""
+        ref = cls(problem)
+        if ref.flat:
+            for count in {problem.horizon.steps + 1, *counts}:
+                ref.flatness.build(count)
+        return ref
+
     def kinematics(self, t: float) -> Kinematics:
         return _translation(self._path, t)
 
@@ -189,7 +243,7 @@ class ReferenceTrajectory:
         if self.flat:
             # drag opposes velocity: the thrust axis also has to cancel it
             acc = a + self.drag * v / self.mass
-            return {"R": flat_attitudes(acc, self.ref.yaw, self.g), "p": p, "v": v}
+            return {"R": self.flatness.attitudes(acc, self.ref.yaw), "p": p, "v": v}
         heading = self._headings(ts, v)
         self._last_path = ((t0, dt, count), (p, v, heading))
         return self._targets(p[:, : self.d], v[:, : self.d], heading)
@@ -268,21 +322,12 @@ class ReferenceTrajectory:
     def controls_array(self, states: dict[str, np.ndarray], count: int, dt: float) -> np.ndarray:
         """`controls` from `window_arrays`' stacks: (count - 1) x m."""
         if self.flat:
-            return self._translation_controls(states["R"], states["v"], dt)
+            return self.flatness.feedforward(states["R"], states["v"], dt)
         if self.kind == "rigid_body_attitude" and isinstance(self.ref, AttitudeReference):
             R = states[next(c for c, m in self.problem.state.items() if m == "SO3")]
             omega = log_so3_n(np.einsum("nji,njk->nik", R[:-1], R[1:])) / dt
             return np.cross(omega, np.array(self.problem.model.inertia) * omega)
         return np.repeat(self.control_ref[None], count - 1, axis=0)
-
-    def _translation_controls(self, R: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
-        omega = log_so3_n(np.einsum("nji,njk->nik", R[:-1], R[1:])) / dt
-        acc = (v[1:] - v[:-1]) / dt + self.drag * v[:-1] / self.mass
-        acc[:, 2] += self.g
-        if self.kind == "quadrotor":
-            thrust = self.mass * np.einsum("ni,ni->n", acc, R[:-1, :, 2])
-            return np.concatenate([omega, thrust[:, None]], axis=1)
-        return np.concatenate([omega, np.einsum("nji,nj->ni", R[:-1], acc)], axis=1)
 
     def _attitude_window(self, ts: np.ndarray) -> dict[str, np.ndarray]:
         """Keyframes slerped at constant rate: the rotation and its body rate at each time

@@ -37,7 +37,8 @@ class Solver:
         self.compiled: CompiledProblem = compile_problem(problem, backend=backend)
         self.program = self.compiled.program
         self.manifolds = self.compiled.manifolds
-        self.reference = ReferenceTrajectory(problem)
+        # the window's flatness in this problem's kernels (None: not flat)
+        self.reference = ReferenceTrajectory(problem, self.program.flat)
         self.obstacles = ObstacleField(problem.obstacles)
         self._previous: tuple[float, dict, np.ndarray] | None = None  # t, columns, controls
         self.factor_names = self.compiled.factor_names()

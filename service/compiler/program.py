@@ -18,7 +18,7 @@ import gtsam
 import numpy as np
 
 from schemas.problem import Problem
-from service.compiler import chain, kernels
+from service.compiler import chain, flatness, kernels
 from service.compiler.families import Builder, Family, Var
 from service.compiler.model import SymbolicModel
 
@@ -57,6 +57,8 @@ class Program:
             self.chain_reason = "solver.linear_solver is gtsam"
         if self.chain_reason is None:
             functions += chain.ChainBuilder(self, self._prefix, self.rate_sigma).functions()
+        if flatness.flat(problem):  # the reference window's attitudes and feed-forward
+            functions += flatness.window_functions(self.N + 1, problem.preset, self._prefix)
         self.library = kernels.build(
             functions,
             backend=backend,  # type: ignore[arg-type]
@@ -68,6 +70,15 @@ class Program:
             lib = self.library
             self.chain = (lib[f"{self._prefix}_chain_back"], lib[f"{self._prefix}_chain_fwd"])
         self.kernel = self.library[f"{self._prefix}_all"]
+        # (attitudes, feed-forward) of a solve's reference window, None where the preset takes
+        # no reference from flatness (ReferenceTrajectory's `flat`)
+        self.flat: tuple[kernels.Kernel, kernels.Kernel] | None = None
+        if flatness.flat(problem):
+            lib = self.library
+            self.flat = (
+                lib[f"{self._prefix}_flat_attitude"],
+                lib[f"{self._prefix}_flat_feedforward"],
+            )
         self.f_kernel = self.library[f"{self._prefix}_f"]
         self.step_kernel = self.library[f"{self._prefix}_step"]
         self.stage_kernel = self.library[f"{self._prefix}_stage"]  # one step, on its own

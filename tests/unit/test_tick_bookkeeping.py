@@ -16,7 +16,7 @@ from schemas.load import load_problem
 from schemas.problem import Problem
 from service.manifolds import manifold
 from service.manifolds.base import Manifold
-from service.reference import ReferenceTrajectory, flat_attitude, flat_attitudes
+from service.reference import FlatWindow, ReferenceTrajectory, flat_attitude
 from service.rotations import exp_so3, exp_so3_n, log_so3, matrices_to_quats, quat_to_matrix
 from service.solver import Solver
 
@@ -127,10 +127,41 @@ def test_many_points_at_once_are_each_point_on_its_own(name: str) -> None:
 def test_flat_attitudes_are_the_per_step_construction() -> None:
     rng = np.random.default_rng(5)
     acc = rng.normal(size=(50, 3)) * 4.0
+    window = FlatWindow("quadrotor", 9.81, 1.0, np.zeros(3))  # CasADi's VM
     for yaw in (0.0, 0.7, -2.5):
-        R = flat_attitudes(acc, yaw, 9.81)
+        R = window.attitudes(acc, yaw)
         for k in range(acc.shape[0]):
             np.testing.assert_allclose(R[k], flat_attitude(acc[k], yaw, 9.81), rtol=0, atol=1e-15)
+            f = acc[k] + [0.0, 0.0, 9.81]
+            np.testing.assert_allclose(R[k].T @ R[k], np.eye(3), atol=1e-14)  # a rotation
+            np.testing.assert_allclose(R[k][:, 2], f / np.linalg.norm(f), atol=1e-14)  # thrust
+            assert abs(R[k][:, 1] @ [np.cos(yaw), np.sin(yaw), 0.0]) < 1e-12  # heading yaw
+
+
+def test_a_solve_window_in_the_kernels_is_the_virtual_machines() -> None:
+    problem = load_problem("problems/figure_eight.yaml")
+    solver = Solver(problem)
+    assert solver.program.flat is not None  # a flat preset on a path: its kernels built
+    vm = ReferenceTrajectory(problem)
+    N, dt = problem.horizon.steps, problem.horizon.dt
+    for t0 in (0.0, 1.3, 7.9):
+        a, b = solver.reference.window_arrays(t0, dt, N + 1), vm.window_arrays(t0, dt, N + 1)
+        np.testing.assert_allclose(a["R"], b["R"], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(
+            solver.reference.controls_array(a, N + 1, dt),
+            vm.controls_array(b, N + 1, dt),
+            rtol=0,
+            atol=1e-12,
+        )
+
+
+def test_the_feed_forward_rate_across_a_half_turn_is_the_numeric_log() -> None:
+    window = FlatWindow("quadrotor", 9.81, 1.0, np.zeros(3))
+    R = window.attitudes(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -19.62]]), 0.0)  # thrust flips
+    U = window.feedforward(R, np.zeros((2, 3)), 0.1)
+    # the closed form loses the axis at pi (sin ~ 0): the near-pi step is Log'd numerically
+    np.testing.assert_allclose(np.abs(U[0, :3]), [np.pi / 0.1, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(U[0, 3], 9.81)
 
 
 def test_attitude_keyframes_are_held_and_slerped_at_constant_rate() -> None:
