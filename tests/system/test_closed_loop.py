@@ -45,9 +45,10 @@ def test_circle_closed_loop_through_mavsdk():
         publish=lambda suffix, msg: published.append((suffix, msg)),
         # This test is about tracking; the watchdog's defaults (0.3 s, 3) are tested in
         # test_failsafe.py. The shared 2-core test machine stalls this process for ~0.3 s at
-        # times, which the defaults rightly treat as a failure.
+        # times, which the defaults rightly treat as a failure (a fresh-clone run, Dec 21 01:12,
+        # saw six 50 ms deadlines missed in a row while the simulator fell behind real time).
         telemetry_timeout_s=0.6,
-        max_failures=6,
+        max_failures=12,
         prepare=inst.prepare,
     )
     truth: list[tuple[float, np.ndarray]] = []
