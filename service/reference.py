@@ -134,9 +134,8 @@ class FlatWindow:
     def feedforward(self, R: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """(n, 3, 3) attitudes and (n, 3) velocities -> the (n - 1) x m controls between them."""
         n = R.shape[0]
-        m = 4 if self.kind == "quadrotor" else 6
         if n < 2:
-            return np.zeros((0, m))
+            return np.zeros((0, flatness.control_size(self.kind)))
         data = R.transpose(0, 2, 1).reshape(n, 9).T
         kernels = self._kernels.get(n)
         if kernels is not None and kernels[1] is not None:
@@ -154,12 +153,6 @@ class FlatWindow:
         if hard.size:  # near pi the closed-form Log loses its axis: those steps numerically
             U[hard, :3] = log_so3_n(np.einsum("nji,njk->nik", R[hard], R[hard + 1])) / dt
         return U
-
-
-def flat_attitude(acc: np.ndarray, yaw: float, g: float) -> np.ndarray:
-    """The attitude whose body z is along acc + g e3 with heading yaw (one point)."""
-    fn = flatness.numeric_attitudes(1)
-    return np.asarray(fn(np.asarray(acc, float).reshape(3, 1), yaw, g)).reshape(3, 3, order="F")
 
 
 class ReferenceTrajectory:
@@ -180,7 +173,6 @@ class ReferenceTrajectory:
         self.velocity = problem.velocity_component(problem.position) if problem.position else None
         self.targets = problem._reference_targets()
         self.flat = flatness.flat(problem)
-        # a solve's window (N + 1 points) in the problem's kernels once Solver attaches them
         self.flatness = FlatWindow(self.kind, self.g, self.mass, self.drag)
         if flat is not None:  # a solve's window (N + 1 points) in the solver's kernels
             self.flatness.attach(*flat)
@@ -260,7 +252,7 @@ class ReferenceTrajectory:
             "context.velocity": np.zeros((d, count)),
             "context.yaw": np.zeros(count),
         }
-        if self.ref.type in ("hover", "line", "circle", "figure_eight", "waypoints") and self.d:
+        if self.ref.type in TRANSLATION_REFERENCES and self.d:
             last, self._last_path = self._last_path, None
             if last is not None and last[0] == (t0, dt, count):
                 p, v, heading = last[1]

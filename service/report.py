@@ -84,15 +84,11 @@ class Reporter:
                 self._dynamics = (rows, unwhiten, fam.exact)
 
     # ------------------------------------------------------------------------ context
-    def context(self, ref: dict[str, np.ndarray], predicted: dict) -> tuple[dict, dict]:
-        """What the Solution's reference window and obstacle predictions are made of (the
-        stacked reference points per component, `window_arrays`, and each obstacle's predicted
-        positions with its track): they do not depend on the solution, and only the full
-        detail turns them into wire form (`wire_context`)."""
-        return ref, predicted
-
     def wire_context(self, context: tuple[dict, dict]) -> tuple[list, list]:
-        """The reference window and obstacle predictions of `context` in wire form."""
+        """The Solution's reference window and obstacle predictions in wire form, from a solve's
+        `context`: (the stacked reference points per component, `window_arrays`; per obstacle
+        its predicted positions and track). They do not depend on the solution; only the full
+        detail carries them."""
         ref, predicted = context
         targeted = [c for c in self._components if c in ref]
         if targeted:
@@ -233,30 +229,29 @@ class Reporter:
                 status = "constraint_violation"
         # the multipliers move on with the next tick: their report is taken now, at any level
         constraints = self.multipliers.report() if self.multipliers else []
-        sol = construct(
-            Solution,
-            dict(
-                status=status,
-                t=t,
-                controls=self._controls(plan, first_only=detail == "first_control"),
-                states=self._states(plan) if detail != "first_control" else [],
-                reference=[],
-                obstacles=[],
-                cost=total if math.isfinite(total) else None,
-                iterations=iterations,
-                solve_ms=0.0,
-                residuals={},
-                constraints=constraints if detail == "full" else [],
-                dynamics_defect=None if defect is None else defect[0],
-                dynamics_defect_step=None if defect is None else defect[1],
-                message=message,
-                catalogue_id=catalogue_id,
-                detail=detail,
-            ),
-            {"_rest": (self, plan, norms, context, constraints)},
+        rest = (self, plan, norms, context, constraints)
+        fields = dict(
+            status=status,
+            t=t,
+            controls=self._controls(plan, first_only=detail == "first_control"),
+            states=self._states(plan) if detail != "first_control" else [],
+            reference=[],
+            obstacles=[],
+            cost=total if math.isfinite(total) else None,
+            iterations=iterations,
+            solve_ms=0.0,
+            residuals={},
+            constraints=[],
+            dynamics_defect=None if defect is None else defect[0],
+            dynamics_defect_step=None if defect is None else defect[1],
+            message=message,
+            catalogue_id=catalogue_id,
+            detail=detail,
         )
         if detail == "full":
-            self._fill(sol)
+            fields.update(self._full_fields(rest))
+        sol = construct(Solution, fields, {"_rest": rest})
+        # the solve's time includes building its Solution: set on the field construct() wrote
         sol.__dict__["solve_ms"] = (time.perf_counter() - start) * 1000.0
         return sol, plan
 
@@ -279,15 +274,14 @@ class Reporter:
         ]
         return [dict(zip(comps, row, strict=True)) for row in zip(*columns, strict=True)]
 
-    def _fill(self, sol: Solution) -> None:
-        """Sets the fields only the full detail carries, from what `solution` kept."""
-        _, _, norms, context, constraints = sol._rest
+    def _full_fields(self, rest: tuple) -> dict:
+        """The fields only the full detail carries, from what `solution` kept (`rest`)."""
+        _, _, norms, context, constraints = rest
         residuals = dict(zip(self.names, norms.tolist(), strict=True))
         if not np.isfinite(norms).all():  # left out, and named in the message
             residuals = {n: r for n, r in residuals.items() if math.isfinite(r)}
         reference, obstacles = self.wire_context(context)
-        # fields of a Solution this reporter constructed: written as construct() would
-        sol.__dict__.update(
+        return dict(
             residuals=residuals, reference=reference, obstacles=obstacles, constraints=constraints
         )
 
@@ -302,10 +296,11 @@ class Reporter:
         if sol._rest is None:
             raise ValueError(f"a {sol.detail} Solution that no solver made cannot be expanded")
         reporter, plan = sol._rest[:2]
-        full = construct(type(sol), {**sol.__dict__, "detail": "full"}, sol.__pydantic_private__)
-        full.__dict__.update(
-            controls=reporter._controls(plan, first_only=False),
-            states=reporter._states(plan),
-        )
-        reporter._fill(full)
-        return full
+        fields = {
+            **sol.__dict__,
+            "controls": reporter._controls(plan, first_only=False),
+            "states": reporter._states(plan),
+            **reporter._full_fields(sol._rest),
+            "detail": "full",
+        }
+        return construct(type(sol), fields, sol.__pydantic_private__)

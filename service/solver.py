@@ -90,7 +90,7 @@ class Solver:
         saved = self.multipliers.save() if self.multipliers else None
         if self.multipliers:
             self.multipliers.shift(self._shift or 0)
-        self._prepared = (t, self._reporter.context(ref, predicted), saved)
+        self._prepared = (t, (ref, predicted), saved)  # the report's context (wire_context)
         if not self._optimizer.prepare(initial, columns):
             self._unprepare()
         return self._prepared is not None
@@ -156,7 +156,7 @@ class Solver:
             else:
                 self.multipliers.shift(self._shift)
         run = self._optimizer.run(initial, start, columns)
-        return self._finish(run, t, self._reporter.context(ref, predicted), start, detail)
+        return self._finish(run, t, (ref, predicted), start, detail)
 
     @staticmethod
     def expand(solution: Solution) -> Solution:

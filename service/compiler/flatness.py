@@ -99,6 +99,11 @@ def feedforward_window(n: int, kind: str, name: str) -> ca.Function:
     return ca.Function(name, [Rs, V, dt, g, drag, mass], [U, near])
 
 
+def control_size(kind: str) -> int:
+    """How many numbers the feed-forward control of a `kind` preset has."""
+    return _pair(kind).numel_out(0)
+
+
 def window_functions(n: int, kind: str, prefix: str) -> list[ca.Function]:
     """A window of n points as kernels: `<prefix>_flat_attitude` (attitude_window) and, with
     two points or more, `<prefix>_flat_feedforward` (feedforward_window)."""

@@ -57,7 +57,8 @@ class Program:
             self.chain_reason = "solver.linear_solver is gtsam"
         if self.chain_reason is None:
             functions += chain.ChainBuilder(self, self._prefix, self.rate_sigma).functions()
-        if flatness.flat(problem):  # the reference window's attitudes and feed-forward
+        flat = flatness.flat(problem)
+        if flat:  # the reference window's attitudes and feed-forward
             functions += flatness.window_functions(self.N + 1, problem.preset, self._prefix)
         self.library = kernels.build(
             functions,
@@ -73,7 +74,7 @@ class Program:
         # (attitudes, feed-forward) of a solve's reference window, None where the preset takes
         # no reference from flatness (ReferenceTrajectory's `flat`)
         self.flat: tuple[kernels.Kernel, kernels.Kernel] | None = None
-        if flatness.flat(problem):
+        if flat:
             lib = self.library
             self.flat = (
                 lib[f"{self._prefix}_flat_attitude"],

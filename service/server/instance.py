@@ -97,8 +97,8 @@ class _Slot:
 def reply_from(solution: Solution, instance: str, cls: type[SolveReply] = SolveReply, **extra):
     """Solution -> SolveReply/Plan without re-validating what the solver already built."""
     # a Solution's __dict__ holds its fields in order (constructed or validated): with the
-    # instance it is a SolveReply's, which construct takes as it is (a Plan's: and seq)
-    # its private attributes too: what Solver.expand builds the full detail from
+    # instance it is a SolveReply's, which construct takes as it is (a Plan's: and seq); its
+    # private attributes go along (what Solver.expand builds the full detail from)
     return construct(
         cls, {**solution.__dict__, "instance": instance, **extra}, solution.__pydantic_private__
     )

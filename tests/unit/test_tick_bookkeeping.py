@@ -16,7 +16,7 @@ from schemas.load import load_problem
 from schemas.problem import Problem
 from service.manifolds import manifold
 from service.manifolds.base import Manifold
-from service.reference import FlatWindow, ReferenceTrajectory, flat_attitude
+from service.reference import FlatWindow, ReferenceTrajectory
 from service.rotations import exp_so3, exp_so3_n, log_so3, matrices_to_quats, quat_to_matrix
 from service.solver import Solver
 
@@ -131,7 +131,8 @@ def test_flat_attitudes_are_the_per_step_construction() -> None:
     for yaw in (0.0, 0.7, -2.5):
         R = window.attitudes(acc, yaw)
         for k in range(acc.shape[0]):
-            np.testing.assert_allclose(R[k], flat_attitude(acc[k], yaw, 9.81), rtol=0, atol=1e-15)
+            one = window.attitudes(acc[k : k + 1], yaw)[0]  # a one-point window
+            np.testing.assert_allclose(R[k], one, rtol=0, atol=1e-15)
             f = acc[k] + [0.0, 0.0, 9.81]
             np.testing.assert_allclose(R[k].T @ R[k], np.eye(3), atol=1e-14)  # a rotation
             np.testing.assert_allclose(R[k][:, 2], f / np.linalg.norm(f), atol=1e-14)  # thrust
