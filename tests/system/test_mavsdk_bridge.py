@@ -52,8 +52,11 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
             publish=lambda suffix, msg: published.append((suffix, msg)),
             prepare=solver.prepare,
             # This test is about the pilot's switch; a CPU-starved CI host can hold the loop for
-            # 0.3 s right after it, which the stall guard (tested in test_faults) rightly flags.
+            # 0.3 s right after it, which the stall guard (tested in test_faults) rightly flags,
+            # or before it (0.38 s without a setpoint, Dec 21 01:36), which the watchdog does
+            # (its defaults tested in test_failsafe)
             plan_max_age_s=1.0,
+            telemetry_timeout_s=1.0,
         ) as (veh, handle),
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs,
     ):
