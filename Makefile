@@ -114,6 +114,7 @@ bench: $(STAMP) $(ACADOS)
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100
 	$(VENV)/bin/graphmpc bench problems/chain_mass_3.yaml --baseline casadi --ticks 100 --prepare
 	$(VENV)/bin/graphmpc bench examples/acados/chain_mass_5.yaml --baseline casadi --ticks 100
+	$(PY) -m bench.acados_baseline examples/acados/chain_mass_5_per_mass.yaml --ticks 100 --controllers graphmpc graphmpc-rti acados acados-sqp
 	$(VENV)/bin/graphmpc bench problems/attitude.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/hover.yaml --baseline casadi --baseline acados --ticks 120
 	$(VENV)/bin/graphmpc bench problems/moving_obstacle.yaml --baseline casadi --baseline acados --ticks 200

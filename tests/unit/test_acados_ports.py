@@ -347,3 +347,30 @@ def test_every_soft_hinge_kind_takes_an_l1_row() -> None:
     sol = solver.solve(problem.initial_state, 0.0)
     assert sol.status in ("ok", "converged", "max_iterations", "constraint_violation")
     assert "cbf[rock].l1[3]" in sol.residuals
+
+
+def test_the_chain_per_mass_is_the_packed_chain_in_seven_components() -> None:
+    """examples/acados/chain_mass_5_per_mass.yaml (one component per mass, the layout whose
+    prepared tick gtsam's three-key limit used to skip) is chain_mass_5.yaml's model, start and
+    reference: both plants fly the same controls to the same states."""
+    packed = load_problem("examples/acados/chain_mass_5.yaml")
+    split = load_problem("examples/acados/chain_mass_5_per_mass.yaml")
+    assert len(split.state) == 7 and len(packed.state) == 2
+
+    def stacked(x: dict) -> np.ndarray:
+        comps = ("p1", "p2", "p3", "pe", "v1", "v2", "v3")
+        return np.concatenate([np.ravel(x[c]) for c in comps])
+
+    def flat(x: dict) -> np.ndarray:
+        return np.concatenate([np.ravel(x["p"]), np.ravel(x["v"])])
+
+    assert np.allclose(stacked(split.initial_state), flat(packed.initial_state))
+    assert np.allclose(stacked(split.reference.state), flat(packed.reference.state))
+    a, b = cl.Plant(packed), cl.Plant(split)
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        u = rng.uniform(-1.0, 1.0, 3)
+        a.step(u, packed.horizon.dt)
+        b.step(u, split.horizon.dt)
+    np.testing.assert_allclose(stacked(b.x), flat(a.x), rtol=1e-9, atol=1e-9)
+    assert np.linalg.norm(flat(a.x) - flat(packed.initial_state)) > 0.1  # it moved
