@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from bench.report import FIGURES, style
-from bench.report.runs import Config, execute
+from bench.report.runs import Config
 
 
 def build(out: Path, cfg: Config, progress: bool = True, only: list[str] | None = None) -> Path:
@@ -34,9 +34,9 @@ def build(out: Path, cfg: Config, progress: bool = True, only: list[str] | None 
         results = {}
         for job in jobs:
             bar.set_description(f"{mod.NAME}: {job.key}")
-            results[job.key] = execute(job, bar.update)
+            results[job.key] = job.execute(bar.update)
         fig, reading = mod.draw(results, cfg)
-        failed = [f"{k} {r.run.failures}" for k, r in results.items() if r.run.failures]
+        failed = [f"{k} {r.failures}" for k, r in results.items() if r.failures]
         if failed:
             reading += (
                 " Failed ticks (the plant held the last usable control): " + ", ".join(failed) + "."

@@ -35,6 +35,9 @@ class Job:
     controller: str = "graphmpc"
     plant: dict | None = None
 
+    def execute(self, progress: Callable[[], None] | None = None) -> Result:
+        return execute(self, progress)
+
 
 @dataclass
 class Result:
@@ -47,6 +50,10 @@ class Result:
     @property
     def problem(self) -> Problem:
         return self.job.problem
+
+    @property
+    def failures(self) -> int:
+        return self.run.failures
 
     @property
     def t(self) -> np.ndarray:

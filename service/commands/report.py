@@ -17,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="output directory: DIR/report.md and DIR/figures/*.png (default docs)",
     )
     p.add_argument(
-        "--quick", action="store_true", help="short runs and fewer sweep points (well under 90 s)"
+        "--quick", action="store_true", help="short runs and fewer sweep points (about two minutes)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         metavar="FIGURE",
         help="make only this figure (fig5_static, fig6_moving, fig8_multi, fig10_figure_eight, "
-        "timing, models); repeatable",
+        "timing, models, fleet); repeatable",
     )
 
 

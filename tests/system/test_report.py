@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.slow  # the whole report (~100 s): `make test-all`
+pytestmark = pytest.mark.slow  # the whole report (~2 min): `make test-all`
 FIGURES = (
     "fig5_static_obstacle",
     "fig6_moving_obstacle",
@@ -20,6 +20,7 @@ FIGURES = (
     "fig10_figure_eight",
     "timing",
     "expression_models",
+    "fleet_rovers",
 )
 
 
