@@ -34,6 +34,8 @@ neighbours:
   stale_after: 0.5     # s
   speed_bound: 1.5     # m/s: a plan faster than this is refused (top speed 1.0)
   drop_after: 1.0      # s without a liveliness token
+# `graphmpc run ... --mavlink` flies it through the MAVSDK bridge on the ground simulator
+px4: {setpoint: velocity_body, velocity: "[v, 0, 0]", yaw_rate: w}
 initial_state:
   pose: [2.823, 3.177, -2.356194]
 # up to 50 more iterations while a hard row is violated (default 20: at the meeting, 1-14

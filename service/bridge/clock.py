@@ -12,19 +12,37 @@ Plain arithmetic (no asyncio, no clock of its own): every input carries its mono
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 _WHOLE = 1e-6  # period / dt within this of an integer: a shift of whole steps
+
+
+class ClockOrigin:
+    """Plan time 0 shared by several bridges (a fleet in one process): the first bridge whose
+    clock starts sets it, every later one starts on it. A neighbour's plan is read on its own t
+    (service/fleet/neighbours.py), so vehicles that avoid each other need one time base."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.t0: float | None = None
+
+    def claim(self, now: float) -> float:
+        with self._lock:
+            if self.t0 is None:
+                self.t0 = now
+            return self.t0
 
 
 @dataclass
 class PlanClock:
     rate_hz: float
     t0: float | None = None  # monotonic s of plan time 0 (None: not in offboard yet)
+    origin: ClockOrigin | None = field(default=None, repr=False)  # a fleet's shared time 0
 
     def start(self, now: float) -> None:
-        self.t0 = now
+        self.t0 = now if self.origin is None else self.origin.claim(now)
 
     def elapsed(self, now: float) -> float:
         """Plan time at `now` (0 before the clock starts): status lines and setpoint records."""

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 from schemas.messages import Solution, SolveRequest, Status
 from schemas.problem import Problem
+from service.bridge.clock import ClockOrigin
 from service.bridge.loop import Bridge, Publish
 from service.bridge.machine import FAILSAFES, Policy
 from service.bridge.records import BridgeStats
@@ -79,6 +80,7 @@ def start_bridge(
     hover_thrust: float | None = None,
     publish_plans: bool = True,
     prepare: Prepare | None = None,
+    clock_origin: ClockOrigin | None = None,
 ) -> BridgeHandle:
     """Connect to the vehicle at `url` (e.g. udpin://0.0.0.0:14540) and fly `solve`'s plans.
 
@@ -90,6 +92,8 @@ def start_bridge(
     swapped problem's bounds and constants apply). `prepare(t)` (Instance.prepare, beside the
     claimed solve) is called after each solve with the next tick's time, outside the solve's
     timing, when the period is a whole number of the plan's steps (real-time iteration).
+    `clock_origin`: plan time 0 shared with other bridges (a fleet: one time base for the
+    plans they read of each other), else this bridge's offboard start.
     ValueError names a bad argument.
     """
     first = problem() if callable(problem) else problem
@@ -123,6 +127,7 @@ def start_bridge(
         hover_thrust=hover_thrust,
         publish_plans=publish_plans,
         prepare=prepare,
+        clock_origin=clock_origin,
     )
     thread = threading.Thread(target=bridge.run, name=f"graphmpc-bridge-{instance}", daemon=True)
     thread.start()

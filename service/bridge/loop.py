@@ -21,7 +21,7 @@ import pydantic
 
 from schemas.messages import Plan, SolveRequest, Status
 from schemas.problem import Problem
-from service.bridge.clock import PlanClock, tick_rate
+from service.bridge.clock import ClockOrigin, PlanClock, tick_rate
 from service.bridge.commands import destroy, failsafe_mode, takeoff, until_stopped, wait_telemetry
 from service.bridge.guard import LoopGuard
 from service.bridge.machine import (
@@ -69,6 +69,7 @@ class Bridge:
         hover_thrust: float | None,
         publish_plans: bool = True,
         prepare: Prepare | None = None,
+        clock_origin: ClockOrigin | None = None,
     ) -> None:
         # A callable problem is re-read every tick, so a swap's new bounds and constants apply.
         self._problem_of = problem if callable(problem) else (lambda: problem)
@@ -87,7 +88,8 @@ class Bridge:
         # replaces it (never less than two periods: a tick may wait a period on its solve).
         period = 1.0 / rate_hz
         self.guard = LoopGuard(max(policy.plan_max_age_s, 2 * period) + period, policy.failsafe)
-        self.clock = PlanClock(rate_hz)  # the plan clock's grid, started with offboard
+        # the plan clock's grid, started with offboard (on a fleet's shared time 0, if given)
+        self.clock = PlanClock(rate_hz, origin=clock_origin)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop_event: asyncio.Event | None = None
         self._stop_requested = threading.Event()

@@ -78,6 +78,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--summary", metavar="FILE", help="write the fleet's measured distances as JSON"
     )
     fleet.add_argument(
+        "--mavlink",
+        action="store_true",
+        help="fly every vehicle as one vehicle is flown: its own MAVLink simulator and MAVSDK "
+        "bridge in offboard, at real time (each file needs a PX4 path, docs/px4.md); default: "
+        "in-process vehicles ticked in turn",
+    )
+    fleet.add_argument(
         "--routers",
         type=int,
         default=0,
@@ -150,9 +157,11 @@ def main(args: argparse.Namespace) -> int:
 
         return fly_fleet(args, files)
     fleet_only = ("no_neighbours", False), ("summary", None), ("speed", 1.0), ("routers", 0)
+    fleet_only += (("mavlink", False),)
     if any(getattr(args, k, v) != v for k, v in fleet_only):
-        print("graphmpc run: --no-neighbours, --speed, --summary and --routers are for a fleet "
-              "(several files)", file=sys.stderr)  # fmt: skip
+        print("graphmpc run: --no-neighbours, --speed, --summary, --routers and --mavlink are "
+              "for a fleet (several files; one flies over MAVLink as it can)",
+              file=sys.stderr)  # fmt: skip
         return 2
     args.file = files[0]
     # Warnings (failsafes) go to stderr; the status line owns stdout.
@@ -335,68 +344,85 @@ def _error_text(err: float | None) -> str:
     return "no position reference" if err is None else f"tracking error {err:.2f} m"
 
 
+def start_simulator(args, problem, parameters: dict, port: int):  # noqa: ANN001, ANN201
+    """The MAVLink simulator that flies `problem` (the ground vehicle, the quadrotor under PX4's
+    position loop, or the problem's own quadrotor), started, sending to udp `port`; and its
+    label for the status line."""
+    from service.sim.vehicle import SIM_LABEL, SimVehicle
+
+    target = f"127.0.0.1:{port}"
+    if _on_the_ground(problem):
+        from service.sim.ground import GROUND_LABEL, GroundVehicle
+
+        vehicle = GroundVehicle(
+            problem, target=target, extra_targets=args.gcs, wind=args.wind, parameters=parameters
+        )
+        return vehicle.start(), GROUND_LABEL
+    if _by_position(problem):
+        from schemas.problem import QuadrotorModel
+
+        vehicle = SimVehicle(
+            QuadrotorModel(type="quadrotor"),
+            position=problem.initial_state[problem.position or "p"],
+            target=target,
+            extra_targets=args.gcs,
+            rate_hz=args.sim_rate,
+            wind=args.wind,
+            noise_std=args.noise,
+        )
+        return vehicle.start(), SIM_LABEL
+    vehicle = SimVehicle.from_problem(
+        problem,
+        model=_preset_overrides(problem, parameters),
+        target=target,
+        extra_targets=args.gcs,
+        rate_hz=args.sim_rate,
+        wind=args.wind,
+        noise_std=args.noise,
+    )
+    return vehicle.start(), SIM_LABEL
+
+
+def bridge_for(args, problem, claimed, port: int, publish, rate: float | None, origin=None):  # noqa: ANN001, ANN201
+    """The MAVSDK bridge flying `claimed` = (solve, prepare), an instance's claimed solve and its
+    preparation phase, on the simulator at udp `port`, in offboard from the start (`origin`: a
+    fleet's shared plan time 0)."""
+    from service.bridge import start_bridge
+
+    solve, prepare = claimed
+    return start_bridge(
+        solve,
+        problem,
+        problem.name,
+        f"udpin://127.0.0.1:{port}",
+        offboard=True,
+        rate_hz=rate,
+        publish=publish,
+        takeoff_altitude=None
+        if _on_the_ground(problem)
+        else float(problem.initial_state[problem.position or "p"][2]),
+        **policy_arguments(args),
+        prepare=prepare,  # the claimed solve's preparation phase, between ticks
+        clock_origin=origin,
+    )
+
+
 def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) -> int:  # noqa: ANN001
     import time
 
-    from service.bridge import start_bridge
     from service.processes import free_udp_port
-    from service.sim.vehicle import SIM_LABEL, SimVehicle
 
     name = problem.name
     port = free_udp_port()
     vehicle = handle = None
     code = 0
     try:
-        ground = _on_the_ground(problem)
-        if ground:
-            from service.sim.ground import GROUND_LABEL as SIM_LABEL  # noqa: N811
-            from service.sim.ground import GroundVehicle
-
-            vehicle = GroundVehicle(
-                problem,
-                target=f"127.0.0.1:{port}",
-                extra_targets=args.gcs,
-                wind=args.wind,
-                parameters=parameters,
-            ).start()
-        elif _by_position(problem):
-            from schemas.problem import QuadrotorModel
-
-            vehicle = SimVehicle(
-                QuadrotorModel(type="quadrotor"),
-                position=problem.initial_state[problem.position or "p"],
-                target=f"127.0.0.1:{port}",
-                extra_targets=args.gcs,
-                rate_hz=args.sim_rate,
-                wind=args.wind,
-                noise_std=args.noise,
-            ).start()
-        else:
-            vehicle = SimVehicle.from_problem(
-                problem,
-                model=_preset_overrides(problem, parameters),
-                target=f"127.0.0.1:{port}",
-                extra_targets=args.gcs,
-                rate_hz=args.sim_rate,
-                wind=args.wind,
-                noise_std=args.noise,
-            ).start()
+        vehicle, label = start_simulator(args, problem, parameters, port)
         inst = service.instances[name]
-        print(f"graphmpc run: {SIM_LABEL} on udp {port}; service {name} on {listen}", flush=True)
-        handle = start_bridge(
-            inst.claim("bridge"),  # network solves get their own solver, network state refused
-            problem,
-            name,
-            f"udpin://127.0.0.1:{port}",
-            offboard=True,
-            rate_hz=args.rate,
-            publish=service.publisher(name),
-            takeoff_altitude=None
-            if ground
-            else float(problem.initial_state[problem.position or "p"][2]),
-            **policy_arguments(args),
-            prepare=inst.prepare,  # the claimed solve's preparation phase, between ticks
-        )
+        print(f"graphmpc run: {label} on udp {port}; service {name} on {listen}", flush=True)
+        # network solves get their own solver, network state refused
+        claimed = inst.claim("bridge"), inst.prepare
+        handle = bridge_for(args, problem, claimed, port, service.publisher(name), args.rate)
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()
         try:

@@ -531,10 +531,14 @@ class _Loaded:
         weakref.finalize(self, _release, handle)
 
 
-def _load(path: Path, fns: list[ca.Function]) -> ctypes.CDLL:
+def _load(path: Path, fns: list[ca.Function]) -> ctypes.PyDLL:
     """dlopen a verified library and check it has what the kernels call; _StaleError otherwise."""
     try:
-        lib = ctypes.CDLL(str(path), mode=_DLOPEN_MODE)
+        # PyDLL: a call keeps the GIL. A kernel runs for microseconds, and a call that gives the
+        # GIL up waits for it back behind every other thread's switch interval: four bridges
+        # in one process (graphmpc run ... --mavlink) then took 16 ms median per solve, 222 ms
+        # at p99, and missed their 100 ms deadlines (10.6 / 35 ms holding it, Dec 21 02:27)
+        lib = ctypes.PyDLL(str(path), mode=_DLOPEN_MODE)
     except OSError as e:
         raise _StaleError(f"dlopen failed: {str(e)[:300]}") from None
     try:

@@ -169,6 +169,12 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
     if not 0 <= args.routers <= len(problems):
         print(f"graphmpc run: --routers must be 0 to {len(problems)}", file=sys.stderr)
         return 2
+    if args.mavlink:
+        from service.fleet.mavlink import refusal
+
+        if why := refusal([p for _, p, _ in problems], speed):
+            print(f"graphmpc run: {why}", file=sys.stderr)
+            return 2
     scheme = "tls" if args.secure else "tcp"
     first = args.listen or DEFAULT_ENDPOINT.replace("tcp/", f"{scheme}/", 1)
     stop = threading.Event()
@@ -213,49 +219,71 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
 
             dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
         sent: dict[tuple[str, float], float] = {}  # (instance, plan t) -> when it was put
-        solves: dict[str, SolveTally] = {}
-        for (name, problem, _), svc in zip(problems, services, strict=True):
-            inst = svc.instances[name]
-            solves[name] = SolveTally()
-            vehicles.append(
-                InProcessVehicle(
-                    problem,
-                    solves[name].counting(inst.claim("sim")),
-                    instance=name,
-                    rate_hz=rate,
-                    publish=_timed(svc.publisher(name), name, sent),
-                    plan_of=inst.plan,
-                    wind=args.wind,
-                    noise_std=args.noise,
-                )
-            )
+        solves = {name: SolveTally() for name in names}
         record = FleetRecord(names, contact_distance([p for _, p, _ in problems]))
         goals = [goal_of(p) for _, p, _ in problems]
-        if over_px4:
-            print(
-                f"graphmpc run: {', '.join(over_px4)} flown in-process in a fleet (the "
-                "problem's own dynamics, no PX4 or MAVSDK bridge)",
-                flush=True,
-            )
         hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
         where = f"{args.routers} routers, the first" if args.routers else "first service"
-        print(
-            f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
-            f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
-            flush=True,
-        )
-        hoods_of = (
-            []
-            if args.no_neighbours
-            else [
-                (svc.instances[n].neighbours, n)
-                for (n, _, _), svc in zip(problems, services, strict=True)
-            ]
-        )
-        delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
-        code = _fly(
-            vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
-        )
+        if args.mavlink:
+            from service.fleet.mavlink import fly_over_mavlink
+
+            print(
+                f"graphmpc run: fleet of {len(problems)} vehicles over MAVLink, each on its own "
+                f"simulator and MAVSDK bridge ({', '.join(names)}), {hear}, at {rate:g} Hz; "
+                f"{where} on {first}",
+                flush=True,
+            )
+            code, failsafes, clipped = fly_over_mavlink(
+                args,
+                [p for _, p, _ in problems],
+                services,
+                record,
+                goals,
+                rate,
+                stop,
+                solves,
+                lambda svc, name: _timed(svc.publisher(name), name, sent),
+            )
+        else:
+            for (name, problem, _), svc in zip(problems, services, strict=True):
+                inst = svc.instances[name]
+                vehicles.append(
+                    InProcessVehicle(
+                        problem,
+                        solves[name].counting(inst.claim("sim")),
+                        instance=name,
+                        rate_hz=rate,
+                        publish=_timed(svc.publisher(name), name, sent),
+                        plan_of=inst.plan,
+                        wind=args.wind,
+                        noise_std=args.noise,
+                    )
+                )
+            if over_px4:
+                print(
+                    f"graphmpc run: {', '.join(over_px4)} flown in-process in a fleet (the "
+                    "problem's own dynamics; --mavlink flies them through the MAVSDK bridge)",
+                    flush=True,
+                )
+            print(
+                f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
+                f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
+                flush=True,
+            )
+            hoods_of = (
+                []
+                if args.no_neighbours
+                else [
+                    (svc.instances[n].neighbours, n)
+                    for (n, _, _), svc in zip(problems, services, strict=True)
+                ]
+            )
+            delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
+            code = _fly(
+                vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
+            )
+            failsafes = {v.instance: v.failures for v in vehicles}
+            clipped = {v.instance: v.plant.clipped for v in vehicles}
         hoods = {}
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
@@ -271,8 +299,8 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
                 }
         summary = record.summary(hoods)
         summary["solves"] = {n: tally.summary() for n, tally in solves.items()}
-        summary["failsafes"] = {v.instance: v.failures for v in vehicles}
-        summary["clipped"] = {v.instance: v.plant.clipped for v in vehicles}
+        summary["failsafes"] = failsafes
+        summary["clipped"] = clipped
         print(
             f"graphmpc run: fleet stopped at t = {record.t:.1f} s; min pairwise distance "
             f"{record.min_distance_m:.3f} m ({' / '.join(record.min_pair or ())} at "
@@ -284,9 +312,10 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             flush=True,
         )
         violated = sum(t.status.get("constraint_violation", 0) for t in solves.values())
+        held = "failsafe control periods" if args.mavlink else "failsafe (held) ticks"
         print(
-            f"graphmpc run: {record.ticks * len(vehicles)} solves, {violated} "
-            f"constraint_violation, {sum(v.failures for v in vehicles)} failsafe (held) ticks",
+            f"graphmpc run: {sum(sum(t.status.values()) for t in solves.values())} solves, "
+            f"{violated} constraint_violation, {sum(failsafes.values())} {held}",
             flush=True,
         )
         if args.summary:

@@ -304,3 +304,29 @@ def test_across_two_routers_the_rovers_hear_each_other_and_keep_apart(tmp_path: 
     assert got["min_distance_m"] >= spec.safe_distance - 0.05, got
     assert got["contacts"] == 0
     assert all(v["accepted"] > 0 for v in got["neighbours"].values()), got["neighbours"]
+
+
+def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path) -> None:
+    """`--mavlink`: each rover on its own MAVLink ground simulator and MAVSDK bridge in offboard
+    (real time, the bridges' plan clocks on one time 0), avoiding the other through its plans
+    as in process (there 0.77 m; deaf to each other 0.50 m and a contact, measured)."""
+    summary = tmp_path / "mavlink.json"
+    cmd = [*python_cli(), "run", A, B, "--mavlink", "--duration", "7.5", "--no-dashboard"]
+    cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    code, out, err = finish(proc, 90)
+    assert code == 0, err[-3000:]
+    assert "over MAVLink" in out and "ground vehicle" in out, out
+    spec = load_problem(A).neighbours
+    assert spec is not None
+    fleet = json.loads(summary.read_text())
+    what = {k: v for k, v in fleet.items() if k != "trace"}
+    assert fleet["min_distance_m"] >= spec.safe_distance - 0.05, what
+    assert fleet["contacts"] == 0, what
+    assert fleet["min_t"] > 5.0 and fleet["t"] >= 7.5, what  # closest at the meeting, then on
+    for name in fleet["vehicles"]:
+        assert fleet["neighbours"][name]["accepted"] > 0, what  # it heard the other's plans
+        assert fleet["failsafes"][name] == 0, what
+        assert fleet["goal_error_m"][name] < 4.0, what  # more than half way (8.5 m at the start)

@@ -419,6 +419,24 @@ def test_plan_clock_ticks_on_a_fixed_grid():
     assert PlanClock(50.0, 0.0).next_t(0.0, 0.05) is None  # 0.4 steps
 
 
+def test_clocks_sharing_an_origin_start_on_the_first_ones_time_zero():
+    """A fleet's bridges (service/fleet/mavlink.py): whichever enters offboard first sets plan
+    time 0 for all, so their plans' times compare; a lone clock starts on its own offboard."""
+    from service.bridge.clock import ClockOrigin, PlanClock
+
+    origin = ClockOrigin()
+    a, b = PlanClock(10.0, origin=origin), PlanClock(10.0, origin=origin)
+    assert b.t0 is None and b.tick(50.0) == (0.0, 50.0)  # b not in offboard yet
+    a.start(50.0)
+    b.start(51.23)  # b enters offboard 1.23 s later: on a's grid, 1.2 s into the plan
+    assert a.t0 == b.t0 == origin.t0 == 50.0
+    assert b.tick(51.23) == (pytest.approx(1.2), pytest.approx(51.2))
+    assert a.tick(51.23) == b.tick(51.23)
+    alone = PlanClock(10.0)
+    alone.start(51.23)
+    assert alone.tick(51.23)[0] == 0.0
+
+
 def _circle_worker():
     from pathlib import Path
 
