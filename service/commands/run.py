@@ -358,28 +358,17 @@ def start_simulator(args, problem, parameters: dict, port: int):  # noqa: ANN001
             problem, target=target, extra_targets=args.gcs, wind=args.wind, parameters=parameters
         )
         return vehicle.start(), GROUND_LABEL
-    if _by_position(problem):
+    link = dict(target=target, extra_targets=args.gcs, rate_hz=args.sim_rate, wind=args.wind)
+    if _by_position(problem):  # PX4's position loop on the quadrotor flies it
         from schemas.problem import QuadrotorModel
 
+        position = problem.initial_state[problem.position or "p"]
         vehicle = SimVehicle(
-            QuadrotorModel(type="quadrotor"),
-            position=problem.initial_state[problem.position or "p"],
-            target=target,
-            extra_targets=args.gcs,
-            rate_hz=args.sim_rate,
-            wind=args.wind,
-            noise_std=args.noise,
+            QuadrotorModel(type="quadrotor"), position=position, noise_std=args.noise, **link
         )
-        return vehicle.start(), SIM_LABEL
-    vehicle = SimVehicle.from_problem(
-        problem,
-        model=_preset_overrides(problem, parameters),
-        target=target,
-        extra_targets=args.gcs,
-        rate_hz=args.sim_rate,
-        wind=args.wind,
-        noise_std=args.noise,
-    )
+    else:  # the problem's own quadrotor
+        model = _preset_overrides(problem, parameters)
+        vehicle = SimVehicle.from_problem(problem, model=model, noise_std=args.noise, **link)
     return vehicle.start(), SIM_LABEL
 
 
