@@ -12,7 +12,9 @@ Plain arithmetic (no asyncio, no clock of its own): every input carries its mono
 from __future__ import annotations
 
 import math
+import os
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -33,6 +35,47 @@ class ClockOrigin:
             if self.t0 is None:
                 self.t0 = now
             return self.t0
+
+
+class FileClockOrigin(ClockOrigin):
+    """A ClockOrigin shared by processes on one machine through a file (CLOCK_MONOTONIC, which
+    time.monotonic reads on Linux, is the machine's, not the process's): the first claim
+    creates the file with its time; a later one reads it. A fleet's `graphmpc run` processes,
+    one per vehicle, start their plan clocks on one time 0 this way."""
+
+    WAIT_S = 2.0  # a reader that finds the file before its writer's few bytes are in it
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        super().__init__()
+        self.path = os.fspath(path)
+
+    def claim(self, now: float) -> float:
+        with self._lock:
+            if self.t0 is None:
+                self.t0 = self._shared(now)
+            return self.t0
+
+    def _shared(self, now: float) -> float:
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            pass
+        else:
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{now!r}\n")
+            return now
+        end = time.monotonic() + self.WAIT_S
+        while True:
+            with open(self.path) as f:
+                text = f.read()
+            if text.endswith("\n"):
+                t0 = float(text)
+                if not math.isfinite(t0):
+                    raise ValueError(f"{self.path}: not a time: {text!r}")
+                return t0
+            if time.monotonic() > end:
+                raise ValueError(f"{self.path}: no time written in {self.WAIT_S:g} s")
+            time.sleep(0.01)
 
 
 @dataclass

@@ -92,6 +92,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="N `graphmpc router` processes joined to each other (machines), the vehicles' "
         "services their clients in turn (default 0: the services a mesh of peers)",
     )
+    one = p.add_argument_group("one vehicle of a fleet of processes (what --mavlink starts)")
+    one.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also connect the service to this Zenoh endpoint (repeatable), e.g. another "
+        "vehicle's: its plans are heard by `neighbours:`",
+    )
+    one.add_argument(
+        "--clock-file",
+        metavar="PATH",
+        help="plan time 0 shared with other runs on this machine: the first bridge in offboard "
+        "writes its time here, the others start on it; --duration then counts plan time",
+    )
+    one.add_argument(
+        "--trace",
+        metavar="PATH",
+        help="write the vehicle's true position every control period, and its counts at the "
+        "end, as JSON lines",
+    )
     p.add_argument(
         "--plant",
         action="append",
@@ -156,12 +177,10 @@ def main(args: argparse.Namespace) -> int:
         from service.fleet.run import fly_fleet
 
         return fly_fleet(args, files)
-    fleet_only = ("no_neighbours", False), ("summary", None), ("speed", 1.0), ("routers", 0)
-    fleet_only += (("mavlink", False),)
+    fleet_only = ("summary", None), ("speed", 1.0), ("routers", 0), ("mavlink", False)
     if any(getattr(args, k, v) != v for k, v in fleet_only):
-        print("graphmpc run: --no-neighbours, --speed, --summary, --routers and --mavlink are "
-              "for a fleet (several files; one flies over MAVLink as it can)",
-              file=sys.stderr)  # fmt: skip
+        print("graphmpc run: --speed, --summary, --routers and --mavlink are for a fleet "
+              "(several files; one flies over MAVLink as it can)", file=sys.stderr)  # fmt: skip
         return 2
     args.file = files[0]
     # Warnings (failsafes) go to stderr; the status line owns stdout.
@@ -178,6 +197,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         parameters = dict(parse_parameter(p) for p in args.plant)
         mavlink = _flies_over_mavlink(problem)
+        if (args.clock_file or args.trace) and not mavlink:
+            raise ValueError(
+                f"--clock-file and --trace are for a vehicle flown over MAVLink; {problem.name} "
+                "is flown in-process (a fleet of these: several files in one run)"
+            )
         if mavlink and _on_the_ground(problem):
             _check_inprocess(problem, args, parameters, gcs=True)  # the same plant checks
         elif mavlink and _by_position(problem):
@@ -212,10 +236,17 @@ def main(args: argparse.Namespace) -> int:
             # service is up.
             dash = _start_dashboard(listen, name, args.dashboard_port, args.secure)
         try:
-            service = Service([(name, problem, text)], listen=[listen], secure=args.secure).start()
+            service = Service(
+                [(name, problem, text)],
+                listen=[listen],
+                connect=args.connect,
+                secure=args.secure,
+            ).start()
         except Exception as e:  # noqa: BLE001 - zenoh reports a taken port as a generic error
             print(f"graphmpc run: cannot serve on {listen}: {e} (try --listen)", file=sys.stderr)
             return 2
+        if args.no_neighbours:  # the same problem, deaf to the others (a fleet's contrast)
+            service.instances[name].stop_neighbours()
         if mavlink:
             return _fly_mavlink(args, problem, service, listen, parameters, stop)
         return _fly_inprocess(args, problem, service, listen, parameters, stop)
@@ -399,26 +430,40 @@ def bridge_for(args, problem, claimed, port: int, publish, rate: float | None, o
 def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) -> int:  # noqa: ANN001
     import time
 
+    from service.bridge.clock import FileClockOrigin
+    from service.fleet.trace import Trace
     from service.processes import free_udp_port
 
     name = problem.name
     port = free_udp_port()
     vehicle = handle = None
     code = 0
+    origin = FileClockOrigin(args.clock_file) if args.clock_file else None
+    trace = Trace(args.trace, problem) if args.trace else None
     try:
         vehicle, label = start_simulator(args, problem, parameters, port)
         inst = service.instances[name]
         print(f"graphmpc run: {label} on udp {port}; service {name} on {listen}", flush=True)
         # network solves get their own solver, network state refused
-        claimed = inst.claim("bridge"), inst.prepare
-        handle = bridge_for(args, problem, claimed, port, service.publisher(name), args.rate)
+        solve = inst.claim("bridge")
+        if trace is not None:
+            solve = trace.counting(solve)
+        publish = service.publisher(name)
+        handle = bridge_for(args, problem, (solve, inst.prepare), port, publish, args.rate, origin)
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()
+        period = 1.0 / float(args.rate or problem.rate_hz())
         try:
-            while not stop.wait(0.2):
-                line.show(handle.status, vehicle.snapshot(), time.monotonic() - t_start)
-                if args.duration is not None and time.monotonic() - t_start >= args.duration:
-                    break
+            while not stop.wait(period if trace is not None else 0.2):
+                now = time.monotonic()
+                line.show(handle.status, vehicle.snapshot(), now - t_start)
+                if trace is not None and origin is not None and origin.t0 is not None:
+                    trace.sample(now - origin.t0, vehicle.snapshot(), handle.status)
+                if args.duration is not None:
+                    # a fleet's vehicles stop at one plan time; alone, after the wall time
+                    since = t_start if origin is None else origin.t0
+                    if since is not None and now - since >= args.duration:
+                        break
                 if not handle.running:
                     code = 1
                     break
@@ -440,6 +485,8 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
             f"stopped at t = {final_t:.1f} s (the plan clock, before landing); "
             f"{_error_text(final_error)}"
         )
+        if trace is not None:
+            trace.finish(vehicle.snapshot(), inst.neighbours)
     finally:
         if handle is not None:
             handle.stop()

@@ -24,6 +24,7 @@ beyond GRAPHMPC_CACHE_MAX_MB (default 256).
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -32,6 +33,7 @@ import os
 import secrets
 import shlex
 import shutil
+import signal
 import stat
 import subprocess
 import tempfile
@@ -468,6 +470,9 @@ def _run_compilers(cc: list[str], commands: list[list[str]], nice: int = 0) -> N
                     stderr=subprocess.PIPE,
                     text=True,
                     preexec_fn=niceness,  # noqa: PLW1509 - only os.nice, before exec
+                    # its own process group: killing it ends gcc's cc1 too, which outlived a
+                    # killed `cc` as an orphan (a fleet's vehicle stopping mid -O3 build)
+                    start_new_session=True,
                 )
             except OSError as e:
                 raise RuntimeError(f"could not run C compiler {cc[0]}: {e}") from e
@@ -485,11 +490,17 @@ def _run_compilers(cc: list[str], commands: list[list[str]], nice: int = 0) -> N
             raise RuntimeError(f"{msg}\n{tail}")
     finally:
         for _, proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            _kill(proc)
             with _compilers_lock:
                 _compilers.discard(proc)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """End a compiler we started and everything it started (its process group)."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 # compilers running now (a background optimised build may be one when the process exits):
@@ -503,8 +514,7 @@ def _end_compilers() -> None:
     with _compilers_lock:
         running = list(_compilers)
     for proc in running:
-        proc.kill()
-        proc.wait()
+        _kill(proc)
 
 
 def _release(handle: int) -> None:

@@ -1,35 +1,46 @@
 """`graphmpc run A.yaml B.yaml ... --mavlink`: the fleet flown as `graphmpc run` flies one
-vehicle over MAVLink, each vehicle on its own MAVLink simulator (the ground vehicle or the
-quadrotor, service/sim) and its own MAVSDK bridge in offboard, at real time.
+vehicle over MAVLink, one process per vehicle: `graphmpc run FILE` with its own MAVLink
+simulator (the ground vehicle or the quadrotor, service/sim), its own MAVSDK bridge in offboard
+and its own service, as on the vehicle's own computer.
 
-What differs from the in-process fleet (service/fleet/run.py): nothing ticks the vehicles in
-turn. Each bridge ticks on its own plan clock, as it would on its own vehicle; the clocks share
-one time 0 (`ClockOrigin`: the first bridge in offboard sets it), because a neighbour's plan is
-read on its own t. The fleet is measured from the simulators' true positions, sampled every
-control period of wall time.
+The services mesh over Zenoh (each listens on its own endpoint, the first on the run's, and
+connects to every one before it), so each hears the others' plans through `neighbours:`. The
+bridges' plan clocks share one time 0 through a file (`--clock-file`, service/bridge/clock.py:
+the first bridge in offboard writes it), because a neighbour's plan is read on its own t. Each
+vehicle writes its simulator's true position every control period, and its counts, to a trace
+(`--trace`, service/fleet/trace.py); the fleet is measured from those, on one time grid.
+
+One process per vehicle, not threads in one: four simulators, bridges and services in one
+Python process starved each other of the GIL (solve median 10-18 ms against 3.7 ms with two,
+bridges holding on stale telemetry; docs/fleet.md).
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from schemas.problem import Problem
-from service.fleet.run import FleetRecord, SolveTally, _FleetStatus
+from service.fleet.run import FleetRecord, contact_distance, goal_of, report
 
-LAND_TIMEOUT_S = 20.0  # bounded wait for every vehicle to be on the ground at the end
+START_S = 60.0  # beyond --duration: connecting, arming, landing and the kernels' first load
 
 
-def refusal(problems: list[Problem], speed: float) -> str | None:
+def refusal(problems: list[Problem], speed: float, routers: int) -> str | None:
     """Why these problems cannot fly as a fleet over MAVLink (None: they can)."""
     from service.commands.run import _flies_over_mavlink
 
     if speed != 1.0:
         return "--mavlink flies in real time: --speed must be 1"
+    if routers:
+        return "--mavlink: the vehicles' services mesh as peers (--routers is for in-process)"
     off = [p.name for p in problems if not _flies_over_mavlink(p)]
     if off:
         return (
@@ -39,111 +50,135 @@ def refusal(problems: list[Problem], speed: float) -> str | None:
     return None
 
 
-def _timed_solve(solve: Callable, record: FleetRecord) -> Callable:
-    def timed(request):  # noqa: ANN001, ANN202 - SolveRequest -> SolveReply
-        t0 = time.perf_counter()
+def vehicle_command(
+    args: Any, file: str, listen: str, peers: list[str], clock: Path, trace: Path, rate: float
+) -> list[str]:  # noqa: E501
+    """The `graphmpc run` of one vehicle of the fleet."""
+    from service.processes import python_cli
+
+    cmd = [*python_cli(), "run", file, "--no-dashboard", "--listen", listen]
+    for peer in peers:
+        cmd += ["--connect", peer]
+    cmd += ["--clock-file", str(clock), "--trace", str(trace), "--rate", f"{rate:g}"]
+    if args.duration is not None:
+        cmd += ["--duration", f"{args.duration:g}"]
+    if args.secure:
+        cmd += ["--secure", args.secure]
+    if args.no_neighbours:
+        cmd.append("--no-neighbours")
+    if args.wind is not None:
+        cmd += ["--wind", *map(str, args.wind)]
+    return cmd
+
+
+def fly_processes(
+    args: Any, files: list[str], problems: list[Problem], rate: float, first: str
+) -> int:
+    """Start a `graphmpc run` per vehicle, wait for them all (Ctrl-C / SIGTERM: they land
+    and stop), then measure the fleet from their traces and report it as the in-process
+    fleet does."""
+    from service.commands.run import _start_dashboard
+    from service.processes import endpoint, free_port, stop_process
+
+    scheme = "tls" if args.secure else "tcp"
+    names = [p.name for p in problems]
+    hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
+    procs: list[subprocess.Popen] = []
+    dash = None
+    with tempfile.TemporaryDirectory(prefix="graphmpc-fleet-") as tmp:
+        clock = Path(tmp) / "clock"
+        traces = [Path(tmp) / f"{i}.trace" for i in range(len(files))]
+        logs = [Path(tmp) / f"{i}.log" for i in range(len(files))]
+        endpoints = [first] + [endpoint(free_port(), scheme) for _ in files[1:]]
+        print(
+            f"graphmpc run: fleet of {len(files)} vehicles over MAVLink, a process each (its "
+            f"simulator, MAVSDK bridge and service: {', '.join(names)}), {hear}, at {rate:g} Hz; "
+            f"first service on {first}",
+            flush=True,
+        )
+        code = 0
         try:
-            return solve(request)
+            for i, f in enumerate(files):
+                cmd = vehicle_command(args, f, endpoints[i], endpoints[:i], clock, traces[i], rate)
+                with open(logs[i], "w") as log:
+                    procs.append(
+                        subprocess.Popen(
+                            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+                        )
+                    )
+            if not args.no_dashboard:
+                dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
+            code = _wait(procs, args.duration)
         finally:
-            record.tick_ms.append((time.perf_counter() - t0) * 1e3)
+            for proc in procs:  # a vehicle still running (Ctrl-C, a limit): it lands and ends
+                if proc.poll() is None:
+                    stop_process(proc, timeout=30.0)  # SIGTERM: it lands first
+            if dash is not None:
+                stop_process(dash)
+        failed = [
+            (n, p.returncode, log)
+            for n, p, log in zip(names, procs, logs, strict=True)
+            if p.returncode != 0 or not traces[names.index(n)].is_file()
+        ]
+        for name, rc, log in failed:
+            tail = log.read_text()[-2000:] if log.is_file() else ""
+            print(f"graphmpc run: vehicle {name} ended {rc}:\n{tail}", file=sys.stderr)
+        if failed:
+            return 1
+        read = [_read(t) for t in traces]
+    record = measure(problems, read, rate)
+    hoods = {n: counts["neighbours"] for n, (_, counts) in zip(names, read, strict=True)}
+    hoods = {n: h for n, h in hoods.items() if h is not None}
+    tallies = {n: counts["solves"] for n, (_, counts) in zip(names, read, strict=True)}
+    failsafes = {n: counts["failsafe_periods"] for n, (_, counts) in zip(names, read, strict=True)}
+    clipped = {n: counts["clipped"] for n, (_, counts) in zip(names, read, strict=True)}
+    report(args.summary, record, hoods, tallies, failsafes, clipped, "failsafe control periods")
+    return code
 
-    return timed
 
-
-def fly_over_mavlink(
-    args: Any,
-    problems: list[Problem],
-    services: list[Any],
-    record: FleetRecord,
-    goals: list,
-    rate: float,
-    stop: Any,
-    solves: dict[str, SolveTally],
-    publish: Callable[[Any, str], Any],
-) -> tuple[int, dict[str, int], dict[str, int]]:
-    """Start a simulator and a bridge per vehicle, sample the fleet until `args.duration` of
-    plan time (or Ctrl-C / `stop`), land every vehicle. Returns the exit code, and per vehicle
-    the control periods it spent in a failsafe and the controls its simulator clipped."""
-    from service.bridge.clock import ClockOrigin
-    from service.commands.run import StatusLine, bridge_for, start_simulator
-    from service.processes import free_udp_port
-
-    origin = ClockOrigin()
-    sims: list[Any] = []
-    handles: list[Any] = []
-    failsafe_periods = {p.name: 0 for p in problems}
-    code = 0
+def _wait(procs: list[subprocess.Popen], duration: float | None) -> int:
+    """Wait for every vehicle's process; 1 if one failed or overran its time."""
+    end = None if duration is None else time.monotonic() + duration + START_S
     try:
-        # every claim first: a claim builds the network solves' solver in this process (its
-        # CasADi functions hold the GIL for ~0.5 s), which made the first bridge in offboard
-        # miss three 100 ms deadlines in a row and hold (four rovers, 02:22)
-        claimed = []
-        for problem, svc in zip(problems, services, strict=True):
-            inst = svc.instances[problem.name]
-            solve = solves[problem.name].counting(inst.claim("bridge"))
-            claimed.append((_timed_solve(solve, record), inst.prepare))
-        ports = []
-        for problem in problems:
-            ports.append(free_udp_port())
-            sim, label = start_simulator(args, problem, {}, ports[-1])
-            sims.append(sim)
-            print(f"graphmpc run: {problem.name}: {label} on udp {ports[-1]}", flush=True)
-        for problem, svc, solve, port in zip(problems, services, claimed, ports, strict=True):
-            publish_to = publish(svc, problem.name)
-            handles.append(bridge_for(args, problem, solve, port, publish_to, rate, origin))
-        line = StatusLine(sys.stdout)
-        start = time.monotonic()
-        period = 1.0 / rate
-        while not stop.wait(period):
-            if origin.t0 is None:  # no vehicle in offboard yet: nothing flies
-                continue
-            t = time.monotonic() - origin.t0
-            positions = [_position(s.snapshot(), g) for s, g in zip(sims, goals, strict=True)]
-            record.ticks += 1
-            record.observe(t, positions, goals)
-            record.wall_s = time.monotonic() - start
-            for p, h in zip(problems, handles, strict=True):
-                if h.status.state == "failsafe":
-                    failsafe_periods[p.name] += 1
-            line.show(_status(handles, record), {"mode": "FLEET"}, record.wall_s)
-            if args.duration is not None and t >= args.duration:
-                break
-            if not all(h.running for h in handles):
-                code = 1
-                break
+        while any(p.poll() is None for p in procs):
+            if end is not None and time.monotonic() > end:
+                print("graphmpc run: a vehicle overran its time; stopping the fleet", flush=True)
+                return 1
+            time.sleep(0.2)
     except KeyboardInterrupt:
-        pass
-    finally:
-        for h in handles:
-            h.stop(failsafe="land")
-        end = time.monotonic() + LAND_TIMEOUT_S
-        while sims and time.monotonic() < end:
-            if all(s.snapshot()["on_ground"] for s in sims):
-                break
-            time.sleep(0.1)
-        for s in sims:
-            s.stop()
-    clipped = {
-        p.name: int(s.snapshot().get("clipped", 0)) for p, s in zip(problems, sims, strict=True)
-    }
-    return code, failsafe_periods, clipped
+        return 0
+    return 0 if all(p.returncode == 0 for p in procs) else 1
 
 
-def _position(snapshot: dict, goal: np.ndarray | None) -> np.ndarray:
-    """The simulator's true position in the problem's dimension (a ground vehicle's x, y)."""
-    p = np.asarray(snapshot["p"], dtype=float)
-    d = goal.size if goal is not None else (2 if snapshot.get("on_ground") and p[2] == 0 else 3)
-    return p[:d]
+def _read(path: Path) -> tuple[list[dict], dict]:
+    """A trace's samples and its counts (its last line)."""
+    lines = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return lines[:-1], lines[-1]["counts"]
 
 
-def _status(handles: list[Any], record: FleetRecord) -> _FleetStatus:
-    errs = [e for e in record.goal_error_m.values() if e is not None]
-    failing = [h.status.failsafe for h in handles if h.status.state == "failsafe"]
-    return _FleetStatus(
-        state="fleet",
-        tick_hz=min(h.status.tick_hz for h in handles),
-        solve_ms=max(h.status.solve_ms for h in handles),
-        tracking_error_m=max(errs) if errs else None,
-        clearance_m=record.min_distance_m if np.isfinite(record.min_distance_m) else None,
-        failsafe=failing[0] if failing else None,
-    )
+def measure(
+    problems: list[Problem], traces: list[tuple[list[dict], dict]], rate: float
+) -> FleetRecord:  # noqa: E501
+    """The fleet's record on one grid of plan time (every control period, from the first
+    sample to the last time every vehicle was sampled): each vehicle's true position there,
+    linear between its own samples (each process samples on its own wall clock)."""
+    record = FleetRecord([p.name for p in problems], contact_distance(problems))
+    goals = [goal_of(p) for p in problems]
+    series = []
+    for samples, counts in traces:
+        t = np.array([s["t"] for s in samples], dtype=float)
+        p = np.array([s["p"] for s in samples], dtype=float).reshape(len(samples), -1)
+        series.append((t, p))
+        record.tick_ms.extend(counts["solve_ms"])
+    if any(t.size == 0 for t, _ in series):
+        return record  # a vehicle never flew: nothing to measure
+    start = max(t[0] for t, _ in series)
+    stop = min(t[-1] for t, _ in series)
+    for tk in np.arange(start, stop + 1e-9, 1.0 / rate):
+        positions = [
+            np.array([np.interp(tk, t, p[:, j]) for j in range(p.shape[1])]) for t, p in series
+        ]
+        record.ticks += 1
+        record.observe(float(tk), positions, goals)
+    record.wall_s = float(stop - start)
+    return record

@@ -169,14 +169,15 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
     if not 0 <= args.routers <= len(problems):
         print(f"graphmpc run: --routers must be 0 to {len(problems)}", file=sys.stderr)
         return 2
-    if args.mavlink:
-        from service.fleet.mavlink import refusal
-
-        if why := refusal([p for _, p, _ in problems], speed):
-            print(f"graphmpc run: {why}", file=sys.stderr)
-            return 2
     scheme = "tls" if args.secure else "tcp"
     first = args.listen or DEFAULT_ENDPOINT.replace("tcp/", f"{scheme}/", 1)
+    if args.mavlink:
+        from service.fleet.mavlink import fly_processes, refusal
+
+        if why := refusal([p for _, p, _ in problems], speed, args.routers):
+            print(f"graphmpc run: {why}", file=sys.stderr)
+            return 2
+        return fly_processes(args, files, [p for _, p, _ in problems], rate, first)
     stop = threading.Event()
     services: list[Any] = []
     vehicles: list[InProcessVehicle] = []
@@ -224,102 +225,52 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
         goals = [goal_of(p) for _, p, _ in problems]
         hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
         where = f"{args.routers} routers, the first" if args.routers else "first service"
-        if args.mavlink:
-            from service.fleet.mavlink import fly_over_mavlink
-
+        for (name, problem, _), svc in zip(problems, services, strict=True):
+            inst = svc.instances[name]
+            vehicles.append(
+                InProcessVehicle(
+                    problem,
+                    solves[name].counting(inst.claim("sim")),
+                    instance=name,
+                    rate_hz=rate,
+                    publish=_timed(svc.publisher(name), name, sent),
+                    plan_of=inst.plan,
+                    wind=args.wind,
+                    noise_std=args.noise,
+                )
+            )
+        if over_px4:
             print(
-                f"graphmpc run: fleet of {len(problems)} vehicles over MAVLink, each on its own "
-                f"simulator and MAVSDK bridge ({', '.join(names)}), {hear}, at {rate:g} Hz; "
-                f"{where} on {first}",
+                f"graphmpc run: {', '.join(over_px4)} flown in-process in a fleet (the "
+                "problem's own dynamics; --mavlink flies them through the MAVSDK bridge)",
                 flush=True,
             )
-            code, failsafes, clipped = fly_over_mavlink(
-                args,
-                [p for _, p, _ in problems],
-                services,
-                record,
-                goals,
-                rate,
-                stop,
-                solves,
-                lambda svc, name: _timed(svc.publisher(name), name, sent),
-            )
-        else:
-            for (name, problem, _), svc in zip(problems, services, strict=True):
-                inst = svc.instances[name]
-                vehicles.append(
-                    InProcessVehicle(
-                        problem,
-                        solves[name].counting(inst.claim("sim")),
-                        instance=name,
-                        rate_hz=rate,
-                        publish=_timed(svc.publisher(name), name, sent),
-                        plan_of=inst.plan,
-                        wind=args.wind,
-                        noise_std=args.noise,
-                    )
-                )
-            if over_px4:
-                print(
-                    f"graphmpc run: {', '.join(over_px4)} flown in-process in a fleet (the "
-                    "problem's own dynamics; --mavlink flies them through the MAVSDK bridge)",
-                    flush=True,
-                )
-            print(
-                f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
-                f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
-                flush=True,
-            )
-            hoods_of = (
-                []
-                if args.no_neighbours
-                else [
-                    (svc.instances[n].neighbours, n)
-                    for (n, _, _), svc in zip(problems, services, strict=True)
-                ]
-            )
-            delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
-            code = _fly(
-                vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
-            )
-            failsafes = {v.instance: v.failures for v in vehicles}
-            clipped = {v.instance: v.plant.clipped for v in vehicles}
+        print(
+            f"graphmpc run: fleet of {len(vehicles)} in-process vehicles ({', '.join(names)}), "
+            f"{hear}, at {rate:g} Hz x{speed:g}; {where} on {first}",
+            flush=True,
+        )
+        hoods_of = (
+            []
+            if args.no_neighbours
+            else [
+                (svc.instances[n].neighbours, n)
+                for (n, _, _), svc in zip(problems, services, strict=True)
+            ]
+        )
+        delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
+        code = _fly(
+            vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
+        )
         hoods = {}
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
             if hood is not None:
-                ages = np.asarray(hood.ages) if hood.ages else np.zeros(1)
-                hoods[name] = {
-                    "accepted": hood.accepted,
-                    "rejected": dict(hood.rejected),
-                    "plan_age_s_median": float(np.median(ages)),
-                    "plan_age_s_max": float(np.max(ages)),
-                    **_latencies("delivery", hood.heard, sent),
-                    **_latencies("publish_to_use", hood.used, sent),
-                }
-        summary = record.summary(hoods)
-        summary["solves"] = {n: tally.summary() for n, tally in solves.items()}
-        summary["failsafes"] = failsafes
-        summary["clipped"] = clipped
-        print(
-            f"graphmpc run: fleet stopped at t = {record.t:.1f} s; min pairwise distance "
-            f"{record.min_distance_m:.3f} m ({' / '.join(record.min_pair or ())} at "
-            f"t = {record.min_t or 0.0:.1f} s); {record.contacts} contacts (< "
-            f"{record.contact_m:.2f} m); arrived (<= {ARRIVED_M} m): "
-            + ", ".join(
-                f"{n} {'-' if a is None else f'{a:.1f} s'}" for n, a in record.arrived_t.items()
-            ),
-            flush=True,
-        )
-        violated = sum(t.status.get("constraint_violation", 0) for t in solves.values())
-        held = "failsafe control periods" if args.mavlink else "failsafe (held) ticks"
-        print(
-            f"graphmpc run: {sum(sum(t.status.values()) for t in solves.values())} solves, "
-            f"{violated} constraint_violation, {sum(failsafes.values())} {held}",
-            flush=True,
-        )
-        if args.summary:
-            Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
+                hoods[name] = neighbour_counts(hood, sent)
+        failsafes = {v.instance: v.failures for v in vehicles}
+        clipped = {v.instance: v.plant.clipped for v in vehicles}
+        tallies = {n: tally.summary() for n, tally in solves.items()}
+        report(args.summary, record, hoods, tallies, failsafes, clipped, "failsafe (held) ticks")
         return code
     finally:
         if dash is not None:
@@ -330,6 +281,41 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             svc.close()
         for proc in reversed(routers):
             proc.stop()
+
+
+def report(
+    path: str | None,
+    record: FleetRecord,
+    hoods: dict[str, Any],
+    tallies: dict[str, dict],
+    failsafes: dict[str, int],
+    clipped: dict[str, int],
+    held: str,
+) -> dict[str, Any]:
+    """The fleet's last lines on stdout and its summary (written to `path`, if given)."""
+    summary = record.summary(hoods)
+    summary["solves"] = tallies
+    summary["failsafes"] = failsafes
+    summary["clipped"] = clipped
+    print(
+        f"graphmpc run: fleet stopped at t = {record.t:.1f} s; min pairwise distance "
+        f"{record.min_distance_m:.3f} m ({' / '.join(record.min_pair or ())} at "
+        f"t = {record.min_t or 0.0:.1f} s); {record.contacts} contacts (< "
+        f"{record.contact_m:.2f} m); arrived (<= {ARRIVED_M} m): "
+        + ", ".join(
+            f"{n} {'-' if a is None else f'{a:.1f} s'}" for n, a in record.arrived_t.items()
+        ),
+        flush=True,
+    )
+    violated = sum(t["status"].get("constraint_violation", 0) for t in tallies.values())
+    print(
+        f"graphmpc run: {sum(sum(t['status'].values()) for t in tallies.values())} solves, "
+        f"{violated} constraint_violation, {sum(failsafes.values())} {held}",
+        flush=True,
+    )
+    if path:
+        Path(path).write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
 
 
 @dataclass
@@ -374,6 +360,22 @@ class SolveTally:
             "max_hard_violation": self.max_violation,
             "max_hard_violation_step0": self.max_first_violation,
         }
+
+
+def neighbour_counts(hood, sent: dict | None = None) -> dict[str, Any]:  # noqa: ANN001
+    """What a vehicle's Neighbourhood heard: plans accepted and refused (by reason), their ages
+    when used, and (with `sent`, the publish times, known in one process) the latencies."""
+    ages = np.asarray(hood.ages) if hood.ages else np.zeros(1)
+    out = {
+        "accepted": hood.accepted,
+        "rejected": dict(hood.rejected),
+        "plan_age_s_median": float(np.median(ages)),
+        "plan_age_s_max": float(np.max(ages)),
+    }
+    if sent is not None:
+        out |= _latencies("delivery", hood.heard, sent)
+        out |= _latencies("publish_to_use", hood.used, sent)
+    return out
 
 
 def _timed(publish, name: str, sent: dict):  # noqa: ANN001, ANN202

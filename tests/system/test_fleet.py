@@ -307,9 +307,9 @@ def test_across_two_routers_the_rovers_hear_each_other_and_keep_apart(tmp_path: 
 
 
 def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path) -> None:
-    """`--mavlink`: each rover on its own MAVLink ground simulator and MAVSDK bridge in offboard
-    (real time, the bridges' plan clocks on one time 0), avoiding the other through its plans
-    as in process (there 0.77 m; deaf to each other 0.50 m and a contact, measured)."""
+    """`--mavlink`: each rover a `graphmpc run` process of its own (its MAVLink ground simulator,
+    MAVSDK bridge in offboard and service), real time, the bridges' plan clocks on one time 0,
+    avoiding the other through its plans (0.77 m; deaf to each other 0.50 m and a contact)."""
     summary = tmp_path / "mavlink.json"
     cmd = [*python_cli(), "run", A, B, "--mavlink", "--duration", "7.5", "--no-dashboard"]
     cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
@@ -318,7 +318,7 @@ def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path
     )
     code, out, err = finish(proc, 90)
     assert code == 0, err[-3000:]
-    assert "over MAVLink" in out and "ground vehicle" in out, out
+    assert "over MAVLink, a process each" in out, out
     spec = load_problem(A).neighbours
     assert spec is not None
     fleet = json.loads(summary.read_text())

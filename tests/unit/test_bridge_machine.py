@@ -437,6 +437,23 @@ def test_clocks_sharing_an_origin_start_on_the_first_ones_time_zero():
     assert alone.tick(51.23)[0] == 0.0
 
 
+def test_processes_share_an_origin_through_a_file(tmp_path):
+    """A fleet of `graphmpc run` processes (--clock-file): the first claim writes its time, a
+    later one (another process, another object) reads it; a damaged file is an error."""
+    from service.bridge.clock import FileClockOrigin, PlanClock
+
+    path = tmp_path / "clock"
+    first, second = FileClockOrigin(path), FileClockOrigin(path)
+    assert first.claim(1234.5) == 1234.5
+    late = PlanClock(10.0, origin=second)
+    late.start(1236.0)
+    assert late.t0 == 1234.5 and late.tick(1236.0)[0] == pytest.approx(1.5)
+    bad = tmp_path / "bad"
+    bad.write_text("nan\n")
+    with pytest.raises(ValueError, match="not a time"):
+        FileClockOrigin(bad).claim(1.0)
+
+
 def _circle_worker():
     from pathlib import Path
 
