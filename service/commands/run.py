@@ -108,6 +108,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "writes its time here, the others start on it; --duration then counts plan time",
     )
     one.add_argument(
+        "--start-file",
+        metavar="PATH",
+        help="fly together with other runs: once the simulator and service are up, write "
+        "PATH.<instance>.ready, then wait until PATH exists before the bridge starts",
+    )
+    one.add_argument(
         "--trace",
         metavar="PATH",
         help="write the vehicle's true position every control period, and its counts at the "
@@ -197,10 +203,10 @@ def main(args: argparse.Namespace) -> int:
     try:
         parameters = dict(parse_parameter(p) for p in args.plant)
         mavlink = _flies_over_mavlink(problem)
-        if (args.clock_file or args.trace) and not mavlink:
+        if (args.clock_file or args.trace or args.start_file) and not mavlink:
             raise ValueError(
-                f"--clock-file and --trace are for a vehicle flown over MAVLink; {problem.name} "
-                "is flown in-process (a fleet of these: several files in one run)"
+                f"--clock-file, --start-file and --trace are for a vehicle flown over MAVLink; "
+                f"{problem.name} is flown in-process (a fleet of these: several files in one run)"
             )
         if mavlink and _on_the_ground(problem):
             _check_inprocess(problem, args, parameters, gcs=True)  # the same plant checks
@@ -448,7 +454,14 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
         solve = inst.claim("bridge")
         if trace is not None:
             solve = trace.counting(solve)
+        if args.start_file and not _started_together(args.start_file, name, stop):
+            print(f"graphmpc run: {args.start_file} did not appear: not flying", file=sys.stderr)
+            return 1
         publish = service.publisher(name)
+        if trace is not None:
+            from service.fleet.run import _timed
+
+            publish = _timed(publish, name, trace.sent)
         handle = bridge_for(args, problem, (solve, inst.prepare), port, publish, args.rate, origin)
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()
@@ -493,6 +506,23 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
         if vehicle is not None:
             vehicle.stop()
     return code
+
+
+START_WAIT_S = 120.0  # how long a run of a fleet waits for the others to be up
+
+
+def _started_together(path: str, name: str, stop) -> bool:  # noqa: ANN001 - threading.Event
+    """Say this run is ready (PATH.<name>.ready) and wait until PATH exists (the fleet's start),
+    or `stop`, or START_WAIT_S: True when the fleet started."""
+    import time
+    from pathlib import Path
+
+    Path(f"{path}.{name}.ready").touch()
+    end = time.monotonic() + START_WAIT_S
+    while not Path(path).exists():
+        if stop.wait(0.02) or time.monotonic() > end:
+            return False
+    return True
 
 
 def _die_with_parent() -> None:

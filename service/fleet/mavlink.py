@@ -60,6 +60,7 @@ def vehicle_command(
     for peer in peers:
         cmd += ["--connect", peer]
     cmd += ["--clock-file", str(clock), "--trace", str(trace), "--rate", f"{rate:g}"]
+    cmd += ["--start-file", f"{clock}.start"]
     if args.duration is not None:
         cmd += ["--duration", f"{args.duration:g}"]
     if args.secure:
@@ -108,7 +109,9 @@ def fly_processes(
                     )
             if not args.no_dashboard:
                 dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
-            code = _wait(procs, args.duration)
+            code = _start(procs, clock, names)
+            if code == 0:
+                code = _wait(procs, args.duration)
         finally:
             for proc in procs:  # a vehicle still running (Ctrl-C, a limit): it lands and ends
                 if proc.poll() is None:
@@ -127,13 +130,44 @@ def fly_processes(
             return 1
         read = [_read(t) for t in traces]
     record = measure(problems, read, rate)
-    hoods = {n: counts["neighbours"] for n, (_, counts) in zip(names, read, strict=True)}
-    hoods = {n: h for n, h in hoods.items() if h is not None}
+    hoods = latencies(names, [counts for _, counts in read])
     tallies = {n: counts["solves"] for n, (_, counts) in zip(names, read, strict=True)}
     failsafes = {n: counts["failsafe_periods"] for n, (_, counts) in zip(names, read, strict=True)}
     clipped = {n: counts["clipped"] for n, (_, counts) in zip(names, read, strict=True)}
     report(args.summary, record, hoods, tallies, failsafes, clipped, "failsafe control periods")
     return code
+
+
+def latencies(names: list[str], counts: list[dict]) -> dict[str, dict]:
+    """Each vehicle's neighbour counts with the plan latencies across the processes: from a
+    plan's put in its publisher's process to its acceptance (delivery) and to the first solve
+    that used it (publish_to_use), both on the machine's CLOCK_MONOTONIC."""
+    from service.fleet.run import _latencies
+
+    sent = {(n, round(float(t), 6)): float(at) for c in counts for n, t, at in c["sent"]}
+    out = {}
+    for name, c in zip(names, counts, strict=True):
+        if c["neighbours"] is None:
+            continue
+        out[name] = c["neighbours"] | _latencies("delivery", map(tuple, c["heard"]), sent)
+        out[name] |= _latencies("publish_to_use", map(tuple, c["used"]), sent)
+    return out
+
+
+def _start(procs: list[subprocess.Popen], clock: Path, names: list[str]) -> int:
+    """Once every vehicle's simulator and service are up (its `.ready` file), start them
+    together: each bridge then connects and enters offboard within about a second of the
+    others, so the first one's time 0 is everyone's (one process compiling or importing
+    slower had a rover start 3 s behind its reference, the others ahead of theirs)."""
+    end = time.monotonic() + START_S
+    ready = [Path(f"{clock}.start.{n}.ready") for n in names]
+    while not all(r.exists() for r in ready):
+        if any(p.poll() is not None for p in procs) or time.monotonic() > end:
+            print("graphmpc run: a vehicle did not come up; stopping the fleet", flush=True)
+            return 1
+        time.sleep(0.02)
+    Path(f"{clock}.start").touch()
+    return 0
 
 
 def _wait(procs: list[subprocess.Popen], duration: float | None) -> int:

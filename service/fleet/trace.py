@@ -27,6 +27,9 @@ class Trace:
         self.tally = SolveTally()
         self.solve_ms: list[float] = []
         self.failsafe_periods = 0
+        # (instance, plan t) -> CLOCK_MONOTONIC when this vehicle put the plan: the machine's
+        # clock, so a neighbour's process measures its delivery against it (service/fleet/mavlink)
+        self.sent: dict[tuple[str, float], float] = {}
 
     def counting(self, solve: Callable) -> Callable:
         """`solve` counted by status and timed."""
@@ -55,6 +58,9 @@ class Trace:
             "failsafe_periods": self.failsafe_periods,
             "clipped": int(snapshot.get("clipped", 0)),
             "neighbours": None if hood is None else neighbour_counts(hood),
+            "sent": [[name, t, at] for (name, t), at in self.sent.items()],
+            "heard": [] if hood is None else [list(e) for e in hood.heard],
+            "used": [] if hood is None else [list(e) for e in hood.used],
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
         with open(tmp, "w") as f:

@@ -325,7 +325,9 @@ def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path
     what = {k: v for k, v in fleet.items() if k != "trace"}
     assert fleet["min_distance_m"] >= spec.safe_distance - 0.05, what
     assert fleet["contacts"] == 0, what
-    assert fleet["min_t"] > 5.0 and fleet["t"] >= 7.5, what  # closest at the meeting, then on
+    # closest at the meeting (~6.1 s: the two started together), then on to the end (the grid
+    # of plan time ends within a control period of 7.5 s)
+    assert 5.5 < fleet["min_t"] < 6.8 and fleet["t"] > 7.3, what
     for name in fleet["vehicles"]:
         assert fleet["neighbours"][name]["accepted"] > 0, what  # it heard the other's plans
         assert fleet["failsafes"][name] == 0, what
