@@ -8,11 +8,14 @@ turns columns into right-perturbation Jacobians by the chain rule through each c
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
 from schemas import expressions as ex
 from schemas.problem import Problem
+from service import rkmk
 from service.compiler.expressions import lower, table
 from service.manifolds import Manifold, manifold
 
@@ -70,30 +73,24 @@ class SymbolicModel:
 
     def step(self, points: dict, u: ca.SX, t: ca.SX, dt: float) -> dict[str, object]:
         """x_{k+1} from x_k under u_k: the point that makes the dynamics residual zero."""
-        k1 = self.f(points, u, t)
         if self.integrator == "euler":
-            return self._retract(points, k1, dt)
+            return self._retract(points, self.f(points, u, t), dt)
         if self.integrator == "eq10":
+            k1 = self.f(points, u, t)
             move = {c: dt * k1[c] for c in points}
             for c, w in self.pairs.items():
                 move[c] = move[c] + 0.5 * dt * dt * k1[w]
             return self._retract(points, move, 1.0)
-        # Runge-Kutta-Munthe-Kaas: each stage's velocity is pulled back to x's tangent space
-        # by dexp⁻¹ (to the bracket's second order, enough for order 4), as bench/plant.py does
-        k2 = self._dexpinv(k1, dt / 2, self.f(self._retract(points, k1, dt / 2), u, t + dt / 2))
-        k3 = self._dexpinv(k2, dt / 2, self.f(self._retract(points, k2, dt / 2), u, t + dt / 2))
-        k4 = self._dexpinv(k3, dt, self.f(self._retract(points, k3, dt), u, t + dt))
-        mean = {c: (k1[c] + 2 * k2[c] + 2 * k3[c] + k4[c]) / 6 for c in points}
-        return self._retract(points, mean, dt)
-
-    def _dexpinv(self, k: dict, s: float, xi: dict) -> dict:
-        """dexp⁻¹(s k, ξ) = ξ + [s k, ξ]/2 + [s k, [s k, ξ]]/12 per component."""
-        out = {}
-        for c, v in xi.items():
-            m, th = self.manifolds[c], s * k[c]
-            b = m.bracket(th, v, stack=_vertcat)
-            out[c] = v if b is None else v + 0.5 * b + m.bracket(th, b, stack=_vertcat) / 12
-        return out
+        # Runge-Kutta-Munthe-Kaas (service/rkmk.py, which the numeric plant steps by too)
+        mans = self.manifolds
+        return rkmk.step(
+            lambda x, tt: self.f(x, u, tt),
+            lambda x, d: {c: mans[c].sym_retract(x[c], d[c]) for c in x},
+            {c: functools.partial(m.bracket, stack=_vertcat) for c, m in mans.items()},
+            points,
+            t,
+            dt,
+        )
 
     def residual(self, p0: dict, u: ca.SX, p1: dict, t: ca.SX, dt: float) -> ca.SX:
         """The dynamics factor's rows, component by component in state order."""

@@ -3,13 +3,11 @@
 The bench's closed loop and the simulator's in-process vehicle (`graphmpc run` of a model PX4
 does not fly) both drive this plant; bench/plant.py re-exports it.
 
-Each substep of length h is one Runge-Kutta-Munthe-Kaas step (RKMK4) in the right-trivialised
-tangent space, i.e. classical RK4 on the tangent with the stages evaluated at retracted points:
-    K1 = f(x, t),             K2 = dexp⁻¹(h/2 K1, f(x ⊞ h/2 K1, t + h/2)),
-    K3 = dexp⁻¹(h/2 K2, f(x ⊞ h/2 K2, t + h/2)),  K4 = dexp⁻¹(h K3, f(x ⊞ h K3, t + h)),
-    x ← x ⊞ h/6 (K1 + 2 K2 + 2 K3 + K4),    dexp⁻¹(Θ, ξ) = ξ + [Θ, ξ]/2 + [Θ, [Θ, ξ]]/12
-with f the model's tangent velocity per component (`Program.continuous`, the compiled kernel of
-the same expressions the solver discretises), ⊞ the manifold's retraction X Exp(δ) and [·, ·]
+Each substep of length h is one Runge-Kutta-Munthe-Kaas step (RKMK4, service/rkmk.py: the
+step the solver's symbolic model takes too) in the right-trivialised tangent space, i.e.
+classical RK4 on the tangent with the stages evaluated at retracted points, each pulled back by
+dexp⁻¹, with f the model's tangent velocity per component (the same expressions the solver
+discretises), ⊞ the manifold's retraction X Exp(δ) and [·, ·]
 its Lie bracket (zero on R<n> and SO2). Without the dexp⁻¹ terms the scheme is only second order
 once the body velocity turns (a lagged body rate); with them it is fourth order on every group,
 and exact for a constant body twist (a unicycle at constant v, w) and for polynomial motion up
@@ -54,10 +52,12 @@ import casadi as ca
 import numpy as np
 
 from schemas.problem import Problem
+from service import rkmk
 from service.compiler.model import SymbolicModel
 from service.manifolds import manifold
 
 DEFAULT_SUBSTEPS = 4
+_LAG = ("lag",)  # the actuator lag's key in the integrated state (no component name is a tuple)
 CLIP_EPS = 1e-9  # a command outside its bound by more than this counts as clipped
 
 
@@ -156,6 +156,7 @@ class Plant:
         self.parameters = dict(parameters or {})
         self.dynamics = ContinuousDynamics(problem, self.parameters)
         self.manifolds = {c: manifold(m) for c, m in problem.state.items()}
+        self._brackets = {c: m.bracket for c, m in self.manifolds.items()}
         x0 = state if state is not None else problem.initial_state
         self.x = {c: m.from_wire(x0[c]) for c, m in self.manifolds.items()}
         self.t = 0.0
@@ -236,19 +237,6 @@ class Plant:
             f[self.velocity] = f[self.velocity] + accel  # type: ignore[index]
         return f
 
-    def _moved(self, x: dict, k: dict, h: float) -> dict:
-        return {c: m.retract(x[c], h * k[c]) for c, m in self.manifolds.items()}
-
-    def _dexpinv(self, k: dict, s: float, xi: dict) -> dict:
-        """dexp⁻¹(s k, ξ) per component, to second order in the bracket (enough for order 4)."""
-        out = {}
-        for c, v in xi.items():
-            th = s * k[c]
-            m = self.manifolds[c]
-            b = m.bracket(th, v)
-            out[c] = v if b is None else v + 0.5 * b + m.bracket(th, b) / 12.0
-        return out
-
     def step(self, u: Sequence[float] | np.ndarray, dt: float) -> None:
         """Advance dt seconds holding the command u (the controls stacked in the file's order)."""
         cmd = np.asarray(u, dtype=float).ravel()
@@ -277,32 +265,33 @@ class Plant:
             v[self.lag_index] = a
             return v
 
-        x, a, t = self.x, self.lag, self.t
+        # the lagged controls' first-order actuator is one more (Euclidean) part of the state
+        # the RKMK step integrates (service/rkmk.py, the step the solver's model takes too)
+        accel: np.ndarray | None = None
+
+        def f(s: dict, tt: float) -> dict:
+            out = self._f(s, applied(s.get(_LAG)), tt, accel)
+            if lagging:
+                out[_LAG] = (target - s[_LAG]) / self.tau
+            return out
+
+        def retract(s: dict, d: dict) -> dict:
+            out = {c: m.retract(s[c], d[c]) for c, m in self.manifolds.items()}
+            if lagging:
+                out[_LAG] = s[_LAG] + d[_LAG]
+            return out
+
+        state, t = dict(self.x), self.t
+        if lagging:
+            state[_LAG] = self.lag
         for _ in range(n):
-            accel = None
-            if self.noise_std:
+            if self.noise_std:  # held over the substep
                 d = self.manifolds[self.velocity].dim  # type: ignore[index]
                 accel = self._rng.normal(0.0, self.noise_std, d)
-            k1 = self._f(x, applied(a), t, accel)
-            ka1 = (target - a) / self.tau if lagging else None
-            a2 = a + h / 2 * ka1 if lagging else None
-            k2 = self._dexpinv(
-                k1, h / 2, self._f(self._moved(x, k1, h / 2), applied(a2), t + h / 2, accel)
-            )
-            ka2 = (target - a2) / self.tau if lagging else None
-            a3 = a + h / 2 * ka2 if lagging else None
-            k3 = self._dexpinv(
-                k2, h / 2, self._f(self._moved(x, k2, h / 2), applied(a3), t + h / 2, accel)
-            )
-            ka3 = (target - a3) / self.tau if lagging else None
-            a4 = a + h * ka3 if lagging else None
-            k4 = self._dexpinv(k3, h, self._f(self._moved(x, k3, h), applied(a4), t + h, accel))
-            mean = {c: (k1[c] + 2 * k2[c] + 2 * k3[c] + k4[c]) / 6 for c in x}
-            x = self._moved(x, mean, h)
-            if lagging:
-                ka4 = (target - a4) / self.tau
-                a = a + h / 6 * (ka1 + 2 * ka2 + 2 * ka3 + ka4)
+            state = rkmk.step(f, retract, self._brackets, state, t, h)
             t += h
+        a = state.pop(_LAG, self.lag)
+        x = state
         self.x, self.lag, self.t = x, a, t
 
 
