@@ -253,6 +253,7 @@ class Dashboard:
         setpoint = self.feed.channel(self._instance or plan.instance, "setpoint").get()[1]
         with self.server.atomic():
             self.scene.update(plan, setpoint, planes)
+            self.scene.update_fleet(self.fleet.paths(self._instance or plan.instance))
             self.graph.update(plan.states, plan.residuals)
         self.timing.record(plan)
         with self._lock:

@@ -29,6 +29,26 @@ def position_of(plan: Plan | None, where: tuple[str, str] | None) -> np.ndarray 
     return p if np.all(np.isfinite(p)) else None
 
 
+def planned_path(plan: Plan | None, where: tuple[str, str] | None) -> np.ndarray | None:
+    """The plan's planned positions as (n, 3) points (a 2-D position at z = 0), None without a
+    plan, a position or with a non-finite one."""
+    if plan is None or where is None or not plan.states:
+        return None
+    component, manifold = where
+    rows = []
+    for state in plan.states:
+        value = state.get(component)
+        if value is None:
+            return None
+        try:
+            p = np.asarray(wire_translation(manifold, value), dtype=float)
+        except ValueError:
+            return None
+        rows.append(np.pad(p[:3], (0, max(0, 3 - p.size))))
+    path = np.asarray(rows)
+    return path if np.all(np.isfinite(path)) else None
+
+
 def clearances(shown: str, positions: dict[str, np.ndarray]) -> list[tuple[str, float]]:
     """Distance from `shown` to every other vehicle (positions compared in their common
     dimensions), nearest first; empty when `shown` has no position."""
@@ -114,6 +134,19 @@ class FleetClearances:
             p = position_of(self.feed.channel(name, "plan").get()[1], w)
             if p is not None and math.isfinite(float(np.sum(p))):
                 out[name] = p
+        return out
+
+    def paths(self, shown: str | None) -> dict[str, np.ndarray]:
+        """Every other live vehicle's planned positions ((n, 3)), for the scene."""
+        with self._lock:
+            where = dict(self._where)
+        out = {}
+        for name, w in where.items():
+            if name == shown or w is None or not self.feed.alive(name):
+                continue
+            path = planned_path(self.feed.channel(name, "plan").get()[1], w)
+            if path is not None:
+                out[name] = path
         return out
 
     def line(self, shown: str | None) -> str:

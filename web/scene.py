@@ -41,6 +41,8 @@ FENCE = (60, 160, 60)
 FENCE_ACTIVE = (230, 50, 50)
 SETPOINT = (20, 170, 90)
 FAILSAFE = (230, 50, 50)
+NEIGHBOUR = (140, 80, 200)  # another vehicle of the fleet and its plan
+NEIGHBOUR_RADIUS_M = 0.12
 
 TRAIL_POINTS = 600
 HOVER_ARROW_M = 0.35  # arrow length at hover thrust
@@ -105,6 +107,28 @@ class ObstacleView:
             h.remove()
 
 
+class NeighbourView:
+    """Another vehicle on the network (a fleet, docs/fleet.md): its plan as a line, a marker at
+    the plan's first state and its instance name."""
+
+    def __init__(self, server: viser.ViserServer, name: str):
+        root = f"/fleet/{name}"
+        self.path = server.scene.add_line_segments(
+            f"{root}/plan", np.zeros((1, 2, 3)), NEIGHBOUR, thickness=0.025
+        )
+        self.body = server.scene.add_icosphere(f"{root}/body", NEIGHBOUR_RADIUS_M, NEIGHBOUR)
+        self.label = server.scene.add_label(f"{root}/label", name, font_screen_scale=0.7)
+
+    def update(self, path: np.ndarray) -> None:
+        self.path.points = polyline(path)
+        self.body.position = path[0]
+        self.label.position = path[0] + np.array([0.0, 0.0, NEIGHBOUR_RADIUS_M + 0.15])
+
+    def remove(self) -> None:
+        for h in (self.path, self.body, self.label):
+            h.remove()
+
+
 class Scene:
     def __init__(self, server: viser.ViserServer):
         self.server = server
@@ -145,6 +169,7 @@ class Scene:
         )
         self.fence_planes: list = []
         self.obstacles: dict[str, ObstacleView] = {}
+        self.neighbours: dict[str, NeighbourView] = {}
         self._trail: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._problem: Problem | None = None
         self.body: Body | None = None  # None until the problem is known: the quadrotor layout
@@ -311,6 +336,18 @@ class Scene:
         self._update_setpoint(plan, setpoint, pred[0], quat_to_matrix(q))
         self._update_obstacles(plan.obstacles)
         self._update_fence(active_planes or set())
+
+    def update_fleet(self, paths: dict[str, np.ndarray]) -> None:
+        """The other vehicles of the fleet at their latest plans ((n, 3) planned positions per
+        instance, web.fleet.FleetClearances.paths); one that is gone is removed."""
+        for name in list(self.neighbours):
+            if name not in paths:
+                self.neighbours.pop(name).remove()
+        for name, path in paths.items():
+            view = self.neighbours.get(name)
+            if view is None:
+                view = self.neighbours[name] = NeighbourView(self.server, name)
+            view.update(path)
 
     def _update_trail(self, p: np.ndarray) -> None:
         if self._trail and np.linalg.norm(p - self._trail[-1]) > 2.0:

@@ -212,6 +212,13 @@ def test_the_dashboard_reads_the_fleets_clearances_from_its_plans() -> None:
             a, b = (np.array(load_problem(f).initial_state["pose"][:2]) for f in (A, B))
             line = fleet.line("fleet_rover_a")
             assert line == f"**fleet** nearest: `fleet_rover_b` {np.linalg.norm(a - b):.2f} m"
+            # the scene draws the others: b's plan, from its first state on, on the ground
+            paths = fleet.paths("fleet_rover_a")
+            assert list(paths) == ["fleet_rover_b"]
+            path = paths["fleet_rover_b"]
+            assert path.shape == (load_problem(B).horizon.steps + 1, 3)
+            np.testing.assert_allclose(path[0], [*b, 0.0], atol=1e-6)
+            assert np.all(path[:, 2] == 0.0) and np.linalg.norm(path[-1] - path[0]) > 0.05
         finally:
             feed.close()
     finally:

@@ -46,3 +46,28 @@ def test_the_status_panel_shows_the_fleet_line() -> None:
     assert "fleet" not in markdown(snap)
     snap.fleet = "**fleet** nearest: `b` 5.00 m"
     assert markdown(snap).endswith("**fleet** nearest: `b` 5.00 m")
+
+
+def test_planned_paths_in_3d_and_the_scene_draws_the_other_vehicles() -> None:
+    import viser
+
+    from web.fleet import planned_path
+    from web.scene import Scene
+
+    plan = _plan([{"pose": [0.0, 0.0, 0.0]}, {"pose": [0.1, 0.2, 0.3]}])
+    assert planned_path(plan, ("pose", "SE2")).tolist() == [[0, 0, 0], [0.1, 0.2, 0]]
+    assert planned_path(_plan([{"pose": [0.0, 0.0, 0.0]}, {}]), ("pose", "SE2")) is None
+    assert planned_path(_plan([{"p": [0.0, float("inf"), 1.0]}]), ("p", "R3")) is None
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = Scene(server)
+        path = np.array([[1.0, 2.0, 0.0], [1.5, 2.0, 0.0], [2.0, 2.5, 0.0]])
+        scene.update_fleet({"b": path, "c": path + 1.0})
+        assert sorted(scene.neighbours) == ["b", "c"]
+        np.testing.assert_allclose(scene.neighbours["b"].body.position, [1.0, 2.0, 0.0])
+        assert scene.neighbours["c"].path.points.shape == (2, 2, 3)  # two segments
+        scene.update_fleet({"b": path[1:]})  # c gone, b moved on
+        assert list(scene.neighbours) == ["b"]
+        np.testing.assert_allclose(scene.neighbours["b"].body.position, [1.5, 2.0, 0.0])
+    finally:
+        server.stop()
