@@ -50,13 +50,16 @@ format: $(STAMP)
 # The Rust client builds beside that warm-up, so its test finds it built: inside pytest its
 # build (28-42 s of CPU) overlapped the browser tests (Dec 20 22:04-22:41 fresh clones). Without
 # cargo it is not built and its test skips; a failed build is its test's to report.
-# $(call suite,LEVEL,PYTEST ARGS): the shipped problems checked, then pytest, at one -O level
+# $(call suite,LEVEL,PYTEST ARGS): the shipped problems checked, then pytest, at one -O level.
+# The fleet's rovers share one kernel (their lines and starts are parameters): checked here too,
+# or the fleet tests' vehicles build it cold inside pytest, each of their processes waiting on it
+FLEET_KERNELS = problems/fleet/rover_a.yaml
 CARGO_TARGET = $(or $(GRAPHMPC_CARGO_TARGET),$(HOME)/.cache/graphmpc/cargo-target)
 rust_client = if command -v cargo >/dev/null 2>&1; then CARGO_TARGET_DIR=$(CARGO_TARGET) \
 	cargo build -q --release --locked --manifest-path clients/rust/Cargo.toml || true; fi
 # Each stage prints the clock as it starts (where a fresh clone's minutes go).
 suite = echo "make: $$(date +%T) kernels and the Rust client"; ( $(rust_client) ) & rust=$$!; \
-	ls problems/*.yaml | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
+	ls problems/*.yaml $(FLEET_KERNELS) | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
 	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check; checked=$$?; wait $$rust; \
 	echo "make: $$(date +%T) pytest"; [ $$checked -eq 0 ] && \
 	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2)
