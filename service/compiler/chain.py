@@ -55,7 +55,9 @@ class _Structure:
                 ca.SX.sym(f"i{j}", f.fn.size1_in(j), f.fn.size2_in(j)) for j in range(f.fn.n_in())
             ]
             outs = f.fn.call(ins)
-            W = ca.DM(f.whiten)
+            # the kernel's whitening is runtime data where diagonal (Program._whitening): an
+            # entry is constant only if it is whatever the weights
+            W = program._whitening(len(self.blocks), ca.SX.sym("w", program.stage_rows))
             per: dict[Var, tuple[np.ndarray, np.ndarray]] = {}
             for v, J in zip(f.variables, outs[1:], strict=True):
                 Jw = ca.mtimes(W, J)

@@ -89,7 +89,12 @@ class Program:
         self.controls = self.kernel.inputs[len(comps)]  # m x N
         # the kernel's (N+1)-wide parameter inputs, one per family that has parameters, and per
         # family its parameters at its own steps (a view into its input; None: it has none)
-        self._param_inputs = self.kernel.inputs[len(comps) + 1 :]
+        self._param_inputs = self.kernel.inputs[len(comps) + 1 : -1]
+        # the whitening diagonals (sigmas are runtime data: a weight change compiles nothing),
+        # shared by the stage and prior kernels
+        self.weights = self.kernel.inputs[-1]
+        self.weights[:, 0] = self.weight_values()
+        self.stage_kernel.bind(inputs={len(self.stage_kernel.inputs) - 1: self.weights})
         inputs = iter(self._param_inputs)
         self.params: list[np.ndarray | None] = [
             next(inputs)[:, f.steps.start : f.steps.stop] if f.params else None
@@ -111,7 +116,9 @@ class Program:
         self.prior_kernel = self.library[f"{self._prefix}_prior"]
         x0 = {j: col[:, 0:1] for j, col in enumerate(self.columns)}
         # the prior acts at step 0 alone: its parameters' view is that step's column
-        self.prior_kernel.bind(inputs={**x0, len(comps): self.params[self.initial]})
+        self.prior_kernel.bind(
+            inputs={**x0, len(comps): self.params[self.initial], len(comps) + 1: self.weights}
+        )
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
@@ -201,11 +208,12 @@ class Program:
         u = ca.SX.sym("u", model.m)
         params = [ca.SX.sym(f"p{i}", f.params) for i, f in enumerate(fams)]
         mask = ca.SX.sym("mask", len(fams))
+        weights = ca.SX.sym("w", self.stage_rows)
         R, J = [], {v: [] for v in self.stage_vars}
         for i, f in enumerate(fams):
             args = [u if v.component is None else cols[v.offset][v.component] for v in f.variables]
             out = f.fn(*args, params[i])
-            W = ca.DM(f.whiten)
+            W = self._whitening(i, weights)
             on = mask[i] > 0
 
             def masked(x: ca.SX, on: ca.SX = on) -> ca.SX:
@@ -218,9 +226,33 @@ class Program:
                 else:
                     J[v].append(ca.SX.zeros(f.rows, self._dim(v)))
         ins = [*cols[0].values(), *cols[1].values(), u]
-        ins += [p for p, f in zip(params, fams, strict=True) if f.params] + [mask]
+        ins += [p for p, f in zip(params, fams, strict=True) if f.params] + [mask, weights]
         outs = [ca.vertcat(*R)] + [ca.vertcat(*J[v]) for v in self.stage_vars]
         return ca.Function(f"{self._prefix}_stage", ins, outs)
+
+    def _whitening(self, i: int, weights: ca.SX) -> ca.SX | ca.DM:
+        """Family i's whitening: its diagonal read from the stage's `weights` input (its rows
+        of it), so that a problem differing only in sigmas is the same C and the same kernel;
+        a full (non-diagonal) whitening stays a constant."""
+        f = self.families[i]
+        if self._diagonal(f):
+            lo = self.offsets[i]
+            return ca.diag(weights[lo : lo + f.rows])
+        return ca.DM(f.whiten)
+
+    @staticmethod
+    def _diagonal(f: Family) -> bool:
+        w = np.asarray(f.whiten, dtype=float)
+        return bool(np.count_nonzero(w - np.diag(np.diag(w))) == 0)
+
+    def weight_values(self) -> np.ndarray:
+        """The stage rows' whitening diagonals (1 where a family's whitening is a constant):
+        what the kernels' weights input holds."""
+        out = np.ones(self.stage_rows)
+        for i, f in enumerate(self.families):
+            if self._diagonal(f):
+                out[self.offsets[i] : self.offsets[i] + f.rows] = np.diag(f.whiten)
+        return out
 
     def _all(self) -> ca.Function:
         """All families at all steps in the stage layout: R (rows x N+1) and per stage variable
@@ -238,8 +270,9 @@ class Program:
         # x_{k+1} and u_k at the last step do not exist: any finite stand-in, masked out
         nxt = [ca.horzcat(x[:, 1:], x[:, N:]) for x in X.values()]
         Up = ca.horzcat(U, ca.MX.zeros(model.m, 1))
-        outs = stage.map(N + 1)(*X.values(), *nxt, Up, *P, ca.DM(mask))
-        return ca.Function(f"{self._prefix}_all", [*X.values(), U, *P], outs)
+        weights = ca.MX.sym("w", self.stage_rows)  # one column, every step's (map broadcasts)
+        outs = stage.map(N + 1)(*X.values(), *nxt, Up, *P, ca.DM(mask), weights)
+        return ca.Function(f"{self._prefix}_all", [*X.values(), U, *P, weights], outs)
 
     def _retract(self) -> ca.Function:
         """(columns..., U, DX, DU, alpha) -> (columns..., U) of the point ⊞ alpha (DX, DU): every
@@ -296,7 +329,8 @@ class Program:
         cols = self.model.columns("x")
         params = ca.SX.sym("p", f.params)
         out = f.fn(*(cols[v.component] for v in f.variables), params)
-        W = ca.DM(f.whiten)
+        weights = ca.SX.sym("w", self.stage_rows)  # the stage's: the prior reads its own rows
+        W = self._whitening(self.initial, weights)
         blocks = []
         for c, m in self.model.manifolds.items():
             v = Var(c, 0)
@@ -304,7 +338,7 @@ class Program:
             blocks.append(ca.mtimes(W, J))
         return ca.Function(
             f"{self._prefix}_prior",
-            [*cols.values(), params],
+            [*cols.values(), params, weights],
             [ca.mtimes(W, out[0]), ca.horzcat(*blocks)],
         )
 

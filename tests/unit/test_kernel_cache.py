@@ -212,6 +212,42 @@ def test_editing_what_compiles_to_nothing_builds_nothing(tmp_path, monkeypatch) 
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
+def test_a_change_of_sigmas_builds_nothing_and_weighs_as_the_new_sigmas_say(
+    tmp_path, monkeypatch
+) -> None:
+    """Issue 21: the whitening is the kernel's runtime data, not constants in its C. Two rovers
+    whose reference sigmas differ share one library; at the same point each one's reference
+    rows are the raw rows over its own sigmas, every other row the same."""
+    import yaml
+
+    from schemas.problem import Problem
+    from service.compiler.program import Program
+
+    monkeypatch.setenv("GRAPHMPC_CACHE_DIR", str(tmp_path))
+    data = yaml.safe_load((PROBLEMS / "rover.yaml").read_text())
+    ref = next(f for f in data["factors"] if f["type"] == "reference")
+    a = Program(Problem.model_validate(data), backend="native")
+    old = np.broadcast_to(np.asarray(ref["sigma"]["pose"], float), (3,)).copy()
+    new = old * np.array([2.0, 0.5, 4.0])
+    ref["sigma"]["pose"] = new.tolist()
+    b = Program(Problem.model_validate(data), backend="native")
+    assert b.library.cache_hit and b.library.path == a.library.path
+    assert len(list(tmp_path.glob("*.so"))) == 1
+    rng = np.random.default_rng(4)
+    for prog in (a, b):
+        for col in prog.columns:
+            col[...] = rng.normal(size=col.shape)
+        prog.controls[...] = rng.normal(size=prog.controls.shape)
+        rng = np.random.default_rng(4)  # the same point for both
+        prog.evaluate()
+    i = next(j for j, f in enumerate(a.families) if f.kind == "reference")
+    rows = slice(a.offsets[i], a.offsets[i] + a.families[i].rows)
+    np.testing.assert_allclose(b.residual[rows], a.residual[rows] * (old / new)[:, None])
+    other = np.ones(a.stage_rows, dtype=bool)
+    other[rows] = False
+    np.testing.assert_array_equal(b.residual[other], a.residual[other])
+
+
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
 def test_a_swapped_out_problems_kernel_is_unloaded(tmp_path, monkeypatch) -> None:
     from schemas.load import parse_problem
