@@ -73,20 +73,25 @@ class ConstraintFamilies(FamilyBuilder):
         # an absent bound as ±BIG: finite, so no inf * 0 reaches a Jacobian
         lo, hi = np.clip(np.array(self.problem.control_box(), dtype=float), -BIG, BIG)
         steps = range(0, self.N)
+        # the bounds are the kernel's runtime data (Family.constants): new bounds, same kernel
+        layout = ParamLayout()
+        lo_s, hi_s = layout.add("bounds.lo", m), layout.add("bounds.hi", m)
+        constants = {"bounds.lo": lo, "bounds.hi": hi}
         if not spec.hard:
             # soft: one row per control element (at most one side is ever active)
-            r = ca.fmax(u - ca.DM(hi), 0) + ca.fmax(ca.DM(lo) - u, 0)
+            r = ca.fmax(u - hi_s, 0) + ca.fmax(lo_s - u, 0)
             noise = gtsam.noiseModel.Isotropic.Sigma(m, spec.sigma)
             names = [("control_bounds[{k}]", slice(0, m))]
             return self._constraint(
-                "control_bounds", r, cols, u, ParamLayout(), steps, noise, names, False, soft=r
-            )
+                "control_bounds", r, cols, u, layout, steps, noise, names, False, soft=r,
+                constants=constants,
+            )  # fmt: skip
         # hard: each side its own row u - max <= 0, min - u <= 0, so each has a multiplier >= 0
-        g = ca.vertcat(u - ca.DM(hi), ca.DM(lo) - u)
+        g = ca.vertcat(u - hi_s, lo_s - u)
         noise = gtsam.noiseModel.Isotropic.Sigma(2 * m, spec.sigma)
         names = [("control_bounds[{k}]", slice(0, 2 * m))]
         return self._constraint(
-            "control_bounds", g, cols, u, ParamLayout(), steps, noise, names, True
+            "control_bounds", g, cols, u, layout, steps, noise, names, True, constants=constants
         )
 
     def obstacles(self, spec: CbfFactor | VcbfFactor) -> Family | None:

@@ -65,6 +65,9 @@ class Family:
     # a soft hinge with an L1 row (and that row's family): (w, delta) of its l1 option, w
     # times the family's cost scaling; the NLP baseline slacks such a hinge with this cost
     l1: tuple[float, float] | None = None
+    # slots whose values are the problem's, the same at every step (a bound): written once
+    # into the kernel's parameters (Program), so a problem differing only in them is one kernel
+    constants: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _whitening(noise: gtsam.noiseModel.Base) -> np.ndarray:

@@ -100,6 +100,9 @@ class Program:
             next(inputs)[:, f.steps.start : f.steps.stop] if f.params else None
             for f in self.families
         ]
+        for f, buf in zip(self.families, self.params, strict=True):
+            for name, value in f.constants.items():  # the problem's own: every step alike
+                buf[f.layout[name]] = np.asarray(value, dtype=float)[:, None]
         # the stage arrays: whitened residual rows per step, one Jacobian array per variable
         self.residual = self.kernel.outputs[0]
         self.jacobian = dict(zip(self.stage_vars, self.kernel.outputs[1:], strict=True))

@@ -215,9 +215,10 @@ def test_editing_what_compiles_to_nothing_builds_nothing(tmp_path, monkeypatch) 
 def test_a_change_of_sigmas_builds_nothing_and_weighs_as_the_new_sigmas_say(
     tmp_path, monkeypatch
 ) -> None:
-    """Issue 21: the whitening is the kernel's runtime data, not constants in its C. Two rovers
-    whose reference sigmas differ share one library; at the same point each one's reference
-    rows are the raw rows over its own sigmas, every other row the same."""
+    """Issue 21: the whitening and the control bounds are the kernel's runtime data, not
+    constants in its C. Rovers whose reference sigmas or bounds differ share one library; at
+    the same point each one's reference rows are the raw rows over its own sigmas (every other
+    row the same), its bound rows the violations of its own bounds."""
     import yaml
 
     from schemas.problem import Problem
@@ -246,6 +247,24 @@ def test_a_change_of_sigmas_builds_nothing_and_weighs_as_the_new_sigmas_say(
     other = np.ones(a.stage_rows, dtype=bool)
     other[rows] = False
     np.testing.assert_array_equal(b.residual[other], a.residual[other])
+    # so are the control bounds: other bounds, the same library, rows at the new bounds
+    lo, hi = [-0.1, -0.2], [0.3, 0.4]
+    for spec, low, high in zip(data["controls"].values(), lo, hi, strict=True):
+        spec["min"], spec["max"] = [low] * spec.get("dim", 1), [high] * spec.get("dim", 1)
+    c = Program(Problem.model_validate(data), backend="native")
+    assert c.library.cache_hit and c.library.path == a.library.path
+    for col, col_a in zip(c.columns, a.columns, strict=True):
+        col[...] = col_a
+    c.controls[...] = a.controls
+    c.evaluate()
+    j = next(j for j, f in enumerate(c.families) if f.kind == "control_bounds")
+    fam = c.families[j]
+    sigma = 1.0 / np.diag(fam.whiten)
+    U = c.controls
+    want = np.maximum(U - np.array(hi)[:, None], 0) + np.maximum(np.array(lo)[:, None] - U, 0)
+    got = c.residual[c.offsets[j] : c.offsets[j] + fam.rows, : U.shape[1]] * sigma[:, None]
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert np.any(want > 0)  # the random controls do cross the new bounds
 
 
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
