@@ -26,10 +26,15 @@ class Riccati:
         self.back, self.fwd = prog.chain
         self._vars = list(prog.stage_vars)
         self._copies = retries
+        # the backward pass's inputs (service/compiler/chain.py): R, one J per stage variable,
+        # then U, the damping, the prior's switch and the control rate's weights
+        n = 1 + len(self._vars)
+        self._u, self._damping, self._prior, rate = n, n + 1, n + 2, n + 3
+        self.back.bind(inputs={rate: prog.rate_weights})
         if not retries:
             arrays = [prog.residual, *(prog.jacobian[v] for v in self._vars)]
             bound = dict(enumerate(arrays))
-            bound[len(arrays)] = prog.controls
+            bound[self._u] = prog.controls
             self.back.bind(inputs=bound)
         nx = sum(m.dim for m in compiled.manifolds.values())
         self._dims = [m.dim for m in compiled.manifolds.values()]
@@ -41,19 +46,19 @@ class Riccati:
         """The linear system at the kernel's point (its rows and Jacobian blocks now); `prior`
         False: without the x_0 prior's rows (a prepared tick's)."""
         b, prog = self.back, self.prog
-        b.inputs[-1][...] = 1.0 if prior else 0.0
+        b.inputs[self._prior][...] = 1.0 if prior else 0.0
         if not self._copies:
             return
         np.copyto(b.inputs[0], prog.residual)
         for j, v in enumerate(self._vars, start=1):
             np.copyto(b.inputs[j], prog.jacobian[v])
-        np.copyto(b.inputs[-3], prog.controls)
+        np.copyto(b.inputs[self._u], prog.controls)
 
     def set_prior(self, rows: slice, r: np.ndarray, J: np.ndarray) -> None:
         """The x_0 prior's whitened rows at step 0 of the linearised system (after a prepared
         tick's feedback), so a later step from the same point solves the whole system."""
         b = self.back
-        b.inputs[-1][...] = 1.0
+        b.inputs[self._prior][...] = 1.0
         b.inputs[0][rows, 0] = r
         at = 0
         for j, v in enumerate(self._vars, start=1):
@@ -63,7 +68,7 @@ class Riccati:
                 at += d
 
     def backward(self, damping: float) -> list[np.ndarray]:
-        self.back.inputs[-2][...] = damping
+        self.back.inputs[self._damping][...] = damping
         self.back()
         self.gains = self.back.outputs
         return self.gains

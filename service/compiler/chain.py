@@ -174,8 +174,8 @@ class ChainBuilder:
         H = ca.mtimes(G.T, G)
         g = ca.mtimes(G.T, g0)
         u, up, rate = S.sym("u", nu), S.sym("up", nu), S.sym("rate")
+        w = S.sym("rate_w", nu)  # 1 / the control rate's sigma: runtime data, as every weight
         if self.rate_w is not None:
-            w = ca.DM(self.rate_w)
             D = ca.horzcat(S.zeros(nu, nx), -ca.diag(w), ca.diag(w))
             H = H + rate * ca.mtimes(D.T, D)
             g = g + rate * ca.mtimes(D.T, w * (u - up))
@@ -195,7 +195,7 @@ class ChainBuilder:
         P = Hss + ca.mtimes(Hsu, K)
         P = 0.5 * (P + P.T)
         q = g[:n] + ca.mtimes(Hsu, kap)
-        ins = [r_in, *J_in.values(), on, rate, u, up, P1, p1, lam]
+        ins = [r_in, *J_in.values(), on, rate, u, up, P1, p1, lam, w]
         outs = [P, q, K, kap, A, B, a]
         name = f"{self.prefix}_chain_stage"
         opts = {"cse": True} if S is ca.SX else {}
@@ -227,6 +227,7 @@ class ChainBuilder:
         U = ca.MX.sym("U", nu, N)
         lam = ca.MX.sym("lam")
         prior = ca.MX.sym("prior")  # 1: the x_0 prior's rows are in R and J; 0: left out
+        rate_w = ca.MX.sym("rate_w", nu)  # Program.rate_weights
 
         def blocks(k: int) -> list:
             return [Jm[v][:, k * p._dim(v) : (k + 1) * p._dim(v)] for v in p.stage_vars]
@@ -240,7 +241,7 @@ class ChainBuilder:
             rate = 1.0 if 1 <= k <= N - 1 else 0.0
             up = U[:, k - 1] if k >= 1 else ca.MX.zeros(nu)
             P, q, K, kap, A, B, a = stage(
-                Rm[:, k], *blocks(k), ca.vertcat(*on), rate, U[:, k], up, P, q, lam
+                Rm[:, k], *blocks(k), ca.vertcat(*on), rate, U[:, k], up, P, q, lam, rate_w
             )
             Ks.insert(0, K)
             ks.insert(0, kap)
@@ -249,7 +250,7 @@ class ChainBuilder:
             as_.insert(0, a)
         outs = [P[:nx, :nx], q[:nx], ca.horzcat(*Ks), ca.horzcat(*ks)]
         outs += [ca.horzcat(*As), ca.horzcat(*Bs), ca.horzcat(*as_)]
-        ins = [Rm, *Jm.values(), U, lam, prior]
+        ins = [Rm, *Jm.values(), U, lam, prior, rate_w]  # the order riccati.BackInputs names
         out = [ca.Function(f"{self.prefix}_chain_back", ins, outs)]
         # forward: δx_0 from V_0 (plus the prior's rows given apart), then the laws rolled out
         S = self.S

@@ -111,6 +111,10 @@ class Program:
         n = len(comps) + 1
         self.retract_kernel.bind(outputs=dict(enumerate(self.kernel.inputs[:n])))
         self.measure_kernel = self.library[f"{self._prefix}_measure"]
+        # 1 / the control rate's sigma, the measure's and the recursion's (runtime data too)
+        self.rate_weights = self.measure_kernel.inputs[2]
+        if self.rate_sigma is not None:
+            self.rate_weights[:, 0] = 1.0 / self.rate_sigma
         self.measure_kernel.bind(inputs={0: self.residual, 1: self.controls})
         if self.chain is not None:  # the recursion's step is the retraction's tangent
             fwd = self.chain[1]
@@ -314,10 +318,11 @@ class Program:
                 weighed[rows] = False
                 defect = ca.sum1(ca.sum2(ca.fabs(R[rows, :N])))
         cost = ca.sumsqr(R[np.nonzero(weighed)[0].tolist(), :])
+        rate_w = ca.MX.sym("rate_w", m)  # Program.rate_weights
         if self.rate_sigma is not None and N > 1:
-            dU = (U[:, 1:] - U[:, :-1]) * ca.repmat(ca.DM(1.0 / self.rate_sigma), 1, N - 1)
+            dU = (U[:, 1:] - U[:, :-1]) * ca.repmat(rate_w, 1, N - 1)
             cost += ca.sumsqr(dU)
-        return ca.Function(f"{self._prefix}_measure", [R, U], [0.5 * cost, defect])
+        return ca.Function(f"{self._prefix}_measure", [R, U, rate_w], [0.5 * cost, defect])
 
     @property
     def initial(self) -> int:

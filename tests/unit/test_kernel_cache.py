@@ -265,6 +265,25 @@ def test_a_change_of_sigmas_builds_nothing_and_weighs_as_the_new_sigmas_say(
     got = c.residual[c.offsets[j] : c.offsets[j] + fam.rows, : U.shape[1]] * sigma[:, None]
     np.testing.assert_allclose(got, want, atol=1e-12)
     assert np.any(want > 0)  # the random controls do cross the new bounds
+    # and the control rate's sigma: the same library, its cost term by the new weights
+    rate = next(f for f in data["factors"] if f["type"] == "control_rate")
+    old_w = 1.0 / np.asarray(rate["sigma"], float)
+    rate["sigma"] = [0.5, 0.25]
+    d = Program(Problem.model_validate(data), backend="native")
+    assert d.library.cache_hit and d.library.path == a.library.path
+    costs = []
+    for prog in (c, d):
+        for col, col_a in zip(prog.columns, a.columns, strict=True):
+            col[...] = col_a
+        prog.controls[...] = a.controls
+        prog.evaluate()
+        prog.measure_kernel()
+        costs.append(float(prog.measure_kernel.outputs[0][0, 0]))
+    cost_c, cost_d = costs
+    dU = np.diff(a.controls, axis=1)
+    new_w = np.array([2.0, 4.0])
+    expect = 0.5 * np.sum(dU**2 * (new_w**2 - old_w**2)[:, None])
+    assert cost_d - cost_c == pytest.approx(expect, rel=1e-9)
 
 
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
