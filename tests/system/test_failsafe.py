@@ -101,7 +101,10 @@ def test_solver_failing_triggers_failsafe_after_k_in_a_row():
 
         return failing
 
-    with flying(wrap) as (veh, handle, _):
+    # at 10 Hz (a 100 ms deadline): at 20 Hz a make test run (Dec 21 03:24, the other worker's
+    # tests heavy) missed three 50 ms deadlines before the forced divergence began, a failsafe
+    # of its own (test_faults starves the loop on purpose); this test is about the status
+    with flying(wrap, rate_hz=10.0) as (veh, handle, _):
         assert handle.wait_for(lambda s: s.state == "failsafe", 10), handle.status
         assert "diverged" in handle.status.reason and "3 in a row" in handle.status.reason
         assert veh.wait_for(lambda s: s["mode"] == "HOLD", 1.0)
