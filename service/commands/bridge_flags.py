@@ -74,3 +74,11 @@ def policy_arguments(args: argparse.Namespace) -> dict:
     for flag, name, *_ in _FLAGS:
         out[name] = getattr(args, flag.removeprefix("--").replace("-", "_"))
     return out
+
+
+def policy_argv(args: argparse.Namespace) -> list[str]:
+    """The flags above as command-line arguments: what a fleet hands each vehicle's run."""
+    out = ["--failsafe", args.failsafe]
+    for flag, *_ in _FLAGS:
+        out += [flag, str(getattr(args, flag.removeprefix("--").replace("-", "_")))]
+    return out

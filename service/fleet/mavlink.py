@@ -54,9 +54,10 @@ def vehicle_command(
     args: Any, file: str, listen: str, peers: list[str], clock: Path, trace: Path, rate: float
 ) -> list[str]:  # noqa: E501
     """The `graphmpc run` of one vehicle of the fleet."""
+    from service.commands.bridge_flags import policy_argv
     from service.processes import python_cli
 
-    cmd = [*python_cli(), "run", file, "--no-dashboard", "--listen", listen]
+    cmd = [*python_cli(), "run", file, "--no-dashboard", "--listen", listen, *policy_argv(args)]
     for peer in peers:
         cmd += ["--connect", peer]
     cmd += ["--clock-file", str(clock), "--trace", str(trace), "--rate", f"{rate:g}"]

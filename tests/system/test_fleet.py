@@ -320,6 +320,11 @@ def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path
     summary = tmp_path / "mavlink.json"
     cmd = [*python_cli(), "run", A, B, "--mavlink", "--duration", "7.5", "--no-dashboard"]
     cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
+    # the bridges' watchdogs at 1 s, handed to each vehicle's run: on the 03:26 fresh clone a
+    # bridge beside the other worker's tests latched a failsafe (its rover stopped, the other's
+    # barrier grew around its stale plan, the pair closest at 2.5 s); the watchdogs keep their
+    # defaults' tests in test_failsafe and test_faults
+    cmd += ["--telemetry-timeout", "1.0", "--plan-max-age", "1.0"]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
@@ -332,6 +337,7 @@ def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path
     what = {k: v for k, v in fleet.items() if k != "trace"}
     assert fleet["min_distance_m"] >= spec.safe_distance - 0.05, what
     assert fleet["contacts"] == 0, what
+    assert fleet["failsafes"] == {name: 0 for name in fleet["vehicles"]}, what
     # closest at the meeting (~6.1 s: the two started together), then on to the end (the grid
     # of plan time ends within a control period of 7.5 s)
     assert 5.5 < fleet["min_t"] < 6.8 and fleet["t"] > 7.3, what
