@@ -320,10 +320,11 @@ def test_two_rovers_over_mavlink_keep_apart_through_their_bridges(tmp_path: Path
     summary = tmp_path / "mavlink.json"
     cmd = [*python_cli(), "run", A, B, "--mavlink", "--duration", "7.5", "--no-dashboard"]
     cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
-    # the bridges' watchdogs at 1 s, handed to each vehicle's run: on the 03:26 fresh clone a
-    # bridge beside the other worker's tests latched a failsafe (its rover stopped, the other's
-    # barrier grew around its stale plan, the pair closest at 2.5 s); the watchdogs keep their
-    # defaults' tests in test_failsafe and test_faults
+    # the bridges' watchdogs at 1 s, handed to each vehicle's run: on the 03:26 fresh clone the
+    # pair was closest at 2.5 s, not at the meeting, beside the other worker's tests; most
+    # likely a bridge held (a stopped rover, the other's barrier growing around its stale plan:
+    # that run's failsafe counts were not asserted, they are now). The watchdogs' defaults keep
+    # their tests in test_failsafe and test_faults
     cmd += ["--telemetry-timeout", "1.0", "--plan-max-age", "1.0"]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
