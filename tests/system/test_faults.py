@@ -107,6 +107,9 @@ def _check(flight: Flight, name: str, *, expect_failsafe: bool | None = None) ->
     s, st = flight.before_stop[0], h.stats
     text = flight.sim_text()
     errors = [r.tracking_error_m or 0.0 for r in st.history]
+    # none after 1 s where the failsafe latched before (a latched bridge flies no more plans:
+    # a fresh clone's 0.8 s loop stall at 03:47 did)
+    after = [r.tracking_error_m or 0.0 for r in st.history if r.t > 1.0]
     figures = {
         "state": s.state,
         "failsafe": s.failsafe,
@@ -118,7 +121,7 @@ def _check(flight: Flight, name: str, *, expect_failsafe: bool | None = None) ->
         "failsafes": st.failsafes,
         "max_divergence_m": round(st.max_divergence_m, 3),
         "max_tracking_error_m": round(max(errors), 3),
-        "after_first_s": round(max(r.tracking_error_m or 0.0 for r in st.history if r.t > 1.0), 3),
+        "after_first_s": round(max(after), 3) if after else None,
         "sim_behind": text.count("behind real time"),
     }
     print(f"FAULT {name}: {figures}")
