@@ -14,19 +14,24 @@ from schemas.load import ProblemError, parse_problem
 from schemas.messages import Plan
 
 
+def _translation(state: dict, where: tuple[str, str]) -> np.ndarray | None:
+    """A plan state's position (its problem's position component), None without one."""
+    component, manifold = where
+    value = state.get(component)
+    if value is None:
+        return None
+    try:
+        return np.asarray(wire_translation(manifold, value), dtype=float)
+    except ValueError:
+        return None
+
+
 def position_of(plan: Plan | None, where: tuple[str, str] | None) -> np.ndarray | None:
     """The plan's first planned position, None without one (no plan, no position, NaN)."""
     if plan is None or where is None or not plan.states:
         return None
-    component, manifold = where
-    value = plan.states[0].get(component)
-    if value is None:
-        return None
-    try:
-        p = np.asarray(wire_translation(manifold, value), dtype=float)
-    except ValueError:
-        return None
-    return p if np.all(np.isfinite(p)) else None
+    p = _translation(plan.states[0], where)
+    return p if p is not None and np.all(np.isfinite(p)) else None
 
 
 def planned_path(plan: Plan | None, where: tuple[str, str] | None) -> np.ndarray | None:
@@ -34,15 +39,10 @@ def planned_path(plan: Plan | None, where: tuple[str, str] | None) -> np.ndarray
     plan, a position or with a non-finite one."""
     if plan is None or where is None or not plan.states:
         return None
-    component, manifold = where
     rows = []
     for state in plan.states:
-        value = state.get(component)
-        if value is None:
-            return None
-        try:
-            p = np.asarray(wire_translation(manifold, value), dtype=float)
-        except ValueError:
+        p = _translation(state, where)
+        if p is None:
             return None
         rows.append(np.pad(p[:3], (0, max(0, 3 - p.size))))
     path = np.asarray(rows)
@@ -124,27 +124,27 @@ class FleetClearances:
         while not stop.wait(period):
             self.refresh()
 
-    def positions(self) -> dict[str, np.ndarray]:
+    def _plans(self):  # noqa: ANN202 - yields (name, Plan | None, where)
+        """Each live instance whose position component is known, with its latest plan."""
         with self._lock:
             where = dict(self._where)
-        out = {}
         for name, w in where.items():
-            if w is None or not self.feed.alive(name):
-                continue
-            p = position_of(self.feed.channel(name, "plan").get()[1], w)
+            if w is not None and self.feed.alive(name):
+                yield name, self.feed.channel(name, "plan").get()[1], w
+
+    def positions(self) -> dict[str, np.ndarray]:
+        out = {}
+        for name, plan, w in self._plans():
+            p = position_of(plan, w)
             if p is not None and math.isfinite(float(np.sum(p))):
                 out[name] = p
         return out
 
     def paths(self, shown: str | None) -> dict[str, np.ndarray]:
         """Every other live vehicle's planned positions ((n, 3)), for the scene."""
-        with self._lock:
-            where = dict(self._where)
         out = {}
-        for name, w in where.items():
-            if name == shown or w is None or not self.feed.alive(name):
-                continue
-            path = planned_path(self.feed.channel(name, "plan").get()[1], w)
+        for name, plan, w in self._plans():
+            path = None if name == shown else planned_path(plan, w)
             if path is not None:
                 out[name] = path
         return out
