@@ -33,8 +33,12 @@ class ClockOrigin:
     def claim(self, now: float) -> float:
         with self._lock:
             if self.t0 is None:
-                self.t0 = now
+                self.t0 = self._shared(now)
             return self.t0
+
+    def _shared(self, now: float) -> float:
+        """Time 0 for the first claim, at `now`: its own time, in one process."""
+        return now
 
 
 class FileClockOrigin(ClockOrigin):
@@ -48,12 +52,6 @@ class FileClockOrigin(ClockOrigin):
     def __init__(self, path: str | os.PathLike) -> None:
         super().__init__()
         self.path = os.fspath(path)
-
-    def claim(self, now: float) -> float:
-        with self._lock:
-            if self.t0 is None:
-                self.t0 = self._shared(now)
-            return self.t0
 
     def _shared(self, now: float) -> float:
         try:

@@ -459,19 +459,17 @@ def _fly_mavlink(args, problem, service, listen: str, parameters: dict, stop) ->
             return 1
         publish = service.publisher(name)
         if trace is not None:
-            from service.fleet.run import _timed
-
-            publish = _timed(publish, name, trace.sent)
+            publish = trace.publishing(publish, name)
         handle = bridge_for(args, problem, (solve, inst.prepare), port, publish, args.rate, origin)
         line = StatusLine(sys.stdout)
         t_start = time.monotonic()
         period = 1.0 / float(args.rate or problem.rate_hz())
         try:
             while not stop.wait(period if trace is not None else 0.2):
-                now = time.monotonic()
-                line.show(handle.status, vehicle.snapshot(), now - t_start)
+                now, snapshot = time.monotonic(), vehicle.snapshot()
+                line.show(handle.status, snapshot, now - t_start)
                 if trace is not None and origin is not None and origin.t0 is not None:
-                    trace.sample(now - origin.t0, vehicle.snapshot(), handle.status)
+                    trace.sample(now - origin.t0, snapshot, handle.status)
                 if args.duration is not None:
                     # a fleet's vehicles stop at one plan time; alone, after the wall time
                     since = t_start if origin is None else origin.t0

@@ -50,14 +50,15 @@ class _Structure:
 
     def __init__(self, program: Program):
         self.blocks: list[dict[Var, tuple[np.ndarray, np.ndarray]]] = []
-        for f in program.families:
+        weights = ca.SX.sym("w", program.stage_rows)
+        for k, f in enumerate(program.families):
             ins = [
                 ca.SX.sym(f"i{j}", f.fn.size1_in(j), f.fn.size2_in(j)) for j in range(f.fn.n_in())
             ]
             outs = f.fn.call(ins)
             # the kernel's whitening is runtime data where diagonal (Program._whitening): an
             # entry is constant only if it is whatever the weights
-            W = program._whitening(len(self.blocks), ca.SX.sym("w", program.stage_rows))
+            W = program._whitening(k, weights)
             per: dict[Var, tuple[np.ndarray, np.ndarray]] = {}
             for v, J in zip(f.variables, outs[1:], strict=True):
                 Jw = ca.mtimes(W, J)
@@ -75,7 +76,7 @@ class _Structure:
 
 
 class ChainBuilder:
-    def __init__(self, program: Program, prefix: str, rate_sigma: np.ndarray | None):
+    def __init__(self, program: Program, prefix: str):
         self.p = program
         self.prefix = prefix
         model = program.model
@@ -86,7 +87,7 @@ class ChainBuilder:
         self.n = self.nx + self.nu
         self.R = program.stage_rows
         self.N = program.N
-        self.rate_w = None if rate_sigma is None else 1.0 / np.asarray(rate_sigma, dtype=float)
+        self.rate = program.rate_sigma is not None  # its weights: the stage's `rate_w` input
         self.structure = _Structure(program)
         i = next(j for j, f in enumerate(program.families) if f.exact)
         self.exact = slice(program.offsets[i], program.offsets[i] + program.families[i].rows)
@@ -175,7 +176,7 @@ class ChainBuilder:
         g = ca.mtimes(G.T, g0)
         u, up, rate = S.sym("u", nu), S.sym("up", nu), S.sym("rate")
         w = S.sym("rate_w", nu)  # 1 / the control rate's sigma: runtime data, as every weight
-        if self.rate_w is not None:
+        if self.rate:
             D = ca.horzcat(S.zeros(nu, nx), -ca.diag(w), ca.diag(w))
             H = H + rate * ca.mtimes(D.T, D)
             g = g + rate * ca.mtimes(D.T, w * (u - up))
@@ -250,7 +251,7 @@ class ChainBuilder:
             as_.insert(0, a)
         outs = [P[:nx, :nx], q[:nx], ca.horzcat(*Ks), ca.horzcat(*ks)]
         outs += [ca.horzcat(*As), ca.horzcat(*Bs), ca.horzcat(*as_)]
-        ins = [Rm, *Jm.values(), U, lam, prior, rate_w]  # the order riccati.BackInputs names
+        ins = [Rm, *Jm.values(), U, lam, prior, rate_w]  # the order Riccati's indices name
         out = [ca.Function(f"{self.prefix}_chain_back", ins, outs)]
         # forward: δx_0 from V_0 (plus the prior's rows given apart), then the laws rolled out
         S = self.S

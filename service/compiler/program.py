@@ -56,7 +56,7 @@ class Program:
         if problem.solver.linear_solver == "gtsam" and self.chain_reason is None:
             self.chain_reason = "solver.linear_solver is gtsam"
         if self.chain_reason is None:
-            functions += chain.ChainBuilder(self, self._prefix, self.rate_sigma).functions()
+            functions += chain.ChainBuilder(self, self._prefix).functions()
         flat = flatness.flat(problem)
         if flat:  # the reference window's attitudes and feed-forward
             functions += flatness.window_functions(self.N + 1, problem.preset, self._prefix)

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from schemas.problem import Problem
-from service.fleet.run import FleetRecord, contact_distance, goal_of, report
+from service.fleet.run import FleetRecord, contact_distance, goal_of, plan_latencies, report
 
 START_S = 60.0  # beyond --duration: connecting, arming, landing and the kernels' first load
 
@@ -52,7 +52,7 @@ def refusal(problems: list[Problem], speed: float, routers: int) -> str | None:
 
 def vehicle_command(
     args: Any, file: str, listen: str, peers: list[str], clock: Path, trace: Path, rate: float
-) -> list[str]:  # noqa: E501
+) -> list[str]:
     """The `graphmpc run` of one vehicle of the fleet."""
     from service.commands.bridge_flags import policy_argv
     from service.processes import python_cli
@@ -143,15 +143,12 @@ def latencies(names: list[str], counts: list[dict]) -> dict[str, dict]:
     """Each vehicle's neighbour counts with the plan latencies across the processes: from a
     plan's put in its publisher's process to its acceptance (delivery) and to the first solve
     that used it (publish_to_use), both on the machine's CLOCK_MONOTONIC."""
-    from service.fleet.run import _latencies
-
     sent = {(n, round(float(t), 6)): float(at) for c in counts for n, t, at in c["sent"]}
     out = {}
     for name, c in zip(names, counts, strict=True):
-        if c["neighbours"] is None:
-            continue
-        out[name] = c["neighbours"] | _latencies("delivery", map(tuple, c["heard"]), sent)
-        out[name] |= _latencies("publish_to_use", map(tuple, c["used"]), sent)
+        if c["neighbours"] is not None:
+            heard, used = map(tuple, c["heard"]), map(tuple, c["used"])
+            out[name] = c["neighbours"] | plan_latencies(heard, used, sent)
     return out
 
 
@@ -193,7 +190,7 @@ def _read(path: Path) -> tuple[list[dict], dict]:
 
 def measure(
     problems: list[Problem], traces: list[tuple[list[dict], dict]], rate: float
-) -> FleetRecord:  # noqa: E501
+) -> FleetRecord:
     """The fleet's record on one grid of plan time (every control period, from the first
     sample to the last time every vehicle was sampled): each vehicle's true position there,
     linear between its own samples (each process samples on its own wall clock)."""

@@ -373,9 +373,14 @@ def neighbour_counts(hood, sent: dict | None = None) -> dict[str, Any]:  # noqa:
         "plan_age_s_max": float(np.max(ages)),
     }
     if sent is not None:
-        out |= _latencies("delivery", hood.heard, sent)
-        out |= _latencies("publish_to_use", hood.used, sent)
+        out |= plan_latencies(hood.heard, hood.used, sent)
     return out
+
+
+def plan_latencies(heard, used, sent: dict) -> dict[str, float | None]:  # noqa: ANN001
+    """From each plan's put (`sent`) to its acceptance (`heard`: delivery) and to the first
+    solve that used it (`used`: publish_to_use), events (instance, t, monotonic)."""
+    return _latencies("delivery", heard, sent) | _latencies("publish_to_use", used, sent)
 
 
 def _timed(publish, name: str, sent: dict):  # noqa: ANN001, ANN202

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas.problem import Problem
-from service.fleet.run import SolveTally, neighbour_counts
+from service.fleet.run import SolveTally, _timed, neighbour_counts
 
 
 class Trace:
@@ -43,6 +43,10 @@ class Trace:
                 self.solve_ms.append((time.perf_counter() - t0) * 1e3)
 
         return timed
+
+    def publishing(self, publish: Callable, name: str) -> Callable:
+        """`publish` that notes when each of this vehicle's plans was put (`sent`)."""
+        return _timed(publish, name, self.sent)
 
     def sample(self, t: float, snapshot: dict, status: Any) -> None:
         p = [float(x) for x in snapshot["p"][: self.dims]]
