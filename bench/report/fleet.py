@@ -91,11 +91,11 @@ def jobs(cfg: Config) -> list[FleetJob]:
 
 
 def goal_distance() -> float:
-    """2 r + margin - 0.05 m: issue 25's clearance goal for the rovers' hard barriers."""
+    """The barrier's safe distance less 0.05 m: issue 25's clearance goal for the rovers' hard
+    barriers (2 r + margin - 0.05 m, as tests/system/test_fleet.py holds it)."""
     from schemas.load import load_problem
 
-    spec = load_problem(str(ROVERS[0])).neighbours
-    return 2.0 * spec.radius + spec.margin - 0.05
+    return load_problem(str(ROVERS[0])).neighbours.safe_distance - 0.05
 
 
 def arrived_by(summary: dict) -> float | None:
