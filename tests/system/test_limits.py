@@ -11,8 +11,12 @@ from __future__ import annotations
 import json
 import random
 import statistics
+import subprocess
+import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 
@@ -233,8 +237,45 @@ def heavy_yaml(seed: int) -> str:
     )
 
 
-def stream_during(inst: Instance, fly, work, period: float = 0.02, lead: float = 1.5):
-    """50 Hz owner solves; `work()` starts after `lead` s. Returns (before, during) latencies.
+# A process of its own that only sleeps 1 ms at a time and notes each wake-up later than
+# STALL_S: a stall it sees while a tick is late was the machine's (the other pytest worker, the
+# kernel's memory reclaim), not the swap's, which runs in the test's process and its child.
+STALL_S = 0.02
+_PROBE = f"""
+import json, signal, time
+stalls, stop = [], []
+signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+last, end = time.monotonic(), time.monotonic() + 120
+while not stop and last < end:
+    time.sleep(0.001)
+    now = time.monotonic()
+    if now - last > {STALL_S!r}:
+        stalls.append([last, now])
+    last = now
+print(json.dumps(stalls), flush=True)
+"""
+
+
+@contextmanager
+def machine_stalls() -> Iterator[list[tuple[float, float]]]:
+    """Within: the probe process runs; after: the list holds its stalls, each (start, end) on
+    CLOCK_MONOTONIC, the clock every process of the machine shares."""
+    stalls: list[tuple[float, float]] = []
+    probe = subprocess.Popen([sys.executable, "-c", _PROBE], stdout=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.2)  # its interpreter up before the measured part starts
+        yield stalls
+    finally:
+        probe.terminate()
+        out, _ = probe.communicate(timeout=10)
+        stalls.extend((a, b) for a, b in json.loads(out or "[]"))
+
+
+def stream_during(
+    inst: Instance, fly, work, period: float = 0.02, lead: float = 1.5, starts: list | None = None
+):
+    """50 Hz owner solves; `work()` starts after `lead` s. Returns (before, during) latencies;
+    `starts`, if given, receives each `during` tick's start (time.monotonic).
 
     `during` holds the ticks solved on the old problem while `work` ran: once a swap has
     installed the new problem, its ticks measure that problem's cost, not the swap's.
@@ -264,6 +305,8 @@ def stream_during(inst: Instance, fly, work, period: float = 0.02, lead: float =
             before.append(took)
         elif len(reply.states) == old_steps + 1:
             during.append(took)
+            if starts is not None:
+                starts.append(t0)
         k += 1
         time.sleep(max(0.0, period - took))
     side.join(60)
@@ -274,7 +317,9 @@ def test_a_heavy_swap_mid_stream_builds_its_kernel_outside_and_misses_no_tick():
     inst = Instance("flying", PROBLEM, YAML)
     fly = inst.claim("bridge")
     text = heavy_yaml(time.time_ns())
-    before, during = stream_during(inst, fly, lambda: inst.swap(text), lead=3.0)
+    starts: list[float] = []
+    with machine_stalls() as stalls:
+        before, during = stream_during(inst, fly, lambda: inst.swap(text), lead=3.0, starts=starts)
     assert inst.info().steps == 40  # the swap happened
     # the mechanism: the native kernel was built by the test compile in the child process, so
     # the compile in this process found it in the cache
@@ -283,15 +328,17 @@ def test_a_heavy_swap_mid_stream_builds_its_kernel_outside_and_misses_no_tick():
     # default 20 Hz (50 ms). The 50 Hz stream's own 20 ms period is too tight a line on a
     # 2-core machine: 2 of 257 ticks crossed it during a swap while other jobs ran.
     deadline = 0.05
+    late = [(t0, t0 + took) for t0, took in zip(starts, during, strict=True) if took > deadline]
+    # a late tick the probe process was stalled through too is the machine's (a fresh clone's
+    # run, Dec 21 04:28, had 5 of 196 late with the other worker busy, none explained then);
+    # the rest are the swap's, beside the machine's own rate before it and two ticks of slack
+    # (the swap still builds the new problem's CasADi functions and C in this process)
+    machine = [w for w in late if any(a < w[1] and b > w[0] for a, b in stalls)]
     late_before = sum(t > deadline for t in before) / max(len(before), 1)
-    late_during = sum(t > deadline for t in during)
-    # a tick missed because of the swap: more late ticks than the machine's own rate explains
-    # (other processes share the cores: two ticks of slack for them; a fresh-clone CI run saw 2
-    # of 165 late with the other pytest worker busy, Dec 21 00:06. The swap still builds the new
-    # problem's CasADi functions and C in this process, in calls that hold the GIL: for this
-    # problem 99 ms to construct its Riccati stage function, 50 ms to generate one kernel's C)
+    late_during = len(late) - len(machine)
     print(f"ticks before {len(before)} (late {late_before:.1%}), during {len(during)} "
-          f"(late {late_during}); median {statistics.median(before) * 1e3:.1f} -> "
+          f"(late {len(late)}, {len(machine)} in a stall of the probe's; probe stalls "
+          f"{len(stalls)}); median {statistics.median(before) * 1e3:.1f} -> "
           f"{statistics.median(during) * 1e3:.1f} ms")  # fmt: skip
     assert len(during) >= 5
     assert late_during <= late_before * len(during) + 2
