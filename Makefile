@@ -43,10 +43,14 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 
 # The suite's kernels compile into build/test-kernels at -O0 (tests/conftest.py); check shares
-# them, two files at a time. Two pytest workers, one per core of the development machine: three
-# were 18% faster but made real-time tests miss deadlines and telemetry timeouts (3 failures on a
-# fresh clone, Dec 20 19:09). A test file per worker, so module fixtures start once. `make test`
-# leaves out the tests marked slow (pyproject.toml); `make test-all` runs every test.
+# them, two files at a time. The system tests on two pytest workers, one per core of the
+# development machine: three were 18% faster but made real-time tests miss deadlines and
+# telemetry timeouts (3 failures on a fresh clone, Dec 20 19:09). A test file per worker, so
+# module fixtures start once. The unit tests (no processes, no deadlines) run beside them in a
+# third pytest at nice 19, on the CPU the system tests leave while they wait on flights, sockets
+# and the browser: a fresh clone's pytest went 342 s -> 293 s (Dec 21 04:23 / 04:34), the unit
+# suite done in 145 s within it. `make test` leaves out the tests marked slow (pyproject.toml);
+# `make test-all` runs every test.
 # The Rust client builds beside that warm-up, so its test finds it built: inside pytest its
 # build (28-42 s of CPU) overlapped the browser tests (Dec 20 22:04-22:41 fresh clones). Without
 # cargo it is not built and its test skips; a failed build is its test's to report.
@@ -61,8 +65,13 @@ rust_client = if command -v cargo >/dev/null 2>&1; then CARGO_TARGET_DIR=$(CARGO
 suite = echo "make: $$(date +%T) kernels and the Rust client"; ( $(rust_client) ) & rust=$$!; \
 	ls problems/*.yaml $(FLEET_KERNELS) | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
 	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check; checked=$$?; wait $$rust; \
-	echo "make: $$(date +%T) pytest"; [ $$checked -eq 0 ] && \
-	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2)
+	echo "make: $$(date +%T) pytest"; mkdir -p build; [ $$checked -eq 0 ] && { \
+	GRAPHMPC_KERNEL_OPT=$(1) nice -n 19 $(PY) -m pytest -q -p no:xdist --durations=10 $(2) \
+	tests/unit > build/unit-suite.log 2>&1 & unit=$$!; \
+	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2) \
+	tests/system; system=$$?; wait $$unit; units=$$?; \
+	echo "make: $$(date +%T) the unit suite (at nice 19, beside the system tests):"; \
+	cat build/unit-suite.log; [ $$system -eq 0 ] && [ $$units -eq 0 ]; }
 test: $(STAMP) $(ACADOS) system lint
 	$(call suite,-O0,-m "not slow")
 
