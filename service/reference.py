@@ -25,8 +25,8 @@ from schemas.problem import (
 )
 from schemas.reference import TRANSLATION_REFERENCES
 from service.compiler import flatness
-from service.manifolds import manifold
-from service.rotations import exp_so3_n, log_so3, log_so3_n, quat_to_matrix
+from service.manifolds import exp_so3_n, log_so3, log_so3_n, manifold
+from service.rotations import quat_to_matrix
 
 
 @dataclass

@@ -1,16 +1,13 @@
-"""Exp/Log on SO(3) and quaternion/matrix/Euler conversions in plain numpy, for the numeric
-paths (references, warm starts, the simulator, the dashboard) that run outside the compiled
-kernels. This is the project's one rotation module; quaternions are [w, x, y, z] (Hamilton).
-
-Perturbations are on the right: R ⊞ δ = R Exp(δ), gtsam's Rot3 retraction.
-Reference: Solà, Deray, Atchuthan, "A micro Lie theory for state estimation in robotics".
+"""Rotation representations in plain numpy: quaternion, matrix and Euler conversions, for the
+numeric paths (references, the simulator, the wire, the dashboard). Quaternions are [w, x, y, z]
+(Hamilton). SO(3)'s Exp and Log are not here: they are the group's own, generated from
+service/compiler/lie.py (`service.manifolds.exp_so3` and friends).
 """
 
 from __future__ import annotations
 
 import math
 
-import gtsam
 import numpy as np
 
 _EPS = 1e-8
@@ -20,44 +17,6 @@ def hat(w: np.ndarray) -> np.ndarray:
     """[w]x: the skew matrix with hat(w) @ x == cross(w, x) (any 3-sequence)."""
     x, y, z = w
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Exp of a rotation vector (any 3-sequence), Rodrigues with a Taylor branch near 0."""
-    w = np.asarray(w, dtype=float)
-    th2 = float(w @ w)
-    W = hat(w)
-    if th2 < _EPS:
-        return np.eye(3) + (1.0 - th2 / 6.0) * W + (0.5 - th2 / 24.0) * (W @ W)
-    th = math.sqrt(th2)
-    return np.eye(3) + (math.sin(th) / th) * W + ((1.0 - math.cos(th)) / th2) * (W @ W)
-
-
-def exp_so3_n(w: np.ndarray) -> np.ndarray:
-    """exp_so3 for a stack of rotation vectors (n, 3) -> (n, 3, 3)."""
-    th2 = np.einsum("ni,ni->n", w, w)
-    small = th2 < _EPS
-    safe = np.where(small, 1.0, th2)
-    th = np.sqrt(safe)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / th)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / safe)
-    W = np.zeros((w.shape[0], 3, 3))
-    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    return np.eye(3) + a[:, None, None] * W + b[:, None, None] * (W @ W)
-
-
-def log_so3(R: np.ndarray) -> np.ndarray:
-    # gtsam's Rot3.Logmap handles the angle-near-pi branch robustly; reuse it there.
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    if c > 1.0 - 1e-10:
-        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-        return 0.5 * v
-    if c < -0.99:
-        return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R)))
-    th = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return (0.5 * th / math.sin(th)) * v
 
 
 def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
@@ -139,23 +98,6 @@ def _unit_w_positive(q: np.ndarray) -> np.ndarray:
     q /= np.sqrt(np.add.reduce(q * q, axis=1, keepdims=True))
     q *= np.where(q[:, :1] < 0.0, -1.0, 1.0)
     return q
-
-
-def log_so3_n(R: np.ndarray) -> np.ndarray:
-    """log_so3 for a stack of rotations (n, 3, 3) -> (n, 3)."""
-    c = np.clip(0.5 * (R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0), -1.0, 1.0)
-    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
-    th = np.arccos(c)
-    s = np.sin(th)
-    small = th < 1e-4
-    scale = np.where(small, 0.5 + th * th / 12.0, 0.5 * th / np.where(small, 1.0, s))
-    out = scale[:, None] * v
-    for i in np.nonzero(c < -0.99)[0]:  # rare: gtsam's robust branch near pi
-        out[i] = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R[i])))
-    return out
-
-
-# ------------------------------------------------------------------ quaternion algebra (w-first)
 
 
 def quat_normalize(q: list[float] | np.ndarray) -> np.ndarray:

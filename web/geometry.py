@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.messages import Components
-from service.rotations import exp_so3, matrix_to_quat, quat_normalize
+from service.manifolds import exp_so3
+from service.rotations import matrix_to_quat, quat_normalize
 
 # What each wire number of a component means, for plot legends.
 ELEMENT_LABELS = {

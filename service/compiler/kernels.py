@@ -172,6 +172,7 @@ class _NativeKernel(Kernel):
         # argtypes set, ~0.8 us via a CFUNCTYPE prototype.
         self._eval = functools.partial(_symbol(lib, self.name), arg, res, iw, w, mem)
         self._lib, self._loaded = lib, loaded  # loaded while a kernel of it lives (_Loaded)
+        self._fn = fn  # its signature, for `KernelLibrary.fresh`
 
     def __call__(self) -> None:
         if self._eval():
@@ -227,6 +228,15 @@ class KernelLibrary:
 
     def __getitem__(self, name: str) -> Kernel:
         return self.kernels[name]
+
+    def fresh(self, name: str) -> Kernel:
+        """Another kernel of function `name`: the same code, buffers of its own (one per
+        thread where threads call one function concurrently)."""
+        k = self.kernels[name]
+        if isinstance(k, _NativeKernel):
+            code = getattr(k, "_successor", k)  # the optimised build, once it is in place
+            return _NativeKernel(code._fn, code._lib, code._loaded)
+        return _CasadiKernel(k._fn)  # type: ignore[attr-defined]
 
     def start_upgrade(self, builder) -> None:
         """Build the optimised library with `builder()` in a daemon thread, then let every

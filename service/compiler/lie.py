@@ -1,6 +1,7 @@
 """Exp and Log of SO(2), SE(2), SO(3), SE(3) as CasADi SX expressions, exact at every angle
-that a receding horizon meets (small-angle Taylor branches; SO(3) Log is ill-conditioned only
-at exactly pi, where its axis is undefined anyway).
+(small-angle Taylor branches; SO(3) Log takes its axis from R's symmetric part near pi). The
+solver's kernels differentiate them, and the numeric paths are them compiled
+(service/manifolds/generated.py): the project's one Lie-group implementation.
 
 Tangent orders follow gtsam: SE2 [vx, vy, w], SE3 [w, v].
 """
@@ -44,6 +45,9 @@ def exp_so3(w: ca.SX) -> ca.SX:
     return ca.SX.eye(3) + a * W + b * ca.mtimes(W, W)
 
 
+_NEAR_PI = -0.99  # cos(theta) below which the axis comes from R's symmetric part (> 171.9°)
+
+
 def log_so3(R: ca.SX) -> ca.SX:
     v = ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1])
     s2 = ca.sumsqr(v) / 4  # sin(theta)^2
@@ -51,10 +55,20 @@ def log_so3(R: ca.SX) -> ca.SX:
     # theta / (2 sin theta), with sin^2 standing in for theta^2 in the series; sin is small
     # near pi too, where the series would be wrong: only near identity (cos > 0) take it
     small = ca.logic_and(s2 < _SMALL, c > 0)
-    s = ca.sqrt(_safe(s2, small))
-    th = ca.atan2(s, c)
-    scale = ca.if_else(small, 0.5 + s2 / 12, th / (2 * s))
-    return scale * v
+    near_pi = c < _NEAR_PI
+    s = ca.sqrt(_safe(s2, ca.logic_or(small, near_pi)))
+    scale = ca.if_else(small, 0.5 + s2 / 12, ca.atan2(s, c) / (2 * s))
+    # near pi, v = 2 sin(theta) n loses the axis n; (R + R^T) / 2 - cos(theta) I = (1 - cos) n n^T
+    # keeps it: its column with the largest diagonal is (1 - cos) n_k n, signed as v
+    B = (R + R.T) / 2 - c * ca.SX.eye(3)
+    d0, d1, d2 = B[0, 0], B[1, 1], B[2, 2]
+    first, second = ca.logic_and(d0 >= d1, d0 >= d2), d1 >= d2
+    col = ca.if_else(first, B[:, 0], ca.if_else(second, B[:, 1], B[:, 2]))
+    dk = ca.if_else(first, d0, ca.if_else(second, d1, d2))
+    n = col / ca.sqrt(_safe(dk * (1 - c), ca.logic_not(near_pi)))
+    sign = ca.if_else(ca.dot(n, v) < 0, -1.0, 1.0)
+    th = ca.atan2(ca.sqrt(_safe(s2, ca.logic_not(near_pi))), c)
+    return ca.if_else(near_pi, sign * th * n, scale * v)
 
 
 def _v_inverse_so3(w: ca.SX) -> ca.SX:

@@ -21,6 +21,7 @@ from schemas.problem import Problem
 from service.compiler import chain, flatness, kernels
 from service.compiler.families import Builder, Family, Var
 from service.compiler.model import SymbolicModel
+from service.manifolds import manifold
 
 
 class Program:
@@ -129,6 +130,10 @@ class Program:
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
+        # the numeric Lie paths its solves run (warm starts, the tick's Values, the reference
+        # window's attitudes), built now rather than inside the first real-time tick
+        for man in [*self._mans, manifold("SO3")]:
+            man.warm()
 
     def stage_blocks(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
         """Step k's whitened rows and Jacobian blocks (its `step_vars`): views into the

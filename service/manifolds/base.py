@@ -6,12 +6,15 @@ is X (I + δ^), first order in δ, exact for the right-perturbation Jacobian at 
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import gtsam
 import numpy as np
 
 from schemas.manifolds import ManifoldSpec
 from service.compiler.expressions import GroupValue
+from service.manifolds.generated import GroupPaths
 
 
 class Manifold:
@@ -76,23 +79,34 @@ class Manifold:
         for j, key in enumerate(keys):
             out[:, j] = values.atVector(key)
 
-    # numeric geometry
+    # numeric geometry: the symbolic primitives below, compiled (service/manifolds/generated.py)
+    @functools.cached_property
+    def paths(self) -> GroupPaths:
+        """The group's generated numeric ⊞, ⊟ and Log (one native library per group)."""
+        return GroupPaths(self)
+
+    def warm(self) -> None:
+        """Build the numeric paths' library now: a real-time loop must not be the first caller
+        (a cold build runs the C compiler)."""
+        self.paths.build()
+
     def retract(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        return np.asarray(x, dtype=float) + delta
+        """X ⊞ δ = X Exp(δ) of a point."""
+        return self.from_data(self.paths.retract(self.to_data(x), delta))
+
+    def local(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """b ⊟ a = Log(a⁻¹ b) of two points."""
+        return self.paths.local(self.to_data(a), self.to_data(b))
 
     def coordinates(self, data: np.ndarray) -> np.ndarray:
         """Columns (data x n) -> (n x dim) tangent coordinates at the identity: Log(X), so that
         identity ⊞ Log(X) = X builds a Values in one gtsam call (`retract`)."""
-        e = self.identity()
-        return np.array([self.local(e, self.from_data(data[:, j])) for j in range(data.shape[1])])
+        return self.paths.logs(data)
 
     def bracket(self, a, b, stack=np.array):
         """The Lie bracket [a, b] of two tangent vectors, numpy or CasADi alike (`stack` builds
         the vector: np.array or a vertcat); None where the group is abelian (R<n>, SO2)."""
         return None
-
-    def local(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return np.asarray(b, dtype=float) - a
 
     # symbolic
     def value(self, d: ca.SX) -> ca.SX | GroupValue:
@@ -141,13 +155,19 @@ class Euclidean(Manifold):
     def to_wire_many(self, xs):
         return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
 
+    # numeric geometry: the group is vector addition, numpy's own (nothing to generate)
+    def warm(self) -> None:
+        pass
+
+    def retract(self, x, delta):
+        return np.asarray(x, dtype=float) + delta
+
+    def local(self, a, b):
+        return np.asarray(b, dtype=float) - a
+
     def coordinates(self, data):
         return data.T.copy()
 
 
 def _cross(a, b) -> list:
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _wrap(a: float) -> float:
-    return float(np.arctan2(np.sin(a), np.cos(a)))

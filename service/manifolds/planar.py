@@ -2,19 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import gtsam
 import numpy as np
 
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
-from service.manifolds.base import Manifold, _wrap
-
-
-def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.array(list(map(math.atan2, y.tolist(), x.tolist())), dtype=float)
+from service.manifolds.base import Manifold
 
 
 class SO2(Manifold):
@@ -41,15 +35,6 @@ class SO2(Manifold):
     def read(self, values, keys, out):
         for j, key in enumerate(keys):
             out[0, j] = values.atRot2(key).theta()
-
-    def retract(self, x, delta):
-        return np.array([_wrap(float(np.ravel(x)[0]) + float(np.ravel(delta)[0]))])
-
-    def local(self, a, b):
-        return np.array([_wrap(float(np.ravel(b)[0]) - float(np.ravel(a)[0]))])
-
-    def coordinates(self, data):
-        return np.arctan2(np.sin(data[0]), np.cos(data[0]))[:, None]
 
     def sym_canonical(self, d):
         return ca.atan2(ca.sin(d), ca.cos(d))
@@ -102,31 +87,6 @@ class SE2(Manifold):
         for j, key in enumerate(keys):
             P = values.atPose2(key)
             out[0, j], out[1, j], out[2, j] = P.x(), P.y(), P.theta()
-
-    def retract(self, x, delta):
-        return self.from_gtsam(self.to_gtsam(x).retract(np.asarray(delta, dtype=float)))
-
-    def local(self, a, b):
-        return np.asarray(self.to_gtsam(a).localCoordinates(self.to_gtsam(b)))
-
-    # the column paths below are gtsam's Pose2 Expmap/Logmap (GTSAM_POSE2_EXPMAP) written out
-    # over all columns at once, operation for operation, bit for bit (a Pose2 per column
-    # through the wrapper costs ~8 µs); the angle is C's atan2 as gtsam's Rot2.theta() takes it
-    # (numpy's SIMD arctan2 differs in the last bit in ~8 % of cases)
-    def coordinates(self, data):
-        x, y, th = data
-        c, s = np.cos(th), np.sin(th)
-        w = _atan2(s, c)
-        small = np.abs(w) < 1e-10  # gtsam's branch: Log is the identity there
-        c1 = c - 1.0
-        k = w / np.where(small, 1.0, c1 * c1 + s * s)
-        # R_PI_2 (R^T t - t)
-        px, py = -(-s * x + c * y - y), c * x + s * y - x
-        out = np.empty((th.shape[0], 3))
-        out[:, 0] = np.where(small, x, k * px)
-        out[:, 1] = np.where(small, y, k * py)
-        out[:, 2] = w
-        return out
 
     def sym_canonical(self, d):
         return ca.vertcat(d[0:2], ca.atan2(ca.sin(d[2]), ca.cos(d[2])))

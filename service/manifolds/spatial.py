@@ -10,14 +10,7 @@ import numpy as np
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold, _cross
-from service.rotations import (
-    entries_to_quats,
-    exp_so3,
-    log_so3,
-    log_so3_n,
-    matrix_to_quat,
-    quat_to_matrix,
-)
+from service.rotations import entries_to_quats, matrix_to_quat, quat_to_matrix
 
 
 class SO3(Manifold):
@@ -35,9 +28,6 @@ class SO3(Manifold):
     def to_wire_many(self, xs):
         # row i*3 + j: R[i, j] of every point
         return entries_to_quats(np.asarray(xs, dtype=float).reshape(-1, 9).T).tolist()
-
-    def coordinates(self, data):
-        return log_so3_n(data.T.reshape(-1, 3, 3).transpose(0, 2, 1))
 
     def data_to_wire(self, data):
         # column j is R ravelled column-major: row i + 3 j of data is R[i, j]
@@ -67,12 +57,6 @@ class SO3(Manifold):
     def read(self, values, keys, out):
         for j, key in enumerate(keys):
             out[:, j] = values.atRot3(key).matrix().ravel(order="F")
-
-    def retract(self, x, delta):
-        return x @ exp_so3(np.asarray(delta, dtype=float))
-
-    def local(self, a, b):
-        return log_so3(a.T @ b)
 
     def value(self, d):
         return GroupValue("SO3", R=ca.reshape(d, 3, 3))
@@ -139,12 +123,6 @@ class SE3(Manifold):
     def read(self, values, keys, out):
         for j, key in enumerate(keys):
             out[:, j] = self.to_data(values.atPose3(key).matrix())
-
-    def retract(self, x, delta):
-        return self.to_gtsam(x).retract(np.asarray(delta, dtype=float)).matrix()
-
-    def local(self, a, b):
-        return np.asarray(self.to_gtsam(a).localCoordinates(self.to_gtsam(b)))
 
     def value(self, d):
         return GroupValue("SE3", R=ca.reshape(d[0:9], 3, 3), t=d[9:12])

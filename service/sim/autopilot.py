@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.rotations import log_so3
+from service.manifolds import log_so3, manifold
 
 # PX4's custom_mode packs main mode in bits 16..23 and sub mode in bits 24..31
 # (px4_custom_mode.h); MAVSDK decodes flight modes from exactly this.
@@ -81,6 +81,7 @@ class PositionController:
         self.mass = mass
         self.gravity = gravity
         self.gains = gains or PositionControllerGains()
+        manifold("SO3").warm()  # its Log runs in the physics loop: built before it starts
 
     def __call__(
         self,

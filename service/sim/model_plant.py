@@ -156,6 +156,8 @@ class Plant:
         self.parameters = dict(parameters or {})
         self.dynamics = ContinuousDynamics(problem, self.parameters)
         self.manifolds = {c: manifold(m) for c, m in problem.state.items()}
+        for man in self.manifolds.values():  # its ⊞ runs every step: built before the first
+            man.warm()
         self._brackets = {c: m.bracket for c, m in self.manifolds.items()}
         x0 = state if state is not None else problem.initial_state
         self.x = {c: m.from_wire(x0[c]) for c, m in self.manifolds.items()}

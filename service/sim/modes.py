@@ -14,7 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from schemas.problem import QuadrotorModel
-from service.rotations import log_so3
+from service.manifolds import log_so3
 from service.sim.autopilot import SUPPORTED_MODES, PositionController, yaw_of
 from service.sim.params import Params
 from service.sim.plant import QuadrotorPlant

@@ -115,17 +115,25 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
             put(key(name_b, PLAN), json.dumps(good))  # until b's ProblemInfo was read
             time.sleep(0.05)
         assert name_b in hood.plans(), "rover a never heard rover b"
-        nearest = np.inf
+        nearest = np.inf  # while the last good plan is believed (its first stale_after s)
+        stale_after = a.neighbours.stale_after  # type: ignore[union-attr]
         for k in range(25):
             bad = {"t": 0.1 * k, "status": "ok", "states": [{"pose": [np.nan, 0.0, 0.0]}] * 21}
             put(key(name_b, PLAN), json.dumps(bad))  # Python writes the NaN literal
             time.sleep(0.02)
+            believed = vehicle.sim_time <= stale_after
             vehicle.tick()
-            p = vehicle.plant.position()
-            nearest = min(nearest, float(np.linalg.norm(p - np.array(ahead))))
+            if believed:
+                p = vehicle.plant.position()
+                nearest = min(nearest, float(np.linalg.norm(p - np.array(ahead))))
         assert hood.rejected["non_finite"] >= 10, hood.rejected
         assert vehicle.failures == 0 and vehicle.solves_ok == 25  # it kept flying
         assert hood.plans()[name_b].t == 0.0  # the last good plan is what it avoids
+        # Past stale_after the plan's disc grows at speed_bound (1.5 m/s) over the horizon, faster
+        # than the rover can back away (0.3 m/s): the hard barrier is infeasible, and where the
+        # plan goes then (backing off, or turning about to leave at 1 m/s, at 0.53-0.65 m from
+        # b's last position) turned on 3e-15 of the plant's SE(2) retraction (Dec 21 04:40):
+        # not asserted. While the plan is believed, the barrier holds.
         assert nearest >= a.neighbours.safe_distance - 0.05, nearest  # type: ignore[union-attr]
         assert np.linalg.norm(vehicle.plant.position() - x0) > 0.1  # and it did move
         # b's service goes away (its liveliness token with it): dropped after drop_after

@@ -15,7 +15,7 @@ from bench.casadi_loop import closed_loop
 from schemas.load import load_problem
 from schemas.problem import Problem
 from service.compiler.program import Program
-from service.rotations import exp_so3
+from service.manifolds import exp_so3
 from service.solver import Solver
 from tests.conftest import rover_dict
 

@@ -4,13 +4,16 @@ test over every group)."""
 
 from __future__ import annotations
 
+import threading
+
 import casadi as ca
 import gtsam
 import numpy as np
 import pytest
 
 from service.compiler import lie
-from service.manifolds import manifold
+from service.manifolds import exp_so3, exp_so3_n, log_so3, log_so3_n, manifold
+from service.manifolds.generated import BATCH
 from tests.unit.jacobian_harness import (
     MANIFOLDS,
     gtsam_local,
@@ -326,6 +329,55 @@ def test_se3_log_near_pi_inverts_exp(angle: float) -> None:
         R, t = (_np(a) for a in EXP_SE3(got))
         np.testing.assert_allclose(R, P.rotation().matrix(), atol=1e-9)
         np.testing.assert_allclose(t.ravel(), P.translation(), atol=1e-6)
+
+
+@pytest.mark.parametrize("angle", [*NEAR_PI, np.pi - 1e-9, np.pi])
+def test_so3_log_near_pi_takes_the_axis_from_the_symmetric_part(angle: float) -> None:
+    """The numeric Log (lie.py's, compiled) where R - R^T has lost the axis: Log(Exp(w)) = w
+    to 1e-9 (at exactly pi, w or -w: one rotation), as gtsam's Rot3.Logmap."""
+    rng = np.random.default_rng(13)
+    for _ in range(8):
+        w = angle * _direction(rng, 3)
+        R = gtsam.Rot3.Expmap(w).matrix()
+        got = log_so3(R)
+        if angle == np.pi:
+            w = w if np.dot(got, w) > 0 else -w
+        np.testing.assert_allclose(got, w, atol=1e-9)
+        ref = np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(R)))
+        assert min(np.linalg.norm(got - ref), np.linalg.norm(got + ref)) < 1e-8
+
+
+def test_threads_each_have_their_own_numeric_kernels() -> None:
+    """The generated paths' buffers are per thread: eight threads retracting and taking Logs at
+    once get what one thread alone gets, bit for bit."""
+    so3 = manifold("SO3")
+    deltas = np.random.default_rng(14).normal(size=(8, 300, 3))
+
+    def work(ds: np.ndarray) -> list[np.ndarray]:
+        return [so3.local(np.eye(3), so3.retract(exp_so3(0.5 * d), d)) for d in ds]
+
+    alone = [work(ds) for ds in deltas]
+    together: list[list[np.ndarray] | None] = [None] * len(deltas)
+
+    def run(i: int) -> None:
+        together[i] = work(deltas[i])
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(deltas))]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(30)
+    for a, b in zip(alone, together, strict=True):
+        assert b is not None and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_batched_paths_cut_long_inputs_into_batches() -> None:
+    """exp_so3_n / log_so3_n over more columns than one call's batch: each is the single one."""
+    w = np.random.default_rng(15).normal(size=(3 * BATCH + 5, 3))
+    Rs = exp_so3_n(w)
+    for wi, R in zip(w, Rs, strict=True):
+        np.testing.assert_array_equal(R, exp_so3(wi))
+    np.testing.assert_allclose(log_so3_n(Rs), [log_so3(R) for R in Rs], atol=0)
 
 
 def _hat(w: np.ndarray) -> np.ndarray:

@@ -9,10 +9,9 @@ import pytest
 
 from schemas.load import load_problem
 from schemas.problem import QuadrotorModel, RigidBodyAttitudeModel, UniversalModel
+from service.manifolds import exp_so3, log_so3
 from service.rotations import (
     euler_to_matrix,
-    exp_so3,
-    log_so3,
     matrix_to_euler,
     matrix_to_quat,
     quat_multiply,

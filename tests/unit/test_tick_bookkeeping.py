@@ -8,44 +8,48 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import gtsam
 import numpy as np
 import pytest
 
 from schemas.load import load_problem
 from schemas.problem import Problem
-from service.manifolds import manifold
+from service.manifolds import exp_so3, exp_so3_n, log_so3, manifold
 from service.manifolds.base import Manifold
 from service.reference import FlatWindow, ReferenceTrajectory
-from service.rotations import exp_so3, exp_so3_n, log_so3, matrices_to_quats, quat_to_matrix
+from service.rotations import matrices_to_quats, quat_to_matrix
 from service.solver import Solver
 
 PROBLEMS = sorted(p.stem for p in Path("problems").glob("*.yaml"))
 
 
 def _columns(m: Manifold, rng: np.random.Generator, n: int) -> np.ndarray:
-    if m.name == "SO3":
-        return exp_so3_n(rng.normal(size=(n, 3)) * 1.5).transpose(0, 2, 1).reshape(n, 9).T.copy()
+    if m.name in ("SO3", "SE3"):
+        R = exp_so3_n(rng.normal(size=(n, 3)) * 1.5).transpose(0, 2, 1).reshape(n, 9).T
+        return np.vstack([R, rng.normal(size=(3, n))][: 1 + (m.name == "SE3")]).copy(order="F")
     data = rng.normal(size=(m.data, n))
     if m.name in ("SO2", "SE2"):
         data[-1] = rng.uniform(-4.0, 4.0, n)  # beyond ±pi too: gtsam wraps
     return data
 
 
-@pytest.mark.parametrize("name", ["SO2", "SE2", "R3"])
-def test_column_coordinates_are_the_per_column_path_to_the_bit(name) -> None:
+@pytest.mark.parametrize("name", ["SO2", "SE2", "SO3", "SE3", "R3"])
+def test_column_coordinates_are_the_per_point_log(name) -> None:
     m = manifold(name)
-    data = _columns(m, np.random.default_rng(0), 400)
-    assert np.array_equal(m.coordinates(data), Manifold.coordinates(m, data))
+    data = _columns(m, np.random.default_rng(0), 400)  # 400: the batched path's 13 calls
+    coords = m.coordinates(data)
+    e = m.identity()
+    for j in range(data.shape[1]):
+        np.testing.assert_allclose(coords[j], m.local(e, m.from_data(data[:, j])), atol=1e-12)
 
 
-def test_se2_coordinates_match_gtsams_pose2_log() -> None:
-    m = manifold("SE2")
+@pytest.mark.parametrize("name", ["SO2", "SE2", "SO3", "SE3"])
+def test_column_coordinates_are_gtsams_log(name) -> None:
+    m = manifold(name)
     data = _columns(m, np.random.default_rng(1), 200)
     coords = m.coordinates(data)
     for j in range(data.shape[1]):
-        want = np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*data[:, j])))
-        assert want.tolist() == coords[j].tolist()
+        want = m.to_gtsam(m.identity()).localCoordinates(m.to_gtsam(m.from_data(data[:, j])))
+        np.testing.assert_allclose(coords[j], want, atol=1e-12)
 
 
 def _shepperd_stacked(R: np.ndarray) -> np.ndarray:
