@@ -481,8 +481,12 @@ def _run_compilers(cc: list[str], commands: list[list[str]], nice: int = 0) -> N
                     text=True,
                     preexec_fn=niceness,  # noqa: PLW1509 - only os.nice, before exec
                     # its own process group: killing it ends gcc's cc1 too, which outlived a
-                    # killed `cc` as an orphan (a fleet's vehicle stopping mid -O3 build)
-                    start_new_session=True,
+                    # killed `cc` as an orphan (a fleet's vehicle stopping mid -O3 build). Not
+                    # its own session: under Linux's autogroup scheduling a session is a group
+                    # of its own, weighed as one against all of ours whatever its nice (a
+                    # nice-19 setsid busy loop took 93% of a core from two nice-0 ones; 0.7 %
+                    # in our session), so the lower priority held only inside our session
+                    process_group=0,
                 )
             except OSError as e:
                 raise RuntimeError(f"could not run C compiler {cc[0]}: {e}") from e

@@ -37,7 +37,9 @@ def precompile(yaml_text: str, limits: Limits) -> dict:
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        start_new_session=True,  # its own process group: a timeout kills the compiler too
+        # its own process group, so a timeout kills the compiler too; in our session, or its
+        # nice and SCHED_IDLE would count only inside a scheduling group of its own (autogroup)
+        process_group=0,
     )
     try:
         out, err = proc.communicate(yaml_text.encode(), timeout=limits.compile_timeout_s)

@@ -52,3 +52,35 @@ def test_a_background_build_ends_with_its_process(tmp_path: Path) -> None:
     while (left := _compilers_in(tmp)) and time.monotonic() < end:
         time.sleep(0.02)
     assert not left, left
+
+
+def test_a_background_build_runs_in_our_session_at_a_lower_priority(tmp_path: Path) -> None:
+    """Its compilers have a process group of their own (killed together) but not a session:
+    under Linux's autogroup scheduling a session is weighed as one group against all of ours,
+    whatever its nice, so a setsid compiler took a full core from the real-time threads."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = os.environ | {"TMPDIR": str(tmp), "GRAPHMPC_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("GRAPHMPC_KERNEL_OPT", None)
+    child = subprocess.Popen([sys.executable, "-c", CHILD], env=env, stdout=subprocess.PIPE)
+    seen: dict[int, tuple[int, int, int]] = {}  # compiler pid -> (session, group, nice)
+    try:
+        end = time.monotonic() + 60
+        while (
+            child.poll() is None and time.monotonic() < end and not any(s[2] for s in seen.values())
+        ):
+            for pid in os.listdir("/proc"):
+                try:
+                    cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+                    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                if str(tmp).encode() in cmd and int(pid) != child.pid:
+                    seen[int(pid)] = (int(stat[3]), int(stat[2]), int(stat[16]))
+            time.sleep(0.02)
+    finally:
+        child.communicate(timeout=120)
+    # the -O0 build's (and the groups' numeric paths') at our priority, the -O3 one's niced
+    assert any(nice > 0 for _, _, nice in seen.values()), f"no niced background build: {seen}"
+    for session, group, _ in seen.values():
+        assert session == os.getsid(0) and group != os.getpgid(0), seen
