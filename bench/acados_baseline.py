@@ -286,7 +286,7 @@ class AcadosMpc:
             x = {}
             for c, sl in self.spec.data_slices.items():
                 man = self.manifolds[c]
-                x[c] = man.to_wire(man.from_data(row[sl]))
+                x[c] = man.codec.encode(man.from_data(row[sl]))
             out.append(x)
         return out
 

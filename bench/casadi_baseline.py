@@ -475,7 +475,9 @@ class CasadiMpc:
         f = float(sol["f"])
         return BaselineResult(
             controls=np.clip(U, self.u_lo, self.u_hi),
-            states=[{c: self.manifolds[c].to_wire(x[c]) for c in self.components} for x in states],
+            states=[
+                {c: self.manifolds[c].codec.encode(x[c]) for c in self.components} for x in states
+            ],
             status=status,
             iterations=int(stats.get("iter_count", 0)),
             solve_ms=(time.perf_counter() - start) * 1000.0,

@@ -143,7 +143,7 @@ class TrackingError:
         if ref.type in TRANSLATION_REFERENCES:
             self.kind = "position"
         elif isinstance(ref, SetpointReference):
-            self.setpoint = {c: self.mans[c].from_wire(v) for c, v in ref.state.items()}
+            self.setpoint = {c: self.mans[c].codec.decode(v) for c, v in ref.state.items()}
             pos = problem.position
             self.kind = "position" if pos is not None and pos in self.setpoint else "setpoint"
         else:

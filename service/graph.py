@@ -296,7 +296,7 @@ def _callback(batch: Batch, program: Program, k: int, mans: dict, keys: dict):
                 if v.component is None:
                     return values.atVector(keys[Var(None)])
                 man = mans[v.component]
-                return man.to_data(man.from_gtsam(man.at(values, keys[v])))
+                return man.to_data(man.gtsam.point(man.gtsam.at(values, keys[v])))
 
             r, J = program.stage_at(k, column)
         if H is not None:
@@ -360,7 +360,7 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
     identity = gtsam.Values()
     for keys in state_keys:
         for c, key in keys.items():
-            identity.insert(key, mans[c].to_gtsam(mans[c].identity()))
+            identity.insert(key, mans[c].gtsam.value(mans[c].identity()))
     for key in control_keys:
         identity.insert(key, np.zeros(m))
     exact = None

@@ -200,7 +200,9 @@ class ReferenceTrajectory:
         self._setpoint: dict[str, np.ndarray] = {}
         if isinstance(self.ref, SetpointReference):
             state = problem.state
-            self._setpoint = {c: manifold(state[c]).from_wire(v) for c, v in self.ref.state.items()}
+            self._setpoint = {
+                c: manifold(state[c]).codec.decode(v) for c, v in self.ref.state.items()
+            }
 
     @classmethod
     def compiled(cls, problem: Problem, *counts: int) -> ReferenceTrajectory:

@@ -92,7 +92,7 @@ class Reporter:
         ref, predicted = context
         targeted = [c for c in self._components if c in ref]
         if targeted:
-            wire = [self.manifolds[c].to_wire_many(ref[c]) for c in targeted]
+            wire = [self.manifolds[c].codec.encode_many(ref[c]) for c in targeted]
             reference = [dict(zip(targeted, row, strict=True)) for row in zip(*wire, strict=True)]
         else:  # nothing targeted: an empty point per step
             reference = [{} for _ in range(self.problem.horizon.steps + 1)]
@@ -270,7 +270,8 @@ class Reporter:
             return []
         comps = self._components
         columns = [
-            self.manifolds[c].data_to_wire(buf) for c, buf in zip(comps, plan[0], strict=True)
+            self.manifolds[c].codec.encode_columns(buf)
+            for c, buf in zip(comps, plan[0], strict=True)
         ]
         return [dict(zip(comps, row, strict=True)) for row in zip(*columns, strict=True)]
 

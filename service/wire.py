@@ -47,5 +47,5 @@ def parse_state(problem: Problem, state: dict[str, list[float]], path: str = "st
                 s.check_wire(xs)
             except ValueError as e:
                 raise InputError("not_unit_quaternion", str(e), f"{path}.{name}") from None
-        out[name] = manifold(man).from_wire(arr)
+        out[name] = manifold(man).codec.decode(arr)
     return out

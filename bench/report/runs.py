@@ -70,7 +70,7 @@ class Result:
         mans = {c: manifold(m) for c, m in p.state.items()}
         rows = []
         for s in self.run.trajectory:
-            x = {c: mans[c].from_wire(v) for c, v in s["state"].items()}
+            x = {c: mans[c].codec.decode(v) for c, v in s["state"].items()}
             rows.append(position_of(p, x))
         return np.array(rows)
 

@@ -44,7 +44,7 @@ class SetpointMap:
 
     def _data(self, x: Mapping[str, Sequence[float]]) -> list[np.ndarray]:
         pairs = zip(self._comps, self._mans, strict=True)
-        return [m.to_data(m.from_wire(x[c])) for c, m in pairs]
+        return [m.to_data(m.codec.decode(x[c])) for c, m in pairs]
 
     def controls_for(
         self,
@@ -82,7 +82,8 @@ class SetpointMap:
             data = [np.zeros(m.data) for m in self._mans]
         else:
             data = [
-                m.to_data(m.from_wire(x[c])) for c, m in zip(self._comps, self._mans, strict=True)
+                m.to_data(m.codec.decode(x[c]))
+                for c, m in zip(self._comps, self._mans, strict=True)
             ]
         out = self._fn(*data, uv)
         if not isinstance(out, list | tuple):

@@ -373,7 +373,7 @@ class Program:
     # --------------------------------------------------------------- numerics
     def read(self, values: gtsam.Values, state_keys: list[dict[str, int]], ukeys: list[int]):
         for c, m, buf in zip(self._components, self._mans, self.columns, strict=True):
-            m.read(values, [k[c] for k in state_keys], buf)
+            m.gtsam.read(values, [k[c] for k in state_keys], buf)
         U = self.controls
         for j, key in enumerate(ukeys):
             U[:, j] = values.atVector(key)

@@ -9,42 +9,36 @@ from __future__ import annotations
 import functools
 
 import casadi as ca
-import gtsam
 import numpy as np
 
 from schemas.manifolds import ManifoldSpec
 from service.compiler.expressions import GroupValue
+from service.manifolds.codecs import Codec, FlatCodec
 from service.manifolds.generated import GroupPaths
+from service.manifolds.gtsam_forms import GtsamForm
 
 
 class Manifold:
-    """Base: a manifold type; subclasses fill in the group-specific parts."""
+    """Base: a group (jaxlie's shape): its point and kernel column, its symbolic primitives
+    (value, chart, sym_retract, sym_local, ...) and the numeric ⊞/⊟/Log compiled from them.
+    Two adapters stand apart from the math: `codec` (the wire form) and `gtsam` (its gtsam
+    value and prior); subclasses name theirs."""
+
+    codec_type: type[Codec] = FlatCodec
+    gtsam_type: type[GtsamForm] = GtsamForm
 
     def __init__(self, s: ManifoldSpec):
         self.spec = s
         self.name = s.name
         self.dim = s.dim
         self.wire = s.wire
+        self.codec = self.codec_type(self)
+        self.gtsam = self.gtsam_type(self)
 
     data: int  # numbers in the kernel's column for one point
 
     def __repr__(self) -> str:
         return f"<manifold {self.name}>"
-
-    # wire <-> point (the wire form is validated by schemas.manifolds.ManifoldSpec.check_wire)
-    def from_wire(self, w) -> np.ndarray:
-        return np.asarray(w, dtype=float).copy()
-
-    def to_wire(self, x: np.ndarray) -> list[float]:
-        return [float(v) for v in np.ravel(x)]
-
-    def to_wire_many(self, xs: list[np.ndarray]) -> list[list[float]]:
-        """Many points at once (a Solution's column: this runs every tick)."""
-        return [self.to_wire(x) for x in xs]
-
-    def data_to_wire(self, data: np.ndarray) -> list[list[float]]:
-        """Kernel columns (data x n) -> n wire values."""
-        return [self.to_wire(self.from_data(data[:, j])) for j in range(data.shape[1])]
 
     # point <-> kernel column
     def to_data(self, x: np.ndarray) -> np.ndarray:
@@ -60,24 +54,6 @@ class Manifold:
 
     def identity(self) -> np.ndarray:
         return np.zeros(self.dim)
-
-    # gtsam
-    def to_gtsam(self, x: np.ndarray) -> object:
-        return np.asarray(x, dtype=float)
-
-    def at(self, values: gtsam.Values, key: int) -> object:
-        return values.atVector(key)
-
-    def from_gtsam(self, value: object) -> np.ndarray:
-        return np.asarray(value, dtype=float)
-
-    def prior(self, key: int, x: np.ndarray, noise) -> gtsam.NonlinearFactor:
-        return gtsam.PriorFactorVector(key, np.asarray(x, dtype=float), noise)
-
-    def read(self, values: gtsam.Values, keys: list[int], out: np.ndarray) -> None:
-        """Write every key's point into the columns of `out` (data x len(keys))."""
-        for j, key in enumerate(keys):
-            out[:, j] = values.atVector(key)
 
     # numeric geometry: the symbolic primitives below, compiled (service/manifolds/generated.py)
     @functools.cached_property
@@ -148,12 +124,6 @@ class Euclidean(Manifold):
     def __init__(self, s: ManifoldSpec):
         super().__init__(s)
         self.data = s.dim
-
-    def data_to_wire(self, data):
-        return data.T.tolist()
-
-    def to_wire_many(self, xs):
-        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
 
     # numeric geometry: the group is vector addition, numpy's own (nothing to generate)
     def warm(self) -> None:

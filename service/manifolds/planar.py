@@ -3,38 +3,17 @@
 from __future__ import annotations
 
 import casadi as ca
-import gtsam
 import numpy as np
 
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold
+from service.manifolds.gtsam_forms import Pose2Form, Rot2Form
 
 
 class SO2(Manifold):
     data = 1
-
-    def data_to_wire(self, data):
-        return data.T.tolist()
-
-    def to_wire_many(self, xs):
-        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
-
-    def to_gtsam(self, x):
-        return gtsam.Rot2(float(np.ravel(x)[0]))
-
-    def at(self, values, key):
-        return values.atRot2(key)
-
-    def from_gtsam(self, value):
-        return np.array([value.theta()])
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorRot2(key, self.to_gtsam(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            out[0, j] = values.atRot2(key).theta()
+    gtsam_type = Rot2Form
 
     def sym_canonical(self, d):
         return ca.atan2(ca.sin(d), ca.cos(d))
@@ -58,35 +37,13 @@ class SO2(Manifold):
 
 class SE2(Manifold):
     data = 3
+    gtsam_type = Pose2Form
 
     def bracket(self, a, b, stack=np.array):  # [vx, vy, w]
         return stack([-a[2] * b[1] + b[2] * a[1], a[2] * b[0] - b[2] * a[0], 0.0 * a[0]])
 
-    def data_to_wire(self, data):
-        return data.T.tolist()
-
-    def to_wire_many(self, xs):
-        return np.asarray(xs, dtype=float).reshape(len(xs), -1).tolist()
-
     def identity(self):
         return np.zeros(3)
-
-    def to_gtsam(self, x):
-        return gtsam.Pose2(*(float(v) for v in x))
-
-    def at(self, values, key):
-        return values.atPose2(key)
-
-    def from_gtsam(self, value):
-        return np.array([value.x(), value.y(), value.theta()])
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorPose2(key, self.to_gtsam(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            P = values.atPose2(key)
-            out[0, j], out[1, j], out[2, j] = P.x(), P.y(), P.theta()
 
     def sym_canonical(self, d):
         return ca.vertcat(d[0:2], ca.atan2(ca.sin(d[2]), ca.cos(d[2])))

@@ -4,34 +4,22 @@ x, y, z], tangent [ω, v]). Quaternion and matrix conversions are service.rotati
 from __future__ import annotations
 
 import casadi as ca
-import gtsam
 import numpy as np
 
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold, _cross
-from service.rotations import entries_to_quats, matrix_to_quat, quat_to_matrix
+from service.manifolds.codecs import PoseCodec, QuaternionCodec
+from service.manifolds.gtsam_forms import Pose3Form, Rot3Form
 
 
 class SO3(Manifold):
     data = 9
+    codec_type = QuaternionCodec
+    gtsam_type = Rot3Form
 
     def bracket(self, a, b, stack=np.array):
         return stack(_cross(a, b))
-
-    def from_wire(self, w):
-        return quat_to_matrix(w)
-
-    def to_wire(self, x):
-        return matrix_to_quat(x)
-
-    def to_wire_many(self, xs):
-        # row i*3 + j: R[i, j] of every point
-        return entries_to_quats(np.asarray(xs, dtype=float).reshape(-1, 9).T).tolist()
-
-    def data_to_wire(self, data):
-        # column j is R ravelled column-major: row i + 3 j of data is R[i, j]
-        return entries_to_quats(data[[0, 3, 6, 1, 4, 7, 2, 5, 8]]).tolist()
 
     def from_data(self, d):
         return np.array(d, dtype=float).reshape(3, 3, order="F")  # a copy: d may be a buffer
@@ -41,22 +29,6 @@ class SO3(Manifold):
 
     def identity(self):
         return np.eye(3)
-
-    def to_gtsam(self, x):
-        return gtsam.Rot3(np.asarray(x, dtype=float))
-
-    def at(self, values, key):
-        return values.atRot3(key)
-
-    def from_gtsam(self, value):
-        return value.matrix()
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorRot3(key, self.to_gtsam(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            out[:, j] = values.atRot3(key).matrix().ravel(order="F")
 
     def value(self, d):
         return GroupValue("SO3", R=ca.reshape(d, 3, 3))
@@ -77,20 +49,13 @@ class SO3(Manifold):
 
 class SE3(Manifold):
     data = 12
+    codec_type = PoseCodec
+    gtsam_type = Pose3Form
 
     def bracket(self, a, b, stack=np.array):  # [w, v]
         w = _cross(a[0:3], b[0:3])
         v = [x - y for x, y in zip(_cross(a[0:3], b[3:6]), _cross(b[0:3], a[3:6]), strict=True)]
         return stack(w + v)
-
-    def from_wire(self, w):
-        X = np.eye(4)
-        X[:3, :3] = quat_to_matrix(w[:4])
-        X[:3, 3] = w[4:7]
-        return X
-
-    def to_wire(self, x):
-        return matrix_to_quat(x[:3, :3]) + [float(v) for v in x[:3, 3]]
 
     def to_data(self, x):
         return np.concatenate([x[:3, :3].ravel(order="F"), x[:3, 3]])
@@ -107,22 +72,6 @@ class SE3(Manifold):
 
     def identity(self):
         return np.eye(4)
-
-    def to_gtsam(self, x):
-        return gtsam.Pose3(np.asarray(x, dtype=float))
-
-    def at(self, values, key):
-        return values.atPose3(key)
-
-    def from_gtsam(self, value):
-        return value.matrix()
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorPose3(key, self.to_gtsam(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            out[:, j] = self.to_data(values.atPose3(key).matrix())
 
     def value(self, d):
         return GroupValue("SE3", R=ca.reshape(d[0:9], 3, 3), t=d[9:12])

@@ -37,7 +37,7 @@ def position_error(problem: Problem, x: dict[str, np.ndarray], sol: SolveReply) 
     pos = problem.position
     if pos is None or not sol.reference or pos not in sol.reference[0]:
         return None
-    ref = {pos: manifold(problem.state[pos]).from_wire(sol.reference[0][pos])}
+    ref = {pos: manifold(problem.state[pos]).codec.decode(sol.reference[0][pos])}
     p, r = position_of(problem, x), position_of(problem, ref)
     return float(np.linalg.norm(p - r))  # type: ignore[operator]
 

@@ -160,7 +160,7 @@ class Plant:
             man.warm()
         self._brackets = {c: m.bracket for c, m in self.manifolds.items()}
         x0 = state if state is not None else problem.initial_state
-        self.x = {c: m.from_wire(x0[c]) for c, m in self.manifolds.items()}
+        self.x = {c: m.codec.decode(x0[c]) for c, m in self.manifolds.items()}
         self.t = 0.0
         self.substeps = substeps
         self.tau = rate_time_constant
@@ -219,7 +219,7 @@ class Plant:
 
     # --------------------------------------------------------------------------- views
     def state(self) -> dict[str, list[float]]:
-        return {c: m.to_wire(self.x[c]) for c, m in self.manifolds.items()}
+        return {c: m.codec.encode(self.x[c]) for c, m in self.manifolds.items()}
 
     def position(self) -> np.ndarray | None:
         """The position point (R2/R3, or a pose's translation), None for a model without one."""

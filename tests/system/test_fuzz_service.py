@@ -37,6 +37,7 @@ from schemas import keys
 from schemas.keys import ERROR, JSON, SWAP, key
 from schemas.load import load_problem
 from schemas.messages import ErrorReply, ProblemInfo, SolveReply
+from service.manifolds import manifold
 from tests.system.zenoh_helpers import CIRCLE, PROBLEMS, endpoint, free_port, same_solution, serve
 
 N_MESSAGES = int(os.environ.get("GRAPHMPC_FUZZ_MESSAGES", "1000"))
@@ -554,7 +555,11 @@ def test_a_damaged_or_planted_kernel_cache_never_crashes_or_runs_foreign_code(
             maps = Path(f"/proc/{proc.popen.pid}/maps")
             if maps.exists():
                 mapped = {line.split()[-1] for line in maps.read_text().splitlines()}
-                assert {m for m in mapped if m.startswith(str(cache))} == {str(rover)}
+                # besides the groups' numeric paths (one library per group and process, the
+                # same C whatever the problem: service/manifolds/generated.py)
+                groups = {manifold(n).paths.build().path.name for n in ("SE2", "SO3")}
+                here = {Path(m).name for m in mapped if m.startswith(str(cache))}
+                assert here - groups == {rover.name}, here
         assert proc.popen.poll() is None, proc.log()
     assert not marker.exists(), "a planted library's constructor ran in the service"
     log = proc.log()

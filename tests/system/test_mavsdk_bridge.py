@@ -66,7 +66,8 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
         # Setpoints flow, but nobody switched: the vehicle keeps its own Hold, the clock waits.
         assert veh.snapshot()["mode"] == "HOLD" and veh.snapshot()["armed"]
         assert veh.setpoint_rate(1.0) >= 20
-        assert handle.stats.setpoints_sent - sent0 >= 15
+        ticks = [(round(r.t, 2), round(r.solve_ms, 1), r.status) for r in handle.stats.history]
+        assert handle.stats.setpoints_sent - sent0 >= 15, (handle.stats, ticks[:12])
         assert handle.status.t == 0.0
         assert handle.stats.prepares == 0  # no plan clock yet: no grid time to prepare for
         # The pilot (e.g. QGroundControl) switches to offboard.

@@ -73,7 +73,7 @@ def point_distance(m: Manifold, a: np.ndarray, b: np.ndarray) -> float:
 # ----------------------------------------------------------------- gtsam as the reference
 def _values(m: Manifold, x: np.ndarray, key: int = 0) -> gtsam.Values:
     v = gtsam.Values()
-    v.insert(key, m.to_gtsam(x))
+    v.insert(key, m.gtsam.value(x))
     return v
 
 
@@ -82,7 +82,7 @@ def gtsam_retract(m: Manifold, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     vv = gtsam.VectorValues()
     vv.insert(0, np.asarray(delta, float))
     out = _values(m, x).retract(vv)
-    return m.from_gtsam(m.at(out, 0))
+    return m.gtsam.point(m.gtsam.at(out, 0))
 
 
 def gtsam_local(m: Manifold, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -106,7 +106,7 @@ def key_manifolds(compiled: CompiledProblem) -> dict[int, Manifold]:
 def _sub_values(values: gtsam.Values, keys: Iterable[int], mans: dict[int, Manifold]):
     sub = gtsam.Values()
     for key in keys:
-        sub.insert(key, mans[key].at(values, key))
+        sub.insert(key, mans[key].gtsam.at(values, key))
     return sub
 
 
@@ -116,7 +116,7 @@ def perturb(values: gtsam.Values, key: int, m: Manifold, delta: np.ndarray) -> g
     if m.name.startswith("R"):
         out.update(key, values.atVector(key) + delta)
     else:
-        out.update(key, m.at(values, key).retract(delta))
+        out.update(key, m.gtsam.at(values, key).retract(delta))
     return out
 
 
@@ -170,7 +170,7 @@ def random_values(
         for c, key in keys.items():
             s = scale.get(c, 1.0) if isinstance(scale, dict) else scale
             m = compiled.manifolds[c]
-            values.insert(key, m.to_gtsam(random_point(m, rng, s)))
+            values.insert(key, m.gtsam.value(random_point(m, rng, s)))
     for key in compiled.control_keys:
         values.insert(key, rng.normal(size=compiled.problem.control_dim) * control_scale)
     return values
@@ -192,7 +192,7 @@ def place_obstacles_near(
             continue
         L = fam.layout
         for j, k in enumerate(fam.steps):
-            p = translation(m, m.from_gtsam(m.at(values, compiled.state_keys[k][pos])))
+            p = translation(m, m.gtsam.point(m.gtsam.at(values, compiled.state_keys[k][pos])))
             for name in fam.obstacles:
                 buf[L[f"obstacle.{name}.centre"], j] = p + rng.normal(size=d) * 0.6
                 buf[L[f"obstacle.{name}.velocity"], j] = rng.normal(size=d) * 1.5

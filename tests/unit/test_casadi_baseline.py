@@ -141,7 +141,7 @@ def _values(gm: Solver, X: list[dict], U: np.ndarray) -> gtsam.Values:
     values = gtsam.Values()
     for k, x in enumerate(X):
         for c, key in gm.compiled.state_keys[k].items():
-            values.insert(key, gm.manifolds[c].to_gtsam(x[c]))
+            values.insert(key, gm.manifolds[c].gtsam.value(x[c]))
     for k, key in enumerate(gm.compiled.control_keys):
         values.insert(key, U[k])
     return values
@@ -157,7 +157,7 @@ def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
     x0 = mpc.reference.window(t, dt, 1)[0] if which == "every_barrier" else None
     state = problem.initial_state
     if x0 is not None:
-        state = {c: gm.manifolds[c].to_wire(v) for c, v in x0.items()}
+        state = {c: gm.manifolds[c].codec.encode(v) for c, v in x0.items()}
         state["p"] = list(np.asarray(state["p"]) + [0.05, -0.1, 0.02])
     sol = gm.solve(state, t)  # sets graphmpc's priors and parameter slots for this t
     rng = np.random.default_rng(0)
@@ -170,7 +170,7 @@ def test_cost_and_barriers_equal_graphmpcs_factors(which: str) -> None:
     for s in sol.states:
         x = {}
         for c, m in gm.manifolds.items():
-            x[c] = m.retract(m.from_wire(s[c]), rng.normal(0.0, 0.1 if X else 0.0, m.dim))
+            x[c] = m.retract(m.codec.decode(s[c]), rng.normal(0.0, 0.1 if X else 0.0, m.dim))
         X.append(x)
     ref = mpc.reference.window(t, dt, N + 1)
     P = mpc._parameters(t, X, ref, mpc.reference.controls(ref, dt), None)
@@ -328,7 +328,7 @@ def test_reference_override_equals_the_problems_reference(circle: Problem, mpc: 
     N, dt = circle.horizon.steps, circle.horizon.dt
     window = mpc.reference.window(0.5, dt, N + 1)
     mans = mpc.manifolds
-    wire = [{c: mans[c].to_wire(v) for c, v in r.items()} for r in window]
+    wire = [{c: mans[c].codec.encode(v) for c, v in r.items()} for r in window]
     state = dict(wire[0])
     mpc.reset()
     a = mpc.solve(state, 0.5)

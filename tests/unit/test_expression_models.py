@@ -48,12 +48,12 @@ def _fly(problem, seconds: float, solver: Solver | None = None):
     """Closed loop at the horizon's dt: [(t, state, u_0, status)], the last entry without u."""
     solver = solver or Solver(problem)
     mans = {c: manifold(m) for c, m in problem.state.items()}
-    x = {c: mans[c].from_wire(v) for c, v in problem.initial_state.items()}
+    x = {c: mans[c].codec.decode(v) for c, v in problem.initial_state.items()}
     dt = problem.horizon.dt
     log = []
     for i in range(round(seconds / dt)):
         t = i * dt
-        sol = solver.solve({c: mans[c].to_wire(x[c]) for c in x}, t)
+        sol = solver.solve({c: mans[c].codec.encode(x[c]) for c in x}, t)
         u = np.concatenate([np.ravel(sol.controls[0][c]) for c in problem.controls])
         log.append((t, x, u, sol.status))
         x = _plant_step(solver.program, mans, x, u, t, dt)
@@ -141,11 +141,11 @@ def test_quadrotor_expression_model_is_the_preset() -> None:
     a, b = Solver(preset), Solver(written)
     b.reference = ReferenceTrajectory(preset)  # the flat reference and feed-forward controls
     mans = a.manifolds
-    x = {c: mans[c].from_wire(v) for c, v in preset.initial_state.items()}
+    x = {c: mans[c].codec.decode(v) for c, v in preset.initial_state.items()}
     dt = preset.horizon.dt
     for i in range(8):
         t = i * dt
-        wire = {c: mans[c].to_wire(x[c]) for c in x}
+        wire = {c: mans[c].codec.encode(x[c]) for c in x}
         sa, sb = a.solve(wire, t), b.solve(wire, t)
         (ua, xa), (ub, xb) = _stack(sa), _stack(sb)
         assert sa.status == sb.status == "ok"

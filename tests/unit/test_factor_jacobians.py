@@ -362,7 +362,7 @@ def state_at(s: Solver, values: gtsam.Values, k: int) -> dict:
     out = {}
     for c, key in s.compiled.state_keys[k].items():
         m = s.manifolds[c]
-        out[c] = m.from_gtsam(m.at(values, key))
+        out[c] = m.gtsam.point(m.gtsam.at(values, key))
     return out
 
 
@@ -447,7 +447,7 @@ def test_jacobians_on_a_rollout(case: str, controls: str) -> None:
     states = s._rollout(state_at(s, values, 0), us, T0)
     for k, state in enumerate(states):
         for c, key in compiled.state_keys[k].items():
-            values.update(key, compiled.manifolds[c].to_gtsam(state[c]))
+            values.update(key, compiled.manifolds[c].gtsam.value(state[c]))
     parameters.set_times(s.program, s.problem, s.reference, T0)
     set_targets(s, values)
     s._predict_obstacles(T0, None)

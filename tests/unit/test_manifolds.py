@@ -55,9 +55,9 @@ def test_retract_is_gtsams(name: str) -> None:
     for m, x, _, delta in _cases(name):
         got = m.retract(x, delta)
         assert point_distance(m, got, gtsam_retract(m, x, delta)) < ATOL
-        g = m.to_gtsam(x)
+        g = m.gtsam.value(x)
         if hasattr(g, "retract"):  # the group's own method too (Vector has none)
-            assert point_distance(m, got, m.from_gtsam(g.retract(delta))) < ATOL
+            assert point_distance(m, got, m.gtsam.point(g.retract(delta))) < ATOL
 
 
 @pytest.mark.parametrize("name", MANIFOLDS)
@@ -65,9 +65,9 @@ def test_local_is_gtsams_local_coordinates(name: str) -> None:
     for m, x, y, _ in _cases(name, seed=1):
         want = gtsam_local(m, x, y)
         np.testing.assert_allclose(m.local(x, y), want, rtol=1e-10, atol=1e-10)
-        g = m.to_gtsam(x)
+        g = m.gtsam.value(x)
         if hasattr(g, "localCoordinates"):
-            np.testing.assert_allclose(want, g.localCoordinates(m.to_gtsam(y)), atol=1e-12)
+            np.testing.assert_allclose(want, g.localCoordinates(m.gtsam.value(y)), atol=1e-12)
 
 
 @pytest.mark.parametrize("scale", [1e-9, 1e-5, 1.0])
@@ -82,15 +82,15 @@ def test_local_inverts_retract(name: str, scale: float) -> None:
 @pytest.mark.parametrize("name", MANIFOLDS)
 def test_wire_round_trip(name: str) -> None:
     for m, x, _, _ in _cases(name, seed=3):
-        w = m.to_wire(x)
+        w = m.codec.encode(x)
         assert len(w) == m.wire and all(isinstance(v, float) for v in w)
         m.spec.check_wire(w)
-        assert point_distance(m, m.from_wire(w), x) < ATOL
-        np.testing.assert_allclose(m.to_wire(m.from_wire(w)), w, atol=ATOL)
+        assert point_distance(m, m.codec.decode(w), x) < ATOL
+        np.testing.assert_allclose(m.codec.encode(m.codec.decode(w)), w, atol=ATOL)
         if m.spec.quaternion:  # q and -q are one rotation; the wire form has w >= 0
             assert w[0] >= 0.0
             flipped = [-v for v in w[:4]] + list(w[4:])
-            assert point_distance(m, m.from_wire(flipped), x) < ATOL
+            assert point_distance(m, m.codec.decode(flipped), x) < ATOL
 
 
 @pytest.mark.parametrize("name", MANIFOLDS)
@@ -102,14 +102,14 @@ def test_data_and_gtsam_round_trips(name: str) -> None:
         d = m.to_data(x)
         assert d.shape == (m.data,)
         assert point_distance(m, m.from_data(d), x) == 0.0
-        values.insert(key, m.to_gtsam(x))
-        assert point_distance(m, m.from_gtsam(m.at(values, key)), x) < ATOL
+        values.insert(key, m.gtsam.value(x))
+        assert point_distance(m, m.gtsam.point(m.gtsam.at(values, key)), x) < ATOL
         points.append(x)
     out = np.zeros((m.data, len(keys)), order="F")
-    m.read(values, keys, out)  # what the kernel's column buffers receive
+    m.gtsam.read(values, keys, out)  # what the kernel's column buffers receive
     for j, x in enumerate(points):
         np.testing.assert_allclose(out[:, j], m.to_data(x), atol=ATOL)
-    assert point_distance(m, m.from_gtsam(m.to_gtsam(m.identity())), m.identity()) == 0.0
+    assert point_distance(m, m.gtsam.point(m.gtsam.value(m.identity())), m.identity()) == 0.0
     np.testing.assert_allclose(m.local(m.identity(), m.identity()), np.zeros(m.dim), atol=0)
 
 
@@ -118,11 +118,11 @@ def test_prior_error_is_half_the_whitened_local_squared(name: str) -> None:
     sigma = 0.3
     noise = gtsam.noiseModel.Isotropic.Sigma(manifold(name).dim, sigma)
     for m, x, _, delta in _cases(name, seed=5, scale=0.5):
-        prior = m.prior(7, x, noise)
+        prior = m.gtsam.prior(7, x, noise)
         values = gtsam.Values()
-        values.insert(7, m.to_gtsam(x))
+        values.insert(7, m.gtsam.value(x))
         assert prior.error(values) == pytest.approx(0.0, abs=1e-20)
-        values.update(7, m.to_gtsam(m.retract(x, delta)))
+        values.update(7, m.gtsam.value(m.retract(x, delta)))
         assert prior.error(values) == pytest.approx(0.5 * delta @ delta / sigma**2, rel=1e-9)
 
 
@@ -398,6 +398,15 @@ def test_the_package_is_the_registry_with_one_module_per_group() -> None:
     assert isinstance(r4, manifolds.Euclidean) and isinstance(r4, manifolds.Manifold)
     assert (r4.dim, r4.data) == (4, 4)
     assert manifold("SE3") is manifold("SE3")  # one instance per name
+    # the wire form and the gtsam value are adapters apart from the group's math
+    from service.manifolds import codecs, gtsam_forms
+
+    for name in ("R4", "SO2", "SE2", "SO3", "SE3"):
+        m = manifold(name)
+        assert isinstance(m.codec, codecs.Codec) and isinstance(m.gtsam, gtsam_forms.GtsamForm)
+        assert not any(hasattr(m, a) for a in ("to_gtsam", "from_wire", "to_wire", "prior"))
+    assert isinstance(manifold("SO3").codec, codecs.QuaternionCodec)
+    assert isinstance(manifold("SE2").gtsam, gtsam_forms.Pose2Form)
     # the group's wire form goes through the one rotation module: a quaternion round trip
     q = [0.5, 0.5, -0.5, 0.5]
-    np.testing.assert_allclose(manifold("SO3").to_wire(manifold("SO3").from_wire(q)), q)
+    np.testing.assert_allclose(manifold("SO3").codec.encode(manifold("SO3").codec.decode(q)), q)

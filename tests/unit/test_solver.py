@@ -163,7 +163,7 @@ def test_attitude_slew_through_pitch_90_on_so3() -> None:
     so3 = manifold("SO3")
     max_pitch = 0.0
     for entry in result.trajectory:
-        R = np.asarray(so3.from_wire(entry["state"]["R"]))
+        R = np.asarray(so3.codec.decode(entry["state"]["R"]))
         max_pitch = max(max_pitch, abs(math.degrees(math.asin(max(-1.0, min(1.0, -R[2, 0]))))))
     assert max_pitch > 80.0
 

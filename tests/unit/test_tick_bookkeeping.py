@@ -15,6 +15,7 @@ from schemas.load import load_problem
 from schemas.problem import Problem
 from service.manifolds import exp_so3, exp_so3_n, log_so3, manifold
 from service.manifolds.base import Manifold
+from service.manifolds.codecs import Codec
 from service.reference import FlatWindow, ReferenceTrajectory
 from service.rotations import matrices_to_quats, quat_to_matrix
 from service.solver import Solver
@@ -48,7 +49,7 @@ def test_column_coordinates_are_gtsams_log(name) -> None:
     data = _columns(m, np.random.default_rng(1), 200)
     coords = m.coordinates(data)
     for j in range(data.shape[1]):
-        want = m.to_gtsam(m.identity()).localCoordinates(m.to_gtsam(m.from_data(data[:, j])))
+        want = m.gtsam.value(m.identity()).localCoordinates(m.gtsam.value(m.from_data(data[:, j])))
         np.testing.assert_allclose(coords[j], want, atol=1e-12)
 
 
@@ -110,9 +111,9 @@ def test_so3_wire_forms_are_matrices_to_quats_to_the_bit() -> None:
     m = manifold("SO3")
     want = _shepperd_stacked(R).tolist()
     assert matrices_to_quats(R).tolist() == want
-    assert m.to_wire_many(list(R)) == want
-    assert m.to_wire_many(R) == want
-    assert m.data_to_wire(R.transpose(0, 2, 1).reshape(-1, 9).T.copy()) == want
+    assert m.codec.encode_many(list(R)) == want
+    assert m.codec.encode_many(R) == want
+    assert m.codec.encode_columns(R.transpose(0, 2, 1).reshape(-1, 9).T.copy()) == want
 
 
 @pytest.mark.parametrize("name", ["R1", "R3", "SO2", "SE2", "SO3", "SE3"])
@@ -124,8 +125,8 @@ def test_many_points_at_once_are_each_point_on_its_own(name: str) -> None:
     cols = np.column_stack([m.to_data(x) for x in points])
     assert np.array_equal(m.to_data_many(stacked), cols)
     if name != "SO3":  # its wire forms are matrices_to_quats' (above), not matrix_to_quat's
-        assert m.to_wire_many(points) == [m.to_wire(x) for x in points]
-        assert m.data_to_wire(cols) == Manifold.data_to_wire(m, cols)
+        assert m.codec.encode_many(points) == [m.codec.encode(x) for x in points]
+        assert m.codec.encode_columns(cols) == Codec.encode_columns(m.codec, cols)
 
 
 def test_flat_attitudes_are_the_per_step_construction() -> None:
