@@ -67,15 +67,18 @@ def test_solve_takes_numpy_and_tuples(client):
 
 
 def test_detail_levels_and_the_full_plan_published_behind_each(client):
+    heard: list = []
+    # ours are at t < 0.5: the test before solved "two" at t = 0.5, and under load its plan
+    # reached this subscriber after the 0.3 s wait (a fresh clone, Dec 21 05:19)
     plans: list = []
-    with client.subscribe_plan("two", plans.append):
+    with client.subscribe_plan("two", heard.append):
         time.sleep(0.3)  # the subscriber is known to the service before the first solve
         replies = {
             d: client.solve("two", X0, t=0.05 * i, detail=d)
             for i, d in enumerate(("full", "plan", "first_control"))
         }
         deadline = time.monotonic() + 10
-        while len(plans) < 3 and time.monotonic() < deadline:
+        while len(plans := [p for p in heard if p.t < 0.5]) < 3 and time.monotonic() < deadline:
             time.sleep(0.02)
     full, plan, first = replies["full"], replies["plan"], replies["first_control"]
     steps = PROBLEM.horizon.steps

@@ -76,7 +76,10 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
         cmd = mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, flag, 6, 0, 0, 0, 0, 0)
         gcs.sendto(cmd.pack(mav), ("127.0.0.1", veh.port))
         assert veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 3)
-        assert handle.wait_for(lambda s: s.state == "offboard" and s.t > 1.0, 5), handle.status
+        assert handle.wait_for(lambda s: s.state == "offboard" and s.t > 1.0, 5), (
+            handle.status,
+            [(round(r.t, 2), round(r.solve_ms, 1), r.status) for r in handle.stats.history][-15:],
+        )
         assert veh.snapshot()["mode"] == "OFFBOARD"
         # The clock started at the switch: its ticks are on the grid and prepared from then on.
         assert handle.wait_for(lambda s: s.prepared_solves >= 5, 5), handle.stats
