@@ -149,6 +149,37 @@ def _symbol(lib: ctypes.CDLL, name: str):
         return None
 
 
+@dataclass(frozen=True)
+class _Signature:
+    """A CasADi Function's name and argument shapes: what a Kernel is made from."""
+
+    fn_name: str
+    ins: tuple[tuple[int, int], ...]
+    outs: tuple[tuple[int, int], ...]
+
+    @classmethod
+    def of(cls, fn: ca.Function | _Signature) -> _Signature:
+        if isinstance(fn, _Signature):
+            return fn
+        ins = tuple(fn.size_in(i) for i in range(fn.n_in()))
+        return cls(fn.name(), ins, tuple(fn.size_out(i) for i in range(fn.n_out())))
+
+    def name(self) -> str:
+        return self.fn_name
+
+    def n_in(self) -> int:
+        return len(self.ins)
+
+    def n_out(self) -> int:
+        return len(self.outs)
+
+    def size_in(self, i: int) -> tuple[int, int]:
+        return self.ins[i]
+
+    def size_out(self, i: int) -> tuple[int, int]:
+        return self.outs[i]
+
+
 class _NativeKernel(Kernel):
     def __init__(self, fn: ca.Function, lib: ctypes.CDLL, loaded: _Loaded):
         super().__init__(fn)
@@ -172,7 +203,10 @@ class _NativeKernel(Kernel):
         # argtypes set, ~0.8 us via a CFUNCTYPE prototype.
         self._eval = functools.partial(_symbol(lib, self.name), arg, res, iw, w, mem)
         self._lib, self._loaded = lib, loaded  # loaded while a kernel of it lives (_Loaded)
-        self._fn = fn  # its signature, for `KernelLibrary.fresh`
+        # its shapes alone, for `KernelLibrary.fresh`: holding `fn` kept a problem's CasADi
+        # graphs alive with its kernels, and freeing them later (in whichever thread's garbage
+        # collection found the old Program) stalled that thread up to 1.1 s
+        self._signature = _Signature.of(fn)
 
     def __call__(self) -> None:
         if self._eval():
@@ -235,7 +269,7 @@ class KernelLibrary:
         k = self.kernels[name]
         if isinstance(k, _NativeKernel):
             code = getattr(k, "_successor", k)  # the optimised build, once it is in place
-            return _NativeKernel(code._fn, code._lib, code._loaded)
+            return _NativeKernel(code._signature, code._lib, code._loaded)  # type: ignore[arg-type]
         return _CasadiKernel(k._fn)  # type: ignore[attr-defined]
 
     def start_upgrade(self, builder) -> None:

@@ -56,8 +56,9 @@ def log_so3(R: ca.SX) -> ca.SX:
     # near pi too, where the series would be wrong: only near identity (cos > 0) take it
     small = ca.logic_and(s2 < _SMALL, c > 0)
     near_pi = c < _NEAR_PI
-    s = ca.sqrt(_safe(s2, ca.logic_or(small, near_pi)))
-    scale = ca.if_else(small, 0.5 + s2 / 12, ca.atan2(s, c) / (2 * s))
+    s = ca.sqrt(_safe(s2, small))
+    th = ca.atan2(s, c)  # both branches' angle (at exactly pi s = 0: its derivative is not finite)
+    scale = ca.if_else(small, 0.5 + s2 / 12, th / (2 * _safe(s, near_pi)))
     # near pi, v = 2 sin(theta) n loses the axis n; (R + R^T) / 2 - cos(theta) I = (1 - cos) n n^T
     # keeps it: its column with the largest diagonal is (1 - cos) n_k n, signed as v
     B = (R + R.T) / 2 - c * ca.SX.eye(3)
@@ -67,7 +68,6 @@ def log_so3(R: ca.SX) -> ca.SX:
     dk = ca.if_else(first, d0, ca.if_else(second, d1, d2))
     n = col / ca.sqrt(_safe(dk * (1 - c), ca.logic_not(near_pi)))
     sign = ca.if_else(ca.dot(n, v) < 0, -1.0, 1.0)
-    th = ca.atan2(ca.sqrt(_safe(s2, ca.logic_not(near_pi))), c)
     return ca.if_else(near_pi, sign * th * n, scale * v)
 
 
