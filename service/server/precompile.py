@@ -25,7 +25,7 @@ from schemas.load import ProblemError
 from service.errors import InputError
 from service.server.limits import Limits
 
-NICE = 10  # checks below the service's threads; the compile then runs as SCHED_IDLE
+NICE = 10  # checks below the service's threads; the compile then runs at nice 19
 
 
 def precompile(yaml_text: str, limits: Limits) -> dict:
@@ -38,7 +38,7 @@ def precompile(yaml_text: str, limits: Limits) -> dict:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         # its own process group, so a timeout kills the compiler too; in our session, or its
-        # nice and SCHED_IDLE would count only inside a scheduling group of its own (autogroup)
+        # low priority would count only inside a scheduling group of its own (autogroup)
         process_group=0,
     )
     try:
@@ -97,8 +97,11 @@ def _child(limits_json: str) -> dict:
         limits.check_yaml(text)
         problem = parse_problem(text, source="problem")
         limits.check_problem(problem)
-        try:  # Linux: compile only when a core is otherwise idle (its C compiler inherits it)
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        # the compile at the lowest nice (its C compiler inherits it): the service's threads
+        # come first. Not SCHED_IDLE: that starved it behind any nice-19 work on a busy machine
+        # (a swap test beside the suite's niced unit run and a busy core: 23 s against 11 s)
+        try:
+            os.nice(19 - NICE)
         except (AttributeError, OSError):
             pass
         try:
