@@ -47,9 +47,9 @@ format: $(STAMP)
 # development machine: three were 18% faster but made real-time tests miss deadlines and
 # telemetry timeouts (3 failures on a fresh clone, Dec 20 19:09). A test file per worker, so
 # module fixtures start once. The unit tests (no processes, no deadlines) run beside them in a
-# third pytest at nice 19, on the CPU the system tests leave while they wait on flights, sockets
-# and the browser: a fresh clone's pytest went 342 s -> 293 s (Dec 21 04:23 / 04:34), the unit
-# suite done in 145 s within it. `make test` leaves out the tests marked slow (pyproject.toml);
+# third pytest at idle priority ($(IDLE)), on the CPU the system tests leave while they wait on
+# flights, sockets and the browser: a fresh clone's pytest went 342 s -> 293 s (Dec 21 04:23 /
+# 04:34), the unit suite done in 145 s within it. `make test` leaves out the tests marked slow (pyproject.toml);
 # `make test-all` runs every test.
 # The Rust client builds beside that warm-up, so its test finds it built: inside pytest its
 # build (28-42 s of CPU) overlapped the browser tests (Dec 20 22:04-22:41 fresh clones). Without
@@ -58,6 +58,9 @@ format: $(STAMP)
 # The fleet's rovers share one kernel (their lines and starts are parameters): checked here too,
 # or the fleet tests' vehicles build it cold inside pytest, each of their processes waiting on it
 FLEET_KERNELS = problems/fleet/rover_a.yaml
+# The unit suite's priority: SCHED_IDLE where chrt exists (below the swaps' nice-19 test
+# compiles, which at nice 19 beside it ran 2x slower), else nice 19
+IDLE = $(shell command -v chrt >/dev/null 2>&1 && echo chrt --idle 0 || echo nice -n 19)
 CARGO_TARGET = $(or $(GRAPHMPC_CARGO_TARGET),$(HOME)/.cache/graphmpc/cargo-target)
 rust_client = if command -v cargo >/dev/null 2>&1; then CARGO_TARGET_DIR=$(CARGO_TARGET) \
 	cargo build -q --release --locked --manifest-path clients/rust/Cargo.toml || true; fi
@@ -66,11 +69,11 @@ suite = echo "make: $$(date +%T) kernels and the Rust client"; ( $(rust_client) 
 	ls problems/*.yaml $(FLEET_KERNELS) | GRAPHMPC_CACHE_DIR=build/test-kernels GRAPHMPC_KERNEL_OPT=$(1) \
 	xargs -P 2 -n 4 $(VENV)/bin/graphmpc check; checked=$$?; wait $$rust; \
 	echo "make: $$(date +%T) pytest"; mkdir -p build; [ $$checked -eq 0 ] && { \
-	GRAPHMPC_KERNEL_OPT=$(1) nice -n 19 $(PY) -m pytest -q -p no:xdist --durations=10 $(2) \
+	GRAPHMPC_KERNEL_OPT=$(1) $(IDLE) $(PY) -m pytest -q -p no:xdist --durations=10 $(2) \
 	tests/unit > build/unit-suite.log 2>&1 & unit=$$!; \
 	GRAPHMPC_KERNEL_OPT=$(1) $(PY) -m pytest -q -n 2 --dist loadfile --durations=25 $(2) \
 	tests/system; system=$$?; wait $$unit; units=$$?; \
-	echo "make: $$(date +%T) the unit suite (at nice 19, beside the system tests):"; \
+	echo "make: $$(date +%T) the unit suite (at idle priority, beside the system tests):"; \
 	cat build/unit-suite.log; [ $$system -eq 0 ] && [ $$units -eq 0 ]; }
 test: $(STAMP) $(ACADOS) system lint
 	$(call suite,-O0,-m "not slow")
