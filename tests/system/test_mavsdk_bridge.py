@@ -57,25 +57,34 @@ def test_without_offboard_it_streams_until_the_pilot_switches():
             # (its defaults tested in test_failsafe)
             plan_max_age_s=1.0,
             telemetry_timeout_s=1.0,
+            # and in a loaded suite the whole test process stalled for up to a second (4 ticks
+            # in 1 s; 3 late solves in a row right after the switch; a mode command not taken
+            # within 3 s: four of five runs on Dec 21, none alone or beside CPU burners), whose
+            # failsafe on late solves test_failsafe tests
+            max_failures=10,
         ) as (veh, handle),
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs,
     ):
         assert handle.wait_for(lambda s: s.state == "streaming", 30), handle.status
         sent0 = handle.stats.setpoints_sent
-        time.sleep(1.0)
+        time.sleep(2.0)
         # Setpoints flow, but nobody switched: the vehicle keeps its own Hold, the clock waits.
         assert veh.snapshot()["mode"] == "HOLD" and veh.snapshot()["armed"]
         assert veh.setpoint_rate(1.0) >= 20
         ticks = [(round(r.t, 2), round(r.solve_ms, 1), r.status) for r in handle.stats.history]
-        assert handle.stats.setpoints_sent - sent0 >= 15, (handle.stats, ticks[:12])
+        assert handle.stats.setpoints_sent - sent0 >= 25, (handle.stats, ticks[:12])  # of 40
         assert handle.status.t == 0.0
         assert handle.stats.prepares == 0  # no plan clock yet: no grid time to prepare for
         # The pilot (e.g. QGroundControl) switches to offboard.
         mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         cmd = mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, flag, 6, 0, 0, 0, 0, 0)
-        gcs.sendto(cmd.pack(mav), ("127.0.0.1", veh.port))
-        assert veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 3)
+        # sent again until it is taken, as a ground station repeats an unacknowledged command
+        for _ in range(6):
+            gcs.sendto(cmd.pack(mav), ("127.0.0.1", veh.port))
+            if veh.wait_for(lambda s: s["mode"] == "OFFBOARD", 0.5):
+                break
+        assert veh.snapshot()["mode"] == "OFFBOARD"
         assert handle.wait_for(lambda s: s.state == "offboard" and s.t > 1.0, 5), (
             handle.status,
             [(round(r.t, 2), round(r.solve_ms, 1), r.status) for r in handle.stats.history][-15:],
