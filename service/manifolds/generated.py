@@ -55,10 +55,12 @@ class GroupPaths:
     def build(self) -> kernels.KernelLibrary:
         """The group's library, built (or loaded from the cache) on the first call. Whatever
         runs these paths in a real-time loop builds it first (Program does for its problem's
-        groups): a cold build is a compiler run."""
+        groups): a cold build is a compiler run, at -O0 with -O3 in the background as a
+        problem's kernels are (a cold -O3 build of SO3's took 220 ms of circle's compile);
+        a thread's kernels made before the -O3 code is in place keep the -O0 code."""
         with self._lock:
             if self._library is None:
-                self._library = kernels.build(self.functions())
+                self._library = kernels.build(self.functions(), fast_start=True)
             return self._library
 
     def _kernels(self) -> tuple[kernels.Kernel, ...]:
