@@ -131,9 +131,9 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
         assert hood.plans()[name_b].t == 0.0  # the last good plan is what it avoids
         # Past stale_after the plan's disc grows at speed_bound (1.5 m/s) over the horizon, faster
         # than the rover can back away (0.3 m/s): the hard barrier is infeasible, and where the
-        # plan goes then (backing off, or turning about to leave at 1 m/s, at 0.53-0.65 m from
-        # b's last position) turned on 3e-15 of the plant's SE(2) retraction (Dec 21 04:40):
-        # not asserted. While the plan is believed, the barrier holds.
+        # plan goes then (backing off, closest 0.81 m to b's last position, or turning about to
+        # leave at 1 m/s, closest 0.53 m) turned on 3e-15 of the plant's SE(2) retraction (Dec 21
+        # 04:40): not asserted. While the plan is believed, the barrier holds.
         assert nearest >= a.neighbours.safe_distance - 0.05, nearest  # type: ignore[union-attr]
         assert np.linalg.norm(vehicle.plant.position() - x0) > 0.1  # and it did move
         # b's service goes away (its liveliness token with it): dropped after drop_after
