@@ -106,7 +106,7 @@ class Kernel:
     `bind` it to another kernel's buffer, so one kernel reads what another wrote with no copy.
     """
 
-    def __init__(self, fn: ca.Function):
+    def __init__(self, fn: ca.Function | _Signature):
         self.name: str = fn.name()
         self.inputs: list[np.ndarray] = [
             np.zeros(fn.size_in(i), order="F") for i in range(fn.n_in())
@@ -181,7 +181,7 @@ class _Signature:
 
 
 class _NativeKernel(Kernel):
-    def __init__(self, fn: ca.Function, lib: ctypes.CDLL, loaded: _Loaded):
+    def __init__(self, fn: ca.Function | _Signature, lib: ctypes.CDLL, loaded: _Loaded):
         super().__init__(fn)
         sizes = [_CINT() for _ in range(4)]
         if _symbol(lib, f"{self.name}_work")(*map(ctypes.byref, sizes)):
@@ -203,9 +203,8 @@ class _NativeKernel(Kernel):
         # argtypes set, ~0.8 us via a CFUNCTYPE prototype.
         self._eval = functools.partial(_symbol(lib, self.name), arg, res, iw, w, mem)
         self._lib, self._loaded = lib, loaded  # loaded while a kernel of it lives (_Loaded)
-        # its shapes alone, for `KernelLibrary.fresh`: holding `fn` kept a problem's CasADi
-        # graphs alive with its kernels, and freeing them later (in whichever thread's garbage
-        # collection found the old Program) stalled that thread up to 1.1 s
+        # its shapes alone, for `KernelLibrary.fresh`: holding `fn` would keep a problem's
+        # CasADi graphs alive as long as its kernels
         self._signature = _Signature.of(fn)
 
     def __call__(self) -> None:
@@ -269,7 +268,7 @@ class KernelLibrary:
         k = self.kernels[name]
         if isinstance(k, _NativeKernel):
             code = getattr(k, "_successor", k)  # the optimised build, once it is in place
-            return _NativeKernel(code._signature, code._lib, code._loaded)  # type: ignore[arg-type]
+            return _NativeKernel(code._signature, code._lib, code._loaded)
         return _CasadiKernel(k._fn)  # type: ignore[attr-defined]
 
     def start_upgrade(self, builder) -> None:

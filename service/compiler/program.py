@@ -21,7 +21,6 @@ from schemas.problem import Problem
 from service.compiler import chain, flatness, kernels
 from service.compiler.families import Builder, Family, Var
 from service.compiler.model import SymbolicModel
-from service.manifolds import manifold
 
 
 class Program:
@@ -130,9 +129,9 @@ class Program:
         self._views: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
         self._components = comps
         self._mans = [model.manifolds[c] for c in comps]
-        # the numeric Lie paths its solves run (warm starts, the tick's Values, the reference
+        # the numeric Lie paths of its groups (warm starts, the tick's Values, the reference
         # window's attitudes), built now rather than inside the first real-time tick
-        for man in [*self._mans, manifold("SO3")]:
+        for man in self._mans:
             man.warm()
 
     def stage_blocks(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
