@@ -543,9 +543,9 @@ def test_fuzz_well_formed_expressions(text: str) -> None:
 
 
 def test_fuzz_is_fast() -> None:
-    start = time.perf_counter()
+    start = time.thread_time()  # CPU time: the unit suite waits for a core at idle priority
     for n in range(300):
         _only_expression_errors(
             "".join(TOKENS[(n * 7 + k * 13) % len(TOKENS)] for k in range(n % 30))
         )
-    assert time.perf_counter() - start < 2.0
+    assert time.thread_time() - start < 2.0

@@ -63,9 +63,11 @@ def test_a_parameter_matrix_written_with_aliases_is_refused_before_validation():
     matrix = "[" + row + "," + ",".join(["*r"] * 999) + "]"
     text = EXPRESSION.replace("D: [0.3, 0.3, 0.2]}", f"D: [0.3, 0.3, 0.2], W: {matrix}}}")
     assert len(text) < 8192  # validated in the service's process if it were not refused first
-    t0 = time.perf_counter()
+    # CPU time, not wall time: the unit suite runs at idle priority beside the system tests,
+    # where a wall clock counts the seconds it waited for a core (1.04 s in a CI run)
+    t0 = time.thread_time()
     err = _refusal(text)
-    took = time.perf_counter() - t0
+    took = time.thread_time() - t0
     assert "max_expanded_values" in err.message and err.path == "yaml"
     assert took < 1.0, took  # not a timing test: pydantic on 10^6 numbers takes far longer
     small = Limits(max_expanded_values=10**7)
