@@ -37,6 +37,7 @@ from schemas.keys import (
     ALIVE,
     ERROR,
     JSON,
+    NEIGHBOURS,
     OBSTACLES,
     PLAN,
     PREFIX,
@@ -50,6 +51,7 @@ from schemas.keys import (
 from schemas.messages import (
     Detail,
     ErrorReply,
+    NeighbourReport,
     ObstacleUpdate,
     ObstacleUpdates,
     Plan,
@@ -270,6 +272,12 @@ class Client:
     def get_problem(self, instance: str, *, timeout: float | None = None) -> ProblemInfo:
         """The problem in force: its YAML, state layout and factor names."""
         return ProblemInfo.model_validate_json(self.request(instance, PROBLEM, None, timeout))
+
+    def get_neighbours(self, instance: str, *, timeout: float | None = None) -> NeighbourReport:
+        """Whom the instance hears (docs/fleet.md): each neighbour's latest believed plan, its
+        slot and liveliness, and the plans believed and ignored by reason."""
+        payload = self.request(instance, NEIGHBOURS, None, timeout)
+        return NeighbourReport.model_validate_json(payload)
 
     def swap_problem(
         self, instance: str, yaml_text: str, *, timeout: float | None = None

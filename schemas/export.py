@@ -37,6 +37,7 @@ OUTBOUND: tuple[type[BaseModel], ...] = (
     messages.Plan,
     messages.ErrorReply,
     messages.ProblemInfo,
+    messages.NeighbourReport,
     messages.Setpoint,
     messages.Status,
 )

@@ -17,6 +17,7 @@ PROBLEM = "problem"  # an empty query reads the problem in force (nothing else)
 # A ProblemSwap query: its own key so that Zenoh's access control can give it to operators only
 # (the ACL sees key expressions and message kinds, never payloads).
 SWAP = "problem/swap"
+NEIGHBOURS = "neighbours"  # an empty query reads whom the instance hears (NeighbourReport)
 # Subscribed by the service.
 STATE = "state"
 OBSTACLES = "obstacles"
@@ -28,7 +29,9 @@ SETPOINT = "setpoint"  # published by the MAVSDK bridge
 # Liveliness token.
 ALIVE = "alive"
 
-SUFFIXES = frozenset({SOLVE, PROBLEM, SWAP, STATE, OBSTACLES, PLAN, ERROR, STATUS, SETPOINT, ALIVE})
+SUFFIXES = frozenset(
+    {SOLVE, PROBLEM, SWAP, NEIGHBOURS, STATE, OBSTACLES, PLAN, ERROR, STATUS, SETPOINT, ALIVE}
+)
 
 # An instance name is one key chunk without wildcards or verbatim markers.
 INSTANCE_PATTERN = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_\-.]*$")

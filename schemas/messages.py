@@ -274,6 +274,47 @@ class ProblemInfo(Message):
     )
 
 
+RejectReason = Literal["malformed", "non_finite", "unusable", "implausible"]
+REJECT_REASONS: tuple[RejectReason, ...] = ("malformed", "non_finite", "unusable", "implausible")
+
+
+class NeighbourHeard(Message):
+    """One neighbour a vehicle hears (NeighbourReport.neighbours)."""
+
+    instance: str
+    t_plan: float | None = Field(
+        description="t of its latest believed plan (its plan clock); None: none believed yet"
+    )
+    stale: bool = Field(
+        description="that plan is older than stale_after at this instance's last solve: it is "
+        "extrapolated, its disc growing at speed_bound"
+    )
+    alive: bool = Field(
+        description="its liveliness token is present (gone: dropped drop_after seconds later)"
+    )
+    slot: int | None = Field(
+        description="the compiled barrier slot it holds now; None: not among the nearest"
+    )
+
+
+class NeighbourReport(Message):
+    """Reply to an empty query on graphmpc/@v1/<instance>/neighbours: whom the instance hears
+    and what it did with their plans since its problem was installed (docs/fleet.md)."""
+
+    instance: str
+    listening: bool = Field(description="the problem in force declares `neighbours:`")
+    t: float | None = Field(description="t of the instance's last solve that read the slots")
+    slots: int = Field(0, ge=0, description="barrier slots compiled per step")
+    neighbours: list[NeighbourHeard] = Field(default_factory=list)
+    accepted: int = Field(0, ge=0, description="plans believed")
+    rejected: dict[RejectReason, int] = Field(
+        default_factory=dict,
+        description="plans ignored, by reason: malformed (not JSON, wrong shape), non_finite "
+        "(NaN, inf), unusable (a diverged or invalid solve), implausible (faster than "
+        "speed_bound, or ahead of this instance's clock)",
+    )
+
+
 class ProblemSwap(Inbound):
     """Query payload on graphmpc/@v1/<instance>/problem/swap to replace the problem in force."""
 

@@ -38,8 +38,8 @@ SERVICE = "service"  # the CN of the service's (and router's) own certificate
 _VIEWER = [
     ("ingress", ["declare_subscriber"], ["plan", "status", "setpoint", "error"]),
     ("egress", ["put"], ["plan", "status", "setpoint", "error"]),
-    ("ingress", ["query"], ["problem"]),
-    ("egress", ["reply"], ["problem"]),
+    ("ingress", ["query"], ["problem", "neighbours"]),
+    ("egress", ["reply"], ["problem", "neighbours"]),
     ("ingress", ["liveliness_query", "declare_liveliness_subscriber"], ["alive"]),
     ("egress", ["liveliness_token", "reply"], ["alive"]),
 ]

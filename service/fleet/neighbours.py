@@ -27,7 +27,7 @@ import numpy as np
 
 from schemas import manifolds
 from schemas.fleet import Neighbours, wire_translation
-from schemas.messages import USABLE_STATUSES
+from schemas.messages import USABLE_STATUSES, NeighbourHeard, NeighbourReport
 from schemas.problem import Problem
 
 log = logging.getLogger("graphmpc.fleet")
@@ -202,6 +202,7 @@ class Neighbourhood:
         # the nearest, because a hard slot's multipliers and penalties are that neighbour's
         self.occupants: list[str | None] = [None] * spec.slots
         self.reassigned: list[int] = []  # slots the last windows() gave to another neighbour
+        self.last_t: float | None = None  # the t of the last windows(): the last solve's
 
     def matches(self, instance: str) -> bool:
         return instance != self.own and any(
@@ -255,6 +256,40 @@ class Neighbourhood:
             self.heard.append((instance, plan.t, self.clock()))
         return True
 
+    def report(self, instance: str) -> NeighbourReport:
+        """What `instance` (this vehicle's name on the wire) hears now: every neighbour heard
+        (one whose ProblemInfo is still being read with no plan), its latest believed plan's t,
+        whether that plan was stale at the last solve, its liveliness, its slot, and the plans
+        believed and ignored by reason. Read-only: a dropped neighbour is removed by the next
+        solve, not by a report."""
+        t = self.last_t
+        with self._lock:
+            names = sorted(set(self._known) | set(self._raw))
+            heard = []
+            for name in names:
+                entry = self._known.get(name, _Neighbour())
+                t_plan = None if entry.plan is None else entry.plan.t
+                stale = t is not None and t_plan is not None and t - t_plan > self.spec.stale_after
+                slot = self.occupants.index(name) if name in self.occupants else None
+                heard.append(
+                    NeighbourHeard(
+                        instance=name,
+                        t_plan=t_plan,
+                        stale=stale,
+                        alive=entry.gone_since is None,
+                        slot=slot,
+                    )
+                )
+            return NeighbourReport(
+                instance=instance,
+                listening=True,
+                t=t,
+                slots=self.spec.slots,
+                neighbours=heard,
+                accepted=self.accepted,
+                rejected=dict(self.rejected),
+            )
+
     def alive(self, instance: str, present: bool) -> None:
         """A liveliness token of `instance` appeared (present) or went away."""
         if not self.matches(instance):
@@ -288,6 +323,7 @@ class Neighbourhood:
         multiplier and penalty belong to the neighbour its slot held: re-sorted every tick, the
         slots handed one neighbour's multipliers to another (issue 25)."""
         found = []
+        self.last_t = t
         for name, plan in self.plans().items():
             if plan.t > t + FUTURE_SLACK_S:
                 continue

@@ -24,6 +24,7 @@ from pydantic import BaseModel
 
 from schemas.load import ProblemError, parse_problem
 from schemas.messages import (
+    NeighbourReport,
     ObstacleUpdate,
     Plan,
     ProblemInfo,
@@ -271,6 +272,14 @@ class Instance:
         # a solve still running on a swapped-out problem keeps its own slots
         if hood is not None and solver.problem.neighbours is hood.spec:
             write_slots(solver, hood, t, state)
+
+    def neighbour_report(self) -> NeighbourReport:
+        """Whom this instance hears and what became of their plans (the `neighbours` query);
+        `listening` False for a problem without `neighbours:`."""
+        hood = self.neighbours
+        if hood is None:
+            return NeighbourReport(instance=self.name, listening=False, t=None)
+        return hood.report(self.name)
 
     def listen_neighbours(self, session) -> None:  # noqa: ANN001 - a zenoh.Session
         """Hear the plans of the neighbours the problem declares, now or after a swap (the

@@ -9,6 +9,7 @@ Key expressions (all payloads JSON, encoding application/json; docs/zenoh.md has
     graphmpc/@v1/<instance>/obstacles  subscriber  ObstacleUpdates, applied at the next solve
     graphmpc/@v1/<instance>/problem    queryable   empty -> ProblemInfo (it only reads)
     graphmpc/@v1/<instance>/problem/swap queryable ProblemSwap -> the new ProblemInfo
+    graphmpc/@v1/<instance>/neighbours queryable   empty -> NeighbourReport (docs/fleet.md)
     graphmpc/@v1/<instance>/error      publisher   ErrorReply for a bad put on state/obstacles
     graphmpc/@v1/<instance>/alive      liveliness  token held while the instance serves
 
@@ -52,6 +53,7 @@ from pydantic import BaseModel
 from schemas.keys import (
     ALIVE,
     JSON,
+    NEIGHBOURS,
     OBSTACLES,
     PREFIX,
     PROBLEM,
@@ -162,6 +164,7 @@ class Service:
                     solve,
                     s.declare_queryable(key(name, PROBLEM), w.on_problem),
                     s.declare_queryable(key(name, SWAP), w.on_swap),
+                    s.declare_queryable(key(name, NEIGHBOURS), w.on_neighbours),
                     s.declare_subscriber(key(name, STATE), w.on_state),
                     s.declare_subscriber(key(name, OBSTACLES), w.on_obstacles),
                 ]
@@ -169,14 +172,15 @@ class Service:
             # query took the GIL just as the instance's worker woke for its solve (a second
             # wake-up on the reply path, 0.06-0.15 ms measured). Into a ring instead, with no
             # Python on Zenoh's thread, answered by answer_unknown (module docstring).
-            for suffix in (SOLVE, PROBLEM, SWAP):
+            for suffix in (SOLVE, PROBLEM, SWAP, NEIGHBOURS):
                 ring = zenoh.handlers.RingChannel(UNKNOWN_RING)
                 q = s.declare_queryable(f"{PREFIX}/*/{suffix}", ring)
                 self._global.append(q)
                 self._unknown.append(q)
             for name, w in self._wirings.items():
                 w.token = s.liveliness().declare_token(key(name, ALIVE))
-                inst.listen_neighbours(s)  # if its problem has neighbours (now or after a swap)
+                # if its problem has neighbours (now or after a swap)
+                self.instances[name].listen_neighbours(s)
         except BaseException:
             self.close()
             raise

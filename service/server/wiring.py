@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from pydantic import BaseModel
 
-from schemas.keys import ALIVE, ERROR, JSON, PLAN, PROBLEM, SOLVE, SWAP, key
+from schemas.keys import ALIVE, ERROR, JSON, NEIGHBOURS, PLAN, PROBLEM, SOLVE, SWAP, key
 from schemas.load import ProblemError
 from schemas.messages import ErrorReply, ObstacleUpdates, ProblemSwap, StateUpdate
 from service.errors import InputError
@@ -148,6 +148,25 @@ class Wiring:
 
     def on_swap(self, query: zenoh.Query) -> None:
         self._offer_control(SWAP, query)
+
+    def on_neighbours(self, query: zenoh.Query) -> None:
+        # answered here, not queued behind a swap's compile: it copies a few counters under
+        # the neighbourhood's lock, as cheap as an obstacle put's validation
+        try:
+            if self._too_large(query):
+                return
+            with query:
+                if _payload(query).strip():
+                    where = key(self.inst.name, NEIGHBOURS)
+                    err = InputError("invalid_request", f"a query on {where} only reads", None)
+                    reply_error(query, error_reply(err))
+                    return
+                report = encode(self.inst.neighbour_report())
+                query.reply(key(self.inst.name, NEIGHBOURS), report, encoding=JSON)
+        except Exception:
+            log.exception("neighbours callback")
+        finally:
+            self.service.answer_unknown()
 
     def _offer_control(self, kind: str, query: zenoh.Query) -> None:
         try:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clients import Client
 from schemas.keys import PLAN, key
 from schemas.load import load_problem
 from service.processes import endpoint, finish, free_port, python_cli
@@ -127,6 +128,16 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
                 p = vehicle.plant.position()
                 nearest = min(nearest, float(np.linalg.norm(p - np.array(ahead))))
         assert hood.rejected["non_finite"] >= 10, hood.rejected
+        # and a client anywhere on the network reads the same counts (graphmpc/@v1/a/neighbours)
+        with Client(here, timeout=10) as client:
+            report = client.get_neighbours(name_a)
+        assert report.listening and report.rejected == dict(hood.rejected)
+        assert report.accepted == hood.accepted and report.t == pytest.approx(
+            vehicle.sim_time - vehicle.period
+        )
+        (b_heard,) = report.neighbours
+        assert (b_heard.instance, b_heard.t_plan, b_heard.slot) == (name_b, 0.0, 0)
+        assert b_heard.stale and b_heard.alive  # 2.4 s old, beyond stale_after; still alive
         assert vehicle.failures == 0 and vehicle.solves_ok == 25  # it kept flying
         assert hood.plans()[name_b].t == 0.0  # the last good plan is what it avoids
         # Past stale_after the plan's disc grows at speed_bound (1.5 m/s) over the horizon, faster
@@ -145,9 +156,35 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
         assert name_b not in hood.plans()
         assert waited >= a.neighbours.drop_after - 0.2, waited  # type: ignore[union-attr]
         assert hood.windows(3.0, 0.1, 21) == [None] * a.neighbours.slots  # type: ignore[union-attr]
+        with Client(here, timeout=10) as client:
+            assert client.get_neighbours(name_a).neighbours == []  # dropped: not reported
     finally:
         svc_b.close()
         svc_a.close()
+
+
+def test_every_instance_of_one_service_hears_its_neighbours() -> None:
+    """Service.start made only its last instance listen (a loop variable of the loop before)."""
+    from schemas.load import parse_problem
+    from service.server import Service
+
+    tag = f"{os.getpid()}_{time.monotonic_ns() % 10**6}"
+    names = [f"fleet_rover_a_{tag}", f"fleet_rover_b_{tag}"]
+    texts = [Path(A).read_text(), Path(B).read_text()]
+    problems = [(n, parse_problem(t, f), t) for n, t, f in zip(names, texts, (A, B), strict=True)]
+    with Service(problems, listen=[endpoint(free_port())]) as svc:
+        hoods = [svc.instances[n].neighbours for n in names]
+        plan = {"t": 0.0, "status": "ok", "states": [{"pose": [0.0, 0.0, 0.0]}] * 21}
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            for n in names:
+                svc.session.put(key(n, PLAN), json.dumps(plan))  # type: ignore[union-attr]
+            pairs = zip(hoods, names[::-1], strict=True)
+            if all(h is not None and other in h.plans() for h, other in pairs):
+                break
+            time.sleep(0.05)
+        heard = [sorted(h.plans()) if h is not None else None for h in hoods]
+        assert heard == [[names[1]], [names[0]]], heard
 
 
 def test_a_neighbour_killed_mid_flight_is_dropped_and_the_rover_flies_on() -> None:

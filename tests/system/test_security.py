@@ -200,6 +200,9 @@ def test_a_viewer_reads_and_watches_but_cannot_solve_put_state_or_swap(certs, po
         viewer.wait_for("circle")
         assert viewer.instances() == ["circle"]
         assert viewer.get_problem("circle").yaml == YAML
+        # and whom it hears (a circle hears nobody): a viewer's read, through the ACL
+        report = viewer.get_neighbours("circle")
+        assert report.instance == "circle" and not report.listening and report.neighbours == []
         plans = []
         got = threading.Event()
         with viewer.subscribe_plan("circle", lambda p: (plans.append(p.seq), got.set())):
@@ -318,6 +321,7 @@ def test_the_python_example_of_docs_security_runs_as_written(certs, port, capsys
 def test_the_client_table_is_the_acl_the_service_enforces():
     # the client's early DeniedError and the service's ACL come from one table (ROLE_RIGHTS)
     assert allowed("viewer", "ingress", "query", "problem")
+    assert allowed("viewer", "ingress", "query", "neighbours")
     assert not allowed("viewer", "ingress", "query", "solve")
     assert allowed("planner", "ingress", "put", "state")
     assert not allowed("planner", "ingress", "query", "problem/swap")

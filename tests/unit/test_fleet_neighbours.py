@@ -129,6 +129,38 @@ def test_neighbourhood_counts_refusals_and_fills_nearest_slots_first() -> None:
     assert hood.plans()["rover_c"].t == 0.0
 
 
+def test_the_report_says_whom_it_hears_their_slots_and_the_refusals() -> None:
+    now = [100.0]
+    hood = Neighbourhood(SPEC, "rover_a", 2, clock=lambda: now[0])
+    hood.offer("rover_e", plan_json(0.0, [1.0, 1.0]))  # its ProblemInfo not read yet
+    for name in ("rover_b", "rover_c", "rover_d"):
+        hood.set_shape(name, SE2)
+        hood.alive(name, True)
+    hood.offer("rover_b", plan_json(0.0, [4.0, 4.0]))
+    hood.offer("rover_c", plan_json(0.2, [1.0, 1.0]))
+    hood.offer("rover_d", plan_json(0.2, [2.0, 2.0]))
+    hood.offer("rover_d", plan_json(0.3, [0.0, 9.0]))  # 90 m/s
+    hood.offer("rover_b", '{"t": 0.4')  # cut short
+    hood.alive("rover_d", False)
+    report = hood.report("rover_a")
+    assert report.listening and report.t is None and report.slots == 2  # nothing solved yet
+    assert all(n.slot is None and not n.stale for n in report.neighbours)
+    hood.windows(0.6, 0.1, 3, own_position=np.array([0.0, 0.0]))  # a solve at t = 0.6
+    report = hood.report("rover_a")
+    heard = {n.instance: n for n in report.neighbours}
+    assert list(heard) == ["rover_b", "rover_c", "rover_d", "rover_e"]
+    assert report.t == 0.6 and report.accepted == 3
+    assert report.rejected == {"implausible": 1, "malformed": 1}
+    # b is 0.6 s old (beyond stale_after) and 4 m away: no slot; c and d the nearest two
+    assert heard["rover_b"].stale and heard["rover_b"].slot is None
+    assert heard["rover_b"].t_plan == 0.0 and heard["rover_b"].alive
+    assert (heard["rover_c"].slot, heard["rover_d"].slot) == (0, 1)
+    assert not heard["rover_c"].stale and not heard["rover_d"].alive
+    assert heard["rover_e"].t_plan is None and heard["rover_e"].slot is None
+    # what a client parses is what was sent: the report round-trips its JSON Schema's model
+    assert type(report).model_validate_json(report.model_dump_json()) == report
+
+
 def test_unused_slots_are_none() -> None:
     hood = Neighbourhood(SPEC, "rover_a", 2)
     assert hood.windows(0.0, 0.1, 3) == [None, None]
