@@ -246,17 +246,18 @@ class CompiledProblem:
         """(cost, l1 defect) at the kernel's point, from one call of the generated measure
         kernel over its rows and controls: the cost 0.5 Σ‖r‖²_Σ over the weighed rows (the
         control rate's from the controls); the rows held exactly (the dynamics) are not a cost
-        but the defect, Σ|r| over them (the merit's penalty term; `defect` per step)."""
+        but the defect, Σ|r| over them (the merit's penalty term; `largest_defect` its max)."""
         k = self.program.measure_kernel
         k()
         return float(k.outputs[0][0, 0]), float(k.outputs[1][0, 0])
 
-    def defect(self) -> np.ndarray:
-        """Per step, the largest |row| of the rows held exactly (the dynamics defect in tangent
-        units) at the point the kernel was last evaluated at; empty without such rows."""
+    def largest_defect(self) -> float:
+        """The largest |row| held exactly (the dynamics defect in tangent units) over every step,
+        at the point the kernel was last evaluated at; NaN if any is, 0 without such rows."""
         if self.exact is None:
-            return np.zeros(0)
-        return np.max(np.abs(self.program.residual[self.exact, : self.steps]), axis=0)
+            return 0.0
+        rows = self.program.residual[self.exact, : self.steps]
+        return float(np.abs(rows).max()) if rows.size else 0.0
 
 
 def _diagonal(sigma: float | list[float], n: int) -> gtsam.noiseModel.Base:

@@ -50,5 +50,4 @@ class Merit:
 
     def defect(self) -> float:
         """The largest dynamics defect at the kernel's point (0 without exact rows)."""
-        d = self.compiled.defect()
-        return float(d.max()) if d.size else 0.0
+        return self.compiled.largest_defect()

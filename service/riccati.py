@@ -9,6 +9,8 @@ zeroes the x_0 prior's rows before `linearize` and gives them to `forward` at th
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from service.graph import CompiledProblem, HeldStep
@@ -41,6 +43,10 @@ class Riccati:
         fam = next(f for f in prog.families if f.kind == "initial")
         self._no_prior = (np.zeros((fam.rows, nx)), np.zeros(fam.rows))
         self.gains: list[np.ndarray] | None = None  # the last backward pass's outputs
+        # the forward pass reads the backward pass's outputs where it wrote them: (P0, q0) and
+        # (K, k, A, B, a) are its inputs 0-1 and 5-9 (copying them in was ~4 us a step)
+        gains = dict(zip((0, 1, 5, 6, 7, 8, 9), self.back.outputs, strict=True))
+        self.fwd.bind(inputs=gains)
 
     def linearize(self, prior: bool = True) -> None:
         """The linear system at the kernel's point (its rows and Jacobian blocks now); `prior`
@@ -84,17 +90,16 @@ class Riccati:
         kernel reads (the next forward pass overwrites it). RuntimeError if not finite."""
         f = self.fwd
         J, r = prior if prior is not None else self._no_prior
-        P0, q0, K, k, A, B, a = gains
-        f.inputs[0][...] = P0
-        f.inputs[1][...] = q0
+        if gains is not self.back.outputs:  # a prepared tick's saved gains
+            for dst, src in zip(self.back.outputs, gains, strict=True):
+                dst[...] = src
         f.inputs[2][...] = J
         f.inputs[3][:, 0] = r
         f.inputs[4][...] = damping
-        for i, g in enumerate((K, k, A, B, a), start=5):
-            f.inputs[i][...] = g
         f()
         DX, DU = f.outputs
-        if not (np.isfinite(DX).all() and np.isfinite(DU).all()):
+        # a NaN or inf anywhere makes the sum one (a finite step past 1e308 in sum is no step)
+        if not math.isfinite(DX.sum() + DU.sum()):
             raise RuntimeError("the Riccati recursion met a singular stage")
         return HeldStep(DX, DU, self._dims)
 

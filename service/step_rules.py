@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Literal
 import gtsam
 import numpy as np
 
-from service.graph import HeldStep
+from service.graph import HeldStep, Point
 
 if TYPE_CHECKING:
     from service.optimizer import Optimizer
@@ -75,7 +75,10 @@ class LineSearch:
         except RuntimeError as e:
             return Move("failed", message=solve_failure(e))
         previous, point = error, merit.at
-        base = opt.compiled.snapshot()
+        # the chain solver's iterate is a Point, the copy of the kernel's columns it was made
+        # from (never written after): the base of every trial as it is; gtsam's: copied now
+        base = (values.columns, values.controls) if isinstance(values, Point) else None
+        base = base or opt.compiled.snapshot()
         rejudge = False
         for j in range(LINE_SEARCH_STEPS):
             trial, error = opt.cost_step(values, base, delta)
