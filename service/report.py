@@ -167,11 +167,13 @@ class Reporter:
         message,
         detail: Detail = "full",
         catalogue_id: str = "",
+        reflown: str = "",
     ) -> tuple[Solution, tuple | None]:
         """The Solution of a solve at `values`, at `detail` (SolveRequest.detail: what a lower
         level leaves empty), and the plan's kernel columns and controls, copied (the next
         tick's warm start; None for a plan past float range). Every level judges the status
-        alike, and keeps in the Solution what `expand` needs for the full one."""
+        alike, and keeps in the Solution what `expand` needs for the full one. `reflown`: the
+        note of a plan flown again from its controls (service/flyable.py), "" for none."""
         p = self.problem
         prog = self.program
         norms = self.residuals(values)  # after this the kernel's buffers hold `values`
@@ -227,6 +229,11 @@ class Reporter:
                 note = "hard " + violations.describe(al.worst(), al.tolerance)
                 message = f"{message}; {note}" if message else note
                 status = "constraint_violation"
+        if reflown and status != "diverged":
+            # the optimiser's plan broke the model or the hard bounds: the one reported is its
+            # controls flown again (service/flyable.py), never an ok one
+            message = f"{message}; {reflown}" if message else reflown
+            status = "constraint_violation"
         # the multipliers move on with the next tick: their report is taken now, at any level
         constraints = self.multipliers.report() if self.multipliers else []
         rest = (self, plan, norms, context, constraints)

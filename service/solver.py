@@ -16,9 +16,10 @@ import numpy as np
 
 from schemas.messages import Detail, ObstacleUpdate, Solution
 from schemas.problem import Problem
-from service import parameters
+from service import parameters, violations
 from service.augmented_lagrangian import Multipliers
 from service.errors import InputError
+from service.flyable import refly
 from service.graph import CompiledProblem, Point, compile_problem
 from service.obstacles import ObstacleField
 from service.optimizer import Optimizer, Outcome
@@ -170,13 +171,31 @@ class Solver:
         """The report of an optimisation `run`, the warm start kept, the phases timed."""
         values, status, iterations, message = run.values, run.status, run.iterations, run.message
         report = time.perf_counter()
-        if self.multipliers:
-            # the next tick's multipliers and penalties, at the solution; the report reads the
-            # violations this measures
+        al = self.multipliers
+        if al:
+            # the next tick's multipliers and penalties, at the optimiser's solution; the report
+            # reads the violations this measures
             self.compiled.hold(values)
-            self.multipliers.update(self.program.residual)
+            al.update(self.program.residual)
+        reflown = ""
+        if status != "diverged":  # a plan off the model is flown again from its controls
+            worst = al.worst() if al else []
+            hard = "hard " + violations.describe(worst, al.tolerance) if worst else ""
+            values, reflown = refly(self.compiled, values, t, self._reporter.box, hard)
+            if reflown and al:  # the violations of the plan reported, under the new multipliers
+                self.compiled.hold(values)
+                al.measure(self.program.residual)
         sol, plan = self._reporter.solution(
-            values, status, iterations, t, context, start, message, detail, self.catalogue_id
+            values,
+            status,
+            iterations,
+            t,
+            context,
+            start,
+            message,
+            detail,
+            self.catalogue_id,
+            reflown,
         )
         # the report copied the kernel's columns at the solution: the next tick's warm start
         self._previous = None

@@ -341,6 +341,8 @@ class SolveTally:
                     # neighbour[0][3] = 0.2, ...": by the kind of its worst row
                     row = part.rsplit(": ", 1)[-1].split("[", 1)[0]
                     kind = ("hard " if part.startswith("hard") else "") + row
+                    if part.startswith("re-flown"):  # service/flyable.py; its reasons follow
+                        kind = "re-flown"
                     self.reasons[kind] = self.reasons.get(kind, 0) + 1
             if reply.dynamics_defect is not None and np.isfinite(reply.dynamics_defect):
                 self.max_defect = max(self.max_defect, float(reply.dynamics_defect))

@@ -16,6 +16,7 @@ from schemas.load import load_problem
 from schemas.problem import Problem
 from service.compiler import chain
 from service.solver import Solver
+from service.wire import parse_state
 from tests.conftest import PROBLEMS
 from tests.unit.test_factor_jacobians import pendulum, rigid_se3
 
@@ -169,12 +170,21 @@ def test_a_converged_plan_holds_the_model(name: str) -> None:
 
 
 def test_a_defect_beyond_the_tolerance_is_never_ok(circle: Problem) -> None:
-    # no constraint iterations: the tick's two steps leave what they leave
+    # no constraint iterations: the tick's two steps leave what they leave (~1e-6)
     tight = _with_solver(circle, dynamics_tolerance=1e-14, constraint_iterations=0)
-    sol = Solver(tight).solve(circle.initial_state, 0.0)
+    solver = Solver(tight)
+    sol = solver.solve(circle.initial_state, 0.0)
     assert sol.status == "constraint_violation"
-    assert f"dynamics[{sol.dynamics_defect_step}] defect" in sol.message
-    assert sol.dynamics_defect > 1e-14
+    assert "dynamics[" in sol.message and "re-flown from x_0" in sol.message, sol.message
+    # the plan reported is its controls flown from x_0 through the model: on it to rounding
+    assert sol.dynamics_defect is not None and sol.dynamics_defect <= 1e-14
+    x = parse_state(circle, sol.states[0])
+    for k, u in enumerate(sol.controls):
+        flat = np.concatenate([np.asarray(u[c], float) for c in circle.controls])
+        x = solver.program.step(x, flat, k * circle.horizon.dt)
+        want = parse_state(circle, sol.states[k + 1])
+        for c, m in solver.manifolds.items():
+            assert np.max(np.abs(m.local(want[c], x[c]))) <= 1e-12
     plain = Solver(circle).solve(circle.initial_state, 0.0)
     assert plain.status == "ok" and plain.dynamics_defect <= circle.solver.dynamics_tolerance
 
