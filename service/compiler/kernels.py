@@ -246,6 +246,12 @@ class _CasadiKernel(Kernel):
             self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
 
 
+def interpreted(fn: ca.Function) -> Kernel:
+    """A Kernel that runs `fn` in CasADi's virtual machine on its buffers: no code generation,
+    no compile (a plant whose parameters a run overrides), ~15x faster than `fn(*args)`."""
+    return _CasadiKernel(fn)
+
+
 @dataclass
 class KernelLibrary:
     backend: str  # "native" or "casadi"

@@ -14,7 +14,6 @@ that old. A neighbour whose liveliness token is gone for `drop_after` (wall cloc
 from __future__ import annotations
 
 import fnmatch
-import json
 import logging
 import math
 import threading
@@ -24,9 +23,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ValidationError
 
 from schemas import manifolds
-from schemas.fleet import Neighbours, wire_translation
+from schemas.fleet import Neighbours, PlanView, wire_translation
 from schemas.messages import USABLE_STATUSES, NeighbourHeard, NeighbourReport
 from schemas.problem import Problem
 
@@ -83,33 +83,26 @@ def read_plan(instance: str, payload: bytes | str, shape: Shape, d: int) -> Neig
     if len(payload) > MAX_PLAN_BYTES:
         raise BadPlanError("malformed", f"plan of {len(payload)} bytes > {MAX_PLAN_BYTES}")
     try:
-        msg = json.loads(payload)  # Python's json reads NaN/Infinity: counted as non_finite
-    except (ValueError, RecursionError) as e:
-        raise BadPlanError("malformed", f"not JSON: {e}") from None
-    if not isinstance(msg, dict):
-        raise BadPlanError("malformed", "a plan is a JSON object")
-    cid = msg.get("catalogue_id")
-    if shape.catalogue_id and isinstance(cid, str) and cid and cid != shape.catalogue_id:
+        msg = PlanView.model_validate_json(payload)
+    except ValidationError as e:
+        first = e.errors()[0]
+        where = ".".join(str(x) for x in first["loc"]) or "plan"
+        raise BadPlanError("malformed", f"{where}: {first['msg']}") from None
+    cid, t, states, status = msg.catalogue_id, msg.t, msg.states, msg.status
+    if shape.catalogue_id and cid and cid != shape.catalogue_id:
         # the neighbour swapped its problem: its position component or dt may have changed
         raise BadPlanError("other_problem", f"catalogue_id {cid[:12]}: not the problem known")
-    t, states, status = msg.get("t"), msg.get("states"), msg.get("status")
-    if not isinstance(t, int | float) or isinstance(t, bool):
-        raise BadPlanError("malformed", "t: a number is needed")
     if not math.isfinite(t):
         raise BadPlanError("non_finite", "t is not finite")
     if status not in USABLE_STATUSES:
         raise BadPlanError("unusable", f"status {status!r}: not a plan to fly")
-    if not isinstance(states, list) or not 2 <= len(states) <= MAX_PLAN_STATES:
+    if not 2 <= len(states) <= MAX_PLAN_STATES:
         raise BadPlanError("malformed", f"states: 2 to {MAX_PLAN_STATES} states are needed")
     n = manifolds.wire_size(shape.manifold)
     rows = []
     for k, st in enumerate(states):
-        value = st.get(shape.component) if isinstance(st, dict) else None
-        if (
-            not isinstance(value, list)
-            or len(value) != n
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
-        ):
+        value = st.get(shape.component)
+        if value is None or len(value) != n:
             raise BadPlanError(
                 "malformed", f"states[{k}].{shape.component}: {n} numbers ({shape.manifold})"
             )
@@ -141,6 +134,19 @@ def check_plausible(plan: NeighbourPlan, now: float, spec: Neighbours) -> None:
             f"{speed[k]:.2f} m/s between states {k} and {k + 1} > speed_bound "
             f"{spec.speed_bound:g} m/s",
         )
+
+
+def _position_at(plan: NeighbourPlan, t: float) -> np.ndarray:
+    """The plan's position at t, as `window` puts it at its first point (linear between the
+    plan's states, held before its first and after its last)."""
+    times, pts = plan.times, plan.positions
+    j = int(np.searchsorted(times, t, side="right")) - 1
+    if j < 0:
+        return pts[0]
+    if j >= len(times) - 1:
+        return pts[-1]
+    w = (t - times[j]) / (times[j + 1] - times[j])
+    return pts[j] + w * (pts[j + 1] - pts[j])
 
 
 def window(plan: NeighbourPlan, t: float, dt: float, count: int, spec: Neighbours) -> Window:
@@ -327,15 +333,19 @@ class Neighbourhood:
         for name, plan in self.plans().items():
             if plan.t > t + FUTURE_SLACK_S:
                 continue
-            found.append((name, window(plan, t, dt, count, self.spec)))
+            found.append((name, plan))
             self.ages.append(t - plan.t)
             if self._first_use.get(name) != plan.t:  # a plan's first solve: the latency's end
                 self._first_use[name] = plan.t
                 self.used.append((name, plan.t, self.clock()))
         if own_position is not None:
+            # nearest first, by where each plan puts its vehicle at t (the window's first
+            # point); only the slots' windows are made (16 rovers: 3 of 15 neighbours each)
             p = np.asarray(own_position, dtype=float)[: self.d]
-            found.sort(key=lambda nw: float(np.linalg.norm(nw[1][0][0] - p)))
-        nearest = dict(found[: self.spec.slots])
+            at = {name: _position_at(plan, t) for name, plan in found}
+            found.sort(key=lambda np_: float(np.linalg.norm(at[np_[0]] - p)))
+        spec = self.spec
+        nearest = {n: window(plan, t, dt, count, spec) for n, plan in found[: spec.slots]}
         before = self.occupants
         after: list[str | None] = [n if n in nearest else None for n in before]
         for name in nearest:

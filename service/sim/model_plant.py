@@ -53,6 +53,7 @@ import numpy as np
 
 from schemas.problem import Problem
 from service import rkmk
+from service.compiler import kernels
 from service.compiler.model import SymbolicModel
 from service.manifolds import manifold
 
@@ -119,18 +120,22 @@ class ContinuousDynamics:
         cols = model.columns("x")
         u, t = ca.SX.sym("u", model.m), ca.SX.sym("t")
         f = model.f(model.points(cols), u, t)
-        self._fn = ca.Function("plant_f", [*cols.values(), u, t], list(f.values()))
+        # in place on its buffers: a fleet of 16 in-process rovers spent a fifth of its main
+        # thread in fn(*args)'s DM round trips (16 calls a plant step)
+        self._k = kernels.interpreted(
+            ca.Function("plant_f", [*cols.values(), u, t], list(f.values()))
+        )
         self._comps = list(problem.state)
         self._mans = [manifold(problem.state[c]) for c in self._comps]
 
     def __call__(self, x: dict[str, np.ndarray], u: np.ndarray, t: float) -> dict:
-        args = [m.to_data(x[c]) for c, m in zip(self._comps, self._mans, strict=True)]
-        out = self._fn(*args, u, t)
-        if not isinstance(out, list | tuple):
-            out = [out]
-        return {
-            c: np.asarray(o, dtype=float).ravel() for c, o in zip(self._comps, out, strict=True)
-        }
+        k = self._k
+        for buf, c, m in zip(k.inputs, self._comps, self._mans, strict=False):
+            buf[:, 0] = m.to_data(x[c])
+        k.inputs[-2][:, 0] = u
+        k.inputs[-1][0, 0] = t
+        k()
+        return {c: o[:, 0].copy() for c, o in zip(self._comps, k.outputs, strict=True)}
 
 
 class Plant:

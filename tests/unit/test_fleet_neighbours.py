@@ -13,6 +13,7 @@ from service.fleet.neighbours import (
     BadPlanError,
     Neighbourhood,
     Shape,
+    _position_at,
     check_plausible,
     read_plan,
     window,
@@ -159,6 +160,14 @@ def test_the_report_says_whom_it_hears_their_slots_and_the_refusals() -> None:
     assert heard["rover_e"].t_plan is None and heard["rover_e"].slot is None
     # what a client parses is what was sent: the report round-trips its JSON Schema's model
     assert type(report).model_validate_json(report.model_dump_json()) == report
+
+
+def test_the_slots_order_reads_where_each_window_starts() -> None:
+    # windows() sorts by _position_at and makes only the nearest slots' windows
+    plan = read_plan("rover_b", plan_json(0.3, [0.0, 0.4, 1.1, 1.3], y=0.5), SE2, 2)
+    for t in (0.0, 0.3, 0.35, 0.41, 0.5, 0.6, 1.0):
+        first = window(plan, t, 0.1, 3, SPEC)[0][0]
+        np.testing.assert_allclose(_position_at(plan, t), first, rtol=0, atol=1e-15)
 
 
 def test_unused_slots_are_none() -> None:
