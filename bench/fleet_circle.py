@@ -2,6 +2,7 @@
 of any size from the 4-rover scenario's problem (docs/fleet.md), flown by `graphmpc run`.
 
     python -m bench.fleet_circle --vehicles 16 --radius 5 --duration 20 [--no-neighbours]
+        [--processes 2]
 
 Each rover is problems/fleet/rover_a.yaml with its own name, line and start, so all of them
 share one kernel (the reference and the initial state are parameters, not code). The problem
@@ -65,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=20.0, help="simulated s")
     p.add_argument("--speed", type=float, default=1.0, help="simulated s per wall s")
     p.add_argument("--routers", type=int, default=0)
+    p.add_argument("--processes", type=int, default=1, help="worker processes (real time)")
     p.add_argument("--slots", type=int, help="neighbour slots (default the template's, 3)")
     p.add_argument("--no-neighbours", action="store_true")
     hard = p.add_mutually_exclusive_group()
@@ -85,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = Path(tmp) / "summary.json"
         cmd = [*python_cli(), "run", *files, "--no-dashboard", "--duration", str(args.duration)]
         cmd += ["--speed", str(args.speed), "--routers", str(args.routers)]
+        cmd += ["--processes", str(args.processes)]
         cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
         if args.no_neighbours:
             cmd.append("--no-neighbours")

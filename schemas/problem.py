@@ -255,7 +255,8 @@ class Solver(Strict):
         gt=0.0,
         description="largest dynamics defect |x_{k+1} ⊟ step(x_k, u_k)| (tangent units: rad, m, "
         "m/s) of a plan with the model held exactly (dynamics without soft: true); beyond it "
-        "the status is constraint_violation",
+        "the status is constraint_violation and the plan reported is its controls flown again "
+        "from x_0 through the model",
     )
     # augmented Lagrangian of the `hard: true` factors (docs/constraints.md)
     constraint_tolerance: float = Field(

@@ -92,6 +92,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="N `graphmpc router` processes joined to each other (machines), the vehicles' "
         "services their clients in turn (default 0: the services a mesh of peers)",
     )
+    fleet.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        metavar="K",
+        help="spread the in-process vehicles over K worker processes (real time; their services "
+        "clients of the run's router, or of --routers N in turn): a process is one core's worth "
+        "of vehicles, where one process ticks them all on one (default 1)",
+    )
     one = p.add_argument_group("one vehicle of a fleet of processes (what --mavlink starts)")
     one.add_argument(
         "--connect",
@@ -112,6 +121,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="fly together with other runs: once the simulator and service are up, write "
         "PATH.<instance>.ready, then wait until PATH exists before the bridge starts",
+    )
+    one.add_argument(
+        "--join",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="(a worker of --processes) the vehicles' services are clients of these routers, "
+        "vehicle i of router i mod N",
+    )
+    one.add_argument(
+        "--traces",
+        metavar="DIR",
+        help="(a worker of --processes) write each vehicle's trace to DIR/<instance>.trace, as "
+        "--trace does for one",
     )
     one.add_argument(
         "--trace",
@@ -179,14 +202,16 @@ def main(args: argparse.Namespace) -> int:
     from service.sim.model_plant import parse_parameter
 
     files = [args.file] if isinstance(args.file, str) else list(args.file)
-    if len(files) > 1:
+    if len(files) > 1 or args.traces:
         from service.fleet.run import fly_fleet
 
         return fly_fleet(args, files)
     fleet_only = ("summary", None), ("speed", 1.0), ("routers", 0), ("mavlink", False)
+    fleet_only += (("processes", 1), ("join", []))
     if any(getattr(args, k, v) != v for k, v in fleet_only):
-        print("graphmpc run: --speed, --summary, --routers and --mavlink are for a fleet "
-              "(several files; one flies over MAVLink as it can)", file=sys.stderr)  # fmt: skip
+        print("graphmpc run: --speed, --summary, --routers, --processes, --join and --mavlink are "
+              "for a fleet (several files; one flies over MAVLink as it can)",
+              file=sys.stderr)  # fmt: skip
         return 2
     args.file = files[0]
     # Warnings (failsafes) go to stderr; the status line owns stdout.

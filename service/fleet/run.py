@@ -171,6 +171,17 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
         return 2
     scheme = "tls" if args.secure else "tcp"
     first = args.listen or DEFAULT_ENDPOINT.replace("tcp/", f"{scheme}/", 1)
+    worker = args.traces is not None  # one of --processes' workers: its vehicles, traced
+    if args.processes != 1 and not worker:
+        from service.fleet.processes import fly_workers, refusal
+
+        if why := refusal(len(problems), args.processes, speed, args.mavlink):
+            print(f"graphmpc run: {why}", file=sys.stderr)
+            return 2
+        return fly_workers(args, files, [p for _, p, _ in problems], rate, first)
+    if worker and not args.join:
+        print("graphmpc run: --traces (a worker of --processes) needs --join", file=sys.stderr)
+        return 2
     if args.mavlink:
         from service.fleet.mavlink import fly_processes, refusal
 
@@ -184,7 +195,9 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
     routers: list[Any] = []
     dash = None
     try:
-        routes = _start_routers(args.routers, first, scheme, args.secure, routers)
+        routes = list(args.join) or _start_routers(
+            args.routers, first, scheme, args.secure, routers
+        )
         endpoints: list[str] = []
         for i, (name, problem, text) in enumerate(problems):
             # without routers: a full mesh of peers; with them: vehicle i a client of router
@@ -225,15 +238,24 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
         goals = [goal_of(p) for _, p, _ in problems]
         hear = "hearing each other" if not args.no_neighbours else "NOT hearing each other"
         where = f"{args.routers} routers, the first" if args.routers else "first service"
+        traces = {}  # a worker's: each vehicle's record for the fleet (service/fleet/trace.py)
         for (name, problem, _), svc in zip(problems, services, strict=True):
             inst = svc.instances[name]
+            solve, publish = inst.claim("sim"), svc.publisher(name)
+            if worker:
+                from service.fleet.trace import Trace
+
+                trace = traces[name] = Trace(Path(args.traces) / f"{name}.trace", problem)
+                solve, publish = trace.counting(solve), trace.publishing(publish, name)
+            else:
+                solve, publish = solves[name].counting(solve), _timed(publish, name, sent)
             vehicles.append(
                 InProcessVehicle(
                     problem,
-                    solves[name].counting(inst.claim("sim")),
+                    solve,
                     instance=name,
                     rate_hz=rate,
-                    publish=_timed(svc.publisher(name), name, sent),
+                    publish=publish,
                     plan_of=inst.plan,
                     wind=args.wind,
                     noise_std=args.noise,
@@ -259,9 +281,34 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             ]
         )
         delivered = _delivered([(h, n) for h, n in hoods_of if h is not None], names, sent)
+        origin = None
+        if worker:
+            delivered = _always  # real time: a round never waits beyond its period anyway
+            if args.start_file:
+                origin = _started_at(args.start_file, names, stop)
+                if origin is None:
+                    print(f"graphmpc run: {args.start_file} did not appear", file=sys.stderr)
+                    return 1
         code = _fly(
-            vehicles, record, goals, rate, speed, args.duration, stop, StatusLine, delivered
+            vehicles,
+            record,
+            goals,
+            rate,
+            speed,
+            args.duration,
+            stop,
+            StatusLine,
+            delivered,
+            origin,
+            traces,
         )
+        if worker:
+            for v, svc in zip(vehicles, services, strict=True):
+                extra = {"late_rounds": record.late, "wall_s": record.wall_s}
+                hood = svc.instances[v.instance].neighbours
+                traces[v.instance].failsafe_periods = v.failures
+                traces[v.instance].finish({"clipped": v.plant.clipped}, hood, extra)
+            return code
         hoods = {}
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
@@ -450,7 +497,29 @@ def _delivered(hoods: list, names: list[str], sent: dict) -> Callable[[float], b
     return check
 
 
-def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line, delivered) -> int:  # noqa: ANN001
+def _always(t: float) -> bool:
+    return True
+
+
+def _started_at(path: str, names: list[str], stop) -> float | None:  # noqa: ANN001
+    """A worker's start: PATH.<name>.ready for each of its vehicles, then wait until PATH
+    exists; it holds the fleet's time 0 on CLOCK_MONOTONIC (one clock on one machine), which
+    every worker's rounds are then aligned on. None: it did not come in time (or `stop`)."""
+    from service.commands.run import START_WAIT_S
+
+    for name in names:
+        Path(f"{path}.{name}.ready").touch()
+    end = time.monotonic() + START_WAIT_S
+    while not Path(path).exists():
+        if stop.wait(0.005) or time.monotonic() > end:
+            return None
+    return float(Path(path).read_text())
+
+
+def _fly(  # noqa: ANN001
+    vehicles, record, goals, rate, speed, duration, stop, status_line, delivered,
+    origin: float | None = None, traces: dict | None = None,
+) -> int:  # fmt: skip
     """Tick every vehicle each period (of simulated time, `speed` times faster than the wall)
     until `duration` simulated seconds or Ctrl-C; a round that overruns its period slows the
     simulation (counted late), as the in-process vehicle does alone. Faster than real time, a
@@ -458,11 +527,16 @@ def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line, deli
     of the round has reached its neighbours (`delivered`): so `--speed` does not multiply the
     network's delay in simulated time (a 100 ms stall of Zenoh under load is 0.6 s at 6x, and
     a plan that old misleads: measured 0.562 m against 0.72-0.76 m). At real time the round
-    never waits beyond its period either way; rounds not delivered in time are counted."""
+    never waits beyond its period either way; rounds not delivered in time are counted.
+    `origin`: the fleet's time 0 on CLOCK_MONOTONIC (a worker of --processes waits for it, so
+    every worker's round k starts at origin + k periods); `traces`: each vehicle's, sampled
+    every round."""
     period = 1.0 / rate
     wall = period / speed
     line = status_line(sys.stdout)
-    start = time.monotonic()
+    if origin is not None and origin > time.monotonic():
+        stop.wait(origin - time.monotonic())
+    start = time.monotonic() if origin is None else origin
     next_t = start
     try:
         while not stop.is_set():
@@ -483,6 +557,9 @@ def _fly(vehicles, record, goals, rate, speed, duration, stop, status_line, deli
                     p = v.plant.position()
                 positions.append(None if p is None else np.asarray(p, dtype=float))
             record.observe(vehicles[0].sim_time, positions, goals)
+            for v, p in zip(vehicles, positions, strict=True):
+                if traces and p is not None:
+                    traces[v.instance].sample(v.sim_time, {"p": p}, v.status)
             record.wall_s = time.monotonic() - start
             line.show(_status(vehicles, record), {"mode": "FLEET"}, time.monotonic() - start)
             if duration is not None and vehicles[0].sim_time >= duration - 1e-9:

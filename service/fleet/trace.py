@@ -54,8 +54,9 @@ class Trace:
         if status.state == "failsafe":
             self.failsafe_periods += 1
 
-    def finish(self, snapshot: dict, hood: Any) -> None:
-        """Write the samples and the counts (by an atomic rename: a reader sees all or none)."""
+    def finish(self, snapshot: dict, hood: Any, extra: dict | None = None) -> None:
+        """Write the samples and the counts, with `extra` ones (by an atomic rename: a reader
+        sees all or none)."""
         counts = {
             "solves": self.tally.summary(),
             "solve_ms": self.solve_ms,
@@ -65,6 +66,7 @@ class Trace:
             "sent": [[name, t, at] for (name, t), at in self.sent.items()],
             "heard": [] if hood is None else [list(e) for e in hood.heard],
             "used": [] if hood is None else [list(e) for e in hood.used],
+            **(extra or {}),
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
         with open(tmp, "w") as f:

@@ -54,6 +54,43 @@ def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) ->
     assert all(v["accepted"] == 0 for v in without["neighbours"].values())
 
 
+def test_a_fleet_over_two_worker_processes_hears_across_them(tmp_path: Path) -> None:
+    """--processes 2: rover a in one worker, b in the other, both clients of the run's router;
+    4 s of real time (before they meet at ~6.2 s): each hears the other's plans across the
+    processes, the workers' rounds share one time 0, and the run is measured from their traces."""
+    summary = tmp_path / "fleet.json"
+    cmd = [*python_cli(), "run", A, B, "--duration", "4", "--processes", "2", "--no-dashboard"]
+    cmd += ["--listen", endpoint(free_port()), "--summary", str(summary)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    code, out, err = finish(proc, 90)
+    assert code == 0, err[-3000:]
+    assert "over 2 processes" in out and "fleet stopped at t = 4.0 s" in out, out
+    got = json.loads(summary.read_text())
+    assert got["ticks"] >= 39 and got["vehicles"] == ["fleet_rover_a", "fleet_rover_b"]
+    for name in got["vehicles"]:
+        heard = got["neighbours"][name]
+        assert heard["accepted"] >= 30 and heard["rejected"] == {}, heard  # the other's plans
+        # on one machine's clock across the processes: put to acceptance, then to first use
+        assert heard["delivery_ms_median"] is not None and heard["delivery_ms_median"] < 100
+        assert heard["publish_to_use_ms_median"] is not None
+        assert heard["plan_age_s_max"] <= 0.2 + 1e-9  # the workers' plan times agree
+        assert got["solves"][name]["status"].get("ok", 0) >= 35
+    assert got["failsafes"] == {"fleet_rover_a": 0, "fleet_rover_b": 0}
+    # apart at the start (6 m diagonal), closing as the lines say: the positions were joined
+    assert 1.0 < got["min_distance_m"] < 8.5
+
+
+def test_processes_are_refused_where_they_cannot_run() -> None:
+    from service.fleet.processes import refusal
+
+    assert "--speed must be 1" in refusal(4, 2, 6.0, False)
+    assert "2 to the number of vehicles (4)" in refusal(4, 5, 1.0, False)
+    assert "--mavlink" in refusal(4, 2, 1.0, True)
+    assert refusal(4, 2, 1.0, False) is None
+
+
 # slow: 6.4-8.5 s alone but 9.6-10.8 s beside another test (four services, 120 rounds of four
 # solves); the fast variant with hard barriers is the two-rover swap above
 @pytest.mark.slow
