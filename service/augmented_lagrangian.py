@@ -72,6 +72,8 @@ class _Rows:
     last: np.ndarray  # the violation at the last update
     violation: np.ndarray  # at the last measure
     grown: np.ndarray  # its ρ grew since the last shift (or reset): at most once a tick
+    raw: np.ndarray  # the row / s at the last measure (max(g + μ, 0), or g + μ)
+    mu_of: np.ndarray  # μ as write() last put it into `mu` (the kernel's parameters)
 
 
 class Multipliers:
@@ -93,14 +95,30 @@ class Multipliers:
             if fam.exact:
                 at = program.offsets[i]
                 self._exact = (slice(at, at + fam.rows), slice(fam.steps.start, fam.steps.stop))
-        for i, fam in enumerate(program.families):
-            if not fam.hard:
-                continue
+        hard = [(i, fam) for i, fam in enumerate(program.families) if fam.hard]
+        # Every family's state lives in one flat array per quantity, each family's a view of
+        # its segment: the update's elementwise algebra runs once over all of them (numpy's
+        # per-call cost on these small arrays was the update: 131 us for a rover's two
+        # families, a third of a fleet worker's time), the per-family code reads the views.
+        total = sum(fam.rows * len(fam.steps) for _, fam in hard)
+        flat = {k: np.zeros(total) for k in ("lam", "s", "last", "violation", "raw", "mu")}
+        flat["grown"] = np.zeros(total, dtype=bool)
+        self._sigma2, self._s0 = np.zeros(total), np.zeros(total)  # σ², s0 per element
+        self._inequality = np.zeros(total, dtype=bool)
+        at = 0
+        for i, fam in hard:
             buf = program.params[i]
             assert buf is not None  # a hard family has at least its μ and s
             n = fam.rows
             shape = (n, len(fam.steps))
+            seg = slice(at, at + n * len(fam.steps))
+            at = seg.stop
+            view = {k: a[seg].reshape(shape) for k, a in flat.items()}
             sigma = 1.0 / np.diag(np.asarray(fam.whiten, dtype=float))
+            s0 = sigma[:, None] * math.sqrt(initial_penalty(cfg))
+            self._sigma2[seg] = np.broadcast_to(sigma[:, None] ** 2, shape).ravel()
+            self._s0[seg] = np.broadcast_to(s0, shape).ravel()
+            self._inequality[seg] = not fam.equality
             self.families.append(
                 _Rows(
                     kind=fam.kind,
@@ -112,14 +130,17 @@ class Multipliers:
                     mu=buf[fam.layout["al.mu"]],
                     scale=buf[fam.layout["al.scale"]],
                     names=list(fam.names),
-                    lam=np.zeros(shape),
-                    s=np.ones(shape),
-                    s0=sigma[:, None] * math.sqrt(initial_penalty(cfg)),
-                    last=np.full(shape, np.inf),
-                    violation=np.zeros(shape),
-                    grown=np.zeros(shape, dtype=bool),
+                    lam=view["lam"],
+                    s=view["s"],
+                    s0=s0,
+                    last=view["last"],
+                    violation=view["violation"],
+                    grown=view["grown"],
+                    raw=view["raw"],
+                    mu_of=view["mu"],
                 )
             )
+        self._flat = flat
         # per family, per name template: the step names and their all-zero reports, made once
         self._idle = []
         for f in self.families:
@@ -190,54 +211,62 @@ class Multipliers:
 
     def write(self) -> None:
         """μ = λ/ρ = λ σ² / s² and s into the kernel's parameter buffers."""
+        if not self.families:
+            return
+        F = self._flat
+        np.divide(F["lam"] * self._sigma2, np.square(F["s"]), out=F["mu"])
         for f in self.families:
             f.scale[...] = f.s
-            f.mu[...] = f.lam * (f.sigma**2) / (f.s**2)
+            f.mu[...] = f.mu_of
 
     # ---------------------------------------------------------------- between iterations
     def measure(self, residual: np.ndarray) -> float:
         """Each row's violation at the point the kernel's `residual` (whitened stage rows) was
         evaluated at, with the μ and s now in its parameters; returns the largest."""
-        top = 0.0
+        if not self.families:
+            return 0.0
         for f in self.families:
-            raw = residual[f.rows, f.steps] * f.sigma / f.scale
-            g = raw - f.mu
-            v = np.abs(g) if f.equality else np.where(raw > 0.0, np.maximum(g, 0.0), 0.0)
-            v = np.where(np.isfinite(v), v, np.inf)
-            f.violation[...] = v
-            if v.size:
-                top = max(top, float(np.max(v)))
-        return top
+            np.multiply(residual[f.rows, f.steps], f.sigma, out=f.raw)
+            np.divide(f.raw, f.scale, out=f.raw)
+        F = self._flat
+        raw = F["raw"]
+        g = raw - F["mu"]
+        v = np.where(self._inequality, np.where(raw > 0.0, np.maximum(g, 0.0), 0.0), np.abs(g))
+        v[~np.isfinite(v)] = np.inf
+        F["violation"][...] = v
+        return float(np.max(v)) if v.size else 0.0
 
     def update(self, residual: np.ndarray) -> float:
         """The multiplier and penalty update at the kernel's current point (see the module
         docstring); writes the new μ and s. Returns the largest violation before the update."""
         top = self.measure(residual)
+        if not self.families:
+            return top
         cfg = self.cfg
         settled = self._on_model(residual)
-        for f in self.families:
-            raw = residual[f.rows, f.steps] * f.sigma / f.scale
-            rho = f.s**2 / f.sigma**2
-            lam = rho * raw  # = max(0, λ + ρ g), or λ + ρ g for an equality
-            ok = np.isfinite(lam)
-            v = f.violation
-            # the first-order estimate only where it is one: a row beyond the window keeps its λ
-            keep = v > self.window
-            f.lam[...] = np.where(ok, np.where(keep, f.lam, lam), 0.0)
-            grow = (v > self.tolerance) & (v > cfg.penalty_shrink * f.last)
-            # beyond the window and off the model, at most once a tick: a plan far from
-            # converged (a cold swing-up: 21 iterations, a violation that jumps about) would
-            # otherwise take ρ to its cap within one tick, and the next steps off the model.
-            # On the model, a row held beyond the window by ρ alone (λ kept) needs ρ to grow
-            # until it is within it, iteration by iteration in converge mode.
-            far = keep & (not settled)
-            grow &= ~(far & f.grown)
-            f.grown |= grow & far
-            f.s[...] = np.where(grow, np.minimum(f.s * self._growth, self._cap * f.s0), f.s)
-            if not f.equality:  # inactive, λ = 0: the penalty relaxes slowly back towards ρ_0
-                f.s[...] = np.where(raw <= 0.0, np.maximum(f.s * self._decay, f.s0), f.s)
-            f.s[...] = np.where(ok, f.s, f.s0)
-            f.last[...] = v
+        F = self._flat
+        raw, s, s0, v = F["raw"], F["s"], self._s0, F["violation"]
+        rho = np.square(s) / self._sigma2
+        lam = rho * raw  # = max(0, λ + ρ g), or λ + ρ g for an equality
+        ok = np.isfinite(lam)
+        # the first-order estimate only where it is one: a row beyond the window keeps its λ
+        keep = v > self.window
+        F["lam"][...] = np.where(ok, np.where(keep, F["lam"], lam), 0.0)
+        grow = (v > self.tolerance) & (v > cfg.penalty_shrink * F["last"])
+        # beyond the window and off the model, at most once a tick: a plan far from converged
+        # (a cold swing-up: 21 iterations, a violation that jumps about) would otherwise take ρ
+        # to its cap within one tick, and the next steps off the model. On the model, a row
+        # held beyond the window by ρ alone (λ kept) needs ρ to grow until it is within it,
+        # iteration by iteration in converge mode.
+        if not settled:
+            grow &= ~(keep & F["grown"])
+            F["grown"] |= grow & keep
+        s[...] = np.where(grow, np.minimum(s * self._growth, self._cap * s0), s)
+        # an inequality's inactive row (λ = 0): its penalty relaxes slowly back towards ρ_0
+        relax = self._inequality & (raw <= 0.0)
+        s[...] = np.where(relax, np.maximum(s * self._decay, s0), s)
+        s[~ok] = s0[~ok]
+        F["last"][...] = v
         self.write()
         return top
 
