@@ -140,7 +140,7 @@ def _position_at(plan: NeighbourPlan, t: float) -> np.ndarray:
     """The plan's position at t, as `window` puts it at its first point (linear between the
     plan's states, held before its first and after its last)."""
     times, pts = plan.times, plan.positions
-    j = int(np.searchsorted(times, t, side="right")) - 1
+    j = int(times.searchsorted(t, side="right")) - 1
     if j < 0:
         return pts[0]
     if j >= len(times) - 1:
@@ -343,7 +343,7 @@ class Neighbourhood:
             # point); only the slots' windows are made (16 rovers: 3 of 15 neighbours each)
             p = np.asarray(own_position, dtype=float)[: self.d]
             at = {name: _position_at(plan, t) for name, plan in found}
-            found.sort(key=lambda np_: float(np.linalg.norm(at[np_[0]] - p)))
+            found.sort(key=lambda np_: math.dist(at[np_[0]], p))
         spec = self.spec
         nearest = {n: window(plan, t, dt, count, spec) for n, plan in found[: spec.slots]}
         before = self.occupants
