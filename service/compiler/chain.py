@@ -254,12 +254,14 @@ class ChainBuilder:
         ins = [Rm, *Jm.values(), U, lam, prior, rate_w]  # the order Riccati's indices name
         out = [ca.Function(f"{self.prefix}_chain_back", ins, outs)]
         # forward: δx_0 from V_0 (plus the prior's rows given apart), then the laws rolled out
-        S = self.S
-        P0, q0 = S.sym("P0", nx, nx), S.sym("q0", nx)
+        # δx_0 from one dense SPD system, by CasADi's generated LDLᵀ loop: expanded to scalar
+        # code (SX) it was a seventh of circle's C (82 kB of 570) and of gcc's cold -O0 build,
+        # for one small solve per iteration
+        P0, q0 = ca.MX.sym("P0", nx, nx), ca.MX.sym("q0", nx)
         fam = p.families[self.initial]
-        Jp, rp, lam = S.sym("Jp", fam.rows, nx), S.sym("rp", fam.rows), S.sym("lam")
-        H0 = P0 + ca.mtimes(Jp.T, Jp) + lam * S.eye(nx)
-        dx0 = -self._solve(0.5 * (H0 + H0.T), q0 + ca.mtimes(Jp.T, rp))
+        Jp, rp, lam = ca.MX.sym("Jp", fam.rows, nx), ca.MX.sym("rp", fam.rows), ca.MX.sym("lam")
+        H0 = P0 + ca.mtimes(Jp.T, Jp) + lam * ca.DM.eye(nx)
+        dx0 = -ca.solve(0.5 * (H0 + H0.T), q0 + ca.mtimes(Jp.T, rp), "ldl")
         first = ca.Function(f"{self.prefix}_chain_x0", [P0, q0, Jp, rp, lam], [dx0])
         xs, us = ca.SX.sym("x", nx), ca.SX.sym("up", nu)
         Ks_, ks_ = ca.SX.sym("K", nu, n), ca.SX.sym("k", nu)
