@@ -154,6 +154,7 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
             time.sleep(0.05)
         assert name_b in hood.plans(), "rover a never heard rover b"
         nearest = np.inf  # while the last good plan is believed (its first stale_after s)
+        moved = 0.0  # the farthest it got from its start
         stale_after = a.neighbours.stale_after  # type: ignore[union-attr]
         for k in range(25):
             bad = {"t": 0.1 * k, "status": "ok", "states": [{"pose": [np.nan, 0.0, 0.0]}] * 21}
@@ -161,6 +162,7 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
             time.sleep(0.02)
             believed = vehicle.sim_time <= stale_after
             vehicle.tick()
+            moved = max(moved, float(np.linalg.norm(vehicle.plant.position() - x0)))
             if believed:
                 p = vehicle.plant.position()
                 nearest = min(nearest, float(np.linalg.norm(p - np.array(ahead))))
@@ -183,7 +185,9 @@ def test_a_neighbour_publishing_nan_is_ignored_avoided_then_dropped() -> None:
         # leave at 1 m/s, closest 0.53 m) turned on 3e-15 of the plant's SE(2) retraction (Dec 21
         # 04:40): not asserted. While the plan is believed, the barrier holds.
         assert nearest >= a.neighbours.safe_distance - 0.05, nearest  # type: ignore[union-attr]
-        assert np.linalg.norm(vehicle.plant.position() - x0) > 0.1  # and it did move
+        # and it did move (where it ends is the infeasible phase's: at -O0 on Dec 21's code it
+        # backed off to 0.07 m from its start, 0.17 m on the code before: the last bits of a solve)
+        assert moved > 0.1, moved
         # b's service goes away (its liveliness token with it): dropped after drop_after
         svc_b.close()
         gone = time.monotonic()
