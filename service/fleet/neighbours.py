@@ -262,6 +262,19 @@ class Neighbourhood:
             self.heard.append((instance, plan.t, self.clock()))
         return True
 
+    def record(self) -> dict:
+        """Copies of the counters and event logs, taken under the lock: a listener thread may
+        be adding to them (a fleet worker's trace, written while the other workers still
+        publish, met `heard` mid-append: deque mutated during iteration)."""
+        with self._lock:
+            return {
+                "accepted": self.accepted,
+                "rejected": dict(self.rejected),
+                "ages": list(self.ages),
+                "heard": list(self.heard),
+                "used": list(self.used),
+            }
+
     def report(self, instance: str) -> NeighbourReport:
         """What `instance` (this vehicle's name on the wire) hears now: every neighbour heard
         (one whose ProblemInfo is still being read with no plan), its latest believed plan's t,
@@ -334,10 +347,11 @@ class Neighbourhood:
             if plan.t > t + FUTURE_SLACK_S:
                 continue
             found.append((name, plan))
-            self.ages.append(t - plan.t)
-            if self._first_use.get(name) != plan.t:  # a plan's first solve: the latency's end
-                self._first_use[name] = plan.t
-                self.used.append((name, plan.t, self.clock()))
+            with self._lock:
+                self.ages.append(t - plan.t)
+                if self._first_use.get(name) != plan.t:  # a plan's first solve: its latency
+                    self._first_use[name] = plan.t
+                    self.used.append((name, plan.t, self.clock()))
         if own_position is not None:
             # nearest first, by where each plan puts its vehicle at t (the window's first
             # point); only the slots' windows are made (16 rovers: 3 of 15 neighbours each)

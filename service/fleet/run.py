@@ -414,15 +414,16 @@ class SolveTally:
 def neighbour_counts(hood, sent: dict | None = None) -> dict[str, Any]:  # noqa: ANN001
     """What a vehicle's Neighbourhood heard: plans accepted and refused (by reason), their ages
     when used, and (with `sent`, the publish times, known in one process) the latencies."""
-    ages = np.asarray(hood.ages) if hood.ages else np.zeros(1)
+    rec = hood.record()  # a listener thread may still be adding to it
+    ages = np.asarray(rec["ages"]) if rec["ages"] else np.zeros(1)
     out = {
-        "accepted": hood.accepted,
-        "rejected": dict(hood.rejected),
+        "accepted": rec["accepted"],
+        "rejected": rec["rejected"],
         "plan_age_s_median": float(np.median(ages)),
         "plan_age_s_max": float(np.max(ages)),
     }
     if sent is not None:
-        out |= plan_latencies(hood.heard, hood.used, sent)
+        out |= plan_latencies(rec["heard"], rec["used"], sent)
     return out
 
 

@@ -64,8 +64,8 @@ class Trace:
             "clipped": int(snapshot.get("clipped", 0)),
             "neighbours": None if hood is None else neighbour_counts(hood),
             "sent": [[name, t, at] for (name, t), at in self.sent.items()],
-            "heard": [] if hood is None else [list(e) for e in hood.heard],
-            "used": [] if hood is None else [list(e) for e in hood.used],
+            "heard": [] if hood is None else [list(e) for e in hood.record()["heard"]],
+            "used": [] if hood is None else [list(e) for e in hood.record()["used"]],
             **(extra or {}),
         }
         tmp = self.path.with_name(self.path.name + ".tmp")

@@ -4,6 +4,7 @@ obstacle (interpolation, staleness, plausibility, liveliness), without processes
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -168,6 +169,36 @@ def test_the_slots_order_reads_where_each_window_starts() -> None:
     for t in (0.0, 0.3, 0.35, 0.41, 0.5, 0.6, 1.0):
         first = window(plan, t, 0.1, 3, SPEC)[0][0]
         np.testing.assert_allclose(_position_at(plan, t), first, rtol=0, atol=1e-15)
+
+
+def test_the_record_is_read_whole_while_plans_arrive() -> None:
+    # a fleet worker writes its trace while the other workers still publish: the listener's
+    # thread appends to `heard` as the trace reads it
+    import threading
+
+    hood = Neighbourhood(SPEC, "rover_a", 2)
+    hood.set_shape("rover_b", SE2)
+    stop = threading.Event()
+
+    def offer() -> None:
+        k = 0
+        while not stop.is_set():
+            hood.offer("rover_b", plan_json(0.01 * k, [0.0, 0.01]))
+            k += 1
+
+    thread = threading.Thread(target=offer)
+    thread.start()
+    try:
+        reads = 0
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            rec = hood.record()
+            assert len(rec["heard"]) <= rec["accepted"] and rec["rejected"] == {}
+            reads += 1
+    finally:
+        stop.set()
+        thread.join()
+    assert reads > 10 and hood.accepted > 10
 
 
 def test_unused_slots_are_none() -> None:
