@@ -25,7 +25,7 @@ class Manifold:
     value and prior); subclasses name theirs."""
 
     codec_type: type[Codec] = FlatCodec
-    gtsam_type: type[GtsamForm] = GtsamForm
+    gtsam_kind = "Vector"  # its gtsam value's type (service/manifolds/gtsam_forms.py)
 
     def __init__(self, s: ManifoldSpec):
         self.spec = s
@@ -33,7 +33,7 @@ class Manifold:
         self.dim = s.dim
         self.wire = s.wire
         self.codec = self.codec_type(self)
-        self.gtsam = self.gtsam_type(self)
+        self.gtsam = GtsamForm(self, self.gtsam_kind)
 
     data: int  # numbers in the kernel's column for one point
 

@@ -1,10 +1,14 @@
 """Each group's gtsam value (Vector, Rot2, Pose2, Rot3, Pose3) and prior factor: the adapter
 between the group and gtsam's factor graph, apart from the group's math (gtsam builds the
 general path's graph and is the tests' reference; the numeric paths are the group's own).
-"""
+
+One form for every group: gtsam names a type's accessor `Values.at<Kind>` and its prior
+`PriorFactor<Kind>`, so a group needs only its kind and the two conversions between its point
+and the gtsam value (KINDS)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import gtsam
@@ -14,100 +18,48 @@ if TYPE_CHECKING:
     from service.manifolds.base import Manifold
 
 
-class GtsamForm:
-    """R<n>: a gtsam Vector."""
+def _vector(x) -> np.ndarray:  # noqa: ANN001 - a point or a gtsam Vector
+    return np.asarray(x, dtype=float)
 
-    def __init__(self, group: Manifold):
-        self.group = group
+
+# kind -> (point -> gtsam value, gtsam value -> point)
+KINDS: dict[str, tuple[Callable, Callable]] = {
+    "Vector": (_vector, _vector),
+    "Rot2": (lambda x: gtsam.Rot2(float(np.ravel(x)[0])), lambda v: np.array([v.theta()])),
+    "Pose2": (
+        lambda x: gtsam.Pose2(*(float(v) for v in x)),
+        lambda v: np.array([v.x(), v.y(), v.theta()]),
+    ),
+    "Rot3": (lambda x: gtsam.Rot3(_vector(x)), lambda v: v.matrix()),
+    "Pose3": (lambda x: gtsam.Pose3(_vector(x)), lambda v: v.matrix()),
+}
+
+
+class GtsamForm:
+    """A group's gtsam value of kind `kind` (a key of KINDS)."""
+
+    def __init__(self, group: Manifold, kind: str = "Vector"):
+        self.group, self.kind = group, kind
+        self._make, self._point = KINDS[kind]
+        self._at = getattr(gtsam.Values, f"at{kind}")
+        self._prior = getattr(gtsam, f"PriorFactor{kind}")
 
     def value(self, x: np.ndarray) -> object:
         """The point as the gtsam value of its variable."""
-        return np.asarray(x, dtype=float)
+        return self._make(x)
 
     def at(self, values: gtsam.Values, key: int) -> object:
-        return values.atVector(key)
+        return self._at(values, key)
 
     def point(self, value: object) -> np.ndarray:
         """A gtsam value -> the point."""
-        return np.asarray(value, dtype=float)
+        return self._point(value)
 
-    def prior(self, key: int, x: np.ndarray, noise) -> gtsam.NonlinearFactor:
-        return gtsam.PriorFactorVector(key, np.asarray(x, dtype=float), noise)
+    def prior(self, key: int, x: np.ndarray, noise) -> gtsam.NonlinearFactor:  # noqa: ANN001
+        return self._prior(key, self.value(x), noise)
 
     def read(self, values: gtsam.Values, keys: list[int], out: np.ndarray) -> None:
         """Write every key's point into the columns of `out` (data x len(keys))."""
+        at, point, data = self._at, self._point, self.group.to_data
         for j, key in enumerate(keys):
-            out[:, j] = values.atVector(key)
-
-
-class Rot2Form(GtsamForm):
-    def value(self, x):
-        return gtsam.Rot2(float(np.ravel(x)[0]))
-
-    def at(self, values, key):
-        return values.atRot2(key)
-
-    def point(self, value):
-        return np.array([value.theta()])
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorRot2(key, self.value(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            out[0, j] = values.atRot2(key).theta()
-
-
-class Pose2Form(GtsamForm):
-    def value(self, x):
-        return gtsam.Pose2(*(float(v) for v in x))
-
-    def at(self, values, key):
-        return values.atPose2(key)
-
-    def point(self, value):
-        return np.array([value.x(), value.y(), value.theta()])
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorPose2(key, self.value(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            P = values.atPose2(key)
-            out[0, j], out[1, j], out[2, j] = P.x(), P.y(), P.theta()
-
-
-class Rot3Form(GtsamForm):
-    def value(self, x):
-        return gtsam.Rot3(np.asarray(x, dtype=float))
-
-    def at(self, values, key):
-        return values.atRot3(key)
-
-    def point(self, value):
-        return value.matrix()
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorRot3(key, self.value(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            out[:, j] = values.atRot3(key).matrix().ravel(order="F")
-
-
-class Pose3Form(GtsamForm):
-    def value(self, x):
-        return gtsam.Pose3(np.asarray(x, dtype=float))
-
-    def at(self, values, key):
-        return values.atPose3(key)
-
-    def point(self, value):
-        return value.matrix()
-
-    def prior(self, key, x, noise):
-        return gtsam.PriorFactorPose3(key, self.value(x), noise)
-
-    def read(self, values, keys, out):
-        for j, key in enumerate(keys):
-            out[:, j] = self.group.to_data(values.atPose3(key).matrix())
+            out[:, j] = data(point(at(values, key)))

@@ -8,12 +8,11 @@ import numpy as np
 from service.compiler import lie
 from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold
-from service.manifolds.gtsam_forms import Pose2Form, Rot2Form
 
 
 class SO2(Manifold):
     data = 1
-    gtsam_type = Rot2Form
+    gtsam_kind = "Rot2"
 
     def sym_canonical(self, d):
         return ca.atan2(ca.sin(d), ca.cos(d))
@@ -37,7 +36,7 @@ class SO2(Manifold):
 
 class SE2(Manifold):
     data = 3
-    gtsam_type = Pose2Form
+    gtsam_kind = "Pose2"
 
     def bracket(self, a, b, stack=np.array):  # [vx, vy, w]
         return stack([-a[2] * b[1] + b[2] * a[1], a[2] * b[0] - b[2] * a[0], 0.0 * a[0]])

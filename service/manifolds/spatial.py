@@ -10,13 +10,12 @@ from service.compiler import lie
 from service.compiler.expressions import GroupValue
 from service.manifolds.base import Manifold, _cross
 from service.manifolds.codecs import PoseCodec, QuaternionCodec
-from service.manifolds.gtsam_forms import Pose3Form, Rot3Form
 
 
 class SO3(Manifold):
     data = 9
     codec_type = QuaternionCodec
-    gtsam_type = Rot3Form
+    gtsam_kind = "Rot3"
 
     def bracket(self, a, b, stack=np.array):
         return stack(_cross(a, b))
@@ -50,7 +49,7 @@ class SO3(Manifold):
 class SE3(Manifold):
     data = 12
     codec_type = PoseCodec
-    gtsam_type = Pose3Form
+    gtsam_kind = "Pose3"
 
     def bracket(self, a, b, stack=np.array):  # [w, v]
         w = _cross(a[0:3], b[0:3])

@@ -406,7 +406,7 @@ def test_the_package_is_the_registry_with_one_module_per_group() -> None:
         assert isinstance(m.codec, codecs.Codec) and isinstance(m.gtsam, gtsam_forms.GtsamForm)
         assert not any(hasattr(m, a) for a in ("to_gtsam", "from_wire", "to_wire", "prior"))
     assert isinstance(manifold("SO3").codec, codecs.QuaternionCodec)
-    assert isinstance(manifold("SE2").gtsam, gtsam_forms.Pose2Form)
+    assert manifold("SE2").gtsam.kind == "Pose2" and manifold("R4").gtsam.kind == "Vector"
     # the group's wire form goes through the one rotation module: a quaternion round trip
     q = [0.5, 0.5, -0.5, 0.5]
     np.testing.assert_allclose(manifold("SO3").codec.encode(manifold("SO3").codec.decode(q)), q)
