@@ -308,7 +308,10 @@ def _callback(batch: Batch, program: Program, k: int, mans: dict, keys: dict):
     return error
 
 
-def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
+def compile_problem(problem: Problem, backend: str = "auto", keys_from: int = 0) -> CompiledProblem:
+    """The problem's graph; `keys_from`: the first symbol index of its variables (step k's
+    is keys_from + k), so several problems' graphs can share one gtsam graph with keys apart
+    (bench/fleet_graph.py)."""
     N = problem.horizon.steps
     program = Program(problem, backend=backend)
     graph = gtsam.NonlinearFactorGraph()
@@ -318,8 +321,8 @@ def compile_problem(problem: Problem, backend: str = "auto") -> CompiledProblem:
     comps = list(problem.state)
     mans = {c: manifold(m) for c, m in problem.state.items()}
     sym = {c: _SYMBOLS[i] for i, c in enumerate(comps)}
-    state_keys = [{c: gtsam.symbol(sym[c], k) for c in comps} for k in range(N + 1)]
-    control_keys = [gtsam.symbol("u", k) for k in range(N)]
+    state_keys = [{c: gtsam.symbol(sym[c], keys_from + k) for c in comps} for k in range(N + 1)]
+    control_keys = [gtsam.symbol("u", keys_from + k) for k in range(N)]
     m = problem.control_dim
 
     # every compiled family's rows at a step in one factor (a stage): one callback per step

@@ -33,9 +33,10 @@ MAX_TIME = 1e9  # s: |t| beyond this is refused (t + dt must still differ from t
 class Solver:
     """One compiled problem and its receding-horizon state (warm start, obstacle estimates)."""
 
-    def __init__(self, problem: Problem, backend: str = "auto"):
+    def __init__(self, problem: Problem, backend: str = "auto", keys_from: int = 0):
         self.problem = problem
-        self.compiled: CompiledProblem = compile_problem(problem, backend=backend)
+        # keys_from: its graph's first symbol index (compile_problem), for a graph of several
+        self.compiled: CompiledProblem = compile_problem(problem, backend, keys_from)
         self.program = self.compiled.program
         self.manifolds = self.compiled.manifolds
         # the window's flatness in this problem's kernels (None: not flat)
