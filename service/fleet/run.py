@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import threading
 import time
@@ -514,7 +515,11 @@ def _started_at(path: str, names: list[str], stop) -> float | None:  # noqa: ANN
     while not Path(path).exists():
         if stop.wait(0.005) or time.monotonic() > end:
             return None
-    return float(Path(path).read_text())
+    try:  # the fleet's own file, in its own temporary directory: a number, or no start
+        origin = float(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return origin if math.isfinite(origin) else None
 
 
 def _fly(  # noqa: ANN001
