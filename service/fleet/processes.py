@@ -131,6 +131,8 @@ def fly_workers(
     counts = [c for _, c in read]
     record.late = max(int(c.get("late_rounds", 0)) for c in counts)  # the slowest worker's
     record.wall_s = max(float(c.get("wall_s", 0.0)) for c in counts)
+    # each vehicle's whole tick (solve, plant step, publish), not only its solve (measure's)
+    record.tick_ms = [ms for c in counts for ms in c.get("tick_ms", [])]
     hoods = latencies(names, counts)
     tallies = {n: c["solves"] for n, c in zip(names, counts, strict=True)}
     failsafes = {n: c["failsafe_periods"] for n, c in zip(names, counts, strict=True)}

@@ -304,8 +304,11 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
             traces,
         )
         if worker:
-            for v, svc in zip(vehicles, services, strict=True):
-                extra = {"late_rounds": record.late, "wall_s": record.wall_s}
+            n = len(vehicles)
+            for i, (v, svc) in enumerate(zip(vehicles, services, strict=True)):
+                # its ticks (solve, plant, publish) as the one-process fleet times them
+                ticks = record.tick_ms[i::n]
+                extra = {"late_rounds": record.late, "wall_s": record.wall_s, "tick_ms": ticks}
                 hood = svc.instances[v.instance].neighbours
                 traces[v.instance].failsafe_periods = v.failures
                 traces[v.instance].finish({"clipped": v.plant.clipped}, hood, extra)
