@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 from collections.abc import AsyncGenerator, AsyncIterator, Callable, Iterator
 from typing import Any
 
@@ -27,17 +28,25 @@ def bridged_vehicle(
 
     port = free_udp_port()
     options = {"airborne": True, **(vehicle or {})}
+    # the heap a long pytest worker has grown (every earlier test's compiled problems) out of
+    # the collector's way while a real-time loop flies: frozen, no gen-2 pass walks it mid-flight
+    # (gen-2 pauses of 0.1-1.1 s were measured in the suite's workers on Dec 21; a fresh clone's
+    # bridge test at 08:21 held after 10 deadlines missed in a row, its whole process stalled
+    # for about a second, cause not proven); thawed after, for the collector to take again
+    gc.freeze()
     veh = SimVehicle.from_problem(problem, target=f"127.0.0.1:{port}", **options).start()
     try:
         handle = start_bridge(solve, problem, "circle", f"udpin://127.0.0.1:{port}", **bridge_kw)
     except BaseException:
         veh.stop()
+        gc.unfreeze()
         raise
     try:
         yield veh, handle
     finally:
         handle.stop()
         veh.stop()
+        gc.unfreeze()
 
 
 @contextlib.asynccontextmanager
