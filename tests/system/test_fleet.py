@@ -54,6 +54,9 @@ def test_two_rovers_keep_apart_only_when_they_hear_each_other(tmp_path: Path) ->
     assert all(v["accepted"] == 0 for v in without["neighbours"].values())
 
 
+# slow: three more processes (a router and two workers) for ~10 s of the suite's wall, beside
+# real-time bridge tests on the other worker; `make test-all` runs it
+@pytest.mark.slow
 def test_a_fleet_over_two_worker_processes_hears_across_them(tmp_path: Path) -> None:
     """--processes 2: rover a in one worker, b in the other, both clients of the run's router;
     4 s of real time (before they meet at ~6.2 s): each hears the other's plans across the
