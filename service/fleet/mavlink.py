@@ -62,8 +62,13 @@ def vehicle_command(
         cmd += ["--connect", peer]
     cmd += ["--clock-file", str(clock), "--trace", str(trace), "--rate", f"{rate:g}"]
     cmd += ["--start-file", f"{clock}.start"]
-    if args.duration is not None:
-        cmd += ["--duration", f"{args.duration:g}"]
+    return cmd + run_flags(args)
+
+
+def run_flags(args: Any) -> list[str]:
+    """The flags every process of a fleet takes from the fleet's own run (--mavlink's
+    vehicles, --processes' workers)."""
+    cmd = [] if args.duration is None else ["--duration", f"{args.duration:g}"]
     if args.secure:
         cmd += ["--secure", args.secure]
     if args.no_neighbours:
@@ -71,6 +76,25 @@ def vehicle_command(
     if args.wind is not None:
         cmd += ["--wind", *map(str, args.wind)]
     return cmd
+
+
+def launch(cmds: list[list[str]], logs: list[Path], procs: list[subprocess.Popen]) -> None:
+    """One process per command, its output to its log, each in a session of its own, appended
+    to `procs` as it starts (a failed start leaves the ones before it there to be stopped)."""
+    for cmd, path in zip(cmds, logs, strict=True):
+        with open(path, "w") as log:
+            procs.append(
+                subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            )
+
+
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """Every process still running (Ctrl-C, a limit): SIGTERM, so a vehicle lands and ends."""
+    from service.processes import stop_process
+
+    for proc in procs:
+        if proc.poll() is None:
+            stop_process(proc, timeout=30.0)
 
 
 def fly_processes(
@@ -100,23 +124,18 @@ def fly_processes(
         )
         code = 0
         try:
-            for i, f in enumerate(files):
-                cmd = vehicle_command(args, f, endpoints[i], endpoints[:i], clock, traces[i], rate)
-                with open(logs[i], "w") as log:
-                    procs.append(
-                        subprocess.Popen(
-                            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-                        )
-                    )
+            cmds = [
+                vehicle_command(args, f, endpoints[i], endpoints[:i], clock, traces[i], rate)
+                for i, f in enumerate(files)
+            ]
+            launch(cmds, logs, procs)
             if not args.no_dashboard:
                 dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
-            code = _start(procs, clock, names)
+            code = start_together(procs, Path(f"{clock}.start"), names, START_S)
             if code == 0:
                 code = _wait(procs, args.duration)
         finally:
-            for proc in procs:  # a vehicle still running (Ctrl-C, a limit): it lands and ends
-                if proc.poll() is None:
-                    stop_process(proc, timeout=30.0)  # SIGTERM: it lands first
+            stop_all(procs)
             if dash is not None:
                 stop_process(dash)
         failed = [
@@ -131,12 +150,20 @@ def fly_processes(
             return 1
         read = [_read(t) for t in traces]
     record = measure(problems, read, rate)
-    hoods = latencies(names, [counts for _, counts in read])
-    tallies = {n: counts["solves"] for n, (_, counts) in zip(names, read, strict=True)}
-    failsafes = {n: counts["failsafe_periods"] for n, (_, counts) in zip(names, read, strict=True)}
-    clipped = {n: counts["clipped"] for n, (_, counts) in zip(names, read, strict=True)}
-    report(args.summary, record, hoods, tallies, failsafes, clipped, "failsafe control periods")
+    report_traces(
+        args.summary, names, [counts for _, counts in read], record, "failsafe control periods"
+    )
     return code
+
+
+def report_traces(
+    path: str | None, names: list[str], counts: list[dict], record: FleetRecord, held: str
+) -> None:
+    """The fleet's report (service/fleet/run.report) from its vehicles' trace counts."""
+    tallies = {n: c["solves"] for n, c in zip(names, counts, strict=True)}
+    failsafes = {n: c["failsafe_periods"] for n, c in zip(names, counts, strict=True)}
+    clipped = {n: c["clipped"] for n, c in zip(names, counts, strict=True)}
+    report(path, record, latencies(names, counts), tallies, failsafes, clipped, held)
 
 
 def latencies(names: list[str], counts: list[dict]) -> dict[str, dict]:
@@ -152,19 +179,29 @@ def latencies(names: list[str], counts: list[dict]) -> dict[str, dict]:
     return out
 
 
-def _start(procs: list[subprocess.Popen], clock: Path, names: list[str]) -> int:
-    """Once every vehicle's simulator and service are up (its `.ready` file), start them
-    together: each bridge then connects and enters offboard within about a second of the
-    others, so the first one's time 0 is everyone's (one process compiling or importing
-    slower had a rover start 3 s behind its reference, the others ahead of theirs)."""
-    end = time.monotonic() + START_S
-    ready = [Path(f"{clock}.start.{n}.ready") for n in names]
+def start_together(
+    procs: list[subprocess.Popen],
+    start: Path,
+    names: list[str],
+    timeout: float,
+    ahead: float | None = None,
+) -> int:
+    """Once every vehicle is up (`<start>.<name>.ready`), create `start`, atomically, so they
+    start together: each --mavlink bridge then connects and enters offboard within about a
+    second of the others, so the first one's time 0 is everyone's (one process compiling or
+    importing slower had a rover start 3 s behind its reference, the others ahead of theirs).
+    `ahead`: the file holds time 0 on CLOCK_MONOTONIC, this far from now, on which every
+    --processes worker aligns its rounds. 1 if a process ended or `timeout` passed first."""
+    end = time.monotonic() + timeout
+    ready = [Path(f"{start}.{n}.ready") for n in names]
     while not all(r.exists() for r in ready):
         if any(p.poll() is not None for p in procs) or time.monotonic() > end:
             print("graphmpc run: a vehicle did not come up; stopping the fleet", flush=True)
             return 1
-        time.sleep(0.02)
-    Path(f"{clock}.start").touch()
+        time.sleep(0.01)
+    tmp = start.with_name(start.name + ".tmp")
+    tmp.write_text("" if ahead is None else f"{time.monotonic() + ahead!r}")
+    tmp.replace(start)
     return 0
 
 

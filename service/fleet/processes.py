@@ -22,7 +22,6 @@ from __future__ import annotations
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -46,20 +45,13 @@ def worker_command(
     args: Any, files: list[str], routes: list[str], traces: Path, start: Path, rate: float
 ) -> list[str]:
     """The `graphmpc run` of one worker: its vehicles' files, clients of `routes`."""
+    from service.fleet.mavlink import run_flags
     from service.processes import python_cli
 
     cmd = [*python_cli(), "run", *files, "--no-dashboard", "--rate", f"{rate:g}"]
     for route in routes:
         cmd += ["--join", route]
-    cmd += ["--traces", str(traces), "--start-file", str(start)]
-    if args.duration is not None:
-        cmd += ["--duration", f"{args.duration:g}"]
-    if args.secure:
-        cmd += ["--secure", args.secure]
-    if args.no_neighbours:
-        cmd.append("--no-neighbours")
-    if args.wind is not None:
-        cmd += ["--wind", *map(str, args.wind)]
+    cmd += ["--traces", str(traces), "--start-file", str(start), *run_flags(args)]
     if args.noise:
         cmd += ["--noise", f"{args.noise:g}"]
     return cmd
@@ -70,9 +62,17 @@ def fly_workers(
 ) -> int:
     """Start the routers and K workers, start them together, wait for them all, then measure
     the fleet from their traces and report it as the one-process fleet does."""
-    from service.commands.run import _start_dashboard
-    from service.fleet.mavlink import _read, _wait, latencies, measure
-    from service.fleet.run import _start_routers, report
+    from service.commands.run import START_WAIT_S, _start_dashboard
+    from service.fleet.mavlink import (
+        _read,
+        _wait,
+        launch,
+        measure,
+        report_traces,
+        start_together,
+        stop_all,
+    )
+    from service.fleet.run import _start_routers
     from service.processes import stop_process
 
     k = args.processes
@@ -94,23 +94,17 @@ def fly_workers(
                 f"first on {first}",
                 flush=True,
             )
-            for g in range(k):
-                cmd = worker_command(args, files[g::k], routes, Path(tmp), start, rate)
-                with open(logs[g], "w") as log:
-                    procs.append(
-                        subprocess.Popen(
-                            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-                        )
-                    )
+            cmds = [
+                worker_command(args, files[g::k], routes, Path(tmp), start, rate) for g in range(k)
+            ]
+            launch(cmds, logs, procs)
             if not args.no_dashboard:
                 dash = _start_dashboard(first, names[0], args.dashboard_port, args.secure)
-            code = _start(procs, start, names)
+            code = start_together(procs, start, names, START_WAIT_S, ahead=START_AHEAD_S)
             if code == 0:
                 code = _wait(procs, args.duration)
         finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    stop_process(proc, timeout=30.0)
+            stop_all(procs)
             if dash is not None:
                 stop_process(dash)
             for router in reversed(routers):
@@ -133,27 +127,5 @@ def fly_workers(
     record.wall_s = max(float(c.get("wall_s", 0.0)) for c in counts)
     # each vehicle's whole tick (solve, plant step, publish), not only its solve (measure's)
     record.tick_ms = [ms for c in counts for ms in c.get("tick_ms", [])]
-    hoods = latencies(names, counts)
-    tallies = {n: c["solves"] for n, c in zip(names, counts, strict=True)}
-    failsafes = {n: c["failsafe_periods"] for n, c in zip(names, counts, strict=True)}
-    clipped = {n: c["clipped"] for n, c in zip(names, counts, strict=True)}
-    report(args.summary, record, hoods, tallies, failsafes, clipped, "failsafe (held) ticks")
+    report_traces(args.summary, names, counts, record, "failsafe (held) ticks")
     return code
-
-
-def _start(procs: list[subprocess.Popen], start: Path, names: list[str]) -> int:
-    """Once every vehicle is up (its `.ready` file), write time 0 (CLOCK_MONOTONIC, a moment
-    ahead) into `start`, atomically: every worker's rounds are aligned on it."""
-    from service.commands.run import START_WAIT_S
-
-    end = time.monotonic() + START_WAIT_S
-    ready = [Path(f"{start}.{n}.ready") for n in names]
-    while not all(r.exists() for r in ready):
-        if any(p.poll() is not None for p in procs) or time.monotonic() > end:
-            print("graphmpc run: a worker did not come up; stopping the fleet", flush=True)
-            return 1
-        time.sleep(0.01)
-    tmp = start.with_name(start.name + ".tmp")
-    tmp.write_text(f"{time.monotonic() + START_AHEAD_S!r}")
-    tmp.replace(start)
-    return 0
