@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -86,8 +85,10 @@ def _pair_factor(fn: ca.Function, keys: list[int]) -> gtsam.CustomFactor:
 
 
 def run(duration: float, iterations: int) -> dict:
+    from bench.fleet_joint import arrivals
     from schemas.load import parse_problem
     from service import parameters
+    from service.fleet.run import FleetRecord
     from service.sim.model_plant import Plant
     from service.solver import Solver
     from service.wire import parse_state
@@ -114,9 +115,7 @@ def run(duration: float, iterations: int) -> dict:
     plants = [Plant(p) for p in problems]
     names = [p.name for p in problems]
     goals = [np.asarray(yaml.safe_load(f.read_text())["reference"]["end"]) for f in FILES]
-    contact = 2 * nb["radius"]
-    best, contacts, touching = math.inf, 0, set()
-    arrived: dict[str, float | None] = {n: None for n in names}
+    record = FleetRecord(names, 2 * nb["radius"])  # distances, contacts, arrivals
     ms: list[float] = []
     errors: list[float] = []
     params = gtsam.GaussNewtonParams()
@@ -148,26 +147,13 @@ def run(duration: float, iterations: int) -> dict:
             s._previous = (t, cols, s.program.controls.copy())
             plant.step(result.atVector(c.control_keys[0]), dt)
         t += dt
-        pos = [np.asarray(p.state()["pose"][:2]) for p in plants]
-        for a, b in pairs:
-            d = float(np.linalg.norm(pos[a] - pos[b]))
-            best = min(best, d)
-            if d < contact and (a, b) not in touching:
-                touching.add((a, b))
-                contacts += 1
-            elif d >= contact:
-                touching.discard((a, b))
-        for n, p, g in zip(names, pos, goals, strict=True):
-            if arrived[n] is None and np.linalg.norm(p - g) <= 0.3:
-                arrived[n] = round(t, 3)
+        record.observe(t, [np.asarray(p.state()["pose"][:2]) for p in plants], goals)
     a = np.asarray(ms)
     return {
         "factors": graph.size(),
         "pair_factors": len(pairs) * N,
         "build_s": round(build_s, 2),
-        "min_distance_m": best,
-        "contacts": contacts,
-        "arrived_t": arrived,
+        **arrivals(record),
         "solve_ms_median": float(np.median(a)),
         "solve_ms_p99": float(np.percentile(a, 99)),
         "final_error_median": float(np.median(errors)),

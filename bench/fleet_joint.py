@@ -96,6 +96,7 @@ def joint_yaml(linear_solver: str = "auto") -> str:
 
 def run(linear_solver: str, duration: float) -> dict:
     from schemas.load import parse_problem
+    from service.fleet.run import FleetRecord
     from service.sim.model_plant import Plant
     from service.solver import Solver
 
@@ -106,11 +107,9 @@ def run(linear_solver: str, duration: float) -> dict:
     plant = Plant(problem)
     dt = problem.horizon.dt
     names = list(problem.state)
-    goals = {n: np.asarray(yaml.safe_load(f.read_text())["reference"]["end"])
-             for n, f in zip(names, FILES, strict=True)}  # fmt: skip
+    goals = [np.asarray(yaml.safe_load(f.read_text())["reference"]["end"]) for f in FILES]
     contact = 2 * yaml.safe_load(FILES[0].read_text())["neighbours"]["radius"]
-    best, contacts, touching = math.inf, 0, set()
-    arrived: dict[str, float | None] = {n: None for n in names}
+    record = FleetRecord(names, contact)  # distances, contacts, arrivals
     ms, statuses = [], {}
     t = 0.0
     for _ in range(round(duration / dt)):
@@ -121,29 +120,25 @@ def run(linear_solver: str, duration: float) -> dict:
         u = np.concatenate([np.ravel(sol.controls[0][c]) for c in problem.controls])
         plant.step(u, dt)
         t += dt
-        pos = {n: np.asarray(plant.state()[n][:2]) for n in names}
-        for a, b in itertools.combinations(names, 2):
-            d = float(np.linalg.norm(pos[a] - pos[b]))
-            best = min(best, d)
-            if d < contact and (a, b) not in touching:
-                touching.add((a, b))
-                contacts += 1
-            elif d >= contact:
-                touching.discard((a, b))
-        for n in names:
-            if arrived[n] is None and np.linalg.norm(pos[n] - goals[n]) <= 0.3:
-                arrived[n] = round(t, 3)
+        record.observe(t, [np.asarray(plant.state()[n][:2]) for n in names], goals)
     a = np.asarray(ms)
     return {
         "linear_solver": linear_solver,
         "chain": solver.program.chain_reason is None,
         "compile_s": round(compile_s, 2),
-        "min_distance_m": best,
-        "contacts": contacts,
-        "arrived_t": arrived,
+        **arrivals(record),
         "solve_ms_median": float(np.median(a)),
         "solve_ms_p99": float(np.percentile(a, 99)),
         "statuses": statuses,
+    }
+
+
+def arrivals(record) -> dict:  # noqa: ANN001 - a service.fleet.run.FleetRecord
+    """A closed loop's closest approach, contacts and arrival times (to the ms), as measured."""
+    return {
+        "min_distance_m": record.min_distance_m,
+        "contacts": record.contacts,
+        "arrived_t": {n: None if a is None else round(a, 3) for n, a in record.arrived_t.items()},
     }
 
 
