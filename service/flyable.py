@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from service import violations
+from service.augmented_lagrangian import Multipliers
 from service.graph import CompiledProblem, Point
 
 
@@ -25,14 +27,14 @@ def refly(
     values: object,
     t: float,
     box: tuple[np.ndarray, np.ndarray] | None,
-    hard: str = "",
+    multipliers: Multipliers | None = None,
 ) -> tuple[object, str]:
     """(`values`, "") if the kernel's plan at `values` holds the model within
     `dynamics_tolerance` and its controls are within `constraint_tolerance` of the hard `box`
     (lo, hi as m x 1 columns; None: no hard bounds), or the model is weighed (soft); else (the
     re-flown plan, made as the optimiser's points are, and a note for the Solution's message:
-    "; "-separated parts naming what broke, and `hard`, the hard rows the optimiser's plan
-    violated as the augmented Lagrangian measured them). The kernel holds `values` after this,
+    "; "-separated parts naming what broke, and the hard rows the optimiser's plan violated as
+    `multipliers` last measured them). The kernel holds `values` after this,
     not the returned point: the caller evaluates it (CompiledProblem.hold)."""
     if compiled.exact is None:  # a soft model: its defect is a weighed cost, not a failure
         return values, ""
@@ -54,17 +56,14 @@ def refly(
             f"dynamics[{int(np.argmax(size))}] defect {defect:.3g} > dynamics_tolerance "
             f"{cfg.dynamics_tolerance:g}"
         )
-    if hard:
-        why.append(hard)
+    worst = multipliers.worst() if multipliers else []
+    if worst:
+        why.append("hard " + violations.describe(worst, multipliers.tolerance))
     elif outside > cfg.constraint_tolerance:
         why.append(f"controls {outside:.3g} beyond their hard bounds")
     U = np.clip(U, box[0], box[1]) if box is not None else U.copy()
     columns = [c.copy() for c in prog.columns]
-    dt = compiled.problem.horizon.dt
-    for k in range(compiled.steps):
-        nxt = prog.step_data([c[:, k] for c in columns], U[:, k], t + k * dt)
-        for col, x in zip(columns, nxt, strict=True):
-            col[:, k + 1] = x
+    prog.roll_data(columns, U, 0, t, compiled.problem.horizon.dt)
     if not all(np.isfinite(c).all() for c in columns):  # the model's own step left float range
         return values, ""
     if isinstance(values, Point):

@@ -16,7 +16,7 @@ import numpy as np
 
 from schemas.messages import Detail, ObstacleUpdate, Solution
 from schemas.problem import Problem
-from service import parameters, violations
+from service import parameters
 from service.augmented_lagrangian import Multipliers
 from service.errors import InputError
 from service.flyable import refly
@@ -180,9 +180,7 @@ class Solver:
             al.update(self.program.residual)
         reflown = ""
         if status != "diverged":  # a plan off the model is flown again from its controls
-            worst = al.worst() if al else []
-            hard = "hard " + violations.describe(worst, al.tolerance) if worst else ""
-            values, reflown = refly(self.compiled, values, t, self._reporter.box, hard)
+            values, reflown = refly(self.compiled, values, t, self._reporter.box, al)
             if reflown and al:  # the violations of the plan reported, under the new multipliers
                 self.compiled.hold(values)
                 al.measure(self.program.residual)
@@ -255,13 +253,7 @@ class Solver:
             U[:, : N - s] = prev_U[:, s:]
             if s > 0:
                 U[:, N - s :] = ref_controls[N - s :].T
-                t_tail = t + (N - s) * dt
-                for i, j in enumerate(range(N - s, N)):  # the model's step on kernel columns
-                    nxt = self.program.step_data(
-                        [cols[c][:, j] for c in cols], ref_controls[j], t_tail + i * dt
-                    )
-                    for col, x in zip(cols.values(), nxt, strict=True):
-                        col[:, j + 1] = x
+                self.program.roll_data(list(cols.values()), U, N - s, t + (N - s) * dt, dt)
         else:
             states = self._rollout(x0, ref_controls, t)
             for k, st in enumerate(states):

@@ -403,6 +403,16 @@ class Program:
         k()
         return [o[:, 0] for o in k.outputs]
 
+    def roll_data(
+        self, columns: list[np.ndarray], controls: np.ndarray, first: int, t: float, dt: float
+    ) -> None:
+        """`step_data` from step `first` to the horizon's end, in place: each component's column
+        k + 1 from column k under controls[:, k] (m x N), the i-th step taken at t + i dt."""
+        for i, k in enumerate(range(first, controls.shape[1])):
+            nxt = self.step_data([c[:, k] for c in columns], controls[:, k], t + i * dt)
+            for col, x in zip(columns, nxt, strict=True):
+                col[:, k + 1] = x
+
     def _at_point(self, k: kernels.Kernel, x: dict, u: np.ndarray, t: float) -> list:
         """One call of a (columns..., u, t) kernel at numeric point x: its outputs' columns."""
         for buf, c, m in zip(k.inputs, self._components, self._mans, strict=False):
