@@ -317,7 +317,7 @@ def fly_fleet(args: argparse.Namespace, files: list[str]) -> int:
         for (name, _, _), svc in zip(problems, services, strict=True):
             hood = svc.instances[name].neighbours
             if hood is not None:
-                hoods[name] = neighbour_counts(hood, sent)
+                hoods[name] = neighbour_counts(hood.record(), sent)
         failsafes = {v.instance: v.failures for v in vehicles}
         clipped = {v.instance: v.plant.clipped for v in vehicles}
         tallies = {n: tally.summary() for n, tally in solves.items()}
@@ -415,10 +415,10 @@ class SolveTally:
         }
 
 
-def neighbour_counts(hood, sent: dict | None = None) -> dict[str, Any]:  # noqa: ANN001
-    """What a vehicle's Neighbourhood heard: plans accepted and refused (by reason), their ages
-    when used, and (with `sent`, the publish times, known in one process) the latencies."""
-    rec = hood.record()  # a listener thread may still be adding to it
+def neighbour_counts(rec: dict, sent: dict | None = None) -> dict[str, Any]:
+    """What a vehicle's Neighbourhood heard (`rec`, its record(): a copy, as a listener thread
+    may still be adding to it): plans accepted and refused (by reason), their ages when used,
+    and (with `sent`, the publish times, known in one process) the latencies."""
     ages = np.asarray(rec["ages"]) if rec["ages"] else np.zeros(1)
     out = {
         "accepted": rec["accepted"],

@@ -57,15 +57,16 @@ class Trace:
     def finish(self, snapshot: dict, hood: Any, extra: dict | None = None) -> None:
         """Write the samples and the counts, with `extra` ones (by an atomic rename: a reader
         sees all or none)."""
+        rec = None if hood is None else hood.record()  # one copy, taken under its lock
         counts = {
             "solves": self.tally.summary(),
             "solve_ms": self.solve_ms,
             "failsafe_periods": self.failsafe_periods,
             "clipped": int(snapshot.get("clipped", 0)),
-            "neighbours": None if hood is None else neighbour_counts(hood),
+            "neighbours": None if rec is None else neighbour_counts(rec),
             "sent": [[name, t, at] for (name, t), at in self.sent.items()],
-            "heard": [] if hood is None else [list(e) for e in hood.record()["heard"]],
-            "used": [] if hood is None else [list(e) for e in hood.record()["used"]],
+            "heard": [] if rec is None else [list(e) for e in rec["heard"]],
+            "used": [] if rec is None else [list(e) for e in rec["used"]],
             **(extra or {}),
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
